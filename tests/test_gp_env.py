@@ -160,3 +160,37 @@ def test_nan_action_and_bad_reset_raise(trained):
         model.predict(torch.tensor([[float("inf"), 0.0]]), torch.zeros(1, 1))
     with pytest.raises(ValueError, match="trailing dimension 2"):
         env.reset(TensorDict({"observation": torch.zeros(3, 5)}, [3]), set_state=True)
+
+
+def test_project_to_state_box_keeps_states_in_S_and_rewards_in_bounds():
+    sim = make_simulator("pendulum")
+    model = GPDynamicsModel.from_simulator(sim, hyperparams="pendulum")
+    MVRCollector(sim, model, 20, num_candidates=200, seed=0, progress=False).run()
+    env = GPModelEnv(model, sim, seed=0, num_samples=3, project_to_state_box=True)
+    check_env_specs(env, tensordict=env.reset(TensorDict({}, [4])))
+    env.num_projected = env.num_predicted = 0
+    raw = GPModelEnv(model, sim, seed=0)
+    low, high = sim.state_bounds
+    r_min, r_max = sim.reward_bounds
+    gen = torch.Generator().manual_seed(0)
+    td = env.reset(TensorDict({}, [256]))
+    outside = 0
+    for _ in range(40):
+        td["action"] = 4 * torch.rand(256, 1, generator=gen) - 2
+        step = env.step(td.clone())["next"]
+        nxt = step["observation"]
+        assert ((nxt >= low) & (nxt <= high)).all()
+        samples = step["observation_samples"]
+        assert ((samples >= low) & (samples <= high)).all()
+        assert ((step["reward"] >= r_min) & (step["reward"] <= r_max)).all()
+        torch.testing.assert_close(step["reward"][:, 0], sim.reward(td["observation"], td["action"], nxt))
+        # the projection only moves predictions that left S, coordinate-wise onto the box
+        raw_next = raw.step(td.clone())["next", "observation"]
+        torch.testing.assert_close(nxt, torch.maximum(torch.minimum(raw_next, high), low))
+        outside += int(((raw_next < low) | (raw_next > high)).any(-1).sum())
+        td = env.step_mdp(env.step(td))
+    # the 20-point GP does leave S, and every moved prediction (states and samples) is counted
+    assert outside > 0 and env.num_projected >= outside and env.projected_fraction > 0
+    assert env.num_predicted == 2 * 40 * 256 * 4  # two steps a loop, 1 state + 3 samples each
+    assert raw.projected_fraction is None and raw.num_projected == 0
+    assert sim.num_queries == 20

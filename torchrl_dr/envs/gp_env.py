@@ -10,6 +10,14 @@ Glossary (code name -> paper symbol):
 The noise of P_f̂ is added to the *normalised* delta, i.e. σ in state units is σ·(high - low)/2 per
 dimension; angles are wrapped after the noise is added. With ``include_model_std=True`` the
 epistemic posterior variance is added, N(μ_n, (σ² + σ_n²(s, a)) I).
+
+With ``project_to_state_box=True`` every predicted next state (and every K sample) is projected
+coordinate-wise onto the state space S = ``simulator.state_bounds`` before the known reward is
+computed on it. The paper's MDP lives on S and the true systems keep their states there (Pendulum
+clips θ̇ to ±max_speed), but a GP learned from a few points extrapolates out of it (μ_n reaches
+|θ̇| ≈ 14 on Pendulum with 60 MVR points), which pushes rewards below ``reward_bounds``. The
+projection is counted, not silent: :attr:`GPModelEnv.num_projected` of
+:attr:`GPModelEnv.num_predicted` predicted states were moved (:attr:`projected_fraction`).
 """
 
 from __future__ import annotations
@@ -47,6 +55,9 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         num_samples: K next-state samples per step (0: none).
         noise_std: σ of P_f̂ in normalised delta units, scalar or [ds] (default: the GP's √λ).
         include_model_std: add the posterior variance σ_n² to the sampling variance.
+        project_to_state_box: project predicted next states (and samples) onto S =
+            ``simulator.state_bounds`` and compute the reward on the projected state; the moved
+            predictions are counted in :attr:`num_projected`.
         seed: seed of the env's own generator (initial states and samples); None draws one from
             torch's global generator.
         device: device of specs and tensors (CPU).
@@ -71,6 +82,7 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         num_samples: int = 0,
         noise_std: float | torch.Tensor | None = None,
         include_model_std: bool = False,
+        project_to_state_box: bool = False,
         seed: int | None = None,
         device: torch.device | str | None = "cpu",
         batch_size: torch.Size | tuple[int, ...] | None = None,
@@ -93,6 +105,10 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         self.mode = mode
         self.num_samples = num_samples
         self.include_model_std = include_model_std
+        self.project_to_state_box = bool(project_to_state_box)
+        #: predicted next states (and K samples) moved onto S / predicted in total
+        self.num_projected = 0
+        self.num_predicted = 0
         ns = model.noise_std.detach().clone() if noise_std is None else torch.as_tensor(noise_std, dtype=torch.float64)
         ns = ns.flatten().expand(model.state_dim).clone() if ns.numel() == 1 else ns.flatten()
         if ns.shape != (model.state_dim,) or not torch.isfinite(ns).all() or bool((ns < 0).any()):
@@ -147,6 +163,23 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
             mean, std = mean.unsqueeze(-2), std.unsqueeze(-2)
         return mean + std * eps
 
+    @property
+    def projected_fraction(self) -> float | None:
+        """Fraction of predicted next states moved onto S (None before any projected prediction)."""
+        return self.num_projected / self.num_predicted if self.num_predicted else None
+
+    def _project(self, next_state: torch.Tensor) -> torch.Tensor:
+        """Coordinate-wise projection onto S (a no-op unless ``project_to_state_box``)."""
+        if not self.project_to_state_box:
+            return next_state
+        low, high = self.simulator.state_bounds
+        low, high = low.to(next_state), high.to(next_state)
+        clipped = torch.maximum(torch.minimum(next_state, high), low)
+        moved = (clipped != next_state).any(-1)
+        self.num_projected += int(moved.sum())
+        self.num_predicted += moved.numel()
+        return clipped
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         m = self.world_model
         dtype = self.simulator.dtype
@@ -163,14 +196,14 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
             next_state = m.denormalize_delta(s64, mean)
         else:
             next_state = m.denormalize_delta(s64, self._draw(mean, std))
-        next_state = next_state.to(dtype)
+        next_state = self._project(next_state.to(dtype))
         reward = self.simulator.reward(state.to(dtype), action.to(dtype), next_state).unsqueeze(-1)
         step_count = self._next_step_count(tensordict)
         out = {"observation": next_state, "reward": reward, "step_count": step_count, **self._flags(step_count)}
         if self.num_samples:
             K = self.num_samples
             y = self._draw(mean, std, (K,))  # [..., K, ds]
-            samples = m.denormalize_delta(s64.unsqueeze(-2), y).to(dtype)
+            samples = self._project(m.denormalize_delta(s64.unsqueeze(-2), y).to(dtype))
             s_rep = state.to(dtype).unsqueeze(-2).expand_as(samples)
             a_rep = action.to(dtype).unsqueeze(-2).expand(*samples.shape[:-1], action.shape[-1])
             out["observation_samples"] = samples

@@ -135,73 +135,17 @@ def make_model_env(model, sim: Simulator, mode: str, seed: int, num_samples: int
         num_samples: K next-state samples per step from P_f_hat(s, a) (0 = none).
         include_model_std: add sigma_n^2 to the sampling variance of P_f_hat.
         project_to_state_box: project predicted next states onto the state space S (the box
-            ``sim.state_bounds``), see :class:`StateBoxGPModelEnv`.
+            ``sim.state_bounds``), see :class:`~torchrl_dr.envs.GPModelEnv`.
     """
     from torchrl_dr.envs import GPModelEnv
 
-    cls = _state_box_env_class() if project_to_state_box else GPModelEnv
-    return cls(model, sim, mode=mode, seed=seed, num_samples=int(num_samples), include_model_std=include_model_std)
-
-
-_STATE_BOX_CLS = None
-
-
-def _state_box_env_class():
-    """Builds :class:`StateBoxGPModelEnv` lazily (``GPModelEnv`` imports the GP stack)."""
-    global _STATE_BOX_CLS
-    if _STATE_BOX_CLS is not None:
-        return _STATE_BOX_CLS
-    from torchrl_dr.envs import GPModelEnv
-
-    class StateBoxGPModelEnv(GPModelEnv):
-        """``GPModelEnv`` whose predicted next states are projected onto the state space S.
-
-        The paper's MDP lives on the box S = ``sim.state_bounds``; the true systems keep their
-        states in it (Pendulum clips theta_dot to +-max_speed, which the GP, learning smooth
-        deltas from a few points, cannot represent, so mu_n extrapolates to |theta_dot| of 14
-        or more). Predictions outside S are projected coordinate-wise onto S (angles are
-        already wrapped) and the known reward is recomputed on the projected state, so rewards
-        stay inside ``sim.reward_bounds`` as the robust losses require. The projection is
-        explicit, not silent: :attr:`num_projected` / :attr:`num_predicted` count the predicted
-        states that were moved (reported in the stages' meta as ``projected_fraction``).
-        """
-
-        num_projected = 0
-        num_predicted = 0
-
-        def _project(self, next_state):
-            low, high = self.simulator.state_bounds
-            low, high = low.to(next_state), high.to(next_state)
-            clipped = torch.maximum(torch.minimum(next_state, high), low)
-            moved = (clipped != next_state).any(-1)
-            self.num_projected += int(moved.sum())
-            self.num_predicted += moved.numel()
-            return clipped
-
-        def _step(self, tensordict):
-            out = super()._step(tensordict)
-            sim = self.simulator
-            state = tensordict.get("observation").to(sim.dtype)
-            action = self._clip_action(tensordict.get("action")).to(sim.dtype)
-            nxt = self._project(out.get("observation"))
-            out.set("observation", nxt)
-            out.set("reward", sim.reward(state, action, nxt).unsqueeze(-1))
-            if self.num_samples:
-                samples = self._project(out.get("observation_samples"))
-                s_rep = state.unsqueeze(-2).expand_as(samples)
-                a_rep = action.unsqueeze(-2).expand(*samples.shape[:-1], action.shape[-1])
-                out.set("observation_samples", samples)
-                out.set("reward_samples", sim.reward(s_rep, a_rep, samples).unsqueeze(-1))
-            return out
-
-    _STATE_BOX_CLS = StateBoxGPModelEnv
-    return StateBoxGPModelEnv
+    return GPModelEnv(model, sim, mode=mode, seed=seed, num_samples=int(num_samples),
+                      include_model_std=include_model_std, project_to_state_box=project_to_state_box)
 
 
 def projected_fraction(env: EnvBase) -> float | None:
-    """Fraction of predicted next states a :class:`StateBoxGPModelEnv` projected onto S."""
-    n = getattr(env, "num_predicted", None)
-    return (env.num_projected / n) if n else None
+    """Fraction of predicted next states a ``GPModelEnv(project_to_state_box=True)`` moved onto S."""
+    return getattr(env, "projected_fraction", None)
 
 
 # ---------------------------------------------------------------------- SAC
