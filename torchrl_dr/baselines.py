@@ -21,8 +21,10 @@ takes an explicit ``torch.Generator``.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -35,6 +37,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, CEMPlanner, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
+from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
 
 __all__ = [
@@ -130,6 +133,8 @@ def train_sac(
     gamma: float = 0.99,
     tau: float = 0.005,
     progress: Callable[[str], None] | None = None,
+    checkpoint_path: str | os.PathLike | None = None,
+    checkpoint_every: int = 10_000,
 ) -> tuple[ProbabilisticActor, dict[str, Any]]:
     """Trains SAC (TorchRL ``SACLoss``, twin critics, learned temperature) on ``env``.
 
@@ -148,16 +153,23 @@ def train_sac(
         utd_ratio: gradient updates per transition.
         batch_size, buffer_size, lr, hidden, gamma, tau: SAC's hyperparameters.
         progress: optional callable receiving a status line per 10 % of training.
+        checkpoint_path: file for resumable checkpoints (None: none). When it exists, training
+            resumes from it: networks, temperature, optimiser, replay buffer, the parallel
+            episodes' current states, torch's global RNG and the env's generator, so a killed and
+            resumed run ends bit-identical to an uninterrupted one. The simulator's query counter
+            (``env.simulator.num_queries``) is advanced by the queries made before the kill.
+        checkpoint_every: environment steps between checkpoints (>= 1).
 
     Returns:
         ``(actor, info)``: the trained actor and ``{"updates", "update_s", "env_steps",
         "final_return"}`` (update_s: seconds spent in gradient updates).
 
     Raises:
-        ValueError: on a non-positive step count or batch size.
+        ValueError: on a non-positive step count or batch size, or a checkpoint that is corrupt
+            or was written by a run with other settings.
     """
     for name, v in (("total_steps", total_steps), ("num_envs", num_envs), ("batch_size", batch_size),
-                    ("frames_per_batch", frames_per_batch)):
+                    ("frames_per_batch", frames_per_batch), ("checkpoint_every", checkpoint_every)):
         if v <= 0:
             raise ValueError(f"{name} must be > 0, got {v}")
     obs_dim, low, high = _env_dims(env)
@@ -181,7 +193,42 @@ def train_sac(
     ep_return = torch.zeros(num_envs)
     finished: list[float] = []
     next_report = 0.1
+    sim = getattr(env, "simulator", None)
+    queries_at_start = getattr(sim, "num_queries", 0)
+    settings = {"total_steps": int(total_steps), "num_envs": int(num_envs), "init_random_steps": int(init_random_steps),
+                "frames_per_batch": int(frames_per_batch), "utd_ratio": float(utd_ratio), "batch_size": int(batch_size),
+                "buffer_size": int(buffer_size), "lr": float(lr), "hidden": [int(h) for h in hidden],
+                "gamma": float(gamma), "tau": float(tau)}
+    if checkpoint_path is not None and Path(checkpoint_path).is_file():
+        ck = load_checkpoint_dict(checkpoint_path, ("settings", "steps", "loss", "optim", "replay_buffer", "td"),
+                                  "SAC checkpoint")
+        if ck["settings"] != settings:
+            raise ValueError(f"SAC checkpoint {checkpoint_path} was written with settings {ck['settings']}, "
+                             f"expected {settings}; delete it or use the original settings")
+        loss.load_state_dict(ck["loss"])
+        optim.load_state_dict(ck["optim"])
+        rb.load_state_dict(ck["replay_buffer"])
+        td = ck["td"]
+        steps, updates, update_s = int(ck["steps"]), int(ck["updates"]), float(ck["update_s"])
+        ep_return, finished, next_report = ck["ep_return"], list(ck["finished"]), float(ck["next_report"])
+        torch.set_rng_state(ck["torch_rng"])
+        if ck["env_rng"] is not None:
+            env.rng.set_state(ck["env_rng"])
+        if sim is not None:
+            sim.num_queries += int(ck["queries"])
+        queries_at_start = getattr(sim, "num_queries", 0) - int(ck["queries"])
+    next_checkpoint = (steps // checkpoint_every + 1) * checkpoint_every
     while steps < total_steps:
+        if checkpoint_path is not None and steps >= next_checkpoint:
+            save_atomic({
+                "settings": settings, "steps": steps, "updates": updates, "update_s": update_s,
+                "ep_return": ep_return, "finished": finished, "next_report": next_report, "td": td,
+                "loss": loss.state_dict(), "optim": optim.state_dict(), "replay_buffer": rb.state_dict(),
+                "torch_rng": torch.get_rng_state(),
+                "env_rng": env.rng.get_state() if isinstance(getattr(env, "rng", None), torch.Generator) else None,
+                "queries": getattr(sim, "num_queries", 0) - queries_at_start,
+            }, checkpoint_path)
+            next_checkpoint += checkpoint_every
         for _ in range(steps_per_block):
             if steps >= total_steps:
                 break

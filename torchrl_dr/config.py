@@ -134,6 +134,8 @@ class SACConfig:
         hidden: hidden layer widths of actor and critics.
         gamma: discount gamma.
         tau: Polyak coefficient of the target critics.
+        checkpoint_every: environment steps between resumable checkpoints (kept in the stage's
+            work directory until it finishes; not part of the artefact's key).
         num_envs: environments stepped in parallel (a batched tensor env).
     """
 
@@ -148,6 +150,7 @@ class SACConfig:
     hidden: List[int] = field(default_factory=lambda: [256, 256])
     gamma: float = 0.99
     tau: float = 0.005
+    checkpoint_every: int = 10000
     num_envs: int = 1
 
 
@@ -406,6 +409,7 @@ def validate(cfg: Any) -> None:
     positive("behavior.sac.frames_per_batch", cfg.behavior.sac.frames_per_batch)
     positive("behavior.sac.utd_ratio", cfg.behavior.sac.utd_ratio)
     positive("behavior.sac.num_envs", cfg.behavior.sac.num_envs)
+    positive("behavior.sac.checkpoint_every", cfg.behavior.sac.checkpoint_every)
     positive("eval.episodes", cfg.eval.episodes)
     if not 0.0 < cfg.algo.gamma < 1.0:
         raise ValueError(f"algo.gamma={cfg.algo.gamma!r} must be in (0, 1)")

@@ -132,7 +132,8 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     behavior_arts: dict[str, Artefact | None] = {}
     if kind == "sac":
         sac_cfg = _plain(cfg.behavior.sac)
-        sac_common = {k: v for k, v in sac_cfg.items() if k not in ("model_steps", "true_steps")}
+        # checkpoint_every decides when checkpoints are written, not what is trained: not in the key
+        sac_common = {k: v for k, v in sac_cfg.items() if k not in ("model_steps", "true_steps", "checkpoint_every")}
         behavior_arts["model"] = None if not need_model_policy else store.run(
             "behavior_model", {"mvr": mvr.key_hash, "sac": sac_common, "steps": sac_cfg["model_steps"], "seed": seed},
             stages.sac_stage(lambda: model_env("mean", "sac"), sac_cfg, sac_cfg["model_steps"],

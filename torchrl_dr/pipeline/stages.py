@@ -171,6 +171,7 @@ def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], sac_cfg: Map
             frames_per_batch=int(sac_cfg["frames_per_batch"]), utd_ratio=float(sac_cfg["utd_ratio"]),
             batch_size=int(sac_cfg["batch_size"]), buffer_size=int(sac_cfg["buffer_size"]), lr=float(sac_cfg["lr"]),
             hidden=list(sac_cfg["hidden"]), gamma=float(sac_cfg["gamma"]), tau=float(sac_cfg["tau"]), progress=log,
+            checkpoint_path=work / "sac_checkpoint.pt", checkpoint_every=int(sac_cfg.get("checkpoint_every", 10_000)),
         )
         torch.save({"state_dict": actor.state_dict(), "hidden": list(sac_cfg["hidden"])}, out / "actor.pt")
         return {"queries": true_sim.num_queries - before, "projected_fraction": projected_fraction(env), **info}
