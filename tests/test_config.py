@@ -85,6 +85,8 @@ def test_wrong_type_fails():
         ("algo.fqi.epsilon=1.5", "epsilon"),
         ("algo.gamma=1.0", "gamma"),
         ("collector.budget=0", "collector.budget"),
+        ("eval.policy_samples=0", "eval.policy_samples"),
+        ("behavior.sac.checkpoint_every=0", "checkpoint_every"),
     ],
 )
 def test_validate_rejects_bad_values(override, message):

@@ -201,3 +201,21 @@ def test_examples_run(tmp_path, script, args):
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert (tmp_path / "results.csv").exists() and (tmp_path / "report.md").exists()
     assert "Table 2" in proc.stdout
+
+
+def test_offline_policy_decodes_eval_policy_samples_candidates(smoke):
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+
+    from torchrl_dr.pipeline.offline import load_offline_policy
+
+    run_dir, _ = smoke
+    env_cfg = OmegaConf.to_container(OmegaConf.load(run_dir / "config.yaml").env, resolve=True)
+    (art,) = [p for p in (run_dir / "artefacts").glob("offline_mvr_rfqi-*") if "." not in p.name]
+    obs = TensorDict({"observation": torch.tensor([[3.0, 0.5], [0.1, -2.0]])}, [2])
+    few, many = load_offline_policy(art, env_cfg, 1), load_offline_policy(art, env_cfg, 100)
+    assert few.module.num_samples == 1 and many.module.num_samples == 100
+    a1, a100 = few(obs.clone())["action"], many(obs.clone())["action"]
+    assert a1.shape == a100.shape == (2, 1)
+    # the same policy with the same seed is deterministic
+    torch.testing.assert_close(load_offline_policy(art, env_cfg, 100)(obs.clone())["action"], a100)

@@ -299,6 +299,10 @@ class EvalConfig:
         methods: labels to evaluate (empty = every method); only the stages these need run
             (a sweep over MVR+RFQI's rho trains neither the SAC baseline nor RFQI / FQI).
         plot: write the report's PNG plots.
+        policy_samples: candidate actions the offline methods' BCQ policy decodes per state,
+            perturbs and ranks by Q_1 (the argmax is the action). The released RFQI
+            ``select_action`` uses 100; 10 here by default (10x cheaper evaluation, see
+            results/REPORT.md for the measured difference).
     """
 
     episodes: int = 20
@@ -309,6 +313,7 @@ class EvalConfig:
     perturbations: Dict[str, Any] = field(default_factory=dict)
     methods: List[str] = field(default_factory=list)
     plot: bool = True
+    policy_samples: int = 10
 
 
 @dataclass
@@ -411,6 +416,7 @@ def validate(cfg: Any) -> None:
     positive("behavior.sac.num_envs", cfg.behavior.sac.num_envs)
     positive("behavior.sac.checkpoint_every", cfg.behavior.sac.checkpoint_every)
     positive("eval.episodes", cfg.eval.episodes)
+    positive("eval.policy_samples", cfg.eval.policy_samples)
     if not 0.0 < cfg.algo.gamma < 1.0:
         raise ValueError(f"algo.gamma={cfg.algo.gamma!r} must be in (0, 1)")
     for key in METHOD_LABELS:

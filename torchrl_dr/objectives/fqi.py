@@ -251,7 +251,8 @@ class FQILoss(LossModule):
         """The BCQ evaluation policy pi(s) = argmax_j Q_theta1(s, a_j) over decoded candidates.
 
         Args:
-            num_samples: n candidate actions decoded per state (BCQ / RFQI: 10).
+            num_samples: n candidate actions decoded per state (BCQ: 10; the released RFQI
+                ``select_action``: 100).
             seed: seed of the policy's own latent generator (same seed, same actions).
 
         Returns:

@@ -22,7 +22,8 @@ from torchrl_dr.pipeline.data import load_dataset
 
 __all__ = ["build_loss", "offline_stage", "load_offline_policy"]
 
-#: candidate actions the BCQ evaluation policy decodes per state (RFQI's default).
+#: default number of candidate actions the BCQ evaluation policy decodes per state
+#: (``eval.policy_samples``; the released RFQI ``select_action`` decodes 100).
 POLICY_SAMPLES = 10
 
 
@@ -89,9 +90,15 @@ def offline_stage(dataset_path: Path, method: Mapping[str, Any], algo: Mapping[s
     return run
 
 
-def load_offline_policy(path: Path, env_cfg: Mapping[str, Any]) -> nn.Module:
-    """Rebuilds a trained method's BCQ policy (``observation`` -> ``action``) from its artefact."""
+def load_offline_policy(path: Path, env_cfg: Mapping[str, Any], num_samples: int = POLICY_SAMPLES) -> nn.Module:
+    """Rebuilds a trained method's BCQ policy (``observation`` -> ``action``) from its artefact.
+
+    Args:
+        path: the ``offline_<method>`` artefact directory.
+        env_cfg: the ``env`` config.
+        num_samples: candidate actions decoded, perturbed and ranked by Q_1 per state.
+    """
     spec = json.loads((Path(path) / "method.json").read_text())
     loss = build_loss(spec["method"], spec["algo"], env_cfg, int(spec["seed"]))
     loss.load_state_dict(torch.load(Path(path) / "loss.pt", weights_only=False))
-    return loss.policy(num_samples=POLICY_SAMPLES, seed=int(spec["seed"]))
+    return loss.policy(num_samples=int(num_samples), seed=int(spec["seed"]))

@@ -193,8 +193,8 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
             offline_mod.offline_stage(ds.path, mcfg, algo_common, env_cfg,
                                       stages.stage_seed(seed, "offline", name), progress))
         upstream = mvr.queries if m.data == "model" else behaviour_queries("true") + ds.queries
-        methods.append(EvalMethod(METHOD_LABELS[name], offline_mod.load_offline_policy(art.path, env_cfg),
-                                  queries=upstream))
+        policy = offline_mod.load_offline_policy(art.path, env_cfg, int(cfg.eval.policy_samples))
+        methods.append(EvalMethod(METHOD_LABELS[name], policy, queries=upstream))
 
     # the online baseline (SAC on P^o, or MPC planning in P^o)
     if online_label in wanted and kind == "sac":
