@@ -106,7 +106,7 @@ def main():
     for m in methods:
         qs = sorted(q[m])
         lines.append(f"| {m} | {', '.join(str(a) for a, _ in qs[:1])}{' … ' + str(qs[-1][0]) if len(qs) > 1 else ''} | {qs[0][1]:g} |")
-    lines += ["", "## Stage wall time (s) on the shared 2-core machine", "",
+    lines += ["", "## Stage wall time (s) on the 2-core machine", "",
               "| stage | wall mean | wall max | CPU mean | updates | queries | seeds |", "|---|---|---|---|---|---|---|"]
     for st, es in timings.items():
         walls = [e[0] for e in es]
