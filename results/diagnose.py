@@ -13,7 +13,6 @@ Prints one JSON object:
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 from pathlib import Path
@@ -86,9 +85,13 @@ def main():
     out["offline"] = {}
     for n in names:
         if n.startswith("offline_"):
-            f = root / n / "train_log.csv"
-            rows = list(csv.DictReader(open(f))) if f.exists() else []
-            last = {"first": rows[0], "last": rows[-1]} if rows else {}
+            # the trainer's CSV logger: logs/train/scalars/<name>.csv with rows "step,value"
+            scalars = root / n / "logs" / "train" / "scalars"
+            last = {}
+            for f in sorted(scalars.glob("*.csv")) if scalars.is_dir() else []:
+                rows = [line.split(",") for line in f.read_text().splitlines() if line]
+                if rows:
+                    last[f.stem] = {"step": int(rows[-1][0]), "value": round(float(rows[-1][1]), 4)}
             out["offline"][n] = last
     print(json.dumps(out, indent=1, default=str))
 
