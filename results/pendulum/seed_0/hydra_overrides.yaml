@@ -1,0 +1,4 @@
+- experiment=pendulum
+- seed=0
+- num_threads=2
+- progress=false

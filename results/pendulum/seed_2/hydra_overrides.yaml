@@ -1,0 +1,5 @@
+- experiment=pendulum
+- name=pendulum_paper
+- seed=2
+- num_threads=1
+- progress=false
