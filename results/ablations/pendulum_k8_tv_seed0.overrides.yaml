@@ -1,0 +1,12 @@
+- experiment=pendulum
+- name=pendulum_div
+- seed=0
+- num_threads=1
+- progress=False
+- artefact_dir=outputs/pendulum_paper/seed_0/artefacts
+- eval.methods=[MVR+RFQI]
+- algo.mvr_rfqi.k_samples=8
+- +algo.loss_kwargs.num_target_actions_per_sample=3
+- algo.mvr_rfqi.steps=2000
+- algo.mvr_rfqi.rho=0.3
+- algo.mvr_rfqi.divergence=tv
