@@ -1,0 +1,16 @@
+- experiment=reacher
+- name=reacher_3s
+- seed=0
+- num_threads=1
+- progress=false
+- behavior.sac.model_steps=10000
+- behavior.sac.true_steps=10000
+- behavior.dataset.num_transitions=100000
+- algo.mvr_rfqi.steps=1000
+- algo.mvr_fqi.steps=1000
+- algo.rfqi.steps=1000
+- algo.fqi.steps=1000
+- algo.mvr_rfqi.batch_size=100
+- algo.mvr_fqi.batch_size=100
+- algo.rfqi.batch_size=100
+- algo.fqi.batch_size=100
