@@ -8,10 +8,5 @@
 # MVR+FQI's 50 000 updates): MVR+RFQI 1000 x 500 (paper 5000 x 500), MVR+FQI 3000 x 100 (paper
 # 50 000 x 100), RFQI 3000 x 100 (paper 5000 x 100), FQI 3000 x 100 (paper 10 000 x 100).
 # Usage: bash results/run_cartpole_3seeds.sh <seed> [threads]   Output: outputs/cartpole_3s/seed_<seed>/
-set -e
-SEED=${1:-0}
-THREADS=${2:-1}
-shift 2 || shift || true
-export OMP_NUM_THREADS=$THREADS
-exec .venv/bin/python -m torchrl_dr.run experiment=cartpole name=cartpole_3s seed=$SEED num_threads=$THREADS progress=false \
-  algo.mvr_rfqi.steps=1000 algo.mvr_fqi.steps=3000 algo.rfqi.steps=3000 algo.fqi.steps=3000 "$@"
+exec bash "$(dirname "$0")/run_seed.sh" cartpole cartpole_3s "${1:-0}" "${2:-1}" \
+  algo.mvr_rfqi.steps=1000 algo.mvr_fqi.steps=3000 algo.rfqi.steps=3000 algo.fqi.steps=3000

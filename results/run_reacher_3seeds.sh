@@ -7,12 +7,7 @@
 # epsilon-greedy transitions per dataset (paper 10^6); every offline method 1000 updates at batch 100
 # (paper MVR+RFQI 10 000 x 500, MVR+FQI 20 000 x 500, RFQI 40 000 x 500, FQI 20 000 x 500).
 # Usage: bash results/run_reacher_3seeds.sh <seed> [threads]   Output: outputs/reacher_3s/seed_<seed>/
-set -e
-SEED=${1:-0}
-THREADS=${2:-1}
-shift 2 || shift || true
-export OMP_NUM_THREADS=$THREADS
-exec .venv/bin/python -m torchrl_dr.run experiment=reacher name=reacher_3s seed=$SEED num_threads=$THREADS progress=false \
+exec bash "$(dirname "$0")/run_seed.sh" reacher reacher_3s "${1:-0}" "${2:-1}" \
   behavior.sac.model_steps=10000 behavior.sac.true_steps=10000 behavior.dataset.num_transitions=100000 \
   algo.mvr_rfqi.steps=1000 algo.mvr_fqi.steps=1000 algo.rfqi.steps=1000 algo.fqi.steps=1000 \
-  algo.mvr_rfqi.batch_size=100 algo.mvr_fqi.batch_size=100 algo.rfqi.batch_size=100 algo.fqi.batch_size=100 "$@"
+  algo.mvr_rfqi.batch_size=100 algo.mvr_fqi.batch_size=100 algo.rfqi.batch_size=100 algo.fqi.batch_size=100
