@@ -200,8 +200,9 @@ def train_sac(
                 "buffer_size": int(buffer_size), "lr": float(lr), "hidden": [int(h) for h in hidden],
                 "gamma": float(gamma), "tau": float(tau)}
     if checkpoint_path is not None and Path(checkpoint_path).is_file():
-        ck = load_checkpoint_dict(checkpoint_path, ("settings", "steps", "loss", "optim", "replay_buffer", "td"),
-                                  "SAC checkpoint")
+        ck = load_checkpoint_dict(checkpoint_path, ("settings", "steps", "updates", "update_s", "ep_return", "finished",
+                                                    "next_report", "td", "loss", "optim", "replay_buffer",
+                                                    "torch_rng", "env_rng", "queries"), "SAC checkpoint")
         if ck["settings"] != settings:
             raise ValueError(f"SAC checkpoint {checkpoint_path} was written with settings {ck['settings']}, "
                              f"expected {settings}; delete it or use the original settings")
