@@ -174,7 +174,7 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
             return next_state
         low, high = self.simulator.state_bounds
         low, high = low.to(next_state), high.to(next_state)
-        clipped = torch.maximum(torch.minimum(next_state, high), low)
+        clipped = next_state.clamp(low, high)
         moved = (clipped != next_state).any(-1)
         self.num_projected += int(moved.sum())
         self.num_predicted += moved.numel()
