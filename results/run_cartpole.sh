@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Cartpole swing-up (force magnitude and gravity, Figure 1b / Table 4) at the reduced budgets of
-# results/cartpole. Reduced vs the paper (CPU budget; CEM MPC on the GP costs ~100 s per step of
+# results/session1_reduced (session 1). Reduced vs the paper (CPU budget; CEM MPC on the GP costs ~100 s per step of
 # 1000 parallel episodes here): 5000 epsilon-greedy transitions per dataset = 200 full episodes of 25 steps (paper 10^5); every
 # offline method 1000 updates at batch 100 (paper: MVR+RFQI 5000x500, MVR+FQI 50000x100,
 # RFQI 5000x100, FQI 10000x100); 5 episodes per perturbation value (paper 20).
