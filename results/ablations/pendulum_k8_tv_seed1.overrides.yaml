@@ -1,0 +1,12 @@
+- experiment=pendulum
+- num_threads=1
+- progress=False
+- name=pendulum_div
+- seed=1
+- artefact_dir=outputs/pendulum_paper/seed_1/artefacts
+- eval.methods=[MVR+RFQI]
+- algo.mvr_rfqi.k_samples=8
+- +algo.loss_kwargs.num_target_actions_per_sample=3
+- algo.mvr_rfqi.steps=2000
+- algo.mvr_rfqi.rho=0.3
+- algo.mvr_rfqi.divergence=tv
