@@ -13,12 +13,10 @@
 # Output: outputs/cartpole_paper/seed_<seed>/ (all methods), outputs/cartpole_paper_part_<method>/...
 set -e
 SEED=$1; THREADS=${2:-1}; METHODS=${3:-}
-export OMP_NUM_THREADS=$THREADS
 STORE=outputs/cartpole_paper/seed_$SEED/artefacts
+RUN="$(dirname "$0")/run_seed.sh"
 if [ -n "$METHODS" ]; then
-  NAME=cartpole_paper_part_$(echo "$METHODS" | tr -c 'a-zA-Z0-9\n' '_')
-  exec .venv/bin/python -m torchrl_dr.run experiment=cartpole name=$NAME seed=$SEED num_threads=$THREADS \
-    progress=false artefact_dir=$STORE "eval.methods=[$METHODS]"
+  exec bash "$RUN" cartpole "cartpole_paper_part_$(echo "$METHODS" | tr -c 'a-zA-Z0-9\n' '_')" "$SEED" "$THREADS" \
+    artefact_dir=$STORE "eval.methods=[$METHODS]"
 fi
-exec .venv/bin/python -m torchrl_dr.run experiment=cartpole name=cartpole_paper seed=$SEED num_threads=$THREADS \
-  progress=false artefact_dir=$STORE
+exec bash "$RUN" cartpole cartpole_paper "$SEED" "$THREADS" artefact_dir=$STORE

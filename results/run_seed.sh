@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Shared by results/run_<env>_3seeds.sh: one seed of an experiment with extra overrides.
+# Shared by results/run_<env>_3seeds.sh and run_cartpole_paper.sh: one seed of an experiment with extra overrides.
 # Usage: bash results/run_seed.sh <experiment> <run name> <seed> <threads> [overrides...]
 #   Output: outputs/<run name>/seed_<seed>/
 set -e
