@@ -1,7 +1,7 @@
 """Uncertainty-calibrated radius vs hand-tuned rho under perturbation (Pendulum, KL set).
 
 One linear main: learn the Pendulum GP by MVR (60 queries, the paper's budget), then plan with
-robust fitted value iteration on the GP (torchrl_dr.theory.planning) for
+robust fitted value iteration on the GP (torchrl_dr.planners) for
 
 * the nominal model (rho -> 0),
 * hand-tuned global radii rho in --hand-rhos,
@@ -27,7 +27,7 @@ from torchrl_dr.collectors.mvr import MVRCollector
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.eval.harness import rollout_returns
 from torchrl_dr.models import GPDynamicsModel
-from torchrl_dr.theory.planning import GridValueFunction, planner_from_gp
+from torchrl_dr.planners import GridValueFunction, planner_from_gp
 from torchrl_dr.theory.radius import CalibratedRadius, bayesian_beta
 
 

@@ -1,7 +1,7 @@
 """Model-based robust planning on the GP (no offline data) vs the MVR+RFQI pipeline.
 
 One linear main: learn the Pendulum GP by MVR (60 queries), run robust fitted value iteration
-directly on it (torchrl_dr.theory.planning, K-sample KL duals over freshly sampled states),
+directly on it (torchrl_dr.planners, K-sample KL duals over freshly sampled states),
 evaluate it with the project's harness on the length sweep (same seeds as the pipeline's
 evaluation), and, given the pipeline's run directory (``python -m torchrl_dr.run``), put the
 MVR+RFQI / MVR+FQI rows and the pipeline's stage wall times beside it. Prints one JSON object.
@@ -25,7 +25,7 @@ from torchrl_dr.collectors.mvr import MVRCollector
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.eval.harness import EvalMethod, Perturbation, evaluate, read_results
 from torchrl_dr.models import GPDynamicsModel
-from torchrl_dr.theory.planning import GridValueFunction, planner_from_gp
+from torchrl_dr.planners import GridValueFunction, planner_from_gp
 
 
 def main() -> None:

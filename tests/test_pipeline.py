@@ -45,9 +45,9 @@ def test_smoke_writes_results_plots_and_table(smoke):
     rows = _rows(run_dir / "results.csv")
     assert list(rows[0].keys()) == list(RESULT_COLUMNS)
     methods = {r["method"] for r in rows}
-    assert methods == {"MVR+RFQI", "MVR+FQI", "SAC", "RFQI", "FQI"}
+    assert methods == {"MVR+RFVI", "MVR+FVI", "MVR+RFQI", "MVR+FQI", "SAC", "RFQI", "FQI", "zero-action"}
     # every method x (2 length values + 1 random-action value) x 2 episodes
-    assert len(rows) == 5 * 3 * 2
+    assert len(rows) == 8 * 3 * 2
     assert {r["perturbation"] for r in rows} == {"length", "random_action"}
     for name in ("plot_pendulum_length.png", "plot_pendulum_random_action.png", "report.md", "timings.json"):
         assert (run_dir / name).stat().st_size > 0
@@ -55,7 +55,8 @@ def test_smoke_writes_results_plots_and_table(smoke):
     timings = json.loads((run_dir / "timings.json").read_text())
     stages = [e["stage"] for e in timings["stages"]]
     assert stages[:3] == ["mvr", "behavior_model", "baseline_true"]
-    assert {"dataset_model", "dataset_simulator", "offline_mvr_rfqi", "evaluation"} <= set(stages)
+    assert {"dataset_model", "dataset_simulator", "offline_mvr_rfqi", "planner_mvr_rfvi", "planner_mvr_fvi",
+            "evaluation"} <= set(stages)
     assert all(e["wall_s"] >= 0 and e["peak_rss_mb"] > 0 for e in timings["stages"])
 
 
@@ -76,6 +77,10 @@ def test_query_counts_in_csv_equal_the_simulator_counters(smoke):
     assert metas["dataset_model"]["queries"] == 0
     assert metas["dataset_simulator"]["queries"] == 2000  # behavior.dataset.num_transitions
     assert queries["MVR+RFQI"] == queries["MVR+FQI"] == {metas["mvr"]["queries"]}
+    # the planners query only the learned model: their methods cost exactly MVR's queries
+    assert metas["planner_mvr_rfvi"]["queries"] == metas["planner_mvr_fvi"]["queries"] == 0
+    assert queries["MVR+RFVI"] == queries["MVR+FVI"] == {metas["mvr"]["queries"]}
+    assert queries["zero-action"] == {0}
     assert queries["SAC"] == {metas["baseline_true"]["queries"]}
     total = metas["baseline_true"]["queries"] + metas["dataset_simulator"]["queries"]
     assert queries["RFQI"] == queries["FQI"] == {total}
@@ -160,6 +165,12 @@ def test_mpc_pipeline_on_cartpole_tiny(tmp_path):
         m.steps, m.batch_size, m.epsilon = 5, 16, 0.3
     cfg.algo.fqi.enabled = False
     cfg.algo.mvr_fqi.enabled = False
+    cfg.algo.mvr_fvi.enabled = False
+    # the planner's CEM route on the 4-D Cartpole state, tiny
+    rfvi = cfg.algo.mvr_rfvi
+    rfvi.grid_points, rfvi.iterations, rfvi.states_per_iteration = [3], 2, 16
+    rfvi.num_samples, rfvi.num_actions, rfvi.route = 2, 3, "cem"
+    rfvi.cem.horizon, rfvi.cem.num_candidates, rfvi.cem.top_k, rfvi.cem.iterations = 3, 6, 2, 2
     cfg.eval.episodes = 2
     cfg = as_config(cfg)
     cfg.eval.perturbations = {"force_mag": {"knob": "force_mag", "values": [0.0]}}
@@ -169,7 +180,8 @@ def test_mpc_pipeline_on_cartpole_tiny(tmp_path):
     for r in rows:
         by_method.setdefault(r["method"], set()).add((int(r["queries"]), float(r["queries_per_step"])))
     per_step = 6 * 2 * 3
-    assert by_method["MVR+RFQI"] == {(15, 0.0)}
+    assert by_method["MVR+RFQI"] == by_method["MVR+RFVI"] == {(15, 0.0)}
+    assert by_method["zero-action"] == {(0, 0.0)}
     assert by_method["MPC"] == {(25 * per_step, per_step)}
     # RFQI: 200 data transitions on P^o, each step planned by MPC on P^o (4 steps x 50 envs)
     assert by_method["RFQI"] == {(200 + 4 * 50 * per_step, 0.0)}

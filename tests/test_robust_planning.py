@@ -1,4 +1,4 @@
-"""Robust fitted value iteration (torchrl_dr.theory.planning) against tabular robust value iteration."""
+"""Robust fitted value iteration (torchrl_dr.planners) against tabular robust value iteration."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
-from torchrl_dr.theory.planning import (
+from torchrl_dr.planners import (
     GridValueFunction,
     MLPValueFunction,
     RobustFittedValueIteration,
@@ -227,3 +227,179 @@ def test_planner_from_gp_on_pendulum_runs_and_is_seeded():
     act = p1.policy(num_samples=4)(obs)
     assert act.shape == (4, 1) and ((act >= -2) & (act <= 2)).all()
     assert all(0.0 <= v <= 1.0 / (1 - 0.9) for v in h1.mean_value)
+
+
+# ---------------------------------------------------------------- targets of the planners package
+def _tabular_tv_over_s(rho, gamma, iterations):
+    """Tabular robust VI for the TV set over the whole (finite) state space: reward of the nominal
+    transition, continuation (1 - rho) E[V(s')] + rho min_S V."""
+    v = np.zeros_like(GRID)
+    mean = np.clip(GRID[:, None] + 0.1 * ACTIONS[None, :], -0.9, 0.9)
+    nxt = mean[..., None] + OFFSETS
+    idx = np.rint((nxt + 1.0) / 0.1).astype(int)
+    reward = ((1.0 - nxt**2) * WEIGHTS).sum(-1)
+    for _ in range(iterations):
+        q = reward + gamma * ((1 - rho) * (v[idx] * WEIGHTS).sum(-1) + rho * v.min())
+        v = q.max(-1)
+    return v
+
+
+def test_tv_over_s_target_matches_tabular():
+    nodes = torch.tensor(GRID, dtype=torch.float64)[:, None]
+    planner = _planner("tv", 0.3, lambda n, g: nodes, GridValueFunction([-1.0], [1.0], 21))
+    planner.target = "tv_s"
+    planner.fit(60, 21, torch.Generator().manual_seed(0))
+    np.testing.assert_allclose(planner.value(nodes).numpy(), _tabular_tv_over_s(0.3, GAMMA, 60), atol=1e-6)
+    assert planner.floor == pytest.approx(float(planner.value(nodes).min()))
+
+
+def test_r_contamination_identity_tv_over_s_is_nominal_at_shorter_discount():
+    """On deterministic dynamics, TV over S at rho = nominal VI at gamma (1 - rho), shifted by
+    c = gamma rho min W / (1 - gamma); the greedy policies coincide."""
+    nodes = torch.tensor(GRID, dtype=torch.float64)[:, None]
+    det = dict(noise_atoms=torch.zeros(1, 1, dtype=torch.float64), atom_weights=torch.ones(1, dtype=torch.float64))
+    rho, gamma = 0.4, 0.9
+
+    def planner(target, g):
+        return RobustFittedValueIteration(
+            dynamics=lambda s, a: (s + 0.1 * a).clamp(-0.9, 0.9), noise_std=0.0,
+            reward_fn=lambda s, a, s2: 1.0 - s2[..., 0] ** 2, reward_bounds=(0.0, 1.0),
+            state_sampler=lambda n, gen: nodes, actions=torch.tensor(ACTIONS, dtype=torch.float64)[:, None],
+            value_fn=GridValueFunction([-1.0], [1.0], 21), gamma=g, rho=rho, target=target, **det)
+
+    robust, nominal = planner("tv_s", gamma), planner("nominal", gamma * (1 - rho))
+    robust.fit(300, 21, torch.Generator().manual_seed(0))
+    nominal.fit(300, 21, torch.Generator().manual_seed(0))
+    w = nominal.value(nodes)
+    c = gamma * rho * float(w.min()) / (1 - gamma)
+    torch.testing.assert_close(robust.value(nodes), w + c, atol=1e-8, rtol=0)
+    assert torch.equal(robust.policy()(nodes), nominal.policy()(nodes))
+
+
+def test_mlp_value_path_matches_tabular_robust_vi():
+    nodes = torch.tensor(GRID, dtype=torch.float64)[:, None]
+    vf = MLPValueFunction([-1.0], [1.0], hidden=(64, 64), epochs=60, batch_size=21, lr=3e-3, seed=0)
+    planner = _planner("kl", 0.3, lambda n, g: nodes, vf)
+    planner.fit(25, 21, torch.Generator().manual_seed(0))
+    expected = _tabular_rvi("kl", 0.3, 25)
+    err = np.abs(planner.value(nodes).numpy() - expected)
+    assert err.max() < 0.03 * expected.max(), err
+
+
+def test_mlp_value_with_angles_has_the_right_width_and_is_continuous_across_pi():
+    """Reacher-like 8-D state with 2 angles: ds + 2 inputs (a regression: it used to build ds + 2 but feed ds + 4)."""
+    lo, hi = [-math.pi, -math.pi] + [-1.0] * 6, [math.pi, math.pi] + [1.0] * 6
+    vf = MLPValueFunction(lo, hi, angle_dims=(0, 1), hidden=(16,), seed=0)
+    s = torch.zeros(5, 8, dtype=torch.float64)
+    assert vf.features(s).shape == (5, 10) and vf(s).shape == (5,)
+    vf.fit(torch.rand(64, 8, dtype=torch.float64), torch.rand(64, dtype=torch.float64))
+    a = torch.zeros(1, 8, dtype=torch.float64)
+    a[0, 0] = math.pi - 1e-7
+    b = a.clone()
+    b[0, 0] = -math.pi + 1e-7
+    assert float((vf(a) - vf(b)).abs()) < 1e-4
+
+
+def _pendulum_gp(n=30):
+    from torchrl_dr.envs import make_simulator
+    from torchrl_dr.models import GPDynamicsModel
+
+    sim = make_simulator("pendulum")
+    gp = GPDynamicsModel.from_simulator(sim)
+    g = torch.Generator().manual_seed(0)
+    lo, hi = sim.state_bounds
+    s = lo + (hi - lo) * torch.rand(n, 2, generator=g, dtype=lo.dtype)
+    a = torch.rand(n, 1, generator=g, dtype=lo.dtype) * 4 - 2
+    gp.add_transitions(s, a, sim.query(s, a))
+    sim.reset_num_queries()
+    return sim, gp
+
+
+def _settings(**kw):
+    from omegaconf import OmegaConf
+
+    from torchrl_dr.config import PlannerConfig
+
+    base = OmegaConf.to_container(OmegaConf.structured(PlannerConfig(
+        grid_points=[7], iterations=4, states_per_iteration=48, num_samples=4, num_actions=3, floor_states=64,
+        price_episodes=2, checkpoint_every=1)))
+    base["cem"].update(horizon=3, num_candidates=8, top_k=2, iterations=2)
+    base.update(kw)
+    return base
+
+
+@pytest.mark.parametrize("route", ["greedy", "cem"])
+def test_planner_policies_act_in_the_box_and_are_deterministic(route):
+    from torchrl_dr.planners import fit_planner, make_policy
+
+    sim, gp = _pendulum_gp()
+    planner, _ = fit_planner(gp, sim, _settings(route=route), seed=0)
+    obs = sim.sample_state_space(16, generator=torch.Generator().manual_seed(3))
+    pol_a = make_policy(planner, _settings(route=route), seed=0)
+    pol_b = make_policy(planner, _settings(route=route), seed=0)
+    act = pol_a(obs)
+    low, high = sim.action_bounds
+    assert act.shape == (16, 1) and ((act >= low) & (act <= high)).all()
+    assert torch.equal(act, pol_a(obs)) and torch.equal(act, pol_b(obs))
+    assert sim.num_queries == 0
+
+
+@pytest.mark.parametrize("kw", [dict(target="tv_s", rho=0.2), dict(epistemic_beta=2.0, policy_state_fraction=0.5,
+                                                                     policy_refresh_every=3, policy_rollouts=2),
+                                dict(value="mlp", mlp_hidden=[16], mlp_epochs=1)])
+def test_killed_planner_fit_resumes_bit_identically(tmp_path, kw):
+    from torchrl_dr.planners import fit_planner
+
+    sim, gp = _pendulum_gp()
+    full, _ = fit_planner(gp, sim, _settings(**kw), seed=1)
+
+    class Killed(Exception):
+        pass
+
+    from torchrl_dr.planners import fvi as fvi_mod
+
+    real_fit = fvi_mod.RobustFittedValueIteration.fit
+
+    def dying_fit(self, *args, callback=None, **kwargs):
+        def die(it, _):
+            if it == 2:
+                raise Killed
+        return real_fit(self, *args, callback=die, **kwargs)
+
+    fvi_mod.RobustFittedValueIteration.fit = dying_fit
+    try:
+        with pytest.raises(Killed):
+            fit_planner(gp, sim, _settings(**kw), seed=1, work_dir=tmp_path)
+    finally:
+        fvi_mod.RobustFittedValueIteration.fit = real_fit
+    assert (tmp_path / "fit_main.pt").exists()
+    resumed, _ = fit_planner(gp, sim, _settings(**kw), seed=1, work_dir=tmp_path)
+    s = sim.sample_state_space(100, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(full.value(s), resumed.value(s))
+
+
+def test_price_rule_picks_the_largest_radius_within_the_price(tmp_path):
+    from torchrl_dr.planners import fit_planner, load_planner, save_planner
+
+    sim, gp = _pendulum_gp()
+    settings = _settings(radius_rule="price", radius_grid=[0.05, 0.5, 5.0], price_fraction=0.2)
+    planner, info = fit_planner(gp, sim, settings, seed=0)
+    ok = [float(r) for r, ret in info["model_returns"].items() if ret >= info["threshold"]]
+    assert info["rho"] == (max(ok) if ok else 0.05)
+    assert info["threshold"] == pytest.approx(info["nominal_model_return"] - 0.2 * abs(info["nominal_model_return"]))
+    save_planner(planner, info, tmp_path)
+    again, policy = load_planner(gp, sim, settings, 0, tmp_path)
+    assert again.rho == info["rho"]
+    obs = sim.sample_state_space(8, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(planner.value(obs), again.value(obs))
+
+
+def test_calibrated_radius_rule_is_per_state_action():
+    from torchrl_dr.planners import make_planner
+
+    sim, gp = _pendulum_gp()
+    planner = make_planner(gp, sim, _settings(radius_rule="calibrated"), seed=0)
+    s = sim.sample_state_space(32, generator=torch.Generator().manual_seed(0))
+    r = planner.rho(s[:, None, :].expand(32, 3, 2), planner.actions[None].expand(32, 3, 1))
+    assert r.shape == (32, 3) and (r > 0).all() and r.std() > 0
+    planner.fit(2, 32, torch.Generator().manual_seed(0))

@@ -40,6 +40,10 @@ __all__ = [
     "validate",
     "perturbation_configs",
     "METHOD_LABELS",
+    "PLANNER_LABELS",
+    "ZERO_ACTION_LABEL",
+    "CEMConfig",
+    "PlannerConfig",
 ]
 
 #: config key of each offline method -> the label the paper uses (CSV ``method`` column).
@@ -49,6 +53,15 @@ METHOD_LABELS: Dict[str, str] = {
     "rfqi": "RFQI",
     "fqi": "FQI",
 }
+
+#: config key of each planning method (robust planning on the learned model) -> CSV label.
+PLANNER_LABELS: Dict[str, str] = {
+    "mvr_rfvi": "MVR+RFVI",
+    "mvr_fvi": "MVR+FVI",
+}
+
+#: label of the do-nothing reference (action at the centre of the box, 0 queries).
+ZERO_ACTION_LABEL = "zero-action"
 
 
 @dataclass
@@ -235,11 +248,100 @@ class MethodConfig:
 
 
 @dataclass
+class CEMConfig:
+    """CEM over action sequences on the learned model, the robust V as terminal value.
+
+    Attributes:
+        horizon: H, planning horizon (steps).
+        num_candidates: action sequences per CEM round.
+        top_k: elites per round.
+        iterations: CEM rounds per step.
+    """
+
+    horizon: int = 15
+    num_candidates: int = 30
+    top_k: int = 6
+    iterations: int = 5
+
+
+@dataclass
+class PlannerConfig:
+    """Robust fitted value iteration directly on the learned GP f_hat_n (MVR+RFVI / MVR+FVI).
+
+    No offline data and no true-simulator query beyond MVR's (:mod:`torchrl_dr.planners`).
+
+    Attributes:
+        enabled: fit and evaluate this method.
+        robust: the robust target (MVR+RFVI) or the nominal one (MVR+FVI).
+        target: robust target: ``ksample`` (exact K-sample dual of ``divergence`` over
+            N(mu_n, sigma^2 (+ beta^2 sigma_n^2))) or ``tv_s`` (the TV set over S in closed form,
+            (1 - rho) E[V] + rho min_S V).
+        divergence: ``kl``, ``chi2`` or ``tv`` (``ksample`` target).
+        rho: the radius rho (``radius_rule=fixed``).
+        radius_rule: ``fixed``, ``calibrated`` (rho(s, a) from the GP posterior) or ``price``
+            (the largest rho of ``radius_grid`` whose return on f_hat stays within
+            ``price_fraction`` of the nominal planner's).
+        radius_grid: candidate radii of the ``price`` rule.
+        price_fraction: allowed relative loss of model return of the ``price`` rule.
+        price_episodes: episodes on f_hat per candidate of the ``price`` rule.
+        calibration_delta: delta of beta = Phi^-1(1 - delta / (2 d)) (``calibrated`` rule).
+        gamma: discount gamma of the planner.
+        num_samples: K next-state atoms per (s, a).
+        epistemic_beta: beta of the epistemic widening sigma^2 + beta^2 sigma_n^2 (0 = off).
+        value: ``grid`` (multilinear averager; low-dimensional states) or ``mlp``.
+        grid_points: nodes per state dim (one value = all dims).
+        mlp_hidden, mlp_epochs, mlp_lr, mlp_batch_size: the MLP value function and its fit.
+        iterations: fitted value-iteration backups.
+        states_per_iteration: M states per backup.
+        policy_state_fraction: fraction of each backup's states visited by the current policy on f_hat
+            (the rest uniform over S).
+        policy_refresh_every: backups between re-rolling the visited states.
+        policy_rollouts: episodes (from s_0, horizon H) rolled on f_hat per refresh.
+        num_actions: action-grid points per action dim (the backup's max and the greedy route).
+        route: ``greedy`` (robust one-step lookahead over the action grid) or ``cem``.
+        cem: the CEM route's settings.
+        floor_states: uniform states of S on which m = min_S V is estimated (``tv_s``).
+        checkpoint_every: backups between resumable checkpoints (0 = none; not part of the key).
+    """
+
+    enabled: bool = True
+    robust: bool = True
+    target: str = "ksample"
+    divergence: str = "kl"
+    rho: float = 0.1
+    radius_rule: str = "fixed"
+    radius_grid: List[float] = field(default_factory=lambda: [0.02, 0.05, 0.1, 0.2, 0.5])
+    price_fraction: float = 0.2
+    price_episodes: int = 16
+    calibration_delta: float = 0.05
+    gamma: float = 0.98
+    num_samples: int = 16
+    epistemic_beta: float = 0.0
+    value: str = "grid"
+    grid_points: List[int] = field(default_factory=lambda: [31])
+    mlp_hidden: List[int] = field(default_factory=lambda: [256, 256])
+    mlp_epochs: int = 5
+    mlp_lr: float = 1e-3
+    mlp_batch_size: int = 256
+    iterations: int = 80
+    states_per_iteration: int = 1000
+    policy_state_fraction: float = 0.0
+    policy_refresh_every: int = 10
+    policy_rollouts: int = 64
+    num_actions: int = 11
+    route: str = "greedy"
+    cem: CEMConfig = field(default_factory=CEMConfig)
+    floor_states: int = 4096
+    checkpoint_every: int = 10
+
+
+@dataclass
 class AlgoConfig:
     """The four offline methods and the settings they share.
 
     Attributes:
-        mvr_rfqi, mvr_fqi, rfqi, fqi: per-method settings.
+        mvr_rfqi, mvr_fqi, rfqi, fqi: per-method settings of the offline methods.
+        mvr_rfvi, mvr_fvi: the planners on the learned model (robust / nominal target).
         gamma: discount gamma.
         lr: Adam learning rate.
         tau: Polyak coefficient of target networks.
@@ -261,6 +363,8 @@ class AlgoConfig:
     fqi: MethodConfig = field(
         default_factory=lambda: MethodConfig(data="simulator", robust=False, steps=5000, batch_size=500)
     )
+    mvr_rfvi: PlannerConfig = field(default_factory=PlannerConfig)
+    mvr_fvi: PlannerConfig = field(default_factory=lambda: PlannerConfig(robust=False))
     gamma: float = 0.99
     lr: float = 1e-3
     tau: float = 0.005
@@ -303,6 +407,8 @@ class EvalConfig:
             perturbs and ranks by Q_1 (the argmax is the action). The released RFQI
             ``select_action`` uses 100; 10 here by default (10x cheaper evaluation, see
             results/REPORT.md for the measured difference).
+        zero_action: also evaluate the do-nothing reference (the action at the centre of the
+            action box, 0 queries), whatever ``methods`` holds.
     """
 
     episodes: int = 20
@@ -314,6 +420,7 @@ class EvalConfig:
     methods: List[str] = field(default_factory=list)
     plot: bool = True
     policy_samples: int = 10
+    zero_action: bool = True
 
 
 @dataclass
@@ -376,6 +483,10 @@ VALID_CHOICES: Dict[str, List[str]] = {
     "method.data": ["model", "simulator"],
     "method.divergence": ["tv", "kl", "chi2"],
     "perturbation.mode": ["relative", "absolute"],
+    "planner.target": ["ksample", "tv_s"],
+    "planner.radius_rule": ["fixed", "calibrated", "price"],
+    "planner.value": ["grid", "mlp"],
+    "planner.route": ["greedy", "cem"],
 }
 
 
@@ -435,6 +546,7 @@ def validate(cfg: Any) -> None:
                 f"algo.{key}.k_samples={m.k_samples} needs data=model (K next-state samples come "
                 f"from the learned model), got data={m.data!r}"
             )
+    _validate_planners(cfg, choice, positive)
     for name, p in perturbation_configs(cfg).items():
         choice(f"eval.perturbations.{name}.mode", p.mode, "perturbation.mode")
         if len(p["values"]) == 0:
@@ -444,6 +556,54 @@ def validate(cfg: Any) -> None:
                 f"eval.perturbations.{name}.values={list(p['values'])} must be probabilities in [0, 1] "
                 "for knob=random_action"
             )
+
+
+def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
+    """Range checks of ``algo.mvr_rfvi`` / ``algo.mvr_fvi`` (part of :func:`validate`)."""
+    import math
+
+    for key in PLANNER_LABELS:
+        p = getattr(cfg.algo, key)
+        k = f"algo.{key}"
+        choice(f"{k}.target", p.target, "planner.target")
+        choice(f"{k}.divergence", p.divergence, "method.divergence")
+        choice(f"{k}.radius_rule", p.radius_rule, "planner.radius_rule")
+        choice(f"{k}.value", p.value, "planner.value")
+        choice(f"{k}.route", p.route, "planner.route")
+        if not 0.0 < p.gamma < 1.0:
+            raise ValueError(f"{k}.gamma={p.gamma!r} must be in (0, 1)")
+        tv = p.target == "tv_s" or p.divergence == "tv"
+        radii = [("rho", p.rho)] + [(f"radius_grid[{i}]", r) for i, r in enumerate(p.radius_grid)]
+        for name, r in radii:
+            if not (math.isfinite(r) and r > 0 and (r <= 1.0 or not tv)):
+                raise ValueError(f"{k}.{name}={r!r} must be in {'(0, 1]' if tv else '(0, inf)'} "
+                                 f"for target={p.target!r}, divergence={p.divergence!r}")
+        if p.radius_rule == "price" and len(p.radius_grid) == 0:
+            raise ValueError(f"{k}.radius_grid is empty; the price rule needs at least one radius")
+        if not 0.0 <= p.price_fraction:
+            raise ValueError(f"{k}.price_fraction={p.price_fraction!r} must be >= 0")
+        if not 0.0 < p.calibration_delta < 1.0:
+            raise ValueError(f"{k}.calibration_delta={p.calibration_delta!r} must be in (0, 1)")
+        if not (math.isfinite(p.epistemic_beta) and p.epistemic_beta >= 0):
+            raise ValueError(f"{k}.epistemic_beta={p.epistemic_beta!r} must be finite and >= 0")
+        if not 0.0 <= p.policy_state_fraction <= 1.0:
+            raise ValueError(f"{k}.policy_state_fraction={p.policy_state_fraction!r} must be in [0, 1]")
+        if not p.mlp_lr > 0:
+            raise ValueError(f"{k}.mlp_lr={p.mlp_lr!r} must be > 0")
+        if len(p.grid_points) == 0 or min(p.grid_points) < 2:
+            raise ValueError(f"{k}.grid_points={list(p.grid_points)} must hold node counts >= 2")
+        if len(p.mlp_hidden) == 0 or min(p.mlp_hidden) < 1:
+            raise ValueError(f"{k}.mlp_hidden={list(p.mlp_hidden)} must hold widths >= 1")
+        if p.num_actions < 2:
+            raise ValueError(f"{k}.num_actions={p.num_actions!r} must be >= 2")
+        for name in ("price_episodes", "num_samples", "mlp_epochs", "mlp_batch_size", "iterations",
+                     "states_per_iteration", "policy_refresh_every", "policy_rollouts", "floor_states"):
+            positive(f"{k}.{name}", getattr(p, name))
+        positive(f"{k}.checkpoint_every", p.checkpoint_every, allow_zero=True)
+        for name in ("horizon", "num_candidates", "top_k", "iterations"):
+            positive(f"{k}.cem.{name}", getattr(p.cem, name))
+        if p.cem.top_k > p.cem.num_candidates:
+            raise ValueError(f"{k}.cem.top_k={p.cem.top_k} must be <= cem.num_candidates={p.cem.num_candidates}")
 
 
 def perturbation_configs(cfg: Any) -> Dict[str, Any]:

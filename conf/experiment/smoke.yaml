@@ -1,8 +1,9 @@
 # @package _global_
 # Every stage with tiny budgets (used by the tests; well under 3 minutes on 2 cores):
 # MVR -> SAC on the learned model -> datasets (one with K = 4 next-state samples) ->
-# MVR+RFQI (K-sample KL), MVR+FQI, RFQI (single-sample TV), FQI -> SAC baseline -> evaluation
-# on a knob and on the random-action perturbation -> report.
+# MVR+RFQI (K-sample KL), MVR+FQI, RFQI (single-sample TV), FQI -> SAC baseline; MVR+RFVI and
+# MVR+FVI planning on the learned model -> evaluation (with the zero-action reference) on a knob
+# and on the random-action perturbation -> report.
 defaults:
   - override /env: pendulum
   - override /collector: mvr
@@ -30,6 +31,8 @@ algo:
   mvr_fqi: {steps: 20, batch_size: 32, epsilon: 0.5}
   rfqi: {steps: 20, batch_size: 32, divergence: tv, rho: 0.5, k_samples: 0, epsilon: 0.3}
   fqi: {steps: 20, batch_size: 32, epsilon: 0.3}
+  mvr_rfvi: {grid_points: [7], iterations: 3, states_per_iteration: 64, num_samples: 4, num_actions: 3, floor_states: 64}
+  mvr_fvi: {grid_points: [7], iterations: 3, states_per_iteration: 64, num_samples: 4, num_actions: 3}
 eval:
   episodes: 2
   perturbations:

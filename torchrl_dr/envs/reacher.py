@@ -218,6 +218,14 @@ class ReacherSimulator(Simulator):
         diff = torch.from_numpy(self._tip_minus_target(qpos)).reshape(*shape, 2)
         return torch.cat((theta, target, omega, diff), dim=-1).to(dtype)
 
+    def _state_space_sample(self, n: int, generator: torch.Generator | None) -> torch.Tensor:
+        # angles, target and velocities uniform in the box; fingertip - target from kinematics
+        low, high = (b.double() for b in self.state_bounds)
+        u = torch.rand(n, 6, generator=generator, dtype=torch.float64)
+        free = low[:6] + (high[:6] - low[:6]) * u
+        diff = torch.from_numpy(self._tip_minus_target(free[:, :4].numpy()))
+        return torch.cat((free, diff), dim=-1)
+
     def _state_bounds(self) -> tuple[list[float], list[float]]:
         high = list(self.box_high)
         return [-h for h in high], high

@@ -354,6 +354,32 @@ class Simulator(abc.ABC):
             raise ValueError(f"n must be a non-negative int or a tuple of them, got {n!r}")
         return self._initial_state(torch.Size(shape), generator, self.dtype)
 
+    def sample_state_space(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Draws n states spread over the state space S (for planners that fit V over S).
+
+        The default is uniform over :attr:`state_bounds`. Systems whose state has derived
+        coordinates (Reacher's fingertip - target is a function of the angles and the target)
+        override :meth:`_state_space_sample` so every drawn state is physically consistent.
+
+        Args:
+            n: number of states (>= 1).
+            generator: random generator (None uses torch's global generator).
+
+        Returns:
+            Tensor [n, state_dim] in :attr:`dtype`.
+
+        Raises:
+            ValueError: if ``n`` is not an int >= 1.
+        """
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+            raise ValueError(f"n must be an int >= 1, got {n!r}")
+        return self._state_space_sample(n, generator).to(self.dtype)
+
+    def _state_space_sample(self, n: int, generator: torch.Generator | None) -> torch.Tensor:
+        low, high = self.state_bounds
+        u = torch.rand(n, self.state_dim, generator=generator, dtype=torch.float64)
+        return low.double() + (high.double() - low.double()) * u
+
     def __repr__(self) -> str:
         knobs = ", ".join(f"{k}={v:g}" for k, v in self._params.items())
         return f"{type(self).__name__}({knobs}, noise_std={self.noise_std:g})"

@@ -2,7 +2,7 @@
 
 * One PNG per (env, perturbation): mean episode return +- standard error (s.e. = sample std /
   sqrt(episodes)) against the perturbation value, one line per method (Figure 1 and the
-  appendix figures).
+  appendix figures); the zero-action reference is a dashed line.
 * Table 2: true-simulator interactions per method and env, as Markdown (planning methods show
   their per-step cost as the paper does, "2250/step").
 * A results table per (env, perturbation): mean +- s.e. per value and method.
@@ -23,8 +23,9 @@ from torchrl_dr.eval.harness import read_results
 
 __all__ = ["aggregate", "queries_table", "results_tables", "plot_results", "make_report", "METHOD_ORDER"]
 
-#: column order of the paper's Table 2.
-METHOD_ORDER: tuple[str, ...] = ("MVR+RFQI", "MVR+FQI", "SAC", "MPC", "RFQI", "FQI")
+#: column order of the tables: the planners on the learned model, the paper's Table 2, the reference.
+METHOD_ORDER: tuple[str, ...] = ("MVR+RFVI", "MVR+FVI", "MVR+RFQI", "MVR+FQI", "SAC", "MPC", "RFQI", "FQI",
+                                 "zero-action")
 
 
 def _method_key(m: str) -> tuple[int, str]:
@@ -138,6 +139,9 @@ def plot_results(rows: Sequence[Mapping[str, Any]], out_dir: Path | str) -> list
             xs = [p[0] for p in pts]
             mean = [p[1] for p in pts]
             se = [p[2] for p in pts]
+            if m == "zero-action":  # the do-nothing reference line
+                ax.plot(xs, mean, ls="--", color="0.3", label=m)
+                continue
             ax.plot(xs, mean, marker="o", ms=3, label=m)
             ax.fill_between(xs, [a - b for a, b in zip(mean, se)], [a + b for a, b in zip(mean, se)], alpha=0.2)
         n = max(p[3] for k, v in agg.items() if k[:2] == (env, pert) for p in v)

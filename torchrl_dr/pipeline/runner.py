@@ -9,7 +9,9 @@
    planning in P^o while acting);
 4. ``dataset``: one epsilon-greedy dataset per (source, epsilon) the enabled methods need;
 5. ``offline``: MVR+RFQI, MVR+FQI (data from f_hat_n) and RFQI, FQI (data from P^o);
-6. ``evaluation``: every policy on every perturbation -> ``results.csv``; then the report.
+   ``planner``: MVR+RFVI, MVR+FVI (robust / nominal fitted value iteration on f_hat_n itself);
+6. ``evaluation``: every policy, and the zero-action reference, on every perturbation ->
+   ``results.csv``; then the report.
 
 Each stage's artefact is content-addressed by its settings and upstream artefacts
 (:class:`~torchrl_dr.pipeline.artefacts.ArtefactStore`), so a rerun skips finished stages.
@@ -29,10 +31,10 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_dr.baselines import PlanningSimulatorEnv
-from torchrl_dr.config import METHOD_LABELS, Config, perturbation_configs, validate
+from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, perturbation_configs, validate
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
 from torchrl_dr.eval.harness import EvalMethod, Perturbation, evaluate, write_results
-from torchrl_dr.eval.report import make_report
+from torchrl_dr.eval.report import METHOD_ORDER, make_report
 from torchrl_dr.pipeline import offline as offline_mod
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore
@@ -101,7 +103,8 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     kind = cfg.behavior.kind
     online_label = "SAC" if kind == "sac" else "MPC"
     common_key = {"env": env_cfg, "seed": seed}
-    all_labels = [METHOD_LABELS[k] for k in METHOD_LABELS] + [online_label]
+    all_labels = [METHOD_LABELS[k] for k in METHOD_LABELS] + [PLANNER_LABELS[k] for k in PLANNER_LABELS] + [
+        online_label, ZERO_ACTION_LABEL]
     wanted = set(cfg.eval.methods) if len(cfg.eval.methods) > 0 else set(all_labels)
     unknown = wanted - set(all_labels)
     if unknown:
@@ -109,6 +112,8 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     # only what the evaluated methods need is trained (e.g. a sweep over MVR+RFQI's rho)
     enabled = {k: getattr(cfg.algo, k) for k in METHOD_LABELS
                if getattr(cfg.algo, k).enabled and METHOD_LABELS[k] in wanted}
+    planners = {k: getattr(cfg.algo, k) for k in PLANNER_LABELS
+                if getattr(cfg.algo, k).enabled and PLANNER_LABELS[k] in wanted}
     need_true_policy = online_label in wanted or any(m.data == "simulator" for m in enabled.values())
     need_model_policy = any(m.data == "model" for m in enabled.values())
 
@@ -183,7 +188,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
                                  stages.stage_seed(seed, "dataset", source, eps), log if progress else None))
 
     # ---------------------------------------------------------------- 5. offline methods
-    algo_common = {k: v for k, v in _plain(cfg.algo).items() if k not in METHOD_LABELS}
+    algo_common = {k: v for k, v in _plain(cfg.algo).items() if k not in METHOD_LABELS and k not in PLANNER_LABELS}
     methods: list[EvalMethod] = []
     for name, m in enabled.items():
         ds = datasets[(m.data, float(m.epsilon))]
@@ -196,6 +201,21 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         policy = offline_mod.load_offline_policy(art.path, env_cfg, int(cfg.eval.policy_samples))
         methods.append(EvalMethod(METHOD_LABELS[name], policy, queries=upstream))
 
+    # planning on the learned model (MVR+RFVI / MVR+FVI): no data, no query beyond MVR's
+    for name, p in planners.items():
+        pcfg = _plain(p)
+        # checkpoint_every decides when checkpoints are written, not what is fitted: not in the key
+        key = {"mvr": mvr.key_hash, "planner": {k: v for k, v in pcfg.items() if k != "checkpoint_every"},
+               "seed": seed}
+        pseed = stages.stage_seed(seed, "planner", name)
+        art = store.run(f"planner_{name}", key,
+                        stages.planner_stage(mvr.path, env_cfg, pcfg, pseed, log if progress else None))
+        methods.append(EvalMethod(PLANNER_LABELS[name],
+                                  stages.load_planner_policy(art.path, mvr.path, env_cfg, pcfg, pseed),
+                                  queries=mvr.queries + art.queries))
+    if bool(cfg.eval.zero_action):
+        methods.append(EvalMethod(ZERO_ACTION_LABEL, stages.zero_action_policy(nominal), queries=0))
+
     # the online baseline (SAC on P^o, or MPC planning in P^o)
     if online_label in wanted and kind == "sac":
         methods.append(EvalMethod(online_label, stages.load_sac_actor(behavior_arts["true"].path, nominal),
@@ -204,8 +224,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         plan_sim = stages.build_simulator(env_cfg)
         mpc = stages.make_mpc_policy(PlanningSimulatorEnv(plan_sim, seed=stages.stage_seed(seed, "mpc_eval")), mpc_cfg)
         methods.append(EvalMethod(online_label, mpc, queries=0, planning_counter=lambda: plan_sim.num_queries))
-    order = ["MVR+RFQI", "MVR+FQI", online_label, "RFQI", "FQI"]
-    methods.sort(key=lambda e: order.index(e.label))
+    methods.sort(key=lambda e: METHOD_ORDER.index(e.label))
     if not methods:
         raise ValueError("no method to evaluate: every method is disabled or filtered out by eval.methods")
 

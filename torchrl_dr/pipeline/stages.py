@@ -40,6 +40,9 @@ __all__ = [
     "load_sac_actor",
     "make_mpc_policy",
     "dataset_stage",
+    "planner_stage",
+    "load_planner_policy",
+    "zero_action_policy",
 ]
 
 
@@ -234,3 +237,61 @@ def dataset_stage(
                 "projected_fraction": projected_fraction(env), **info}
 
     return run
+
+
+# ---------------------------------------------------------------------- planning on the model
+def planner_stage(mvr_path: Path, env_cfg: Mapping[str, Any], settings: Mapping[str, Any], seed: int,
+                  log: Callable[[str], None] | None) -> Callable[[Path, Path], dict[str, Any]]:
+    """Stage: robust fitted value iteration on f_hat_n (MVR+RFVI / MVR+FVI); writes ``planner.pt``.
+
+    The planner queries only the learned model: the stage's ``queries`` are 0 (the method's
+    ``queries`` are MVR's). Checkpoints of every fit live in the work directory, so a killed
+    stage resumes where it stopped.
+
+    Args:
+        mvr_path: the MVR artefact (the GP).
+        env_cfg: the ``env`` config (reward, boxes, s_0, horizon of the task).
+        settings: the planner's config (``algo.mvr_rfvi`` / ``algo.mvr_fvi``).
+        seed: seed of the fit.
+        log: optional progress callable.
+    """
+
+    def run(out: Path, work: Path) -> dict[str, Any]:
+        from torchrl_dr.planners import fit_planner, save_planner
+
+        model = load_gp_model(mvr_path, env_cfg)
+        sim = build_simulator(env_cfg)
+        planner, info = fit_planner(model, sim, settings, seed, work_dir=work, log=log)
+        save_planner(planner, info, out)
+        if sim.num_queries:
+            raise RuntimeError(f"the planner queried the true simulator {sim.num_queries} times; it must not")
+        return {"queries": 0, **info}
+
+    return run
+
+
+def load_planner_policy(path: Path, mvr_path: Path, env_cfg: Mapping[str, Any], settings: Mapping[str, Any],
+                        seed: int):
+    """The TorchRL policy (``observation`` -> ``action``) of a planner saved by :func:`planner_stage`."""
+    from torchrl_dr.planners import as_tensordict_policy, load_planner
+
+    model = load_gp_model(mvr_path, env_cfg)
+    _, policy = load_planner(model, build_simulator(env_cfg), settings, seed, path)
+    return as_tensordict_policy(policy)
+
+
+class _BoxCentre(torch.nn.Module):
+    def __init__(self, centre: torch.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("centre", centre)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.centre.to(observation.dtype).expand(*observation.shape[:-1], self.centre.numel())
+
+
+def zero_action_policy(sim: Simulator):
+    """The do-nothing reference: the action at the centre of the action box (0 for symmetric boxes)."""
+    from tensordict.nn import TensorDictModule
+
+    low, high = sim.action_bounds
+    return TensorDictModule(_BoxCentre((low + high) / 2), in_keys=["observation"], out_keys=["action"])

@@ -1,4 +1,4 @@
-"""The paper's theory as tools: sample-complexity calculators, calibrated radii, robust planning.
+"""The paper's theory as tools: sample-complexity calculators and calibrated radii.
 
 * :mod:`torchrl_dr.theory.bounds`: beta_n(delta), Lemma 1's model-error bound, and N for
   the KL (Theorem 1), chi^2 (Proposition 2) and TV (Proposition 3) uncertainty sets.
@@ -7,9 +7,7 @@
   bound of the pool maximum.
 * :mod:`torchrl_dr.theory.radius`: the uncertainty-calibrated radius rho(s, a) from the GP
   posterior (beyond the paper).
-* :mod:`torchrl_dr.theory.planning`: robust fitted value iteration directly on the learned GP
-  (K-sample duals over freshly sampled states; beyond the paper). Import it explicitly, it
-  needs :mod:`torchrl_dr.objectives`.
+* Robust planning on the learned GP (beyond the paper) lives in :mod:`torchrl_dr.planners`.
 * :mod:`torchrl_dr.theory.settings`: the paper's environments (dimensions, GP kernels).
 * ``python -m torchrl_dr.theory`` prints the table of N.
 """

@@ -1,0 +1,39 @@
+"""Robust planning directly on a learned world model (beyond the paper): MVR+RFVI / MVR+FVI.
+
+* :mod:`~torchrl_dr.planners.values`: value approximators (grid averager, MLP with angle features).
+* :mod:`~torchrl_dr.planners.fvi`: robust fitted value iteration with exact K-sample KL / chi2 / TV
+  targets (optionally epistemic), the closed-form TV-over-S target, and the nominal target.
+* :mod:`~torchrl_dr.planners.policies`: greedy robust lookahead and CEM with a robust terminal value.
+* :mod:`~torchrl_dr.planners.build`: planners from plain settings, the radius rules (fixed,
+  calibrated, price of robustness on f_hat), save / load.
+"""
+
+from torchrl_dr.planners.build import (
+    RADIUS_RULES,
+    ROUTES,
+    VALUES,
+    calibrated_rho,
+    fit_planner,
+    load_planner,
+    make_planner,
+    make_policy,
+    save_planner,
+)
+from torchrl_dr.planners.fvi import (
+    TARGETS,
+    FitHistory,
+    RobustFittedValueIteration,
+    action_grid,
+    planner_from_gp,
+    uniform_state_sampler,
+)
+from torchrl_dr.planners.policies import ModelCEMPolicy, RobustGreedyPolicy, as_tensordict_policy
+from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, ValueFunction
+
+__all__ = [
+    "RADIUS_RULES", "ROUTES", "VALUES", "TARGETS",
+    "RobustFittedValueIteration", "FitHistory", "action_grid", "uniform_state_sampler", "planner_from_gp",
+    "GridValueFunction", "MLPValueFunction", "ValueFunction",
+    "RobustGreedyPolicy", "ModelCEMPolicy", "as_tensordict_policy",
+    "make_planner", "make_policy", "fit_planner", "save_planner", "load_planner", "calibrated_rho",
+]

@@ -1,0 +1,206 @@
+"""Build, fit, save and reload a robust planner on a GP world model from plain settings.
+
+Library code (no hydra): ``settings`` is a mapping with the fields of
+:class:`torchrl_dr.config.PlannerConfig` (``algo.mvr_rfvi`` / ``algo.mvr_fvi`` in the pipeline).
+
+The radius rho is chosen with no true-environment queries, by one of three rules
+(``radius_rule``):
+
+* ``fixed``: rho = ``settings["rho"]``.
+* ``calibrated``: rho(s, a) from the GP posterior, :class:`~torchrl_dr.theory.radius.CalibratedRadius`
+  with beta = :func:`~torchrl_dr.theory.radius.bayesian_beta` (``calibration_delta``): the set is
+  large where the model is unsure and vanishes where it has data.
+* ``price``: the "price of robustness" on f_hat: fit the planner with the nominal target (rho -> 0)
+  and at each rho of ``radius_grid``; keep the largest rho whose return on the learned model
+  (``price_episodes`` episodes from s_0) stays within ``price_fraction`` of the nominal one:
+  R(rho) >= R(0) - price_fraction * |R(0)|.
+
+The policy route (``route``) is the greedy robust one-step lookahead (``greedy``) or CEM on the
+model with the robust V as terminal value (``cem``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from torchrl_dr.planners.fvi import RobustFittedValueIteration, planner_from_gp
+from torchrl_dr.planners.policies import ModelCEMPolicy, RobustGreedyPolicy
+from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction
+
+__all__ = ["RADIUS_RULES", "ROUTES", "VALUES", "make_planner", "make_policy", "fit_planner", "save_planner",
+           "load_planner", "calibrated_rho"]
+
+RADIUS_RULES = ("fixed", "calibrated", "price")
+ROUTES = ("greedy", "cem")
+VALUES = ("grid", "mlp")
+#: smallest per-(s, a) calibrated radius: where sigma_n underflows to 0 the set is numerically a point
+_MIN_RHO = 1e-9
+
+
+def _seed(seed: int, *parts: Any) -> int:
+    import hashlib
+
+    blob = json.dumps([int(seed), *[str(p) for p in parts]]).encode()
+    return int.from_bytes(hashlib.sha256(blob).digest()[:4], "little") & 0x7FFFFFFF
+
+
+def _value_fn(sim: Any, settings: Mapping[str, Any], seed: int):
+    lo, hi = sim.state_bounds
+    if settings["value"] == "grid":
+        pts = list(settings["grid_points"])
+        if len(pts) == 1:
+            pts = pts * sim.state_dim
+        if len(pts) != sim.state_dim:
+            raise ValueError(f"grid_points={pts} must name 1 or {sim.state_dim} (state_dim) node counts")
+        return GridValueFunction(lo, hi, pts, periodic_dims=sim.angle_dims)
+    return MLPValueFunction(lo, hi, angle_dims=sim.angle_dims, hidden=list(settings["mlp_hidden"]),
+                            epochs=int(settings["mlp_epochs"]), batch_size=int(settings["mlp_batch_size"]),
+                            lr=float(settings["mlp_lr"]), seed=_seed(seed, "value"))
+
+
+def calibrated_rho(model: Any, divergence: str, delta: float) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """rho(s, a) of :class:`~torchrl_dr.theory.radius.CalibratedRadius` at beta = bayesian_beta(delta)."""
+    from torchrl_dr.theory.radius import CalibratedRadius, bayesian_beta
+
+    radius = CalibratedRadius(model, bayesian_beta(float(delta), model.state_dim), divergence)
+
+    def rho(s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        r = radius(s, a).to(torch.float64).clamp_min(_MIN_RHO)
+        return r.clamp_max(1.0) if divergence == "tv" else r
+
+    return rho
+
+
+def make_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int,
+                 rho: float | None = None) -> RobustFittedValueIteration:
+    """The (unfitted) planner of ``settings`` on the GP ``model`` for ``sim``'s task.
+
+    Args:
+        model: the GP world model (:class:`~torchrl_dr.models.GPDynamicsModel`).
+        sim: the simulator (reward, boxes, s_0, horizon; never queried).
+        settings: the planner's settings (``PlannerConfig`` fields).
+        seed: seed of the value function's initialisation and the floor sample.
+        rho: the radius to use (default: per ``radius_rule``: ``rho`` or the calibrated rho(s, a)).
+
+    Returns:
+        The planner.
+    """
+    robust = bool(settings["robust"])
+    target = settings["target"] if robust else "nominal"
+    divergence = settings["divergence"]
+    if rho is None:
+        if robust and settings["radius_rule"] == "calibrated":
+            rho_arg: Any = calibrated_rho(model, "tv" if target == "tv_s" else divergence,
+                                          float(settings["calibration_delta"]))
+        else:
+            rho_arg = float(settings["rho"])
+    else:
+        rho_arg = float(rho)
+    return planner_from_gp(
+        model, sim, _value_fn(sim, settings, seed), num_actions=int(settings["num_actions"]),
+        gamma=float(settings["gamma"]), divergence=divergence, rho=rho_arg, target=target,
+        num_samples=int(settings["num_samples"]), epistemic_beta=float(settings["epistemic_beta"]),
+        floor_states=int(settings["floor_states"]), floor_seed=_seed(seed, "floor"),
+        policy_state_fraction=float(settings["policy_state_fraction"]),
+        policy_refresh_every=int(settings["policy_refresh_every"]),
+        policy_rollouts=int(settings["policy_rollouts"]),
+    )
+
+
+def make_policy(planner: RobustFittedValueIteration, settings: Mapping[str, Any], seed: int) -> nn.Module:
+    """The acting policy of the fitted planner (``route``: greedy lookahead or CEM with terminal V)."""
+    if settings["route"] == "greedy":
+        return RobustGreedyPolicy(planner, seed=_seed(seed, "act"))
+    cem = settings["cem"]
+    return ModelCEMPolicy(planner, horizon=int(cem["horizon"]), num_candidates=int(cem["num_candidates"]),
+                          top_k=int(cem["top_k"]), iterations=int(cem["iterations"]), seed=_seed(seed, "act"))
+
+
+def _model_return(planner: RobustFittedValueIteration, sim: Any, settings: Mapping[str, Any], seed: int) -> float:
+    policy = make_policy(planner, settings, seed)
+    init = sim.sample_initial_state(int(settings["price_episodes"]),
+                                    generator=torch.Generator().manual_seed(_seed(seed, "price_s0")))
+    _, ret = planner.rollout(policy, init, int(sim.horizon))
+    return float(ret.mean())
+
+
+def fit_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int, work_dir: Path | str | None = None,
+                log: Callable[[str], None] | None = None) -> tuple[RobustFittedValueIteration, dict[str, Any]]:
+    """Fits the planner of ``settings`` (choosing the radius by its rule); resumable.
+
+    Args:
+        model: the GP world model.
+        sim: the simulator (never queried).
+        settings: the planner's settings.
+        seed: seed of every random draw of the fit.
+        work_dir: directory for per-fit checkpoints (None: no checkpoints).
+        log: optional line logger.
+
+    Returns:
+        ``(planner, info)``; ``info`` holds the chosen radius, the fit diagnostics and, for the
+        ``price`` rule, the model return of every candidate radius.
+    """
+    work = Path(work_dir) if work_dir is not None else None
+    if work is not None:
+        work.mkdir(parents=True, exist_ok=True)
+
+    def fit_one(tag: str, rho: float | None, robust: bool) -> tuple[RobustFittedValueIteration, Any]:
+        s = dict(settings, robust=robust)
+        planner = make_planner(model, sim, s, seed, rho=rho)
+        hist = planner.fit(int(settings["iterations"]), int(settings["states_per_iteration"]),
+                           torch.Generator().manual_seed(_seed(seed, "fit", tag)),
+                           checkpoint_path=None if work is None else work / f"fit_{tag}.pt",
+                           checkpoint_every=int(settings["checkpoint_every"]))
+        if log is not None:
+            log(f"planner {tag}: {hist.seconds:.1f} s, final mean target {hist.mean_value[-1]:.3f}")
+        return planner, hist
+
+    info: dict[str, Any] = {"radius_rule": settings["radius_rule"] if settings["robust"] else "none"}
+    if not settings["robust"] or settings["radius_rule"] in ("fixed", "calibrated"):
+        planner, hist = fit_one("main", None, bool(settings["robust"]))
+        info["rho"] = float(settings["rho"]) if settings["robust"] and settings["radius_rule"] == "fixed" else None
+    else:  # price of robustness on f_hat
+        nominal, _ = fit_one("nominal", None, False)
+        r0 = _model_return(nominal, sim, settings, seed)
+        threshold = r0 - float(settings["price_fraction"]) * abs(r0)
+        returns, chosen = {}, None
+        for rho in sorted(float(r) for r in settings["radius_grid"]):
+            cand, h = fit_one(f"rho{rho:g}", rho, True)
+            returns[f"{rho:g}"] = _model_return(cand, sim, settings, seed)
+            if returns[f"{rho:g}"] >= threshold:
+                chosen, planner, hist = rho, cand, h
+        if chosen is None:  # no radius keeps the price: the smallest one
+            rho = min(float(r) for r in settings["radius_grid"])
+            planner, hist = fit_one(f"rho{rho:g}", rho, True)
+            chosen = rho
+        info.update(rho=chosen, nominal_model_return=r0, model_returns=returns, threshold=threshold)
+    info.update(fit_seconds=hist.seconds, final_mean_target=hist.mean_value[-1],
+                final_max_change=hist.max_change[-1],
+                projected_fraction=(sum(hist.projected_fraction) / len(hist.projected_fraction)))
+    return planner, info
+
+
+def save_planner(planner: RobustFittedValueIteration, info: Mapping[str, Any], out_dir: Path | str) -> None:
+    """Writes ``planner.pt`` (tensors only) and ``planner.json`` (the chosen radius and diagnostics)."""
+    out = Path(out_dir)
+    torch.save(planner.state_dict(), out / "planner.pt")
+    (out / "planner.json").write_text(json.dumps(dict(info), indent=2, sort_keys=True))
+
+
+def load_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int,
+                 out_dir: Path | str) -> tuple[RobustFittedValueIteration, nn.Module]:
+    """Rebuilds a planner saved by :func:`save_planner` and its acting policy (identical actions)."""
+    out = Path(out_dir)
+    info = json.loads((out / "planner.json").read_text())
+    rho = info.get("rho")
+    use_rho = rho if settings["robust"] and settings["radius_rule"] == "price" else None
+    planner = make_planner(model, sim, settings, seed, rho=use_rho)
+    planner.load_state_dict(torch.load(out / "planner.pt", weights_only=True))
+    return planner, make_policy(planner, settings, seed)
+

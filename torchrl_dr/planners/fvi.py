@@ -1,0 +1,529 @@
+"""Robust fitted value iteration directly on a learned world model (no offline data).
+
+Beyond the paper. Instead of generating 10^6 offline transitions on f_hat_n and running RFQI,
+plan on the learned nominal model P_hat(s, a) = N(mu_n(s, a), Sigma) itself:
+
+    for k = 1..iterations:
+        draw states s_1..s_M (uniform over S, mixed with states the current policy visits on f_hat_n)
+        for every action a_j of a finite set and every s_i:
+            draw K next states s'_{ijk} = proj_S(mu_n(s_i, a_j) + Sigma^{1/2} z_k)
+            Q(s_i, a_j) = robust target of the atoms y_k = r~(s_i, a_j, s'_k) + gamma V(s'_k)
+        V <- fit(V, {(s_i, max_j Q(s_i, a_j))})
+
+Robust targets (``target``), all exact for the set they name:
+
+* ``"ksample"``: inf over {p : D(p || p_hat) <= rho} of E_p[y] on the K atoms
+  (:func:`~torchrl_dr.objectives.worst_case_expectation`, divergence ``kl`` / ``chi2`` / ``tv``).
+  With ``epistemic_beta`` = beta > 0 the atoms are drawn from N(mu_n, sigma^2 + beta^2 sigma_n^2(s, a)):
+  an epistemic set that is wide where the GP is unsure (plain N(mu_n, sigma^2) atoms with
+  sigma = 0.01 barely differ, so KL / chi2 sets on them are nearly inert).
+* ``"tv_s"``: the paper's TV set over the whole state space S in closed form,
+  E[r~] + gamma [(1 - rho) E[V(s')] + rho m], m = min over S of V, estimated on a fixed large
+  uniform sample of S (``floor_states``, re-evaluated every iteration, never a minibatch). The
+  reward is that of the nominal transition, as in RFQI. On deterministic dynamics this is
+  R-contamination: the robust policy is the nominal one at discount gamma (1 - rho).
+* ``"nominal"``: E[y] (non-robust fitted value iteration; the MVR+FVI control).
+
+Rewards are computed on next states projected onto the state box (angles wrapped), as the
+pipeline's learned env does, and mapped to [0, 1] with ``reward_bounds`` so values lie in
+[0, 1 / (1 - gamma)] as the duals assume. The policies (:mod:`torchrl_dr.planners.policies`) are a
+greedy robust one-step lookahead over the action set, or CEM over action sequences on the model
+with the robust V as terminal value.
+
+Glossary (code name -> paper symbol):
+    dynamics(s, a): mu_n(s, a), the learned nominal mean (state units).
+    noise_std: Sigma^{1/2}, std of the nominal transition noise (state units), [ds].
+    epistemic_std(s, a): sigma_n(s, a), the GP posterior std (state units).
+    gamma: discount gamma.  rho: radius rho (float or callable (s, a) -> [...]).
+    num_samples: K, next-state samples per (s, a).
+    value: V, the robust value function; floor: m = min_S V.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import torch
+
+from torchrl_dr.objectives.functional import DIVERGENCES, check_rho, worst_case_expectation
+from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, ValueFunction
+
+if TYPE_CHECKING:
+    from torchrl_dr.envs.simulator import Simulator
+    from torchrl_dr.models.gp import GPDynamicsModel
+    from torchrl_dr.planners.policies import RobustGreedyPolicy
+
+__all__ = [
+    "TARGETS",
+    "RobustFittedValueIteration",
+    "FitHistory",
+    "action_grid",
+    "uniform_state_sampler",
+    "planner_from_gp",
+    "GridValueFunction",
+    "MLPValueFunction",
+]
+
+_DTYPE = torch.float64
+
+#: robust targets of :class:`RobustFittedValueIteration`.
+TARGETS = ("ksample", "tv_s", "nominal")
+
+Rho = float | Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def _wrap(x: torch.Tensor) -> torch.Tensor:
+    return torch.remainder(x + math.pi, 2 * math.pi) - math.pi
+
+
+def action_grid(low: Sequence[float] | torch.Tensor, high: Sequence[float] | torch.Tensor, num: int) -> torch.Tensor:
+    """Regular grid of ``num`` points per action dimension over the action box, [num^da, da].
+
+    Args:
+        low: action lower bounds [da].
+        high: action upper bounds [da].
+        num: points per dimension (>= 2).
+
+    Returns:
+        The Cartesian-product grid (float64).
+    """
+    low = torch.as_tensor(low, dtype=_DTYPE).reshape(-1)
+    high = torch.as_tensor(high, dtype=_DTYPE).reshape(-1)
+    if num < 2:
+        raise ValueError(f"num must be >= 2, got {num}")
+    axes = [torch.linspace(float(lo), float(hi), num, dtype=_DTYPE) for lo, hi in zip(low, high)]
+    return torch.cartesian_prod(*axes).reshape(-1, low.numel())
+
+
+def uniform_state_sampler(
+    low: Sequence[float] | torch.Tensor, high: Sequence[float] | torch.Tensor
+) -> Callable[[int, torch.Generator], torch.Tensor]:
+    """A sampler of states uniform in the box [low, high] (float64)."""
+    low = torch.as_tensor(low, dtype=_DTYPE).reshape(-1)
+    high = torch.as_tensor(high, dtype=_DTYPE).reshape(-1)
+
+    def sample(n: int, generator: torch.Generator) -> torch.Tensor:
+        return low + (high - low) * torch.rand(n, low.numel(), generator=generator, dtype=_DTYPE)
+
+    return sample
+
+
+@dataclass
+class FitHistory:
+    """Per-iteration diagnostics of :meth:`RobustFittedValueIteration.fit`.
+
+    Attributes:
+        mean_value: mean of the fitted targets max_j Q(s_i, a_j) per iteration.
+        max_change: max |V_new(s) - V_old(s)| on that iteration's states.
+        floor: the floor m = min_S V used by that iteration's targets (``tv_s`` only, else nan).
+        projected_fraction: fraction of next-state atoms moved onto the state box.
+        seconds: wall time of the fit (summed over resumed segments).
+    """
+
+    mean_value: list[float] = field(default_factory=list)
+    max_change: list[float] = field(default_factory=list)
+    floor: list[float] = field(default_factory=list)
+    projected_fraction: list[float] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+class RobustFittedValueIteration:
+    """Robust fitted value iteration on a learned nominal model (see the module docstring).
+
+    Args:
+        dynamics: (state [..., ds], action [..., da]) -> mu(s, a) [..., ds], the nominal mean.
+        noise_std: std of the nominal Gaussian noise per state dim (state units), scalar or [ds].
+        reward_fn: (state, action, next_state) -> reward [...] in simulator units.
+        reward_bounds: (r_min, r_max), used to map rewards to [0, 1].
+        state_sampler: (n, generator) -> states [n, ds] spread over S (uniform part of the fit
+            states, and the floor sample).
+        actions: the finite action set [J, da] (e.g. :func:`action_grid`).
+        value_fn: the value function V (:class:`GridValueFunction`, :class:`MLPValueFunction`).
+        gamma: discount gamma in (0, 1).
+        divergence: ``"kl"``, ``"chi2"`` or ``"tv"`` (``target="ksample"``).
+        rho: radius, a float or a callable (state [M, J, ds], action [M, J, da]) -> [M, J].
+        target: ``"ksample"``, ``"tv_s"`` or ``"nominal"`` (see the module docstring).
+        num_samples: K next-state samples per (s, a) (ignored when ``noise_atoms`` is given).
+        angle_dims: state indices wrapped to [-pi, pi) after adding noise.
+        state_bounds: (low, high) of S; when given, next states are projected onto it (non-angle
+            dims) before reward and value, and the moved fraction is logged.
+        noise_atoms: optional fixed standardised atoms z [K, ds] (e.g. quadrature nodes) instead
+            of fresh Gaussian draws; ``atom_weights`` [K] are then the nominal weights.
+        atom_weights: nominal probabilities of ``noise_atoms`` (default uniform).
+        epistemic_std: optional (state, action) -> sigma_n(s, a) [..., ds] (state units); with
+            ``epistemic_beta`` > 0 the atoms' variance is noise_std^2 + beta^2 sigma_n^2.
+        epistemic_beta: beta of the epistemic widening (0 = off).
+        floor_states: number of uniform states of S on which m = min_S V is estimated
+            (``tv_s``); drawn once (fixed) from ``state_sampler`` with ``floor_seed``.
+        floor_seed: seed of the floor sample.
+        initial_state_sampler: (n, generator) -> s_0 [n, ds]; needed for ``policy_state_fraction``.
+        horizon: rollout length on the model for the visited-state part.
+        policy_state_fraction: fraction of each iteration's states drawn from states the current
+            greedy policy visits on the model (0 = uniform over S only).
+        policy_refresh_every: iterations between re-rolling the visited states.
+        policy_rollouts: episodes rolled on the model per refresh.
+        chunk: states per batch in :meth:`q_values`.
+    """
+
+    def __init__(
+        self,
+        dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+        noise_std: torch.Tensor | float,
+        reward_fn: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor],
+        reward_bounds: tuple[float, float],
+        state_sampler: Callable[[int, torch.Generator], torch.Tensor],
+        actions: torch.Tensor,
+        value_fn: ValueFunction,
+        gamma: float = 0.99,
+        divergence: Literal["kl", "chi2", "tv"] = "kl",
+        rho: Rho = 0.1,
+        target: Literal["ksample", "tv_s", "nominal"] = "ksample",
+        num_samples: int = 16,
+        angle_dims: Sequence[int] = (),
+        state_bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
+        noise_atoms: torch.Tensor | None = None,
+        atom_weights: torch.Tensor | None = None,
+        epistemic_std: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+        epistemic_beta: float = 0.0,
+        floor_states: int = 4096,
+        floor_seed: int = 0,
+        initial_state_sampler: Callable[[int, torch.Generator], torch.Tensor] | None = None,
+        horizon: int | None = None,
+        policy_state_fraction: float = 0.0,
+        policy_refresh_every: int = 10,
+        policy_rollouts: int = 64,
+        chunk: int = 1024,
+    ) -> None:
+        if not 0.0 < gamma < 1.0:
+            raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
+        r_min, r_max = float(reward_bounds[0]), float(reward_bounds[1])
+        if not (math.isfinite(r_min) and math.isfinite(r_max) and r_max > r_min):
+            raise ValueError(f"reward_bounds must be finite with r_max > r_min, got {reward_bounds}")
+        if actions.ndim != 2 or actions.shape[0] < 1:
+            raise ValueError(f"actions must have shape [J, da], got {tuple(actions.shape)}")
+        if target not in TARGETS:
+            raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+        if divergence not in DIVERGENCES:
+            raise ValueError(f"divergence must be one of {DIVERGENCES}, got {divergence!r}")
+        if target != "nominal" and not callable(rho):
+            # tv_s moves a mass rho: the TV range (0, 1]
+            rho = float(check_rho(rho, "tv" if target == "tv_s" else divergence))
+        if noise_atoms is None and num_samples < 1:
+            raise ValueError(f"num_samples must be >= 1, got {num_samples}")
+        if not (math.isfinite(epistemic_beta) and epistemic_beta >= 0):
+            raise ValueError(f"epistemic_beta must be finite and >= 0, got {epistemic_beta}")
+        if epistemic_beta > 0 and epistemic_std is None:
+            raise ValueError("epistemic_beta > 0 needs epistemic_std (the model's posterior std)")
+        if not 0.0 <= policy_state_fraction <= 1.0:
+            raise ValueError(f"policy_state_fraction must lie in [0, 1], got {policy_state_fraction}")
+        if policy_state_fraction > 0 and (initial_state_sampler is None or horizon is None or horizon < 1):
+            raise ValueError("policy_state_fraction > 0 needs initial_state_sampler and horizon >= 1")
+        if policy_refresh_every < 1 or policy_rollouts < 1 or floor_states < 1 or chunk < 1:
+            raise ValueError(
+                "policy_refresh_every, policy_rollouts, floor_states and chunk must be >= 1, got "
+                f"{policy_refresh_every}, {policy_rollouts}, {floor_states}, {chunk}"
+            )
+        self.dynamics = dynamics
+        self.noise_std = torch.as_tensor(noise_std, dtype=_DTYPE)
+        if not torch.isfinite(self.noise_std).all() or (self.noise_std < 0).any():
+            raise ValueError(f"noise_std must be finite and >= 0, got {self.noise_std.tolist()}")
+        self.reward_fn = reward_fn
+        self.r_min, self.r_span = r_min, r_max - r_min
+        self.state_sampler = state_sampler
+        self.actions = actions.to(_DTYPE)
+        self.value = value_fn
+        self.gamma = float(gamma)
+        self.divergence = divergence
+        self.rho = rho
+        self.target = target
+        self.num_samples = int(num_samples)
+        self.angle_dims = tuple(int(i) for i in angle_dims)
+        if state_bounds is not None:
+            low, high = (torch.as_tensor(b, dtype=_DTYPE).reshape(-1) for b in state_bounds)
+            free = torch.ones_like(low, dtype=torch.bool)
+            free[list(self.angle_dims)] = False
+            self._box = (low, high, free)
+        else:
+            self._box = None
+        self.noise_atoms = None if noise_atoms is None else noise_atoms.to(_DTYPE)
+        self.atom_weights = None if atom_weights is None else atom_weights.to(_DTYPE)
+        self.epistemic_std = epistemic_std
+        self.epistemic_beta = float(epistemic_beta)
+        self.floor_states = int(floor_states)
+        self.floor_seed = int(floor_seed)
+        self.initial_state_sampler = initial_state_sampler
+        self.horizon = None if horizon is None else int(horizon)
+        self.policy_state_fraction = float(policy_state_fraction)
+        self.policy_refresh_every = int(policy_refresh_every)
+        self.policy_rollouts = int(policy_rollouts)
+        self.chunk = int(chunk)
+        self.floor = 0.0
+        self._floor_sample: torch.Tensor | None = None
+        self._visited: torch.Tensor | None = None
+        self._projected = [0, 0]
+
+    # ------------------------------------------------------------------ model step
+    def project(self, states: torch.Tensor) -> torch.Tensor:
+        """Wraps angle dims to [-pi, pi) and projects the others onto the state box (if given)."""
+        out = states
+        if self.angle_dims:
+            out = out.clone()
+            idx = list(self.angle_dims)
+            out[..., idx] = _wrap(out[..., idx])
+        if self._box is not None:
+            low, high, free = self._box
+            clamped = torch.where(free, out.clamp(low, high), out)
+            moved = (clamped != out).any(-1)
+            self._projected[0] += int(moved.sum())
+            self._projected[1] += moved.numel()
+            out = clamped
+        return out
+
+    def reward01(self, state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor) -> torch.Tensor:
+        """The known reward mapped to [0, 1] by ``reward_bounds``."""
+        return (self.reward_fn(state, action, next_state).to(_DTYPE) - self.r_min) / self.r_span
+
+    def step_mean(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One nominal-mean model step: (projected mu_n(s, a), r~(s, a, s')) for [..., ds] / [..., da]."""
+        nxt = self.project(self.dynamics(state, action).to(_DTYPE))
+        return nxt, self.reward01(state, action, nxt)
+
+    # ------------------------------------------------------------------ backup
+    def _noise(self, m: int, j: int, ds: int, generator: torch.Generator | None) -> torch.Tensor:
+        if self.noise_atoms is not None:
+            return self.noise_atoms.expand(m, j, *self.noise_atoms.shape)
+        return torch.randn(m, j, self.num_samples, ds, generator=generator, dtype=_DTYPE)
+
+    def update_floor(self) -> float:
+        """Re-estimates m = min_S V on the fixed floor sample (``tv_s``); returns it."""
+        if self._floor_sample is None:
+            gen = torch.Generator().manual_seed(self.floor_seed)
+            self._floor_sample = self.state_sampler(self.floor_states, gen).to(_DTYPE)
+        self.floor = float(self.value(self._floor_sample).min())
+        return self.floor
+
+    @torch.no_grad()
+    def q_values(self, states: torch.Tensor, generator: torch.Generator | None = None,
+                 noise: torch.Tensor | None = None, actions: torch.Tensor | None = None) -> torch.Tensor:
+        """Robust Q(s_i, a_j) for states [M, ds] and every action of the set, [M, J].
+
+        Args:
+            states: [M, ds].
+            generator: for the K next-state draws.
+            noise: optional standardised draws z [M, J, K, ds] (common random numbers).
+            actions: optional action set [J, da] (default the planner's).
+
+        Returns:
+            The robust target per (s, a), float64, in [0, 1 / (1 - gamma)] units.
+
+        Raises:
+            ValueError: ``states`` not [M, ds] or with NaN/inf, or ``noise`` of the wrong shape.
+        """
+        if not isinstance(states, torch.Tensor) or states.ndim != 2:
+            raise ValueError(f"states must be a tensor [M, ds], got {getattr(states, 'shape', type(states).__name__)}")
+        if not torch.isfinite(states).all():
+            raise ValueError("states contain NaN or inf; expected finite states")
+        acts = self.actions if actions is None else actions.to(_DTYPE)
+        states = states.to(_DTYPE)
+        m, ds = states.shape
+        j = acts.shape[0]
+        if noise is not None and (noise.ndim != 4 or noise.shape[:2] != (m, j) or noise.shape[-1] != ds):
+            raise ValueError(f"noise must have shape [M={m}, J={j}, K, ds={ds}], got {tuple(noise.shape)}")
+        out = []
+        for start in range(0, m, self.chunk):
+            s = states[start : start + self.chunk]
+            b = s.shape[0]
+            s_rep = s[:, None, :].expand(b, j, ds)
+            a_rep = acts[None].expand(b, j, -1)
+            mean = self.dynamics(s_rep, a_rep).to(_DTYPE)  # [b, J, ds]
+            std = self.noise_std.expand(ds)
+            if self.epistemic_beta > 0:
+                sig_n = self.epistemic_std(s_rep, a_rep).to(_DTYPE)
+                std = torch.sqrt(std**2 + self.epistemic_beta**2 * sig_n**2)[:, :, None, :]  # [b, J, 1, ds]
+            z = self._noise(b, j, ds, generator) if noise is None else noise[start : start + b].to(_DTYPE)
+            nxt = self.project(mean[:, :, None, :] + std * z)  # [b, J, K, ds]
+            k = nxt.shape[2]
+            r01 = self.reward01(s_rep[:, :, None].expand(b, j, k, ds), a_rep[:, :, None].expand(b, j, k, -1), nxt)
+            v = self.value(nxt)
+            if self.target == "ksample":
+                rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
+                out.append(worst_case_expectation(r01 + self.gamma * v, rho, self.divergence, weights=self.atom_weights))
+                continue
+            w = self.atom_weights if self.atom_weights is not None else torch.full((k,), 1.0 / k, dtype=_DTYPE)
+            mean_r, mean_v = (r01 * w).sum(-1), (v * w).sum(-1)
+            if self.target == "nominal":
+                out.append(mean_r + self.gamma * mean_v)
+            else:  # tv_s: (1 - rho) E[V] + rho m on the continuation, reward of the nominal transition
+                rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
+                out.append(mean_r + self.gamma * ((1 - rho) * mean_v + rho * self.floor))
+        return torch.cat(out)
+
+    # ------------------------------------------------------------------ states
+    @torch.no_grad()
+    def rollout(self, policy: Callable[[torch.Tensor], torch.Tensor], initial: torch.Tensor,
+                horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rolls ``policy`` (states -> actions) on the nominal mean model.
+
+        Args:
+            policy: maps states [B, ds] to actions [B, da].
+            initial: s_0 [B, ds].
+            horizon: steps.
+
+        Returns:
+            ``(visited [horizon, B, ds], returns [B])``: the states the policy acted in and the
+            undiscounted return in simulator reward units.
+        """
+        s = initial.to(_DTYPE)
+        visited, ret = [], torch.zeros(s.shape[0], dtype=_DTYPE)
+        for _ in range(horizon):
+            visited.append(s)
+            a = policy(s).to(_DTYPE)
+            nxt, r01 = self.step_mean(s, a)
+            ret += r01 * self.r_span + self.r_min
+            s = nxt
+        return torch.stack(visited), ret
+
+    def _fit_states(self, n: int, generator: torch.Generator, iteration: int) -> torch.Tensor:
+        n_pol = int(round(self.policy_state_fraction * n))
+        uniform = self.state_sampler(n - n_pol, generator).to(_DTYPE)
+        if n_pol == 0:
+            return uniform
+        if self._visited is None or iteration % self.policy_refresh_every == 0:
+            from torchrl_dr.planners.policies import RobustGreedyPolicy
+
+            greedy = RobustGreedyPolicy(self, seed=int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
+            init = self.initial_state_sampler(self.policy_rollouts, generator).to(_DTYPE)
+            self._visited = self.rollout(greedy, init, self.horizon)[0].reshape(-1, init.shape[-1])
+        idx = torch.randint(0, self._visited.shape[0], (n_pol,), generator=generator)
+        return torch.cat([uniform, self._visited[idx]])
+
+    # ------------------------------------------------------------------ fitting
+    def state_dict(self) -> dict[str, Any]:
+        """The planner's learned state (tensors and plain containers only)."""
+        return {"value": self.value.state_dict(), "floor": self.floor,
+                "visited": self._visited, "projected": list(self._projected)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores :meth:`state_dict`."""
+        self.value.load_state_dict(state["value"])
+        self.floor = float(state["floor"])
+        self._visited = state["visited"]
+        self._projected = [int(x) for x in state["projected"]]
+
+    def fit(self, iterations: int, states_per_iteration: int, generator: torch.Generator,
+            callback: Callable[[int, RobustFittedValueIteration], None] | None = None,
+            checkpoint_path: Path | str | None = None, checkpoint_every: int = 0) -> FitHistory:
+        """Runs robust fitted value iteration (resumable).
+
+        Args:
+            iterations: number of backups.
+            states_per_iteration: M states per backup.
+            generator: seeds the states and next-state draws.
+            callback: optional (iteration, self) hook.
+            checkpoint_path: file for resumable checkpoints (loaded first when it exists: the
+                fit continues bit-identically from the saved iteration).
+            checkpoint_every: iterations between checkpoints (0 = never write one).
+
+        Returns:
+            A :class:`FitHistory`.
+        """
+        if iterations < 1 or states_per_iteration < 1:
+            raise ValueError(f"iterations and states_per_iteration must be >= 1, got {iterations}, {states_per_iteration}")
+        hist, start = FitHistory(), 0
+        path = Path(checkpoint_path) if checkpoint_path is not None else None
+        if path is not None and path.exists():
+            ck = torch.load(path, weights_only=True)
+            self.load_state_dict(ck["planner"])
+            generator.set_state(ck["generator"])
+            hist = FitHistory(**ck["history"])
+            start = int(ck["iteration"])
+        t0 = time.perf_counter()
+        for it in range(start, iterations):
+            states = self._fit_states(states_per_iteration, generator, it)
+            floor = self.update_floor() if self.target == "tv_s" else math.nan
+            before = list(self._projected)
+            targets = self.q_values(states, generator).max(-1).values
+            old = self.value(states)
+            self.value.fit(states, targets)
+            hist.mean_value.append(float(targets.mean()))
+            hist.max_change.append(float((self.value(states) - old).abs().max()))
+            hist.floor.append(floor)
+            moved, total = self._projected[0] - before[0], self._projected[1] - before[1]
+            hist.projected_fraction.append(moved / total if total else 0.0)
+            if callback is not None:
+                callback(it, self)
+            if path is not None and checkpoint_every > 0 and (it + 1) % checkpoint_every == 0 and it + 1 < iterations:
+                hist.seconds += time.perf_counter() - t0
+                t0 = time.perf_counter()
+                tmp = path.with_name(path.name + ".tmp")
+                torch.save({"planner": self.state_dict(), "generator": generator.get_state(),
+                            "history": asdict(hist), "iteration": it + 1}, tmp)
+                tmp.replace(path)
+        if self.target == "tv_s":
+            self.update_floor()
+        hist.seconds += time.perf_counter() - t0
+        return hist
+
+    def policy(self, num_samples: int | None = None, seed: int = 0) -> RobustGreedyPolicy:
+        """The greedy one-step robust lookahead policy pi(s) = argmax_a Q(s, a) on the model."""
+        from torchrl_dr.planners.policies import RobustGreedyPolicy
+
+        return RobustGreedyPolicy(self, num_samples=num_samples, seed=seed)
+
+
+def planner_from_gp(
+    model: GPDynamicsModel,
+    sim: Simulator,
+    value_fn: ValueFunction,
+    num_actions: int = 11,
+    **kwargs: Any,
+) -> RobustFittedValueIteration:
+    """Robust FVI on a :class:`torchrl_dr.models.GPDynamicsModel` for a simulator's task.
+
+    The nominal model is N(mu_n(s, a), Sigma) with Sigma^{1/2} the GP noise std mapped to state
+    units (noise_std * (high - low) / 2); reward, reward bounds, angle dims, the state box (for the
+    projection), s_0 and the horizon come from the simulator; states over S are drawn by
+    ``sim.sample_state_space`` (uniform over the box, physically consistent for Reacher); the
+    action set is a regular grid. The simulator is never queried.
+
+    Args:
+        model: the learned GP (mu_n, sigma_n).
+        sim: the simulator (known reward, bounds, angle dims).
+        value_fn: the value function V.
+        num_actions: grid points per action dimension.
+        **kwargs: further :class:`RobustFittedValueIteration` arguments (gamma, divergence, rho, ...).
+
+    Returns:
+        The planner.
+    """
+    s_low, s_high = sim.state_bounds
+    a_low, a_high = sim.action_bounds
+    half = (torch.as_tensor(s_high, dtype=_DTYPE) - torch.as_tensor(s_low, dtype=_DTYPE)) / 2
+    noise = model.noise_std.to(_DTYPE) * half
+
+    def dynamics(s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return model.predict(s, a, return_std=False)[0]
+
+    def epistemic_std(s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return model.predict(s, a, return_std=True)[1]
+
+    def states_over_s(n: int, generator: torch.Generator) -> torch.Tensor:
+        return sim.sample_state_space(n, generator=generator).to(_DTYPE)
+
+    def initial(n: int, generator: torch.Generator) -> torch.Tensor:
+        return sim.sample_initial_state(n, generator=generator).to(_DTYPE)
+
+    kwargs.setdefault("angle_dims", tuple(sim.angle_dims))
+    kwargs.setdefault("state_bounds", (s_low, s_high))
+    kwargs.setdefault("epistemic_std", epistemic_std)
+    kwargs.setdefault("initial_state_sampler", initial)
+    kwargs.setdefault("horizon", int(sim.horizon))
+    return RobustFittedValueIteration(
+        dynamics, noise, sim.reward, tuple(sim.reward_bounds), states_over_s,
+        action_grid(a_low, a_high, num_actions), value_fn, **kwargs,
+    )

@@ -1,0 +1,139 @@
+"""Policies of a fitted robust planner (:class:`~torchrl_dr.planners.fvi.RobustFittedValueIteration`).
+
+Both are ``nn.Module`` s mapping observations [..., ds] to actions [..., da] inside the action box;
+wrap them as ``TensorDictModule(policy, in_keys=["observation"], out_keys=["action"])`` (what
+:func:`as_tensordict_policy` does). Both are deterministic: the random numbers they use are drawn
+from a generator re-seeded with ``seed`` on every call (common random numbers: the same state
+gives the same action).
+
+* :class:`RobustGreedyPolicy`: pi(s) = argmax over the finite action set of the robust one-step
+  lookahead Q(s, a) on the model. Suits small action sets (a grid of a 1-D or 2-D action box).
+* :class:`ModelCEMPolicy`: the cross-entropy method over action sequences of length H on the
+  model's nominal mean, scored by sum_t gamma^t r~_t + gamma^H V(s_H) with the robust V as terminal
+  value; acts with the first action of the final mean. Suits long horizons the one-step lookahead
+  cannot see through (Cartpole swing-up) and continuous multi-dimensional actions.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from torchrl_dr.planners.fvi import RobustFittedValueIteration
+
+__all__ = ["RobustGreedyPolicy", "ModelCEMPolicy", "as_tensordict_policy"]
+
+_DTYPE = torch.float64
+
+
+class RobustGreedyPolicy(nn.Module):
+    """pi(s) = argmax_{a in the action set} robust Q(s, a), with common random numbers per call.
+
+    Args:
+        planner: the fitted :class:`RobustFittedValueIteration`.
+        num_samples: K for acting (default the planner's).
+        seed: seed of the standardised draws (fixed once: same state, same action).
+    """
+
+    def __init__(self, planner: RobustFittedValueIteration, num_samples: int | None = None, seed: int = 0) -> None:
+        super().__init__()
+        self.planner = planner
+        self._k = planner.num_samples if num_samples is None else int(num_samples)
+        if self._k < 1:
+            raise ValueError(f"num_samples must be >= 1, got {self._k}")
+        self._gen_seed = int(seed)
+
+    @torch.no_grad()
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        """Actions [..., da] for observations [..., ds] (in the observation's dtype)."""
+        lead = observation.shape[:-1]
+        s = observation.reshape(-1, observation.shape[-1]).to(_DTYPE)
+        p = self.planner
+        if p.noise_atoms is None:
+            g = torch.Generator().manual_seed(self._gen_seed)
+            z = torch.randn(1, p.actions.shape[0], self._k, s.shape[-1], generator=g, dtype=_DTYPE)
+            z = z.expand(s.shape[0], *z.shape[1:])
+        else:
+            z = None
+        q = p.q_values(s, noise=z)
+        act = p.actions[q.argmax(-1)]
+        return act.reshape(*lead, -1).to(observation.dtype)
+
+
+class ModelCEMPolicy(nn.Module):
+    """CEM MPC on the planner's model with the robust value V as terminal value.
+
+    For each state, ``num_candidates`` action sequences of length ``horizon`` are drawn from a
+    diagonal Gaussian (initial mean: the box centre, std: half the box width), rolled on the
+    nominal mean mu_n (next states projected onto S), scored by
+    sum_{t<H} gamma^t r~(s_t, a_t, s_{t+1}) + gamma^H V(s_H) (rewards mapped to [0, 1], the units of
+    V), and the Gaussian is refitted to the ``top_k`` best for ``iterations`` rounds. Candidates
+    are drawn inside the action box (the Gaussian's samples are clamped to it, as TorchRL's
+    ``CEMPlanner`` does); the returned action is the first action of the final mean.
+
+    Args:
+        planner: the fitted planner (model, reward, V, gamma).
+        horizon: H, planning horizon (>= 1).
+        num_candidates: action sequences per CEM round.
+        top_k: elites per round (1 <= top_k <= num_candidates).
+        iterations: CEM rounds.
+        seed: seed of the candidate draws (re-seeded every call).
+        min_std: floor of the sampling std, as a fraction of the half box width.
+    """
+
+    def __init__(self, planner: RobustFittedValueIteration, horizon: int = 15, num_candidates: int = 30,
+                 top_k: int = 6, iterations: int = 5, seed: int = 0, min_std: float = 0.05) -> None:
+        super().__init__()
+        if horizon < 1 or num_candidates < 1 or iterations < 1 or not 1 <= top_k <= num_candidates:
+            raise ValueError(
+                "need horizon >= 1, num_candidates >= 1, iterations >= 1 and 1 <= top_k <= num_candidates, got "
+                f"horizon={horizon}, num_candidates={num_candidates}, top_k={top_k}, iterations={iterations}"
+            )
+        if not 0.0 <= min_std < 1.0:
+            raise ValueError(f"min_std must lie in [0, 1), got {min_std}")
+        self.planner = planner
+        self.horizon, self.num_candidates, self.top_k, self.iterations = (
+            int(horizon), int(num_candidates), int(top_k), int(iterations))
+        self._gen_seed = int(seed)
+        acts = planner.actions
+        self.register_buffer("low", acts.min(0).values)
+        self.register_buffer("high", acts.max(0).values)
+        self.min_std = float(min_std)
+        self._discounts = planner.gamma ** torch.arange(self.horizon, dtype=_DTYPE)
+
+    @torch.no_grad()
+    def scores(self, states: torch.Tensor, sequences: torch.Tensor) -> torch.Tensor:
+        """Scores [B, N] of action sequences [B, N, H, da] from states [B, ds]."""
+        p = self.planner
+        b, n = sequences.shape[:2]
+        s = states.to(_DTYPE)[:, None, :].expand(b, n, -1)
+        total = torch.zeros(b, n, dtype=_DTYPE)
+        for t in range(self.horizon):
+            s, r01 = p.step_mean(s, sequences[:, :, t])
+            total += self._discounts[t] * r01
+        return total + p.gamma**self.horizon * p.value(s)
+
+    @torch.no_grad()
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        """Actions [..., da] for observations [..., ds] (in the observation's dtype)."""
+        lead = observation.shape[:-1]
+        s = observation.reshape(-1, observation.shape[-1]).to(_DTYPE)
+        b, da = s.shape[0], self.low.numel()
+        g = torch.Generator().manual_seed(self._gen_seed)
+        half = (self.high - self.low) / 2
+        mean = ((self.high + self.low) / 2).expand(b, self.horizon, da).clone()
+        std = half.expand(b, self.horizon, da).clone()
+        for _ in range(self.iterations):
+            z = torch.randn(b, self.num_candidates, self.horizon, da, generator=g, dtype=_DTYPE)
+            seq = torch.maximum(torch.minimum(mean[:, None] + std[:, None] * z, self.high), self.low)
+            score = self.scores(s, seq)
+            elite = seq.gather(1, score.topk(self.top_k, dim=1).indices[:, :, None, None].expand(-1, -1, self.horizon, da))
+            mean = elite.mean(1)
+            std = torch.maximum(elite.std(1, unbiased=False), self.min_std * half)
+        return mean[:, 0].reshape(*lead, da).to(observation.dtype)
+
+
+def as_tensordict_policy(policy: nn.Module) -> TensorDictModule:
+    """Wraps an observation -> action module as a TorchRL policy (``observation`` -> ``action``)."""
+    return TensorDictModule(policy, in_keys=["observation"], out_keys=["action"])
