@@ -24,7 +24,7 @@ from pathlib import Path
 
 from torchrl_dr.eval.report import make_report
 
-ORDER = ["MVR+RFQI", "MVR+FQI", "SAC", "MPC", "RFQI", "FQI"]
+from torchrl_dr.eval.report import METHOD_ORDER as ORDER
 
 
 def mean_se(xs):
@@ -56,13 +56,23 @@ def main():
                 shutil.copyfile(run / ".hydra" / f, out / f"hydra_{f}")
         with open(run / "results.csv") as fh:
             all_rows += list(csv.DictReader(fh))
-        t = json.loads((run / "timings.json").read_text())
-        for e in t["stages"]:
-            timings[e["stage"] if e["stage"] != "dataset_" else e["artefact"]].append(
-                (e["wall_s"], e.get("cpu_s", float("nan")), e.get("updates"), e.get("queries", 0), e["skipped"]))
-        timings["TOTAL (run wall)"].append((t["total_wall_s"], t.get("total_cpu_s", float("nan")), None, None, False))
+        read_timings(run, timings)
     if not all_rows:
         raise SystemExit(f"no finished run under {src}")
+    summarise(env, dst, all_rows, seeds, timings)
+
+
+def read_timings(run: Path, timings: dict) -> None:
+    """Adds the stage timings of one run directory's timings.json to ``timings``."""
+    t = json.loads((run / "timings.json").read_text())
+    for e in t["stages"]:
+        timings[e["stage"] if e["stage"] != "dataset_" else e["artefact"]].append(
+            (e["wall_s"], e.get("cpu_s", float("nan")), e.get("updates"), e.get("queries", 0), e["skipped"]))
+    timings["TOTAL (run wall)"].append((t["total_wall_s"], t.get("total_cpu_s", float("nan")), None, None, False))
+
+
+def summarise(env: str, dst: Path, all_rows: list, seeds: list, timings: dict) -> None:
+    """Writes results.csv (all rows), report.md + plots and summary.md into ``dst``."""
     cols = list(all_rows[0].keys())
     with open(dst / "results.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, cols)
