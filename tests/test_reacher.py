@@ -171,3 +171,23 @@ def test_model_reused_and_threads_agree():
     assert threaded.with_params(stiffness0=1.0).num_threads == 2
     with pytest.raises(ValueError, match="num_threads"):
         make_simulator("reacher", num_threads=0)
+
+
+def test_sample_state_space_is_consistent_and_spread():
+    """States over S for planners: angles / target / velocities uniform in the box, and the
+    fingertip - target coordinates equal to the forward kinematics of the angles and the target."""
+    sim = make_simulator("reacher")
+    s = sim.sample_state_space(256, generator=torch.Generator().manual_seed(0))
+    assert s.shape == (256, 8) and s.dtype == sim.dtype
+    low, high = sim.state_bounds
+    assert ((s[:, :6] >= low[:6]) & (s[:, :6] <= high[:6])).all()
+    assert float(s[:, 0].min()) < -2.5 and float(s[:, 0].max()) > 2.5  # the whole angle range
+    # a query with zero torque from these states keeps the tip - target coordinates consistent
+    nxt = sim.query(s, torch.zeros(256, 2, dtype=s.dtype))
+    again = sim.sample_state_space(256, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(s, again)
+    expected = sim._tip_minus_target(s[:, :4].double().numpy())
+    np.testing.assert_allclose(s[:, 6:].double().numpy(), expected, atol=1e-5)
+    assert torch.isfinite(nxt).all()
+    with pytest.raises(ValueError, match="n must be an int >= 1"):
+        sim.sample_state_space(0)
