@@ -26,12 +26,19 @@ PRESETS: dict[str, tuple[str, str, list[str]]] = {
     "planners_pendulum_action": ("pendulum_action", "planners_pendulum_action", [PLANNERS]),
     "planners_cartpole": ("cartpole", "planners_cartpole", [PLANNERS]),
     "planners_reacher": ("reacher", "planners_reacher", [PLANNERS]),
+    # the three radius rules side by side (no true-environment query chooses rho)
+    "rfvi_calibrated_pendulum": ("pendulum", "rfvi_calibrated_pendulum", [
+        "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.radius_rule=calibrated", "algo.mvr_rfvi.tag=calibrated"]),
+    "rfvi_price_pendulum": ("pendulum", "rfvi_price_pendulum", [
+        "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.radius_rule=price", "algo.mvr_rfvi.tag=price"]),
     # "robust, or just a shorter horizon?": TV over S at rho = 0.3 against the nominal planner at
     # gamma (1 - rho) = 0.98 * 0.7, and the epistemic KL set (beta = 3) against both
     "horizon_control_pendulum": ("pendulum", "horizon_control_pendulum", [
-        PLANNERS, "algo.mvr_rfvi.target=tv_s", "algo.mvr_rfvi.rho=0.3", "algo.mvr_fvi.gamma=0.686"]),
+        PLANNERS, "algo.mvr_rfvi.target=tv_s", "algo.mvr_rfvi.rho=0.3", "algo.mvr_rfvi.tag=tv_s-0.3",
+        "algo.mvr_fvi.gamma=0.686", "algo.mvr_fvi.tag=gamma-0.686"]),
     "epistemic_kl_pendulum": ("pendulum", "epistemic_kl_pendulum", [
-        "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3"]),
+        "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3",
+        "algo.mvr_rfvi.tag=epistemic-kl-0.3"]),
 }
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from torchrl_dr.eval.report import make_report
 
-from torchrl_dr.eval.report import METHOD_ORDER as ORDER
+from torchrl_dr.eval.report import _method_key
 
 
 def mean_se(xs):
@@ -86,7 +86,7 @@ def summarise(env: str, dst: Path, all_rows: list, seeds: list, timings: dict) -
         per[(r["perturbation"], float(r["value"]), r["method"], r["seed"])].append(float(r["return"]))
     seed_mean = {k: sum(v) / len(v) for k, v in per.items()}
     perts = sorted({k[0] for k in seed_mean})
-    methods = sorted({k[2] for k in seed_mean}, key=lambda m: ORDER.index(m) if m in ORDER else 99)
+    methods = sorted({k[2] for k in seed_mean}, key=_method_key)
     lines = [f"# {env}: {len(seeds)} seed(s) ({', '.join(seeds)})", "",
              "Mean over seeds of the per-seed mean return (each seed: the episodes of results.csv) "
              "± standard error across seeds (nan with one seed).", ""]

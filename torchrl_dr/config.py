@@ -302,6 +302,8 @@ class PlannerConfig:
         cem: the CEM route's settings.
         floor_states: uniform states of S on which m = min_S V is estimated (``tv_s``).
         checkpoint_every: backups between resumable checkpoints (0 = none; not part of the key).
+        tag: optional variant name: the CSV label becomes ``MVR+RFVI [tag]`` (so variants of one
+            method, e.g. its radius rules, sit side by side in one results.csv).
     """
 
     enabled: bool = True
@@ -333,6 +335,7 @@ class PlannerConfig:
     cem: CEMConfig = field(default_factory=CEMConfig)
     floor_states: int = 4096
     checkpoint_every: int = 10
+    tag: str = ""
 
 
 @dataclass
@@ -602,6 +605,8 @@ def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
         positive(f"{k}.checkpoint_every", p.checkpoint_every, allow_zero=True)
         for name in ("horizon", "num_candidates", "top_k", "iterations"):
             positive(f"{k}.cem.{name}", getattr(p.cem, name))
+        if any(c in p.tag for c in ",[]\n"):
+            raise ValueError(f"{k}.tag={p.tag!r} must not contain commas, brackets or newlines")
         if p.cem.top_k > p.cem.num_candidates:
             raise ValueError(f"{k}.cem.top_k={p.cem.top_k} must be <= cem.num_candidates={p.cem.num_candidates}")
 

@@ -29,7 +29,8 @@ METHOD_ORDER: tuple[str, ...] = ("MVR+RFVI", "MVR+FVI", "MVR+RFQI", "MVR+FQI", "
 
 
 def _method_key(m: str) -> tuple[int, str]:
-    return (METHOD_ORDER.index(m) if m in METHOD_ORDER else len(METHOD_ORDER), m)
+    base = m.split(" [")[0]  # a tagged variant ("MVR+RFVI [price]") sorts with its method
+    return (METHOD_ORDER.index(base) if base in METHOD_ORDER else len(METHOD_ORDER), m)
 
 
 def aggregate(rows: Iterable[Mapping[str, Any]]) -> dict[tuple[str, str, str], list[tuple[float, float, float, int]]]:

@@ -205,13 +205,13 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     for name, p in planners.items():
         pcfg = _plain(p)
         # checkpoint_every decides when checkpoints are written, not what is fitted: not in the key
-        key = {"mvr": mvr.key_hash, "planner": {k: v for k, v in pcfg.items() if k != "checkpoint_every"},
+        key = {"mvr": mvr.key_hash, "planner": {k: v for k, v in pcfg.items() if k not in ("checkpoint_every", "tag")},
                "seed": seed}
         pseed = stages.stage_seed(seed, "planner", name)
         art = store.run(f"planner_{name}", key,
                         stages.planner_stage(mvr.path, env_cfg, pcfg, pseed, log if progress else None))
-        methods.append(EvalMethod(PLANNER_LABELS[name],
-                                  stages.load_planner_policy(art.path, mvr.path, env_cfg, pcfg, pseed),
+        label = PLANNER_LABELS[name] + (f" [{p.tag}]" if p.tag else "")
+        methods.append(EvalMethod(label, stages.load_planner_policy(art.path, mvr.path, env_cfg, pcfg, pseed),
                                   queries=mvr.queries + art.queries))
     if bool(cfg.eval.zero_action):
         methods.append(EvalMethod(ZERO_ACTION_LABEL, stages.zero_action_policy(nominal), queries=0))
@@ -224,7 +224,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         plan_sim = stages.build_simulator(env_cfg)
         mpc = stages.make_mpc_policy(PlanningSimulatorEnv(plan_sim, seed=stages.stage_seed(seed, "mpc_eval")), mpc_cfg)
         methods.append(EvalMethod(online_label, mpc, queries=0, planning_counter=lambda: plan_sim.num_queries))
-    methods.sort(key=lambda e: METHOD_ORDER.index(e.label))
+    methods.sort(key=lambda e: (METHOD_ORDER.index(e.label.split(" [")[0]), e.label))
     if not methods:
         raise ValueError("no method to evaluate: every method is disabled or filtered out by eval.methods")
 
