@@ -155,8 +155,9 @@ class RobustFittedValueIteration:
         noise_atoms: optional fixed standardised atoms z [K, ds] (e.g. quadrature nodes) instead
             of fresh Gaussian draws; ``atom_weights`` [K] are then the nominal weights.
         atom_weights: nominal probabilities of ``noise_atoms`` (default uniform).
-        epistemic_std: optional (state, action) -> sigma_n(s, a) [..., ds] (state units); with
-            ``epistemic_beta`` > 0 the atoms' variance is noise_std^2 + beta^2 sigma_n^2.
+        epistemic_std: optional (state, action, return_mean=False) -> sigma_n(s, a) [..., ds]
+            (state units), or (mu_n, sigma_n) with ``return_mean=True`` (one model call for both);
+            with ``epistemic_beta`` > 0 the atoms' variance is noise_std^2 + beta^2 sigma_n^2.
         epistemic_beta: beta of the epistemic widening (0 = off).
         floor_states: number of uniform states of S on which m = min_S V is estimated
             (``tv_s``); drawn once (fixed) from ``state_sampler`` with ``floor_seed``.
@@ -188,7 +189,7 @@ class RobustFittedValueIteration:
         state_bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
         noise_atoms: torch.Tensor | None = None,
         atom_weights: torch.Tensor | None = None,
-        epistemic_std: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+        epistemic_std: Callable[..., Any] | None = None,
         epistemic_beta: float = 0.0,
         floor_states: int = 4096,
         floor_seed: int = 0,
@@ -340,11 +341,13 @@ class RobustFittedValueIteration:
             b = s.shape[0]
             s_rep = s[:, None, :].expand(b, j, ds)
             a_rep = acts[None].expand(b, j, -1)
-            mean = self.dynamics(s_rep, a_rep).to(_DTYPE)  # [b, J, ds]
             std = self.noise_std.expand(ds)
             if self.epistemic_beta > 0:
-                sig_n = self.epistemic_std(s_rep, a_rep).to(_DTYPE)
+                mean, sig_n = self.epistemic_std(s_rep, a_rep, return_mean=True)
+                mean, sig_n = mean.to(_DTYPE), sig_n.to(_DTYPE)
                 std = torch.sqrt(std**2 + self.epistemic_beta**2 * sig_n**2)[:, :, None, :]  # [b, J, 1, ds]
+            else:
+                mean = self.dynamics(s_rep, a_rep).to(_DTYPE)  # [b, J, ds]
             z = self._noise(b, j, ds, generator) if noise is None else noise[start : start + b].to(_DTYPE)
             nxt = self.project(mean[:, :, None, :] + std * z)  # [b, J, K, ds]
             k = nxt.shape[2]
@@ -509,8 +512,9 @@ def planner_from_gp(
     def dynamics(s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         return model.predict(s, a, return_std=False)[0]
 
-    def epistemic_std(s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        return model.predict(s, a, return_std=True)[1]
+    def epistemic_std(s: torch.Tensor, a: torch.Tensor, return_mean: bool = False):
+        mean, std = model.predict(s, a, return_std=True)
+        return (mean, std) if return_mean else std
 
     def states_over_s(n: int, generator: torch.Generator) -> torch.Tensor:
         return sim.sample_state_space(n, generator=generator).to(_DTYPE)
