@@ -4,6 +4,10 @@ Usage:
     python experiments/launch.py --list
     python experiments/launch.py <preset> [--seeds 0 1 2] [--threads 1] [--dry-run] [-- extra overrides]
 
+In the extra overrides ``{seed}`` stands for the seed of each run, e.g.
+``-- artefact_dir=outputs/planners_pendulum/seed_{seed}/artefacts`` reuses another preset's
+MVR model and planner fits (same settings, same hash) instead of recomputing them.
+
 A preset names the experiment, the run name (``outputs/<name>/seed_<k>/``) and its overrides. The
 seeds run one after another in this process's shell (resumable: a rerun skips finished stages);
 launch several presets side by side with ``nohup ... &`` and one thread each. The rows of a
@@ -65,7 +69,8 @@ def main(argv: list[str] | None = None) -> None:
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     for seed in args.seeds:
         cmd = [sys.executable, "-m", "torchrl_dr.run", f"experiment={exp}", f"name={run}", f"seed={seed}",
-               f"num_threads={args.threads}", "progress=false", *overrides, *extra]
+               f"num_threads={args.threads}", "progress=false", *overrides,
+               *(o.replace("{seed}", str(seed)) for o in extra)]
         print(" ".join(cmd), flush=True)
         if not args.dry_run:
             subprocess.run(cmd, env=env, check=True)
