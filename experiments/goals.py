@@ -1,0 +1,65 @@
+"""The issue-12 goal table from ``results/<env>/results.csv``: per method, the mean over seeds of
+the per-seed mean return at nominal, over the whole grid, and over the large perturbations.
+
+Usage: ``python experiments/goals.py <env> [<env> ...]`` (prints Markdown).
+
+Large perturbations (fixed before any run, as in results/REPORT.md): Pendulum lengths +60 %…+100 %;
+Cartpole force +200/+250/+300 % and gravity -100/+75/+100 %; Reacher stiffness 80–100;
+Pendulum random action e >= 0.6.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from torchrl_dr.eval.report import _method_key  # noqa: E402
+
+NOMINAL = {"length": 0.0, "force_mag": 0.0, "gravity": 0.0, "random_action": 0.0,
+           "stiffness_springref50": 0.0, "stiffness_springref100": 0.0}
+LARGE = {"length": (0.6, 0.7, 0.8, 0.9, 1.0), "force_mag": (2.0, 2.5, 3.0), "gravity": (-1.0, 0.75, 1.0),
+         "random_action": (0.6, 0.7, 0.8, 0.9, 1.0),
+         "stiffness_springref50": (80.0, 90.0, 100.0), "stiffness_springref100": (80.0, 90.0, 100.0)}
+
+
+def _mean_se(xs: list[float]) -> tuple[float, float]:
+    n = len(xs)
+    m = math.fsum(xs) / n
+    return m, (math.sqrt(math.fsum((x - m) ** 2 for x in xs) / (n - 1) / n) if n > 1 else float("nan"))
+
+
+def table(env: str) -> str:
+    with open(Path("results") / env / "results.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    per = defaultdict(list)
+    for r in rows:
+        per[(r["perturbation"], r["method"], r["seed"], float(r["value"]))].append(float(r["return"]))
+    seed_mean = {k: math.fsum(v) / len(v) for k, v in per.items()}
+    out = [f"### {env}", "", "| perturbation | method | seeds | nominal | grid average | large |", "|---|---|---|---|---|---|"]
+    for pert in sorted({k[0] for k in seed_mean}):
+        for method in sorted({k[1] for k in seed_mean if k[0] == pert}, key=_method_key):
+            seeds = sorted({k[2] for k in seed_mean if k[:2] == (pert, method)})
+            cells = []
+            for pick in (lambda v: v == NOMINAL.get(pert), lambda v: True, lambda v: v in LARGE.get(pert, ())):
+                xs = []
+                for s in seeds:
+                    vals = [m for (p, mm, ss, v), m in seed_mean.items() if (p, mm, ss) == (pert, method, s) and pick(v)]
+                    if vals:
+                        xs.append(math.fsum(vals) / len(vals))
+                if xs:
+                    mu, se = _mean_se(xs)
+                    cells.append(f"{mu:.1f}" + ("" if math.isnan(se) else f" ± {se:.1f}"))
+                else:
+                    cells.append("-")
+            out.append(f"| {pert} | {method} | {len(seeds)} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2:
+        raise SystemExit(__doc__)
+    print("\n".join(table(env) for env in sys.argv[1:]))
