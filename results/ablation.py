@@ -13,10 +13,11 @@ perturbation.
 from __future__ import annotations
 
 import csv
-import math
 import sys
 from collections import defaultdict
 from pathlib import Path
+
+from torchrl_dr.eval.stats import mean_se
 
 
 def _seed_stats(rows: list[dict], method: str) -> dict[str, tuple]:
@@ -34,12 +35,6 @@ def _seed_stats(rows: list[dict], method: str) -> dict[str, tuple]:
         out[pert] = (mean[nominal], sum(mean.values()) / len(values), sum(mean[v] for v in far) / len(far),
                      mean[values[0]], len(per[(pert, nominal)]))
     return out
-
-
-def _mean_se(xs: list[float]) -> tuple[float, float]:
-    m = sum(xs) / len(xs)
-    se = math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1) / len(xs)) if len(xs) > 1 else float("nan")
-    return m, se
 
 
 def main() -> None:
@@ -71,7 +66,7 @@ def main() -> None:
             if not runs:
                 continue
             nom, avg, large, first = (sum(r[i] for r in runs) / len(runs) for i in range(4))
-            _, se = _mean_se([r[1] for r in runs])
+            _, se = mean_se([r[1] for r in runs], single=float("nan"))
             avg_s = f"{avg:.1f}" if len(runs) == 1 else f"{avg:.1f} ± {se:.1f}"
             print(f"| {label} | {len(runs)} | {nom:.1f} | {avg_s} | {large:.1f} | {first:.1f} | {runs[0][4]} |")
         print()

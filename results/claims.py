@@ -14,7 +14,7 @@ import csv
 import sys
 from collections import defaultdict
 
-ORDER = ["MVR+RFQI", "MVR+FQI", "SAC", "MPC", "RFQI", "FQI"]
+from torchrl_dr.eval.stats import sort_methods
 
 
 def main():
@@ -34,7 +34,7 @@ def main():
     nseeds = {k: len(v) for k, v in sm.items()}
     for env, pert in sorted({(k[0], k[1]) for k in mean}):
         values = sorted({k[2] for k in mean if k[:2] == (env, pert)})
-        methods = sorted({k[3] for k in mean if k[:2] == (env, pert)}, key=lambda m: ORDER.index(m) if m in ORDER else 99)
+        methods = sort_methods(k[3] for k in mean if k[:2] == (env, pert))
         nominal = 0.0 if 0.0 in values else values[0]
         far = sorted(values, key=lambda v: abs(v - nominal))[-max(1, len(values) // 3):]
         print(f"### {env} / {pert} ({max(nseeds[(env, pert, values[0], m)] for m in methods)} seed(s))\n")

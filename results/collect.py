@@ -16,22 +16,13 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import shutil
 import sys
 from collections import defaultdict
 from pathlib import Path
 
 from torchrl_dr.eval.report import make_report
-
-ORDER = ["MVR+RFQI", "MVR+FQI", "SAC", "MPC", "RFQI", "FQI"]
-
-
-def mean_se(xs):
-    n = len(xs)
-    m = sum(xs) / n
-    se = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1) / n) if n > 1 else float("nan")
-    return m, se
+from torchrl_dr.eval.stats import mean_se, sort_methods
 
 
 def main():
@@ -76,7 +67,7 @@ def main():
         per[(r["perturbation"], float(r["value"]), r["method"], r["seed"])].append(float(r["return"]))
     seed_mean = {k: sum(v) / len(v) for k, v in per.items()}
     perts = sorted({k[0] for k in seed_mean})
-    methods = sorted({k[2] for k in seed_mean}, key=lambda m: ORDER.index(m) if m in ORDER else 99)
+    methods = sort_methods(k[2] for k in seed_mean)
     lines = [f"# {env}: {len(seeds)} seed(s) ({', '.join(seeds)})", "",
              "Mean over seeds of the per-seed mean return (each seed: the episodes of results.csv) "
              "± standard error across seeds (nan with one seed).", ""]
@@ -89,7 +80,7 @@ def main():
             for m in methods:
                 xs = [seed_mean[(p, v, m, s)] for s in sorted({k[3] for k in seed_mean}) if (p, v, m, s) in seed_mean]
                 if xs:
-                    mu, se = mean_se(xs)
+                    mu, se = mean_se(xs, single=float("nan"))
                     grid[m].append(mu)
                     cells.append(f"{mu:.1f} ± {se:.1f}")
                 else:

@@ -23,6 +23,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_dr.baselines import EpsilonGreedy
 from torchrl_dr.eval.harness import rollout_returns
+from torchrl_dr.eval.stats import mean_se
 from torchrl_dr.pipeline import stages
 from omegaconf import OmegaConf
 
@@ -59,7 +60,8 @@ def main():
     def true_ret(policy, seed=123):
         g = torch.Generator().manual_seed(seed)
         r = rollout_returns(sim, policy, a.episodes, g)
-        return [round(float(r.mean()), 1), round(float(r.std() / r.numel() ** 0.5), 1)]
+        mean, se = mean_se(r.flatten().tolist())
+        return [round(mean, 1), round(se, 1)]
 
     low, high = sim.action_bounds
     for stage, label in (("behavior_model", "sac_model"), ("baseline_true", "sac_true")):

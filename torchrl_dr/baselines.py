@@ -57,21 +57,21 @@ TRANSITION_KEYS: tuple[Any, ...] = (
 
 
 def fused_adam(params: Sequence[torch.Tensor] | Any, lr: float) -> torch.optim.Adam:
-    """Adam with torch's fused CPU kernel when available (one kernel per step, not per tensor).
+    """Adam with torch's fused kernel (one kernel per step, not per tensor).
+
+    The project's one Adam factory is :func:`torchrl_dr.trainers.offline.make_adam`; this name
+    is kept for existing callers.
 
     Args:
         params: parameters (or parameter groups).
         lr: learning rate.
 
     Returns:
-        ``torch.optim.Adam(params, lr, fused=True)``, or the foreach version where fused is
-        not supported by the installed torch.
+        ``make_adam(params, lr, "fused")``.
     """
-    params = list(params)
-    try:
-        return torch.optim.Adam(params, lr=lr, fused=True)
-    except (RuntimeError, TypeError, ValueError):
-        return torch.optim.Adam(params, lr=lr, foreach=True)
+    from torchrl_dr.trainers.offline import make_adam
+
+    return make_adam(params, lr, "fused")
 
 
 def make_sac_actor(obs_dim: int, action_low: torch.Tensor, action_high: torch.Tensor,

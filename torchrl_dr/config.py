@@ -23,6 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional
 
+from torchrl_dr import registry
+
 __all__ = [
     "EnvConfig",
     "ModelConfig",
@@ -42,13 +44,9 @@ __all__ = [
     "METHOD_LABELS",
 ]
 
-#: config key of each offline method -> the label the paper uses (CSV ``method`` column).
-METHOD_LABELS: Dict[str, str] = {
-    "mvr_rfqi": "MVR+RFQI",
-    "mvr_fqi": "MVR+FQI",
-    "rfqi": "RFQI",
-    "fqi": "FQI",
-}
+#: config key of each offline method (``algo.<key>``) -> the label the paper uses (CSV ``method``
+#: column); a view of :data:`torchrl_dr.registry.METHODS` (the entries of kind ``offline``).
+METHOD_LABELS: Dict[str, str] = registry.offline_method_labels()
 
 
 @dataclass
@@ -368,13 +366,13 @@ def register_configs() -> None:
 
 # Values the stages check (kept next to the schema so the config test can see them).
 VALID_CHOICES: Dict[str, List[str]] = {
-    "env.name": ["pendulum", "cartpole", "reacher"],
+    "env.name": registry.system_names(),
     "model.hyperparameters": ["paper", "fit"],
     "collector.strategy": ["mvr", "random"],
     "behavior.kind": ["sac", "mpc"],
     "behavior.dataset.model_mode": ["mean", "sample"],
     "method.data": ["model", "simulator"],
-    "method.divergence": ["tv", "kl", "chi2"],
+    "method.divergence": list(registry.DIVERGENCES),
     "perturbation.mode": ["relative", "absolute"],
 }
 

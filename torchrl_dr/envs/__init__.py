@@ -1,5 +1,6 @@
 """Simulators (generative models) and environments of torchrl_dr."""
 
+from torchrl_dr import registry
 from torchrl_dr.envs.cartpole import CartpoleSimulator
 from torchrl_dr.envs.gp_env import GPModelEnv
 from torchrl_dr.envs.gym_envs import GYM_IDS, SimulatorGymEnv, register_gym_envs
@@ -23,18 +24,16 @@ __all__ = [
     "GYM_IDS",
 ]
 
-SIMULATORS: dict[str, type[Simulator]] = {
-    "pendulum": PendulumSimulator,
-    "cartpole": CartpoleSimulator,
-    "reacher": ReacherSimulator,
-}
+#: simulator name -> class, a view of :data:`torchrl_dr.registry.SYSTEMS`.
+SIMULATORS: dict[str, type[Simulator]] = {name: s.simulator_cls for name, s in registry.SYSTEMS.items()}
 
 
 def make_simulator(name: str, **params: float) -> Simulator:
     """Builds a simulator (generative model) by name.
 
     Args:
-        name: one of ``"pendulum"``, ``"cartpole"``, ``"reacher"``.
+        name: a registered simulator (:data:`torchrl_dr.registry.SYSTEMS`: ``"pendulum"``,
+            ``"cartpole"``, ``"reacher"``).
         **params: physical-constant overrides (knobs), plus ``noise_std`` and ``dtype``.
 
     Returns:
@@ -43,9 +42,7 @@ def make_simulator(name: str, **params: float) -> Simulator:
     Raises:
         ValueError: on an unknown name or invalid knob.
     """
-    if name not in SIMULATORS:
-        raise ValueError(f"unknown simulator {name!r}; expected one of {sorted(SIMULATORS)}")
-    return SIMULATORS[name](**params)
+    return registry.system(name).simulator_cls(**params)
 
 
 register_gym_envs()

@@ -26,15 +26,11 @@ import numpy as np
 import torch
 
 from torchrl_dr.envs.simulator import Simulator
+from torchrl_dr.registry import GYM_IDS, SYSTEMS
 
 __all__ = ["SimulatorGymEnv", "register_gym_envs", "GYM_IDS"]
 
-#: gymnasium id -> simulator name.
-GYM_IDS: dict[str, str] = {
-    "torchrl_dr/Pendulum-v0": "pendulum",
-    "torchrl_dr/Cartpole-v0": "cartpole",
-    "torchrl_dr/Reacher-v0": "reacher",
-}
+# GYM_IDS (gymnasium id -> simulator name) is a view of torchrl_dr.registry.SYSTEMS.
 
 
 class SimulatorGymEnv(gym.Env):
@@ -124,8 +120,6 @@ class SimulatorGymEnv(gym.Env):
 
 def register_gym_envs() -> None:
     """Registers the ids of :data:`GYM_IDS` with gymnasium (idempotent)."""
-    from torchrl_dr.envs import SIMULATORS
-
     for env_id, name in GYM_IDS.items():
         if env_id in gym.registry:
             continue
@@ -133,5 +127,5 @@ def register_gym_envs() -> None:
             id=env_id,
             entry_point="torchrl_dr.envs.gym_envs:SimulatorGymEnv",
             kwargs={"name": name},
-            max_episode_steps=SIMULATORS[name].horizon,
+            max_episode_steps=SYSTEMS[name].horizon,
         )

@@ -30,19 +30,9 @@ from typing import Any, ClassVar
 
 import torch
 
+from torchrl_dr.angles import wrap_angle
+
 __all__ = ["Simulator", "wrap_angle"]
-
-
-def wrap_angle(x: torch.Tensor) -> torch.Tensor:
-    """Wraps angles to [-pi, pi).
-
-    Args:
-        x: angles in radians, any shape.
-
-    Returns:
-        ``x`` mapped to [-pi, pi), same shape and dtype.
-    """
-    return torch.remainder(x + math.pi, 2 * math.pi) - math.pi
 
 
 class Simulator(abc.ABC):

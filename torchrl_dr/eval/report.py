@@ -20,15 +20,14 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_dr.eval.harness import read_results
+from torchrl_dr.eval.stats import mean_se, method_order, method_sort_key
 
 __all__ = ["aggregate", "queries_table", "results_tables", "plot_results", "make_report", "METHOD_ORDER"]
 
-#: column order of the paper's Table 2.
-METHOD_ORDER: tuple[str, ...] = ("MVR+RFQI", "MVR+FQI", "SAC", "MPC", "RFQI", "FQI")
+#: column order of the paper's Table 2 (a view of :func:`torchrl_dr.registry.method_order`).
+METHOD_ORDER: tuple[str, ...] = tuple(method_order())
 
-
-def _method_key(m: str) -> tuple[int, str]:
-    return (METHOD_ORDER.index(m) if m in METHOD_ORDER else len(METHOD_ORDER), m)
+_method_key = method_sort_key
 
 
 def aggregate(rows: Iterable[Mapping[str, Any]]) -> dict[tuple[str, str, str], list[tuple[float, float, float, int]]]:
@@ -46,10 +45,8 @@ def aggregate(rows: Iterable[Mapping[str, Any]]) -> dict[tuple[str, str, str], l
         groups[(r["env"], r["perturbation"], r["method"], float(r["value"]))].append(float(r["return"]))
     out: dict[tuple[str, str, str], list[tuple[float, float, float, int]]] = defaultdict(list)
     for (env, pert, method, value), rets in groups.items():
-        n = len(rets)
-        mean = math.fsum(rets) / n
-        var = math.fsum((x - mean) ** 2 for x in rets) / (n - 1) if n > 1 else 0.0
-        out[(env, pert, method)].append((value, mean, math.sqrt(var / n), n))
+        mean, se = mean_se(rets, single=0.0)
+        out[(env, pert, method)].append((value, mean, se, len(rets)))
     for v in out.values():
         v.sort()
     return dict(out)

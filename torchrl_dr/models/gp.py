@@ -23,7 +23,6 @@ does not depend on the targets, which is what MVR's batch mode uses.
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
@@ -33,6 +32,8 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from torchrl_dr.angles import wrap_angle
+
 if TYPE_CHECKING:
     from torchrl_dr.envs.simulator import Simulator
 
@@ -40,18 +41,6 @@ __all__ = ["GPDynamicsModel", "wrap_angle"]
 
 _DTYPE = torch.float64
 _BLOCK = 512
-
-
-def wrap_angle(x: torch.Tensor) -> torch.Tensor:
-    """Wraps angles to [-π, π).
-
-    Args:
-        x: angles in radians, any shape.
-
-    Returns:
-        ``x`` shifted by a multiple of 2π into [-π, π).
-    """
-    return torch.remainder(x + math.pi, 2 * math.pi) - math.pi
 
 
 def _as_vector(value, dim: int, name: str) -> torch.Tensor:
@@ -275,23 +264,23 @@ class GPDynamicsModel(nn.Module):
 
         Args:
             sim: a simulator following the contract in docs/CONTRACTS.md.
-            hyperparams: a key of :data:`torchrl_dr.models.hyperparams.HYPERPARAMS` ("pendulum",
-                "cartpole", "reacher"), a dict with ``lengthscales``/``signal_std``/``noise_std``, or
+            hyperparams: a registered system (:data:`torchrl_dr.registry.SYSTEMS`: "pendulum",
+                "cartpole", "reacher"; its GP hyperparameters), a dict with ``lengthscales``/``signal_std``/``noise_std``, or
                 None: the simulator's ``name`` attribute is looked up, else unit hyperparameters.
             **kwargs: further constructor arguments (override ``hyperparams`` entries).
 
         Returns:
             An empty :class:`GPDynamicsModel`.
         """
-        from torchrl_dr.models.hyperparams import HYPERPARAMS
+        from torchrl_dr.registry import SYSTEMS
 
         if hyperparams is None:
             hyperparams = getattr(sim, "name", None)
-            hp = dict(HYPERPARAMS.get(hyperparams, {})) if isinstance(hyperparams, str) else {}
+            hp = SYSTEMS[hyperparams].gp_hyperparams if hyperparams in SYSTEMS else {}
         elif isinstance(hyperparams, str):
-            if hyperparams not in HYPERPARAMS:
-                raise ValueError(f"unknown hyperparams {hyperparams!r}, expected one of {sorted(HYPERPARAMS)}")
-            hp = dict(HYPERPARAMS[hyperparams])
+            if hyperparams not in SYSTEMS:
+                raise ValueError(f"unknown hyperparams {hyperparams!r}, expected one of {sorted(SYSTEMS)}")
+            hp = SYSTEMS[hyperparams].gp_hyperparams
         else:
             hp = dict(hyperparams)
         hp.update(kwargs)

@@ -11,6 +11,8 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from torchrl_dr.models.kernels import make_ard_rbf_kernel
+
 if TYPE_CHECKING:
     import gpytorch
 
@@ -47,15 +49,7 @@ def make_gpytorch_model(
         def __init__(self, tx, ty, lik):
             super().__init__(tx, ty, lik)
             self.mean_module = gpytorch.means.ZeroMean(batch_shape=batch)
-            self.covar_module = gpytorch.kernels.ScaleKernel(
-                gpytorch.kernels.RBFKernel(
-                    ard_num_dims=di,
-                    batch_shape=batch,
-                    lengthscale_constraint=gpytorch.constraints.Positive(),
-                ),
-                batch_shape=batch,
-                outputscale_constraint=gpytorch.constraints.Positive(),
-            )
+            self.covar_module = make_ard_rbf_kernel(lengthscales, signal_std.to(torch.float64) ** 2)
 
         def forward(self, inp):
             return gpytorch.distributions.MultivariateNormal(self.mean_module(inp), self.covar_module(inp))
@@ -64,8 +58,6 @@ def make_gpytorch_model(
         batch_shape=batch, noise_constraint=gpytorch.constraints.GreaterThan(1e-10)
     ).double()
     model = _BatchGP(xb, yb, lik).double()
-    model.covar_module.base_kernel.lengthscale = lengthscales.to(torch.float64).unsqueeze(-2)
-    model.covar_module.outputscale = signal_std.to(torch.float64) ** 2
     lik.noise = (noise_std.to(torch.float64) ** 2).clamp_min(2e-10).unsqueeze(-1)
     return model, lik
 

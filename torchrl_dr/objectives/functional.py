@@ -35,9 +35,9 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-__all__ = ["worst_case_expectation", "check_rho", "DIVERGENCES"]
+from torchrl_dr.registry import DIVERGENCES
 
-DIVERGENCES = ("tv", "kl", "chi2")
+__all__ = ["worst_case_expectation", "check_rho", "DIVERGENCES"]
 
 # Bisection on log(beta), beta = 1/alpha in units of the value range of each row. The bracket
 # [-30, 30] covers KL radii from ~1e-26 up to the point where the answer is the minimum; 40 halvings

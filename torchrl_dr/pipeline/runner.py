@@ -29,6 +29,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_dr.baselines import PlanningSimulatorEnv
+from torchrl_dr import registry
 from torchrl_dr.config import METHOD_LABELS, Config, perturbation_configs, validate
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
 from torchrl_dr.eval.harness import EvalMethod, Perturbation, evaluate, write_results
@@ -99,7 +100,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     progress = bool(cfg.progress)
     nominal = stages.build_simulator(env_cfg)
     kind = cfg.behavior.kind
-    online_label = "SAC" if kind == "sac" else "MPC"
+    online_label = registry.online_label(kind)
     common_key = {"env": env_cfg, "seed": seed}
     all_labels = [METHOD_LABELS[k] for k in METHOD_LABELS] + [online_label]
     wanted = set(cfg.eval.methods) if len(cfg.eval.methods) > 0 else set(all_labels)
@@ -204,8 +205,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         plan_sim = stages.build_simulator(env_cfg)
         mpc = stages.make_mpc_policy(PlanningSimulatorEnv(plan_sim, seed=stages.stage_seed(seed, "mpc_eval")), mpc_cfg)
         methods.append(EvalMethod(online_label, mpc, queries=0, planning_counter=lambda: plan_sim.num_queries))
-    order = ["MVR+RFQI", "MVR+FQI", online_label, "RFQI", "FQI"]
-    methods.sort(key=lambda e: order.index(e.label))
+    methods.sort(key=lambda e: registry.method_sort_key(e.label))
     if not methods:
         raise ValueError("no method to evaluate: every method is disabled or filtered out by eval.methods")
 

@@ -49,6 +49,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
+from torchrl_dr.registry import DIVERGENCES
+
 __all__ = [
     "beta_fixed",
     "beta_n",
@@ -62,7 +64,6 @@ __all__ = [
     "DIVERGENCES",
 ]
 
-DIVERGENCES = ("kl", "chi2", "tv")
 LEMMA1_CONSTANT = 2.0 * math.e
 
 

@@ -44,6 +44,8 @@ from dataclasses import dataclass
 import gpytorch
 import torch
 
+from torchrl_dr.models.kernels import make_ard_rbf_kernel as _ard_kernel
+
 __all__ = [
     "make_ard_rbf_kernel",
     "pool_kernel_matrices",
@@ -83,11 +85,7 @@ def make_ard_rbf_kernel(lengthscale: Sequence[float], outputscale: float) -> gpy
     if ls.numel() == 0 or not torch.isfinite(ls).all() or (ls <= 0).any():
         raise ValueError(f"lengthscale must be finite positive numbers, got {ls.tolist()}")
     _check_finite_positive("outputscale", float(outputscale))
-    base = gpytorch.kernels.RBFKernel(ard_num_dims=ls.numel())
-    kernel = gpytorch.kernels.ScaleKernel(base).double()
-    kernel.base_kernel.lengthscale = ls.reshape(1, -1)
-    kernel.outputscale = torch.tensor(float(outputscale), dtype=torch.float64)
-    return kernel
+    return _ard_kernel(ls, float(outputscale))
 
 
 def uniform_pool(num: int, dim: int, generator: torch.Generator) -> torch.Tensor:

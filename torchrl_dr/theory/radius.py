@@ -43,6 +43,8 @@ from typing import Literal, Protocol
 
 import torch
 
+from torchrl_dr.registry import DIVERGENCES
+
 __all__ = [
     "gaussian_divergence",
     "calibrated_radius",
@@ -52,7 +54,8 @@ __all__ = [
     "RADIUS_DIVERGENCES",
 ]
 
-RADIUS_DIVERGENCES = ("kl", "chi2", "tv")
+#: the divergences a calibrated radius exists for: every registered one.
+RADIUS_DIVERGENCES = DIVERGENCES
 Divergence = Literal["kl", "chi2", "tv"]
 
 

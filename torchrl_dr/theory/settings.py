@@ -3,7 +3,8 @@
 The kernel hyperparameters are the ones the paper reused from the BARL code base (ARD
 squared-exponential per output, k = alpha^2 exp(-0.5 sum ((x - x') / l)^2), inputs (s, a)
 normalised to [-1, 1], GP noise std 0.01), read from
-:data:`torchrl_dr.models.hyperparams.HYPERPARAMS` so the bounds use the kernels the GP uses.
+:data:`torchrl_dr.registry.SYSTEMS` (dimensions, budgets, GP hyperparameters) so the bounds use
+the kernels the GP uses.
 
 Glossary (code name -> paper symbol):
     state_dim: d = dim(S), the number of GP outputs.
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 
 import gpytorch
 
-from torchrl_dr.models.hyperparams import HYPERPARAMS
+from torchrl_dr.registry import SYSTEMS
 from torchrl_dr.theory.information_gain import make_ard_rbf_kernel
 
 __all__ = ["PaperSetting", "PAPER_SETTINGS", "paper_kernels"]
@@ -53,13 +54,10 @@ class PaperSetting:
         return self.state_dim + self.action_dim
 
 
-#: (state_dim, action_dim, paper MVR budget) per environment.
-_DIMS = {"pendulum": (2, 1, 60), "cartpole": (4, 1, 150), "reacher": (8, 2, 2000)}
-
-
-def _from_hyperparams(name: str) -> PaperSetting:
-    hp = HYPERPARAMS[name]
-    ds, da, budget = _DIMS[name]
+def _from_registry(name: str) -> PaperSetting:
+    system = SYSTEMS[name]
+    hp = system.gp_hyperparams
+    ds, da, budget = system.state_dim, system.action_dim, system.budget
     noise = hp["noise_std"]
     noise = float(noise if isinstance(noise, (int, float)) else max(noise))
     return PaperSetting(
@@ -69,7 +67,7 @@ def _from_hyperparams(name: str) -> PaperSetting:
     )
 
 
-PAPER_SETTINGS: dict[str, PaperSetting] = {name: _from_hyperparams(name) for name in _DIMS}
+PAPER_SETTINGS: dict[str, PaperSetting] = {name: _from_registry(name) for name in SYSTEMS}
 
 
 def paper_kernels(setting: PaperSetting) -> list[gpytorch.kernels.ScaleKernel]:
