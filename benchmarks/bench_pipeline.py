@@ -64,12 +64,11 @@ SCALED_STAGES = ("behavior_model", "baseline_true", "dataset_model", "dataset_si
 
 def scaled_overrides(experiment: str, scale: float) -> list[str]:
     """Hydra overrides multiplying the experiment's SAC steps, dataset size and offline steps by ``scale``."""
-    from hydra import compose, initialize_config_dir
+    from hydra import compose, initialize_config_module
 
-    from torchrl_dr.config import METHOD_LABELS, register_configs
+    from torchrl_dr.config import METHOD_LABELS
 
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_module(config_module="torchrl_dr.conf", version_base="1.3"):
         cfg = compose(config_name="config", overrides=[f"experiment={experiment}"])
     sc = lambda v: max(1, round(v * scale))  # noqa: E731
     out = [f"behavior.sac.model_steps={sc(cfg.behavior.sac.model_steps)}",

@@ -13,7 +13,7 @@ from omegaconf.errors import ConfigKeyError, ValidationError
 from torchrl_dr.config import METHOD_LABELS, Config, perturbation_configs, register_configs, validate
 from torchrl_dr.pipeline.artefacts import config_hash
 
-CONF = str(Path(__file__).resolve().parent.parent / "conf")
+CONF = str(Path(__file__).resolve().parent.parent / "torchrl_dr" / "conf")
 EXPERIMENTS = sorted(p.stem for p in (Path(CONF) / "experiment").glob("*.yaml"))
 
 register_configs()

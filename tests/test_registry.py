@@ -84,3 +84,14 @@ def test_mean_se():
     assert math.isnan(mean_se([3.0], single=float("nan"))[1])
     with pytest.raises(ValueError, match="at least one value"):
         mean_se([])
+def test_system_conf_files_exist():
+    from importlib.resources import files
+
+    conf = files("torchrl_dr") / "conf"
+    for s in registry.SYSTEMS.values():
+        assert (conf / "env" / f"{s.name}.yaml").is_file()
+        assert (conf / "experiment" / f"{s.experiment}.yaml").is_file()
+        for e in s.eval_configs:
+            assert (conf / "eval" / f"{e}.yaml").is_file()
+
+

@@ -1,6 +1,6 @@
 """Structured configuration of the experiment pipeline (hydra / OmegaConf schema).
 
-Each dataclass is the schema of one hydra config group under ``conf/``; :class:`Config` is the
+Each dataclass is the schema of one hydra config group under ``torchrl_dr/conf/``; :class:`Config` is the
 root. The schemas are registered in hydra's ``ConfigStore`` by :func:`register_configs` (called
 by :mod:`torchrl_dr.run`), so an unknown key or a value of the wrong type fails with hydra's
 message before any stage runs. This module does not import hydra at import time: library code
@@ -345,7 +345,7 @@ class Config:
 def register_configs() -> None:
     """Registers the schemas in hydra's ``ConfigStore``.
 
-    The root schema is stored as ``base_config`` (the first entry of ``conf/config.yaml``'s
+    The root schema is stored as ``base_config`` (the first entry of ``torchrl_dr/conf/config.yaml``'s
     defaults list) and each group schema as ``<group>/base_<group>`` so group yaml files can
     extend it.
     """

@@ -1,6 +1,6 @@
 """Hydra entry point of the paper's experiments: ``python -m torchrl_dr.run experiment=<name>``.
 
-Experiments (``conf/experiment/``): ``default`` (a small Pendulum pipeline, what runs with no
+Experiments (``torchrl_dr/conf/experiment/``, shipped in the package): ``default`` (a small Pendulum pipeline, what runs with no
 arguments), ``smoke`` (every stage, tiny budgets), ``pendulum`` (length perturbation, Figure 1),
 ``pendulum_action`` (random-action perturbation), ``cartpole`` (force and gravity), ``reacher``
 (stiffness with springref 50 and 100). Any key can be overridden (``seed=3``,
@@ -22,14 +22,12 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from torchrl_dr.config import register_configs, validate
-
-register_configs()
-
-_CONF = str(Path(__file__).resolve().parent.parent / "conf")
+import torchrl_dr.conf  # noqa: F401  (registers the structured schemas)
+from torchrl_dr.config import validate
 
 
-@hydra.main(version_base="1.3", config_path=_CONF, config_name="config")
+# config_path is relative to this module: torchrl_dr/conf, inside the installed package.
+@hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig) -> None:
     """Validates ``cfg`` and runs (or resumes) the pipeline in hydra's output directory."""
     validate(cfg)

@@ -1,0 +1,20 @@
+"""The hydra configs of ``python -m torchrl_dr.run``, shipped inside the package.
+
+Importing this package registers the structured schemas (:func:`torchrl_dr.config.register_configs`:
+``base_config`` and ``<group>/base_<group>``) in hydra's ``ConfigStore``, which the yaml files
+extend. Hydra imports it when it reads ``pkg://torchrl_dr.conf``, so another project can use
+these groups by adding the package to its search path::
+
+    # my_project/conf/config.yaml
+    defaults:
+      - base_config
+      - env: cartpole
+      - _self_
+    hydra:
+      searchpath:
+        - pkg://torchrl_dr.conf
+"""
+
+from torchrl_dr.config import register_configs
+
+register_configs()
