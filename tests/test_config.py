@@ -142,3 +142,17 @@ def test_every_perturbation_grid_names_real_knobs(experiment):
                 assert sim.params[knobs[0]] == pytest.approx(expected)
                 for k, v in dict(p.fixed).items():
                     assert sim.params[k] == v
+
+
+@pytest.mark.parametrize("backend", ["csv", "tensorboard", "wandb"])
+def test_logger_group_composes(backend):
+    cfg = _compose(["experiment=smoke", f"logger={backend}"])
+    validate(cfg)
+    assert cfg.logger.backend == backend
+    assert _compose(["experiment=smoke"]).logger.backend == "csv"
+
+
+def test_bad_logger_backend_fails_validation():
+    cfg = _compose(["experiment=smoke", "logger.backend=mlflow"])
+    with pytest.raises(ValueError, match="logger.backend='mlflow'"):
+        validate(cfg)

@@ -102,11 +102,20 @@ def test_changed_setting_reruns_only_dependent_stages(smoke, tmp_path):
 
 
 def test_same_seed_same_results_csv(smoke, tmp_path):
+    """A fresh run reproduces results.csv; it logs to TensorBoard, which changes no number."""
     run_dir, _ = smoke
-    proc = _run(["experiment=smoke", f"hydra.run.dir={tmp_path / 'fresh'}"])
+    pytest.importorskip("tensorboard")
+    proc = _run(["experiment=smoke", f"hydra.run.dir={tmp_path / 'fresh'}", "logger=tensorboard"])
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "[skip]" not in proc.stdout
     assert (tmp_path / "fresh" / "results.csv").read_bytes() == (run_dir / "results.csv").read_bytes()
+    logs = tmp_path / "fresh" / "logs"
+    for stage in ("behavior_model", "baseline_true", "offline_mvr_rfqi", "offline_mvr_fqi", "offline_rfqi",
+                  "offline_fqi"):
+        events = list((logs / stage).rglob("events.out.tfevents.*"))
+        assert events and events[0].stat().st_size > 0, stage
+    # the default csv logger keeps the trainers' CSVs inside the artefacts
+    assert list((run_dir / "artefacts").glob("offline_fqi-*/logs/train/scalars/loss_qvalue.csv"))
 
 
 @pytest.mark.parametrize(

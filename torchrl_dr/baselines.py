@@ -36,6 +36,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, CEMPlanner, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
+from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
@@ -135,6 +136,7 @@ def train_sac(
     progress: Callable[[str], None] | None = None,
     checkpoint_path: str | os.PathLike | None = None,
     checkpoint_every: int = 10_000,
+    logger: Logger | None = None,
 ) -> tuple[ProbabilisticActor, dict[str, Any]]:
     """Trains SAC (TorchRL ``SACLoss``, twin critics, learned temperature) on ``env``.
 
@@ -159,6 +161,10 @@ def train_sac(
             resumed run ends bit-identical to an uninterrupted one. The simulator's query counter
             (``env.simulator.num_queries``) is advanced by the queries made before the kill.
         checkpoint_every: environment steps between checkpoints (>= 1).
+        logger: optional TorchRL ``Logger`` (see :func:`torchrl_dr.loggers.make_logger`); after
+            each block of updates it receives ``loss_actor``, ``loss_qvalue``, ``loss_alpha``,
+            ``alpha`` and ``recent_return`` (mean of the last 10 finished episodes) at
+            step = environment steps.
 
     Returns:
         ``(actor, info)``: the trained actor and ``{"updates", "update_s", "env_steps",
@@ -261,11 +267,20 @@ def train_sac(
                 updater.step()
             update_s += time.perf_counter() - t0
             updates += n_up
+            if logger is not None:
+                recent = finished[-10:]
+                scalars = {k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha") if k in out}
+                if recent:
+                    scalars["recent_return"] = sum(recent) / len(recent)
+                for key, value in scalars.items():
+                    logger.log_scalar(key, value, step=steps)
         if progress is not None and steps >= next_report * total_steps:
             recent = finished[-10:]
             progress(f"SAC {steps}/{total_steps} steps, {updates} updates, recent return "
                      f"{(sum(recent) / len(recent)) if recent else float('nan'):.1f}")
             next_report += 0.1
+    if logger is not None:
+        logger.flush()
     recent = finished[-10:]
     info = {"updates": updates, "update_s": update_s, "env_steps": steps,
             "final_return": (sum(recent) / len(recent)) if recent else None}

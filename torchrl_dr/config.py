@@ -37,6 +37,7 @@ __all__ = [
     "AlgoConfig",
     "PerturbationConfig",
     "EvalConfig",
+    "LoggerConfig",
     "Config",
     "register_configs",
     "validate",
@@ -315,6 +316,27 @@ class EvalConfig:
 
 
 @dataclass
+class LoggerConfig:
+    """Where the trainers' scalars go (TorchRL ``torchrl.record.loggers``).
+
+    Attributes:
+        backend: ``csv`` (``CSVLogger``, the default: one CSV per scalar in each training stage's
+            artefact, ``logs/train/scalars/``), ``tensorboard`` (``TensorboardLogger``, event
+            files under ``log_dir``), ``wandb`` (``WandbLogger`` in offline mode unless
+            ``offline`` is false; needs the ``wandb`` package) or ``none``.
+        log_dir: directory of the TensorBoard / W&B runs ("" = ``<run_dir>/logs``); each training
+            stage logs to its own experiment ``<stage>`` there. Ignored by ``csv``.
+        project: W&B project name.
+        offline: W&B offline mode (no network; ``wandb sync`` uploads later).
+    """
+
+    backend: str = "csv"
+    log_dir: str = ""
+    project: str = "torchrl_dr"
+    offline: bool = True
+
+
+@dataclass
 class Config:
     """Root config of ``python -m torchrl_dr.run``.
 
@@ -326,7 +348,7 @@ class Config:
             policy, datasets) once.
         num_threads: torch intra-op threads (0 = leave torch's default).
         progress: show progress bars.
-        env, model, collector, behavior, algo, eval: the config groups.
+        env, model, collector, behavior, algo, eval, logger: the config groups.
     """
 
     name: str = "default"
@@ -340,6 +362,7 @@ class Config:
     behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
     algo: AlgoConfig = field(default_factory=AlgoConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
 
 
 def register_configs() -> None:
@@ -360,6 +383,7 @@ def register_configs() -> None:
         ("behavior", BehaviorConfig),
         ("algo", AlgoConfig),
         ("eval", EvalConfig),
+        ("logger", LoggerConfig),
     ):
         cs.store(group=group, name=f"base_{group}", node=node)
 
@@ -374,6 +398,7 @@ VALID_CHOICES: Dict[str, List[str]] = {
     "method.data": ["model", "simulator"],
     "method.divergence": list(registry.DIVERGENCES),
     "perturbation.mode": ["relative", "absolute"],
+    "logger.backend": ["csv", "tensorboard", "wandb", "none"],
 }
 
 
@@ -401,6 +426,8 @@ def validate(cfg: Any) -> None:
     choice("collector.strategy", cfg.collector.strategy)
     choice("behavior.kind", cfg.behavior.kind)
     choice("behavior.dataset.model_mode", cfg.behavior.dataset.model_mode)
+    if "logger" in cfg:
+        choice("logger.backend", cfg.logger.backend)
     positive("collector.budget", cfg.collector.budget)
     positive("collector.num_candidates", cfg.collector.num_candidates)
     positive("collector.queries_per_batch", cfg.collector.queries_per_batch)

@@ -8,6 +8,7 @@ defaults:
   - behavior: sac
   - algo: pendulum_length
   - eval: pendulum_length
+  - logger: csv
   - experiment: default
   - _self_
 
@@ -25,4 +26,4 @@ hydra:
         kv_sep: "="
         item_sep: ","
         # shared settings of a sweep do not name its job directories
-        exclude_keys: [experiment, artefact_dir, eval.methods, hydra/launcher, num_threads, progress]
+        exclude_keys: [experiment, artefact_dir, eval.methods, hydra/launcher, num_threads, progress, logger]

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
+from torchrl.record.loggers import Logger
 
 from torchrl_dr.pipeline.data import load_dataset
 
@@ -58,12 +59,15 @@ def build_loss(method: Mapping[str, Any], algo: Mapping[str, Any], env_cfg: Mapp
 
 
 def offline_stage(dataset_path: Path, method: Mapping[str, Any], algo: Mapping[str, Any], env_cfg: Mapping[str, Any],
-                  seed: int, progress: bool):
+                  seed: int, progress: bool, logger_factory: Callable[[Path], Logger | None] | None = None):
     """Stage function: trains one method on the dataset at ``dataset_path``; writes ``loss.pt``.
 
     Training runs in :class:`torchrl_dr.trainers.OfflineTrainer` (fused Adam, ``SoftUpdate``,
-    CSV logs in the artefact, checkpoints in the stage's work directory so an interrupted run
-    resumes where it stopped).
+    checkpoints in the stage's work directory so an interrupted run resumes where it stopped).
+
+    Args:
+        logger_factory: ``artefact_dir -> Logger`` (see :func:`torchrl_dr.loggers.make_logger`);
+            default: TorchRL ``CSVLogger`` logs in the artefact (``logs/train/scalars/``).
     """
 
     def run(out: Path, work: Path) -> dict[str, Any]:
@@ -72,9 +76,11 @@ def offline_stage(dataset_path: Path, method: Mapping[str, Any], algo: Mapping[s
         torch.manual_seed(seed)
         rb = load_dataset(dataset_path)
         loss = build_loss(method, algo, env_cfg, seed)
+        logger = logger_factory(out) if logger_factory is not None else None
         trainer = OfflineTrainer(
             loss, rb, total_updates=int(method["steps"]), batch_size=int(method["batch_size"]), lr=float(algo["lr"]),
-            tau=float(algo["tau"]), adam_impl="fused", log_dir=out / "logs", exp_name="train",
+            tau=float(algo["tau"]), adam_impl="fused", logger=logger,
+            log_dir=out / "logs" if logger_factory is None else None, exp_name="train",
             log_every=int(algo["log_every"]), checkpoint_dir=work, checkpoint_every=int(algo["checkpoint_every"]),
             resume=True, progress_bar=progress, seed=seed,
         )

@@ -34,6 +34,7 @@ from torchrl_dr.config import METHOD_LABELS, Config, perturbation_configs, valid
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
 from torchrl_dr.eval.harness import EvalMethod, Perturbation, evaluate, write_results
 from torchrl_dr.eval.report import make_report
+from torchrl_dr.loggers import make_logger
 from torchrl_dr.pipeline import offline as offline_mod
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore
@@ -117,6 +118,12 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     mvr_key = {**common_key, "model": _plain(cfg.model), "collector": _plain(cfg.collector)}
     mvr = store.run("mvr", mvr_key, stages.mvr_stage(env_cfg, _plain(cfg.model), _plain(cfg.collector), seed, progress))
 
+    logger_cfg = _plain(cfg.logger) if "logger" in cfg else None
+
+    def logger_for(stage: str) -> Callable[[Path], Any]:
+        """The ``logger`` config's TorchRL logger of one training stage (CSV: in its artefact)."""
+        return lambda out: make_logger(logger_cfg, stage, out / "logs", run_dir)
+
     def model_env(mode: str = "mean", tag: str = "env", num_samples: int = 0):
         model = stages.load_gp_model(mvr.path, env_cfg)
         sim = stages.build_simulator(env_cfg)  # the model env never queries it: its counter stays 0
@@ -138,11 +145,13 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         behavior_arts["model"] = None if not need_model_policy else store.run(
             "behavior_model", {"mvr": mvr.key_hash, "sac": sac_common, "steps": sac_cfg["model_steps"], "seed": seed},
             stages.sac_stage(lambda: model_env("mean", "sac"), sac_cfg, sac_cfg["model_steps"],
-                             stages.stage_seed(seed, "sac", "model"), log if progress else None))
+                             stages.stage_seed(seed, "sac", "model"), log if progress else None,
+                             logger_for("behavior_model")))
         behavior_arts["true"] = None if not need_true_policy else store.run(
             "baseline_true", {**common_key, "sac": sac_common, "steps": sac_cfg["true_steps"]},
             stages.sac_stage(lambda: true_env("sac"), sac_cfg, sac_cfg["true_steps"],
-                             stages.stage_seed(seed, "sac", "true"), log if progress else None))
+                             stages.stage_seed(seed, "sac", "true"), log if progress else None,
+                             logger_for("baseline_true")))
     else:
         behavior_arts["model"] = None  # MPC needs no training: it plans in the env it is given
         behavior_arts["true"] = None
@@ -192,7 +201,8 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         art = store.run(
             f"offline_{name}", {"dataset": ds.key_hash, "method": mcfg, "algo": algo_common, "seed": seed},
             offline_mod.offline_stage(ds.path, mcfg, algo_common, env_cfg,
-                                      stages.stage_seed(seed, "offline", name), progress))
+                                      stages.stage_seed(seed, "offline", name), progress,
+                                      logger_for(f"offline_{name}")))
         upstream = mvr.queries if m.data == "model" else behaviour_queries("true") + ds.queries
         policy = offline_mod.load_offline_policy(art.path, env_cfg, int(cfg.eval.policy_samples))
         methods.append(EvalMethod(METHOD_LABELS[name], policy, queries=upstream))

@@ -24,6 +24,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
+from torchrl.record.loggers import Logger
 
 from torchrl_dr.baselines import EpsilonGreedy, MPCPolicy, make_sac_actor, train_sac
 from torchrl_dr.envs import make_simulator
@@ -150,7 +151,8 @@ def projected_fraction(env: EnvBase) -> float | None:
 
 # ---------------------------------------------------------------------- SAC
 def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], sac_cfg: Mapping[str, Any], steps: int,
-              seed: int, log: Callable[[str], None] | None) -> Callable[[Path, Path], dict[str, Any]]:
+              seed: int, log: Callable[[str], None] | None,
+              logger_factory: Callable[[Path], Logger | None] | None = None) -> Callable[[Path, Path], dict[str, Any]]:
     """Stage: SAC (TorchRL ``SACLoss``) for ``steps`` environment steps; writes ``actor.pt``.
 
     Args:
@@ -160,11 +162,14 @@ def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], sac_cfg: Map
         steps: environment steps.
         seed: seed of torch's global generator (SAC's exploration and replay sampling).
         log: optional progress callable.
+        logger_factory: ``artefact_dir -> Logger`` receiving SAC's scalars (see
+            :func:`torchrl_dr.loggers.make_logger`); None: no scalar logs.
     """
 
     def run(out: Path, work: Path) -> dict[str, Any]:
         torch.manual_seed(seed)
         env, true_sim = env_factory()
+        logger = logger_factory(out) if logger_factory is not None else None
         before = true_sim.num_queries
         actor, info = train_sac(
             env, int(steps), num_envs=int(sac_cfg["num_envs"]), init_random_steps=int(sac_cfg["init_random_steps"]),
@@ -172,6 +177,7 @@ def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], sac_cfg: Map
             batch_size=int(sac_cfg["batch_size"]), buffer_size=int(sac_cfg["buffer_size"]), lr=float(sac_cfg["lr"]),
             hidden=list(sac_cfg["hidden"]), gamma=float(sac_cfg["gamma"]), tau=float(sac_cfg["tau"]), progress=log,
             checkpoint_path=work / "sac_checkpoint.pt", checkpoint_every=int(sac_cfg.get("checkpoint_every", 10_000)),
+            logger=logger,
         )
         torch.save({"state_dict": actor.state_dict(), "hidden": list(sac_cfg["hidden"])}, out / "actor.pt")
         return {"queries": true_sim.num_queries - before, "projected_fraction": projected_fraction(env), **info}

@@ -24,6 +24,7 @@ from torch import nn
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import ReplayBuffer
 from torchrl.objectives import LossModule, SoftUpdate
+from torchrl.record.loggers import Logger
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
@@ -107,8 +108,11 @@ class OfflineTrainer:
             ``None`` for a loss without target networks.
         optimizer: optional factory ``params -> torch.optim.Optimizer`` replacing Adam.
         adam_impl: ``"fused"``, ``"foreach"`` or ``"single"`` for the default Adam.
-        log_dir: directory of the CSV logs (``<log_dir>/<exp_name>/scalars/*.csv``); ``None``: no logs.
-        exp_name: name of the CSV experiment.
+        logger: any TorchRL ``Logger`` (``CSVLogger``, ``TensorboardLogger``, ``WandbLogger``, see
+            :func:`torchrl_dr.loggers.make_logger`) receiving the scalars; overrides ``log_dir``.
+        log_dir: directory of the default CSV logs (``<log_dir>/<exp_name>/scalars/*.csv``) when no
+            ``logger`` is given; ``None`` (and no ``logger``): no logs.
+        exp_name: name of the default CSV experiment.
         log_every: updates between log rows (0: never).
         checkpoint_dir: directory of ``checkpoint.pt``; ``None``: no checkpoints.
         checkpoint_every: updates between checkpoints (0: only at the end of :meth:`train`).
@@ -128,6 +132,7 @@ class OfflineTrainer:
         tau: float | None = 0.005,
         optimizer: Callable[[Iterable[nn.Parameter]], torch.optim.Optimizer] | None = None,
         adam_impl: str = "fused",
+        logger: Logger | None = None,
         log_dir: str | Path | None = None,
         exp_name: str = "offline",
         log_every: int = 100,
@@ -155,6 +160,8 @@ class OfflineTrainer:
             raise ValueError("checkpoint_every > 0 needs a checkpoint_dir")
         if len(replay_buffer) == 0:
             raise ValueError("replay_buffer is empty: nothing to train on")
+        if logger is not None and not isinstance(logger, Logger):
+            raise ValueError(f"logger must be a torchrl Logger, got {type(logger).__name__}")
         self.loss_module = loss_module
         self.replay_buffer = replay_buffer
         self.total_updates = total_updates
@@ -169,7 +176,9 @@ class OfflineTrainer:
         params = list(loss_module.parameters())
         self.optimizer = optimizer(params) if optimizer is not None else make_adam(params, lr, adam_impl)
         self.target_updater = SoftUpdate(loss_module, tau=tau) if tau is not None else None
-        self.logger = CSVLogger(exp_name=exp_name, log_dir=str(log_dir)) if log_dir is not None else None
+        if logger is None and log_dir is not None:
+            logger = CSVLogger(exp_name=exp_name, log_dir=str(log_dir))
+        self.logger = logger
         self.updates = 0
         self.last_metrics: dict[str, float] = {}
 
@@ -216,6 +225,8 @@ class OfflineTrainer:
                     self.save_checkpoint()
         finally:
             bar.close()
+            if self.logger is not None:
+                self.logger.flush()
         if self.checkpoint_path is not None:
             self.save_checkpoint()
         return self.last_metrics
@@ -281,7 +292,8 @@ class OfflineTrainer:
         self._truncate_logs(self.updates)
 
     def _truncate_logs(self, last_update: int) -> None:
-        if self.logger is None:
+        # only CSV files can be rewritten; other backends keep the rows logged after the checkpoint
+        if not isinstance(self.logger, CSVLogger):
             return
         scalars = Path(self.logger.experiment.log_dir) / "scalars"
         for file in scalars.glob("*.csv"):

@@ -1,0 +1,84 @@
+"""The ``logger`` config group: TorchRL loggers built from it reach the trainers."""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+from torchrl.objectives import LossModule
+from torchrl.record.loggers import CSVLogger, TensorboardLogger
+
+from torchrl_dr.loggers import make_logger
+from torchrl_dr.trainers import OfflineTrainer, memmap_replay_buffer
+
+HAS_TB = importlib.util.find_spec("tensorboard") is not None
+
+
+class _Regression(LossModule):
+    """Least squares of ``target`` on ``observation``: the smallest loss a trainer can run."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.net = nn.Linear(3, 1)
+
+    def forward(self, td: TensorDictBase) -> TensorDict:
+        err = self.net(td["observation"]) - td["target"]
+        return TensorDict({"loss_mse": err.pow(2).mean()}, [])
+
+
+def _buffer(tmp_path: Path):
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(256, 3, generator=g)
+    data = TensorDict({"observation": x, "target": x.sum(-1, keepdim=True)}, [256])
+    return memmap_replay_buffer(tmp_path / "storage", max_size=256, data=data)
+
+
+def test_make_logger_backends(tmp_path):
+    csv = make_logger({"backend": "csv"}, "offline_fqi", tmp_path / "art" / "logs", tmp_path)
+    assert isinstance(csv, CSVLogger)
+    assert make_logger({"backend": "none"}, "x", tmp_path, tmp_path) is None
+    with pytest.raises(ValueError, match="logger.backend='mlflow'.*csv"):
+        make_logger({"backend": "mlflow"}, "x", tmp_path, tmp_path)
+    if importlib.util.find_spec("wandb") is None:
+        with pytest.raises(ImportError, match="wandb package"):
+            make_logger({"backend": "wandb"}, "x", tmp_path, tmp_path)
+
+
+@pytest.mark.skipif(not HAS_TB, reason="tensorboard is not installed (it is in the test extra)")
+def test_trainer_writes_tensorboard_events(tmp_path):
+    logger = make_logger({"backend": "tensorboard", "log_dir": str(tmp_path / "tb")}, "offline_x", tmp_path, tmp_path)
+    assert isinstance(logger, TensorboardLogger)
+    trainer = OfflineTrainer(_Regression(), _buffer(tmp_path), total_updates=20, batch_size=32, tau=None,
+                             logger=logger, log_every=5, progress_bar=False)
+    trainer.train()
+    events = list((tmp_path / "tb" / "offline_x").rglob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 0
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(events[0].parent))
+    acc.Reload()
+    assert [e.step for e in acc.Scalars("loss_mse")] == [5, 10, 15, 20]
+
+
+def test_trainer_rejects_a_non_logger(tmp_path):
+    with pytest.raises(ValueError, match="torchrl Logger"):
+        OfflineTrainer(_Regression(), _buffer(tmp_path), total_updates=1, tau=None, logger=print)
+
+
+def test_library_info_lines_go_to_stderr():
+    code = ("from torchrl_dr.loggers import library_logs_to_stderr\n"
+            "library_logs_to_stderr()\n"
+            "import logging; logging.getLogger('torchrl').info('library line')\n"
+            "print('{}')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "{}"
+    assert "library line" in proc.stderr
+    assert logging.getLogger("torchrl").handlers  # torchrl installs its console handler on import

@@ -1,0 +1,82 @@
+"""Experiment loggers from TorchRL (``torchrl.record.loggers``), built from the ``logger`` config.
+
+:func:`make_logger` turns the ``logger`` config group (:class:`torchrl_dr.config.LoggerConfig`)
+into a TorchRL :class:`~torchrl.record.loggers.Logger` (``CSVLogger``, ``TensorboardLogger``,
+``WandbLogger`` in offline mode) for one training stage; the trainers
+(:class:`torchrl_dr.trainers.OfflineTrainer`, :func:`torchrl_dr.baselines.train_sac`) take any such
+logger as their ``logger`` argument. :func:`library_logs_to_stderr` keeps library INFO lines (TorchRL
+writes its own to stdout) off the stdout of tools whose stdout is one JSON object.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger, WandbLogger
+
+__all__ = ["LOGGER_BACKENDS", "make_logger", "library_logs_to_stderr"]
+
+#: the ``logger.backend`` values.
+LOGGER_BACKENDS = ("csv", "tensorboard", "wandb", "none")
+
+
+def make_logger(logger_cfg: Mapping[str, Any] | None, exp_name: str, csv_dir: str | Path,
+                run_dir: str | Path) -> Logger | None:
+    """The TorchRL logger of one training stage.
+
+    Args:
+        logger_cfg: the ``logger`` config (``backend``, ``log_dir``, ``project``, ``offline``);
+            None means ``csv``.
+        exp_name: the experiment name (the stage, e.g. ``offline_mvr_rfqi``).
+        csv_dir: where a ``csv`` logger writes (``<csv_dir>/train/scalars/*.csv``: inside the
+            stage's artefact, so the logs travel with it).
+        run_dir: the run directory; TensorBoard / W&B runs go to ``<run_dir>/logs`` unless
+            ``log_dir`` is set.
+
+    Returns:
+        ``CSVLogger``, ``TensorboardLogger``, ``WandbLogger`` or None (``backend: none``).
+
+    Raises:
+        ValueError: an unknown backend.
+        ImportError: the backend's package (tensorboard, wandb) is not installed, naming it.
+    """
+    cfg = dict(logger_cfg or {})
+    backend = cfg.get("backend", "csv")
+    if backend not in LOGGER_BACKENDS:
+        raise ValueError(f"logger.backend={backend!r} is not valid; expected one of {list(LOGGER_BACKENDS)}")
+    if backend == "none":
+        return None
+    if backend == "csv":
+        return CSVLogger(exp_name="train", log_dir=str(csv_dir))
+    log_dir = Path(cfg.get("log_dir") or Path(run_dir) / "logs")
+    log_dir.mkdir(parents=True, exist_ok=True)
+    if backend == "tensorboard":
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError as err:
+            raise ImportError("logger=tensorboard needs the tensorboard package "
+                              "(pip install 'torchrl_dr[test]' or pip install tensorboard)") from err
+        return TensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
+    try:
+        import wandb  # noqa: F401
+    except ImportError as err:
+        raise ImportError("logger=wandb needs the wandb package (pip install 'torchrl_dr[wandb]')") from err
+    return WandbLogger(exp_name=exp_name, offline=bool(cfg.get("offline", True)), save_dir=str(log_dir),
+                       project=str(cfg.get("project", "torchrl_dr")), log_env_packages=False)
+
+
+def library_logs_to_stderr() -> None:
+    """Points the console handlers of the ``torchrl`` logger (stdout by default) at stderr.
+
+    Call it first in a tool whose stdout is one JSON object (the benchmarks); the same as
+    starting it with ``TORCHRL_CONSOLE_STREAM=stderr``.
+    """
+    import torchrl  # noqa: F401  (installs its handler)
+
+    for handler in logging.getLogger("torchrl").handlers:
+        if isinstance(handler, logging.StreamHandler) and handler.stream is sys.stdout:
+            handler.setStream(sys.stderr)
