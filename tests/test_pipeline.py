@@ -114,8 +114,10 @@ def test_same_seed_same_results_csv(smoke, tmp_path):
                   "offline_fqi"):
         events = list((logs / stage).rglob("events.out.tfevents.*"))
         assert events and events[0].stat().st_size > 0, stage
-    # the default csv logger keeps the trainers' CSVs inside the artefacts
-    assert list((run_dir / "artefacts").glob("offline_fqi-*/logs/train/scalars/loss_qvalue.csv"))
+    # the default csv logger keeps the trainers' CSVs inside the artefacts (smoke's offline stages
+    # run fewer updates than log_every; SAC logs every update block)
+    assert list((run_dir / "artefacts").glob("behavior_model-*/logs/train/scalars/loss_qvalue.csv"))
+    assert list((run_dir / "artefacts").glob("offline_fqi-*/logs/train/scalars"))
 
 
 @pytest.mark.parametrize(

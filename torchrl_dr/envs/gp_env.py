@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.data.tensor_specs import Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
@@ -37,7 +38,16 @@ _MODES = ("mean", "sample")
 
 
 class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
-    """Stateless, batch-unlocked :class:`~torchrl.envs.model_based.ModelBasedEnvBase` on a GP model.
+    """Stateless, batch-unlocked :class:`~torchrl.envs.model_based.ModelBasedEnvBase` on a learned model.
+
+    The world model is the GP (:class:`~torchrl_dr.models.GPDynamicsModel`, with the fast paths
+    below) or any TensorDict module that reads ``observation`` / ``action`` and writes
+    ``("next", "observation")``, e.g. a :class:`torchrl.modules.WorldModel` such as
+    :func:`torchrl_dr.models.gp_world_model`; ``_step`` calls ``world_model(td)`` on it. Such a
+    general world model is used as a deterministic model (``mode="mean"``, no K samples); its
+    ``("next", "reward")``, when it writes one, is the reward unless ``project_to_state_box``
+    moves the next state, in which case the simulator's known reward is computed on the projected
+    state (as without a reward head).
 
     Keys follow docs/CONTRACTS.md and :class:`~torchrl_dr.envs.SimulatorEnv`: ``observation`` (the
     state s), ``action`` (clipped to the simulator's action box before prediction, as the simulator
@@ -48,7 +58,8 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
     state and zero rewards, so that the specs hold on every step).
 
     Args:
-        model: the learned GP world model (f̂_n = μ_n); must hold data without pending targets.
+        model: the learned world model: a GPDynamicsModel (f̂_n = μ_n; must hold data without
+            pending targets) or any TensorDict module writing ``("next", "observation")``.
         simulator: supplies the reward r(s, a, s'), the horizon H, the initial-state distribution,
             the action box and the dtype.
         mode: ``"mean"`` (s' = μ_n) or ``"sample"`` (s' ~ N(μ_n, σ²I)).
@@ -75,7 +86,7 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
 
     def __init__(
         self,
-        model: GPDynamicsModel,
+        model: GPDynamicsModel | TensorDictModuleBase,
         simulator: Simulator,
         *,
         mode: str = "mean",
@@ -87,12 +98,14 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         device: torch.device | str | None = "cpu",
         batch_size: torch.Size | tuple[int, ...] | None = None,
     ) -> None:
-        if not isinstance(model, GPDynamicsModel):
-            raise ValueError(f"model must be a GPDynamicsModel, got {type(model).__name__}")
         if mode not in _MODES:
             raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
         if not isinstance(num_samples, int) or isinstance(num_samples, bool) or num_samples < 0:
             raise ValueError(f"num_samples must be an int >= 0, got {num_samples!r}")
+        if not isinstance(model, GPDynamicsModel):
+            self._init_general(model, simulator, mode, num_samples, noise_std, include_model_std, project_to_state_box,
+                               seed, device, batch_size)
+            return
         if (model.state_dim, model.action_dim) != (simulator.state_dim, simulator.action_dim):
             raise ValueError(
                 f"model dims (ds={model.state_dim}, da={model.action_dim}) do not match the simulator's "
@@ -117,14 +130,42 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         self._make_specs()
         self._init_rng(seed)
 
+    def _init_general(self, model, simulator, mode, num_samples, noise_std, include_model_std, project_to_state_box,
+                      seed, device, batch_size) -> None:
+        """Constructor branch of a general TensorDict world model (no GP fast paths)."""
+        out_keys = getattr(model, "out_keys", None)
+        if not isinstance(model, TensorDictModuleBase) or out_keys is None or ("next", "observation") not in [
+                k if isinstance(k, str) else tuple(k) for k in out_keys]:
+            raise ValueError(f"model must be a GPDynamicsModel or a TensorDict module writing ('next', 'observation'), "
+                             f"got {type(model).__name__} with out_keys {out_keys}")
+        if mode != "mean" or num_samples or noise_std is not None or include_model_std:
+            raise ValueError(f"a general world model ({type(model).__name__}) is used as a deterministic model: "
+                             f"expected mode='mean', num_samples=0, noise_std=None, include_model_std=False, got "
+                             f"mode={mode!r}, num_samples={num_samples}, noise_std={noise_std}, "
+                             f"include_model_std={include_model_std}")
+        super().__init__(model, device=device, batch_size=torch.Size(batch_size or ()))
+        self.simulator = simulator
+        self.mode, self.num_samples, self.include_model_std = mode, 0, False
+        self.project_to_state_box = bool(project_to_state_box)
+        self.num_projected = 0
+        self.num_predicted = 0
+        self.noise_std = None
+        self._make_specs()
+        self._init_rng(seed)
+
+    @property
+    def is_gp(self) -> bool:
+        """Whether the world model is the GP itself (the fast paths apply)."""
+        return isinstance(self.world_model, GPDynamicsModel)
+
     @classmethod
     def from_simulator(cls, simulator: Simulator, model: GPDynamicsModel, **kwargs) -> "GPModelEnv":
         """Same as the constructor with the simulator first (for symmetry with the model's helper)."""
         return cls(model, simulator, **kwargs)
 
     @property
-    def model(self) -> GPDynamicsModel:
-        """The GP world model."""
+    def model(self) -> GPDynamicsModel | TensorDictModuleBase:
+        """The world model."""
         return self.world_model
 
     def _make_specs(self) -> None:
@@ -153,8 +194,11 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         )
 
     def _clip_action(self, action: torch.Tensor) -> torch.Tensor:
-        m = self.world_model
-        return torch.minimum(torch.maximum(action.to(torch.float64), m.action_low), m.action_high)
+        if self.is_gp:
+            low, high = self.world_model.action_low, self.world_model.action_high
+        else:
+            low, high = (b.to(action.device, torch.float64) for b in self.simulator.action_bounds)
+        return torch.minimum(torch.maximum(action.to(torch.float64), low), high)
 
     def _draw(self, mean: torch.Tensor, std: torch.Tensor, extra: tuple[int, ...] = ()) -> torch.Tensor:
         shape = (*mean.shape[:-1], *extra, mean.shape[-1])
@@ -180,7 +224,31 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         self.num_predicted += moved.numel()
         return clipped
 
+    def _step_general(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """One step of a general world model: ``world_model(td)`` -> ``("next", "observation")``."""
+        sim, dtype = self.simulator, self.simulator.dtype
+        state = sim.validate_tensor(tensordict.get("observation"), "observation", sim.state_dim)
+        action = sim.validate_tensor(tensordict.get("action"), "action", sim.action_dim)
+        action = self._clip_action(action).to(dtype)
+        td = TensorDict({"observation": state.to(dtype), "action": action}, batch_size=tensordict.batch_size,
+                        device=self.device)
+        td = self.world_model(td)
+        predicted = td.get(("next", "observation"), None)
+        if predicted is None:
+            raise ValueError(f"{type(self.world_model).__name__} wrote no ('next', 'observation')")
+        predicted = sim.validate_tensor(predicted, "('next', 'observation')", sim.state_dim).to(dtype)
+        next_state = self._project(predicted)
+        reward = td.get(("next", "reward"), None)
+        if reward is None or not torch.equal(next_state, predicted):
+            reward = sim.reward(state.to(dtype), action, next_state).unsqueeze(-1)
+        step_count = self._next_step_count(tensordict)
+        out = {"observation": next_state, "reward": reward.to(dtype).reshape(*next_state.shape[:-1], 1),
+               "step_count": step_count, **self._flags(step_count)}
+        return TensorDict(out, batch_size=tensordict.batch_size, device=self.device)
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if not self.is_gp:
+            return self._step_general(tensordict)
         m = self.world_model
         dtype = self.simulator.dtype
         state = self.simulator.validate_tensor(tensordict.get("observation"), "observation", m.state_dim)

@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
@@ -162,12 +163,19 @@ def cholesky_with_jitter(
         )
 
 
-class GPDynamicsModel(nn.Module):
+class GPDynamicsModel(TensorDictModuleBase):
     """Independent exact GPs per state dimension on the normalised state delta (f̂_n = μ_n).
 
-    TensorDict in, TensorDict out: reads ``observation`` [..., ds] and ``action`` [..., da] and
-    writes the predicted next state μ_n mapped back to state units (``("next", "observation")``)
-    and the posterior std σ_n per output in state units (``("next", "observation_std")``).
+    A :class:`tensordict.nn.TensorDictModuleBase`: reads ``in_keys`` (``observation`` [..., ds],
+    ``action`` [..., da]) and writes ``out_keys``: the predicted next state μ_n mapped back to state
+    units (``("next", "observation")``) and the posterior std σ_n per output in state units
+    (``("next", "observation_std")``). It composes as the ``dynamics`` of
+    :class:`torchrl.modules.WorldModel` (see :func:`torchrl_dr.models.gp_world_model`).
+
+    Everything it holds is a buffer: the normalisation boxes and hyperparameters (saved in the
+    state dict) and the data X, Y, the Cholesky factor L and its jitter (saved through
+    :meth:`get_extra_state`, trimmed to the n points held), so ``model.to(device)`` moves the whole
+    posterior. The linear algebra is float64: move it between devices, do not cast its dtype.
 
     Args:
         state_low: lower bounds of the state box [ds] (used to normalise to [-1, 1]).
@@ -243,13 +251,14 @@ class GPDynamicsModel(nn.Module):
         self.register_buffer("lengthscales", torch.ones(ds, ds + da, dtype=_DTYPE))
         self.register_buffer("signal_std", torch.ones(ds, dtype=_DTYPE))
         self.register_buffer("noise_std", torch.full((ds,), 0.01, dtype=_DTYPE))
-        # data buffers with spare capacity (plain attributes; saved via get_extra_state)
+        # data buffers with spare capacity: non-persistent buffers (moved by .to(device); saved,
+        # trimmed to the n points held, via get_extra_state)
         self._n = 0
         self._n_pending = 0
-        self._x = torch.zeros(0, ds + da, dtype=_DTYPE)
-        self._y = torch.zeros(0, ds, dtype=_DTYPE)
-        self._L = torch.zeros(ds, 0, 0, dtype=_DTYPE)
-        self._jitter = torch.zeros(ds, 0, dtype=_DTYPE)
+        self.register_buffer("_x", torch.zeros(0, ds + da, dtype=_DTYPE), persistent=False)
+        self.register_buffer("_y", torch.zeros(0, ds, dtype=_DTYPE), persistent=False)
+        self.register_buffer("_L", torch.zeros(ds, 0, 0, dtype=_DTYPE), persistent=False)
+        self.register_buffer("_jitter", torch.zeros(ds, 0, dtype=_DTYPE), persistent=False)
         self._weights: torch.Tensor | None = None
         self.set_hyperparameters(
             lengthscales if lengthscales is not None else torch.ones(ds, ds + da),
@@ -481,10 +490,11 @@ class GPDynamicsModel(nn.Module):
         if capacity <= cap:
             return
         n = self._n
-        x = torch.zeros(capacity, self.input_dim, dtype=_DTYPE)
-        y = torch.full((capacity, self.output_dim), float("nan"), dtype=_DTYPE)
-        L = torch.zeros(self.output_dim, capacity, capacity, dtype=_DTYPE)
-        j = torch.zeros(self.output_dim, capacity, dtype=_DTYPE)
+        dev = self._x.device
+        x = torch.zeros(capacity, self.input_dim, dtype=_DTYPE, device=dev)
+        y = torch.full((capacity, self.output_dim), float("nan"), dtype=_DTYPE, device=dev)
+        L = torch.zeros(self.output_dim, capacity, capacity, dtype=_DTYPE, device=dev)
+        j = torch.zeros(self.output_dim, capacity, dtype=_DTYPE, device=dev)
         x[:n], y[:n], L[:, :n, :n], j[:, :n] = self._x[:n], self._y[:n], self._L[:, :n, :n], self._jitter[:, :n]
         self._x, self._y, self._L, self._jitter = x, y, L, j
 
@@ -495,11 +505,11 @@ class GPDynamicsModel(nn.Module):
 
     def _check_xy(self, x: torch.Tensor, y: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
         self._check_dim(x, self.input_dim, "x")
-        x = x.to(_DTYPE).reshape(-1, self.input_dim)
+        x = x.to(self._x.device, _DTYPE).reshape(-1, self.input_dim)
         _check_finite(x, "training inputs")
         if y is not None:
             self._check_dim(y, self.output_dim, "y")
-            y = y.to(_DTYPE).reshape(-1, self.output_dim)
+            y = y.to(self._x.device, _DTYPE).reshape(-1, self.output_dim)
             if y.shape[0] != x.shape[0]:
                 raise ValueError(f"x and y must hold as many points, got {x.shape[0]} and {y.shape[0]}")
             _check_finite(y, "training targets")
@@ -569,10 +579,12 @@ class GPDynamicsModel(nn.Module):
             if cross_rows.shape != (len(given), q, n):
                 raise ValueError(f"cross_rows must have shape {(len(given), q, n)}, got {tuple(cross_rows.shape)}")
             _check_finite(cross_rows, "cross_rows")
-        cross = torch.empty(do, q, n, dtype=_DTYPE)
+        dev = self._x.device
+        given = given.to(dev)
+        cross = torch.empty(do, q, n, dtype=_DTYPE, device=dev)
         if len(given):
-            cross[given] = cross_rows
-        missing = torch.ones(do, dtype=torch.bool)
+            cross[given] = cross_rows.to(dev)
+        missing = torch.ones(do, dtype=torch.bool, device=dev)
         missing[given] = False
         if n > 0 and bool(missing.any()):
             rest = torch.nonzero(missing).flatten()
@@ -705,7 +717,7 @@ class GPDynamicsModel(nn.Module):
                 # clamp_min(0): guards only tiny negative rounding of α² - ‖v‖² at training points
                 vars_.append((prior_var - (v * v).sum(-2).mT).clamp_min(0))
         if not means:
-            empty = torch.zeros(*lead, self.output_dim, dtype=_DTYPE)
+            empty = torch.zeros(*lead, self.output_dim, dtype=_DTYPE, device=x.device)
             return empty, (empty.clone() if return_var else None)
         mean = torch.cat(means).reshape(*lead, self.output_dim)
         var = torch.cat(vars_).reshape(*lead, self.output_dim) if return_var else None
@@ -769,6 +781,15 @@ class GPDynamicsModel(nn.Module):
         if std is not None:
             tensordict.set(self.out_keys[1], std)
         return tensordict
+
+    def _apply(self, fn, recurse: bool = True):
+        """``nn.Module._apply`` (``.to``, ``.cuda``, ``.cpu``) that also drops the cached weights."""
+        out = super()._apply(fn, recurse)
+        self._weights = None
+        if self.lengthscales.dtype != _DTYPE or self._L.dtype != _DTYPE:
+            raise TypeError(f"GPDynamicsModel works in {_DTYPE}; a dtype cast to {self._L.dtype} is not supported "
+                            "(move it with .to(device) only)")
+        return out
 
     # ------------------------------------------------------------------ state dict
     def get_extra_state(self) -> dict:
