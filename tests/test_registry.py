@@ -95,3 +95,15 @@ def test_system_conf_files_exist():
             assert (conf / "eval" / f"{e}.yaml").is_file()
 
 
+
+
+def test_a_system_can_carry_its_hyperparameters_inline():
+    hp = {"lengthscales": [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], "signal_std": [0.5, 0.25], "noise_std": 0.01}
+    s = registry.System("pendulum_copy", "torchrl_dr.envs.pendulum:PendulumSimulator", "torchrl_dr/PendulumCopy-v0",
+                        state_dim=2, action_dim=1, angle_dims=(0,), budget=60, behavior="sac", experiment="pendulum",
+                        eval_configs=("pendulum_length",), hyperparams=hp)
+    assert s.gp_hyperparams == hp and s.gp_hyperparams is not hp
+    from torchrl_dr.models import GPDynamicsModel
+
+    model = GPDynamicsModel.from_simulator(s.simulator_cls(), hyperparams=s.gp_hyperparams)
+    assert model.lengthscales.tolist() == hp["lengthscales"]

@@ -46,6 +46,13 @@ def test_data_and_cholesky_are_buffers_and_the_state_dict_is_unchanged():
     sd = model.state_dict()
     assert not {"_x", "_y", "_L", "_jitter"} & set(sd)
     assert sd["_extra_state"]["L"].shape == (2, 40, 40)
+    # Module._apply (what .to(device) runs) reaches the data and the factor: a copying apply gives
+    # new storage and the same posterior
+    s, a = torch.zeros(3, 2), torch.ones(3, 1)
+    before, ptr = model.predict(s, a)[0], model._L.data_ptr()
+    model._apply(lambda t: t.clone())
+    assert model._L.data_ptr() != ptr
+    assert torch.equal(model.predict(s, a)[0], before)
     with pytest.raises(TypeError, match="float64"):
         model.float()
 

@@ -7,9 +7,9 @@ simulators at import time: entries name their classes by dotted path and resolve
 :mod:`torchrl_dr.config` (and any tool that only needs names) stays light.
 
 Adding a simulator: one module ``torchrl_dr/envs/<name>.py`` with a
-:class:`~torchrl_dr.envs.Simulator` subclass, one :class:`System` entry in :data:`SYSTEMS`, its GP
-hyperparameters in :data:`torchrl_dr.models.hyperparams.HYPERPARAMS`, and its conf files
-(``torchrl_dr/conf/env/<name>.yaml``, ``algo/``, ``eval/``, ``experiment/``); see
+:class:`~torchrl_dr.envs.Simulator` subclass, one :class:`System` entry in :data:`SYSTEMS` (its GP
+hyperparameters inline or as a key of :data:`torchrl_dr.models.hyperparams.HYPERPARAMS`), and its
+conf files (``torchrl_dr/conf/env/<name>.yaml``, ``algo/``, ``eval/``, ``experiment/``); see
 docs/CONTRACTS.md, "Adding a simulator".
 
 Adding a method: one :class:`Method` entry in :data:`METHODS` (its label, its place in the order,
@@ -25,6 +25,7 @@ Glossary (code name -> paper symbol):
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -68,8 +69,10 @@ class System:
         behavior: the paper's behaviour policy / online baseline (``sac`` or ``mpc``).
         experiment: its conf ``experiment`` preset (``torchrl_dr/conf/experiment/<name>.yaml``).
         eval_configs: its conf ``eval`` groups (the paper's perturbation grids).
-        hyperparams: key of its GP hyperparameters in
-            :data:`torchrl_dr.models.hyperparams.HYPERPARAMS`.
+        hyperparams: its GP hyperparameters: a key of
+            :data:`torchrl_dr.models.hyperparams.HYPERPARAMS` ("" = ``name``), or the mapping itself
+            (``lengthscales`` [ds][ds + da], ``signal_std`` [ds], ``noise_std``), so that a new
+            system needs no other file.
     """
 
     name: str
@@ -82,7 +85,7 @@ class System:
     behavior: str
     experiment: str
     eval_configs: tuple[str, ...]
-    hyperparams: str = ""
+    hyperparams: str | Mapping[str, Any] = ""
 
     @property
     def simulator_cls(self) -> type:
@@ -92,10 +95,13 @@ class System:
     @property
     def gp_hyperparams(self) -> dict:
         """Its GP hyperparameters (``lengthscales``, ``signal_std``, ``noise_std``), a copy."""
-        from torchrl_dr.models.hyperparams import HYPERPARAMS
+        if isinstance(self.hyperparams, Mapping):
+            hp = self.hyperparams
+        else:
+            from torchrl_dr.models.hyperparams import HYPERPARAMS
 
-        hp = HYPERPARAMS[self.hyperparams or self.name]
-        return {k: (list(v) if isinstance(v, list) else v) for k, v in hp.items()}
+            hp = HYPERPARAMS[self.hyperparams or self.name]
+        return {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in hp.items()}
 
     @property
     def horizon(self) -> int:
