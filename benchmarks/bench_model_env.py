@@ -23,6 +23,7 @@ from tensordict import TensorDict
 
 from torchrl_dr.envs import GPModelEnv, SimulatorEnv, make_simulator
 from torchrl_dr.models import GPDynamicsModel
+from torchrl_dr.loggers import library_logs_to_stderr
 
 
 def _tps(step, batch: int, min_time: float, repeats: int) -> float:
@@ -79,4 +80,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    library_logs_to_stderr()  # stdout is exactly one JSON object
     main()

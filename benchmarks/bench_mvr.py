@@ -30,6 +30,7 @@ import torch
 from torchrl_dr.collectors import MVRCollector
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.models import GPDynamicsModel
+from torchrl_dr.loggers import library_logs_to_stderr
 
 
 def _incremental(sim, budget: int, m: int, seed: int, pool_dtype: torch.dtype) -> tuple[float, MVRCollector]:
@@ -101,4 +102,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    library_logs_to_stderr()  # stdout is exactly one JSON object
     main()

@@ -31,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from torchrl_dr.loggers import library_logs_to_stderr
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -124,4 +125,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    library_logs_to_stderr()  # stdout is exactly one JSON object
     main()

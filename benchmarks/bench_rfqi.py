@@ -31,6 +31,7 @@ from tensordict import TensorDict
 
 from torchrl_dr.objectives import FQILoss, RFQILoss
 from torchrl_dr.trainers import OfflineTrainer, memmap_replay_buffer
+from torchrl_dr.loggers import library_logs_to_stderr
 
 OBS_DIM, ACT_DIM, K = 3, 1, 16
 COMMON = dict(action_bounds=([-2.0], [2.0]), reward_bounds=(-16.2736044, 0.0), gamma=0.99)
@@ -187,4 +188,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    library_logs_to_stderr()  # stdout is exactly one JSON object
     main()

@@ -20,6 +20,7 @@ import time
 import torch
 
 from torchrl_dr.envs import make_simulator
+from torchrl_dr.loggers import library_logs_to_stderr
 
 
 def transitions_per_second(name: str, batch: int, min_time: float, repeats: int, **kwargs) -> float:
@@ -66,4 +67,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    library_logs_to_stderr()  # stdout is exactly one JSON object
     main()

@@ -14,6 +14,7 @@ import time
 
 import torch
 from tensordict import TensorDict
+from torchrl_dr.loggers import library_logs_to_stderr
 
 
 def _sac(batch_size: int, fused: bool, updates: int) -> float:
@@ -115,4 +116,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    library_logs_to_stderr()  # stdout is exactly one JSON object
     main()

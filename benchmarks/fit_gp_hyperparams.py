@@ -24,6 +24,7 @@ import torch
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.models import HYPERPARAMS, GPDynamicsModel
 from torchrl_dr.models.gp_fit import fit_exact_gp_hyperparameters
+from torchrl_dr.loggers import library_logs_to_stderr
 
 
 def uniform_transitions(sim, num: int, seed: int):
@@ -109,4 +110,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    library_logs_to_stderr()  # stdout is exactly one JSON object
     main()

@@ -35,6 +35,7 @@ from torchrl_dr.collectors.mvr import MVRCollector
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.models import GPDynamicsModel
 from torchrl_dr.theory import PAPER_SETTINGS, InformationGainEstimate, beta_n, paper_kernels, uniform_pool
+from torchrl_dr.loggers import library_logs_to_stderr
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from model_error import GRIDS, held_out  # noqa: E402  (the GP issue's benchmark: same n grids, same held-out set)
@@ -126,4 +127,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    library_logs_to_stderr()  # stdout is exactly one JSON object
     main()

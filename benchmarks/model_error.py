@@ -25,6 +25,7 @@ import torch
 from torchrl_dr.collectors import MVRCollector
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.models import GPDynamicsModel
+from torchrl_dr.loggers import library_logs_to_stderr
 
 GRIDS = {
     "pendulum": [5, 10, 20, 30, 40, 60, 80, 100],
@@ -151,4 +152,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    library_logs_to_stderr()  # stdout is exactly one JSON object
     main()

@@ -78,5 +78,5 @@ def library_logs_to_stderr() -> None:
     import torchrl  # noqa: F401  (installs its handler)
 
     for handler in logging.getLogger("torchrl").handlers:
-        if isinstance(handler, logging.StreamHandler) and handler.stream is sys.stdout:
+        if isinstance(handler, logging.StreamHandler) and handler.stream in (sys.stdout, sys.__stdout__):
             handler.setStream(sys.stderr)
