@@ -21,6 +21,7 @@ import torch
 
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.loggers import library_logs_to_stderr
+from torchrl_dr.registry import system_names
 
 
 def transitions_per_second(name: str, batch: int, min_time: float, repeats: int, **kwargs) -> float:
@@ -51,7 +52,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     result: dict[str, object] = {}
-    for name in ("pendulum", "cartpole", "reacher"):
+    for name in system_names():
         result[name] = {
             f"batch_{b}": round(transitions_per_second(name, b, args.min_time, args.repeats), 1) for b in (1, 1024)
         }

@@ -22,7 +22,8 @@ import time
 import torch
 
 from torchrl_dr.envs import make_simulator
-from torchrl_dr.models import HYPERPARAMS, GPDynamicsModel
+from torchrl_dr.models import GPDynamicsModel
+from torchrl_dr.registry import system, system_names
 from torchrl_dr.models.gp_fit import fit_exact_gp_hyperparameters
 from torchrl_dr.loggers import library_logs_to_stderr
 
@@ -55,7 +56,7 @@ def evaluate(sim, hp: dict, train, test) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--system", default="reacher")
+    parser.add_argument("--system", default="reacher", choices=system_names())
     parser.add_argument("--fit-points", type=int, default=1500)
     parser.add_argument("--test-points", type=int, default=2000)
     parser.add_argument("--iterations", type=int, default=100)
@@ -68,7 +69,7 @@ def main() -> None:
                         help="fit only these outputs (the others keep the starting values)")
     args = parser.parse_args()
     sim = make_simulator(args.system)
-    shipped = HYPERPARAMS[args.system]
+    shipped = system(args.system).gp_hyperparams
     train = uniform_transitions(sim, args.fit_points, args.seed)
     test = uniform_transitions(sim, args.test_points, args.seed + 1)
     ref = GPDynamicsModel.from_simulator(sim, hyperparams=shipped)

@@ -29,13 +29,14 @@ from torchrl_dr.eval.harness import rollout_returns
 from torchrl_dr.models import GPDynamicsModel
 from torchrl_dr.theory.planning import GridValueFunction, planner_from_gp
 from torchrl_dr.theory.radius import CalibratedRadius, bayesian_beta
+from torchrl_dr.registry import DIVERGENCES
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--budget", type=int, default=60)
     p.add_argument("--strategy", default="mvr", choices=["mvr", "random"])
-    p.add_argument("--divergence", default="kl", choices=["kl", "chi2", "tv"])
+    p.add_argument("--divergence", default="kl", choices=list(DIVERGENCES))
     p.add_argument("--hand-rhos", type=float, nargs="+", default=[0.1, 0.5, 2.0])
     p.add_argument("--delta", type=float, default=0.05)
     p.add_argument("--gamma", type=float, default=0.98)

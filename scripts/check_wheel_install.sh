@@ -13,7 +13,12 @@ PY="${1:-$REPO/.venv/bin/python}"
 SITE="$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
 WORK="$(mktemp -d)"
 trap 'rm -rf "$WORK"' EXIT
-"$PY" -m pip wheel -q --no-deps --no-build-isolation -w "$WORK/dist" "$REPO"
+# build from a copy of the sources (setuptools writes build/ and *.egg-info next to them)
+mkdir -p "$WORK/src"
+cp "$REPO/pyproject.toml" "$REPO/README.md" "$WORK/src/"
+cp -r "$REPO/torchrl_dr" "$WORK/src/torchrl_dr"
+find "$WORK/src" -name __pycache__ -prune -exec rm -rf {} +
+"$PY" -m pip wheel -q --no-deps --no-build-isolation -w "$WORK/dist" "$WORK/src"
 "$PY" -m venv --without-pip "$WORK/venv"
 VSITE="$("$WORK/venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
 # reuse the dependencies (a path entry: the editable torchrl_dr finder of $SITE is not loaded)

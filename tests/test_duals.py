@@ -11,6 +11,7 @@ from scipy.optimize import linprog, minimize
 from scipy.special import log_softmax, logsumexp, softmax
 
 from torchrl_dr.objectives import worst_case_expectation
+from torchrl_dr.registry import DIVERGENCES
 
 KS = (2, 3, 5, 10, 20, 50)
 RHOS = {"tv": (0.01, 0.1, 0.3, 0.7, 1.0), "kl": (0.01, 0.1, 0.5, 1.0, 2.0), "chi2": (0.01, 0.1, 0.5, 1.0, 4.0)}
@@ -115,7 +116,7 @@ def _divergence(p: torch.Tensor, w: torch.Tensor, divergence: str) -> torch.Tens
     return 0.5 * ((p - w) ** 2 / w).sum(-1)
 
 
-@pytest.mark.parametrize("divergence", ["tv", "kl", "chi2"])
+@pytest.mark.parametrize("divergence", DIVERGENCES)
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_matches_scipy_primal(divergence: str) -> None:
     rng = np.random.default_rng(1234)
@@ -134,7 +135,7 @@ def test_matches_scipy_primal(divergence: str) -> None:
     assert worst <= 1e-5
 
 
-@pytest.mark.parametrize("divergence", ["tv", "kl", "chi2"])
+@pytest.mark.parametrize("divergence", DIVERGENCES)
 def test_gradient_is_a_primal_certificate(divergence: str) -> None:
     """d value / d V = p*: a feasible distribution whose expectation equals the dual value."""
     g = torch.Generator().manual_seed(7)
@@ -150,7 +151,7 @@ def test_gradient_is_a_primal_certificate(divergence: str) -> None:
             torch.testing.assert_close((p * v).sum(-1), value.detach(), atol=1e-8, rtol=0)
 
 
-@pytest.mark.parametrize("divergence", ["tv", "kl", "chi2"])
+@pytest.mark.parametrize("divergence", DIVERGENCES)
 def test_large_k_certificate_with_ties(divergence: str) -> None:
     """K = 400 atoms, many exact ties (values on a coarse grid): still a feasible optimal p*."""
     g = torch.Generator().manual_seed(21)
@@ -164,7 +165,7 @@ def test_large_k_certificate_with_ties(divergence: str) -> None:
         torch.testing.assert_close((p * v).sum(-1), value.detach(), atol=1e-8, rtol=0)
 
 
-@pytest.mark.parametrize("divergence", ["tv", "kl", "chi2"])
+@pytest.mark.parametrize("divergence", DIVERGENCES)
 def test_small_rho_gives_mean_and_bounds(divergence: str) -> None:
     g = torch.Generator().manual_seed(3)
     v = torch.rand(50, 16, generator=g, dtype=torch.float64)
@@ -185,7 +186,7 @@ def test_small_rho_gives_mean_and_bounds(divergence: str) -> None:
         assert (val <= mean + 1e-9).all()
 
 
-@pytest.mark.parametrize("divergence", ["tv", "kl", "chi2"])
+@pytest.mark.parametrize("divergence", DIVERGENCES)
 def test_monotone_non_increasing_in_rho(divergence: str) -> None:
     g = torch.Generator().manual_seed(11)
     v = torch.rand(40, 12, generator=g, dtype=torch.float64)
@@ -210,7 +211,7 @@ def test_closed_forms() -> None:
     assert worst_case_expectation(v, 0.4, "chi2").item() == pytest.approx((0.5 + t) * 1 + (0.5 - t) * 3)
 
 
-@pytest.mark.parametrize("divergence", ["tv", "kl", "chi2"])
+@pytest.mark.parametrize("divergence", DIVERGENCES)
 def test_batched_equals_rowwise_and_tensor_rho(divergence: str) -> None:
     g = torch.Generator().manual_seed(5)
     v = torch.rand(3, 4, 9, generator=g, dtype=torch.float64)
@@ -223,7 +224,7 @@ def test_batched_equals_rowwise_and_tensor_rho(divergence: str) -> None:
             torch.testing.assert_close(batched[i, j], row, atol=1e-12, rtol=0)
 
 
-@pytest.mark.parametrize("divergence", ["tv", "kl", "chi2"])
+@pytest.mark.parametrize("divergence", DIVERGENCES)
 def test_gradcheck_and_float32(divergence: str) -> None:
     g = torch.Generator().manual_seed(9)
     v = torch.rand(4, 7, generator=g, dtype=torch.float64).requires_grad_(True)

@@ -9,8 +9,9 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_dr.envs import SimulatorEnv, make_simulator
+from torchrl_dr.registry import system_names
 
-NAMES = ["pendulum", "cartpole", "reacher"]
+NAMES = system_names()
 
 
 @pytest.fixture(scope="module", params=NAMES)

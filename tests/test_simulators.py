@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from torchrl_dr.envs import make_simulator, wrap_angle
+from torchrl_dr.registry import system_names
 
 
 def _gen(seed: int = 0) -> torch.Generator:
@@ -133,7 +134,7 @@ def test_cartpole_reward():
 
 
 # ----------------------------------------------------------------------------- contract
-@pytest.mark.parametrize("name", ["pendulum", "cartpole", "reacher"])
+@pytest.mark.parametrize("name", system_names())
 def test_batch_shapes_and_counting(name):
     sim = make_simulator(name)
     for shape in [(), (5,), (3, 4)]:
@@ -156,7 +157,7 @@ def test_batch_shapes_and_counting(name):
     assert fresh.num_queries == 0
 
 
-@pytest.mark.parametrize("name", ["pendulum", "cartpole", "reacher"])
+@pytest.mark.parametrize("name", system_names())
 def test_dtype_preserved(name):
     sim = make_simulator(name)
     s = sim.sample_initial_state(3, generator=_gen()).double()
@@ -164,7 +165,7 @@ def test_dtype_preserved(name):
     assert out.dtype == torch.float64
 
 
-@pytest.mark.parametrize("name", ["pendulum", "cartpole", "reacher"])
+@pytest.mark.parametrize("name", system_names())
 def test_bad_inputs(name):
     sim = make_simulator(name)
     s = sim.sample_initial_state(2, generator=_gen())
@@ -211,7 +212,7 @@ def test_nonphysical_values_raise(name, knob):
         sim.perturbed(knob, -1.0)
 
 
-@pytest.mark.parametrize("name", ["pendulum", "cartpole", "reacher"])
+@pytest.mark.parametrize("name", system_names())
 def test_actions_clipped(name):
     sim = make_simulator(name)
     s = sim.sample_initial_state(4, generator=_gen())
@@ -221,7 +222,7 @@ def test_actions_clipped(name):
     torch.testing.assert_close(sim.query(s, -big), sim.query(s, lo.expand(4, -1)))
 
 
-@pytest.mark.parametrize("name", ["pendulum", "cartpole", "reacher"])
+@pytest.mark.parametrize("name", system_names())
 def test_noise_seeded_and_scaled(name):
     sim = make_simulator(name, noise_std=0.1)
     det = make_simulator(name)
@@ -236,7 +237,7 @@ def test_noise_seeded_and_scaled(name):
     assert 0.09 < std.item() < 0.11
 
 
-@pytest.mark.parametrize("name", ["pendulum", "cartpole", "reacher"])
+@pytest.mark.parametrize("name", system_names())
 def test_bounds_and_initial_states(name):
     sim = make_simulator(name)
     lo, hi = sim.state_bounds
