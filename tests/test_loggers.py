@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import importlib.util
 import logging
-import subprocess
 import sys
 from pathlib import Path
 
@@ -15,7 +14,7 @@ from torch import nn
 from torchrl.objectives import LossModule
 from torchrl.record.loggers import CSVLogger, TensorboardLogger
 
-from torchrl_dr.loggers import make_logger
+from torchrl_dr.loggers import library_logs_to_stderr, make_logger
 from torchrl_dr.trainers import OfflineTrainer, memmap_replay_buffer
 
 HAS_TB = importlib.util.find_spec("tensorboard") is not None
@@ -72,13 +71,19 @@ def test_trainer_rejects_a_non_logger(tmp_path):
         OfflineTrainer(_Regression(), _buffer(tmp_path), total_updates=1, tau=None, logger=print)
 
 
-def test_library_info_lines_go_to_stderr():
-    code = ("from torchrl_dr.loggers import library_logs_to_stderr\n"
-            "library_logs_to_stderr()\n"
-            "import logging; logging.getLogger('torchrl').info('library line')\n"
-            "print('{}')\n")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == "{}"
-    assert "library line" in proc.stderr
-    assert logging.getLogger("torchrl").handlers  # torchrl installs its console handler on import
+def test_library_info_lines_go_to_stderr(capfd):
+    handlers = [h for h in logging.getLogger("torchrl").handlers if isinstance(h, logging.StreamHandler)]
+    assert handlers  # torchrl installs its console handler on import
+    streams = [h.stream for h in handlers]
+    try:
+        for h in handlers:  # torchrl's default: the console handler writes to stdout
+            h.setStream(sys.stdout)
+        library_logs_to_stderr()
+        logging.getLogger("torchrl").info("library line")
+        print("{}")
+        out = capfd.readouterr()
+        assert out.out.strip() == "{}"
+        assert "library line" in out.err
+    finally:
+        for h, s in zip(handlers, streams):
+            h.setStream(s)
