@@ -17,19 +17,13 @@ from collections import defaultdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from torchrl_dr.eval.report import _method_key  # noqa: E402
+from torchrl_dr.eval.stats import mean_se, method_sort_key  # noqa: E402
 
 NOMINAL = {"length": 0.0, "force_mag": 0.0, "gravity": 0.0, "random_action": 0.0,
            "stiffness_springref50": 0.0, "stiffness_springref100": 0.0}
 LARGE = {"length": (0.6, 0.7, 0.8, 0.9, 1.0), "force_mag": (2.0, 2.5, 3.0), "gravity": (-1.0, 0.75, 1.0),
          "random_action": (0.6, 0.7, 0.8, 0.9, 1.0),
          "stiffness_springref50": (80.0, 90.0, 100.0), "stiffness_springref100": (80.0, 90.0, 100.0)}
-
-
-def _mean_se(xs: list[float]) -> tuple[float, float]:
-    n = len(xs)
-    m = math.fsum(xs) / n
-    return m, (math.sqrt(math.fsum((x - m) ** 2 for x in xs) / (n - 1) / n) if n > 1 else float("nan"))
 
 
 def table(env: str) -> str:
@@ -41,7 +35,7 @@ def table(env: str) -> str:
     seed_mean = {k: math.fsum(v) / len(v) for k, v in per.items()}
     out = [f"### {env}", "", "| perturbation | method | seeds | nominal | grid average | large |", "|---|---|---|---|---|---|"]
     for pert in sorted({k[0] for k in seed_mean}):
-        for method in sorted({k[1] for k in seed_mean if k[0] == pert}, key=_method_key):
+        for method in sorted({k[1] for k in seed_mean if k[0] == pert}, key=method_sort_key):
             seeds = sorted({k[2] for k in seed_mean if k[:2] == (pert, method)})
             cells = []
             for pick in (lambda v: v == NOMINAL.get(pert), lambda v: True, lambda v: v in LARGE.get(pert, ())):
@@ -51,7 +45,7 @@ def table(env: str) -> str:
                     if vals:
                         xs.append(math.fsum(vals) / len(vals))
                 if xs:
-                    mu, se = _mean_se(xs)
+                    mu, se = mean_se(xs, single=float("nan"))
                     cells.append(f"{mu:.1f}" + ("" if math.isnan(se) else f" ± {se:.1f}"))
                 else:
                     cells.append("-")

@@ -1,6 +1,6 @@
 """Structured configuration of the experiment pipeline (hydra / OmegaConf schema).
 
-Each dataclass is the schema of one hydra config group under ``conf/``; :class:`Config` is the
+Each dataclass is the schema of one hydra config group under ``torchrl_dr/conf/``; :class:`Config` is the
 root. The schemas are registered in hydra's ``ConfigStore`` by :func:`register_configs` (called
 by :mod:`torchrl_dr.run`), so an unknown key or a value of the wrong type fails with hydra's
 message before any stage runs. This module does not import hydra at import time: library code
@@ -23,6 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional
 
+from torchrl_dr import registry
+
 __all__ = [
     "EnvConfig",
     "ModelConfig",
@@ -35,6 +37,7 @@ __all__ = [
     "AlgoConfig",
     "PerturbationConfig",
     "EvalConfig",
+    "LoggerConfig",
     "Config",
     "register_configs",
     "validate",
@@ -46,22 +49,16 @@ __all__ = [
     "PlannerConfig",
 ]
 
-#: config key of each offline method -> the label the paper uses (CSV ``method`` column).
-METHOD_LABELS: Dict[str, str] = {
-    "mvr_rfqi": "MVR+RFQI",
-    "mvr_fqi": "MVR+FQI",
-    "rfqi": "RFQI",
-    "fqi": "FQI",
-}
+#: config key of each offline method (``algo.<key>``) -> the label the paper uses (CSV ``method``
+#: column); a view of :data:`torchrl_dr.registry.METHODS` (the entries of kind ``offline``).
+METHOD_LABELS: Dict[str, str] = registry.offline_method_labels()
 
-#: config key of each planning method (robust planning on the learned model) -> CSV label.
-PLANNER_LABELS: Dict[str, str] = {
-    "mvr_rfvi": "MVR+RFVI",
-    "mvr_fvi": "MVR+FVI",
-}
+#: config key of each planning method (robust planning on the learned model, ``algo.<key>``) ->
+#: CSV label; a view of the registry's entries of kind ``planner``.
+PLANNER_LABELS: Dict[str, str] = registry.method_labels("planner")
 
 #: label of the do-nothing reference (action at the centre of the box, 0 queries).
-ZERO_ACTION_LABEL = "zero-action"
+ZERO_ACTION_LABEL: str = registry.method("zero_action").label
 
 
 @dataclass
@@ -427,6 +424,27 @@ class EvalConfig:
 
 
 @dataclass
+class LoggerConfig:
+    """Where the trainers' scalars go (TorchRL ``torchrl.record.loggers``).
+
+    Attributes:
+        backend: ``csv`` (``CSVLogger``, the default: one CSV per scalar in each training stage's
+            artefact, ``logs/train/scalars/``), ``tensorboard`` (``TensorboardLogger``, event
+            files under ``log_dir``), ``wandb`` (``WandbLogger`` in offline mode unless
+            ``offline`` is false; needs the ``wandb`` package) or ``none``.
+        log_dir: directory of the TensorBoard / W&B runs ("" = ``<run_dir>/logs``); each training
+            stage logs to its own experiment ``<stage>`` there. Ignored by ``csv``.
+        project: W&B project name.
+        offline: W&B offline mode (no network; ``wandb sync`` uploads later).
+    """
+
+    backend: str = "csv"
+    log_dir: str = ""
+    project: str = "torchrl_dr"
+    offline: bool = True
+
+
+@dataclass
 class Config:
     """Root config of ``python -m torchrl_dr.run``.
 
@@ -438,7 +456,7 @@ class Config:
             policy, datasets) once.
         num_threads: torch intra-op threads (0 = leave torch's default).
         progress: show progress bars.
-        env, model, collector, behavior, algo, eval: the config groups.
+        env, model, collector, behavior, algo, eval, logger: the config groups.
     """
 
     name: str = "default"
@@ -452,12 +470,13 @@ class Config:
     behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
     algo: AlgoConfig = field(default_factory=AlgoConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
 
 
 def register_configs() -> None:
     """Registers the schemas in hydra's ``ConfigStore``.
 
-    The root schema is stored as ``base_config`` (the first entry of ``conf/config.yaml``'s
+    The root schema is stored as ``base_config`` (the first entry of ``torchrl_dr/conf/config.yaml``'s
     defaults list) and each group schema as ``<group>/base_<group>`` so group yaml files can
     extend it.
     """
@@ -472,24 +491,26 @@ def register_configs() -> None:
         ("behavior", BehaviorConfig),
         ("algo", AlgoConfig),
         ("eval", EvalConfig),
+        ("logger", LoggerConfig),
     ):
         cs.store(group=group, name=f"base_{group}", node=node)
 
 
 # Values the stages check (kept next to the schema so the config test can see them).
 VALID_CHOICES: Dict[str, List[str]] = {
-    "env.name": ["pendulum", "cartpole", "reacher"],
+    "env.name": registry.system_names(),
     "model.hyperparameters": ["paper", "fit"],
     "collector.strategy": ["mvr", "random"],
     "behavior.kind": ["sac", "mpc"],
     "behavior.dataset.model_mode": ["mean", "sample"],
     "method.data": ["model", "simulator"],
-    "method.divergence": ["tv", "kl", "chi2"],
+    "method.divergence": list(registry.DIVERGENCES),
     "perturbation.mode": ["relative", "absolute"],
     "planner.target": ["ksample", "tv_s"],
     "planner.radius_rule": ["fixed", "calibrated", "price"],
     "planner.value": ["grid", "mlp"],
     "planner.route": ["greedy", "cem"],
+    "logger.backend": ["csv", "tensorboard", "wandb", "none"],
 }
 
 
@@ -517,6 +538,8 @@ def validate(cfg: Any) -> None:
     choice("collector.strategy", cfg.collector.strategy)
     choice("behavior.kind", cfg.behavior.kind)
     choice("behavior.dataset.model_mode", cfg.behavior.dataset.model_mode)
+    if "logger" in cfg:
+        choice("logger.backend", cfg.logger.backend)
     positive("collector.budget", cfg.collector.budget)
     positive("collector.num_candidates", cfg.collector.num_candidates)
     positive("collector.queries_per_batch", cfg.collector.queries_per_batch)

@@ -31,10 +31,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_dr.baselines import PlanningSimulatorEnv
+from torchrl_dr import registry
 from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, perturbation_configs, validate
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
 from torchrl_dr.eval.harness import EvalMethod, Perturbation, evaluate, write_results
-from torchrl_dr.eval.report import METHOD_ORDER, make_report
+from torchrl_dr.eval.report import make_report
+from torchrl_dr.loggers import make_logger
 from torchrl_dr.pipeline import offline as offline_mod
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore
@@ -101,7 +103,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     progress = bool(cfg.progress)
     nominal = stages.build_simulator(env_cfg)
     kind = cfg.behavior.kind
-    online_label = "SAC" if kind == "sac" else "MPC"
+    online_label = registry.online_label(kind)
     common_key = {"env": env_cfg, "seed": seed}
     all_labels = [METHOD_LABELS[k] for k in METHOD_LABELS] + [PLANNER_LABELS[k] for k in PLANNER_LABELS] + [
         online_label, ZERO_ACTION_LABEL]
@@ -120,6 +122,12 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     # ---------------------------------------------------------------- 1. MVR model
     mvr_key = {**common_key, "model": _plain(cfg.model), "collector": _plain(cfg.collector)}
     mvr = store.run("mvr", mvr_key, stages.mvr_stage(env_cfg, _plain(cfg.model), _plain(cfg.collector), seed, progress))
+
+    logger_cfg = _plain(cfg.logger) if "logger" in cfg else None
+
+    def logger_for(stage: str) -> Callable[[Path], Any]:
+        """The ``logger`` config's TorchRL logger of one training stage (CSV: in its artefact)."""
+        return lambda out: make_logger(logger_cfg, stage, out / "logs", run_dir)
 
     def model_env(mode: str = "mean", tag: str = "env", num_samples: int = 0):
         model = stages.load_gp_model(mvr.path, env_cfg)
@@ -142,11 +150,13 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         behavior_arts["model"] = None if not need_model_policy else store.run(
             "behavior_model", {"mvr": mvr.key_hash, "sac": sac_common, "steps": sac_cfg["model_steps"], "seed": seed},
             stages.sac_stage(lambda: model_env("mean", "sac"), sac_cfg, sac_cfg["model_steps"],
-                             stages.stage_seed(seed, "sac", "model"), log if progress else None))
+                             stages.stage_seed(seed, "sac", "model"), log if progress else None,
+                             logger_for("behavior_model")))
         behavior_arts["true"] = None if not need_true_policy else store.run(
             "baseline_true", {**common_key, "sac": sac_common, "steps": sac_cfg["true_steps"]},
             stages.sac_stage(lambda: true_env("sac"), sac_cfg, sac_cfg["true_steps"],
-                             stages.stage_seed(seed, "sac", "true"), log if progress else None))
+                             stages.stage_seed(seed, "sac", "true"), log if progress else None,
+                             logger_for("baseline_true")))
     else:
         behavior_arts["model"] = None  # MPC needs no training: it plans in the env it is given
         behavior_arts["true"] = None
@@ -196,7 +206,8 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         art = store.run(
             f"offline_{name}", {"dataset": ds.key_hash, "method": mcfg, "algo": algo_common, "seed": seed},
             offline_mod.offline_stage(ds.path, mcfg, algo_common, env_cfg,
-                                      stages.stage_seed(seed, "offline", name), progress))
+                                      stages.stage_seed(seed, "offline", name), progress,
+                                      logger_for(f"offline_{name}")))
         upstream = mvr.queries if m.data == "model" else behaviour_queries("true") + ds.queries
         policy = offline_mod.load_offline_policy(art.path, env_cfg, int(cfg.eval.policy_samples))
         methods.append(EvalMethod(METHOD_LABELS[name], policy, queries=upstream))
@@ -224,7 +235,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         plan_sim = stages.build_simulator(env_cfg)
         mpc = stages.make_mpc_policy(PlanningSimulatorEnv(plan_sim, seed=stages.stage_seed(seed, "mpc_eval")), mpc_cfg)
         methods.append(EvalMethod(online_label, mpc, queries=0, planning_counter=lambda: plan_sim.num_queries))
-    methods.sort(key=lambda e: (METHOD_ORDER.index(e.label.split(" [")[0]), e.label))
+    methods.sort(key=lambda e: registry.method_sort_key(e.label))
     if not methods:
         raise ValueError("no method to evaluate: every method is disabled or filtered out by eval.methods")
 

@@ -50,6 +50,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import torch
 
+from torchrl_dr.angles import wrap_angle
 from torchrl_dr.objectives.functional import DIVERGENCES, check_rho, worst_case_expectation
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, ValueFunction
 
@@ -75,10 +76,6 @@ _DTYPE = torch.float64
 TARGETS = ("ksample", "tv_s", "nominal")
 
 Rho = float | Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-
-
-def _wrap(x: torch.Tensor) -> torch.Tensor:
-    return torch.remainder(x + math.pi, 2 * math.pi) - math.pi
 
 
 def action_grid(low: Sequence[float] | torch.Tensor, high: Sequence[float] | torch.Tensor, num: int) -> torch.Tensor:
@@ -275,7 +272,7 @@ class RobustFittedValueIteration:
         if self.angle_dims:
             out = out.clone()
             idx = list(self.angle_dims)
-            out[..., idx] = _wrap(out[..., idx])
+            out[..., idx] = wrap_angle(out[..., idx])
         if self._box is not None:
             low, high, free = self._box
             clamped = torch.where(free, out.clamp(low, high), out)
