@@ -232,14 +232,24 @@ def test_planner_from_gp_on_pendulum_runs_and_is_seeded():
 # ---------------------------------------------------------------- targets of the planners package
 def _tabular_tv_over_s(rho, gamma, iterations):
     """Tabular robust VI for the TV set over the whole (finite) state space: reward of the nominal
-    transition, continuation (1 - rho) E[V(s')] + rho min_S V."""
+    transition; the adversary takes mass rho off the highest next-state values and puts it on
+    argmin_S V (a primal greedy solve, independent of the dual code)."""
     v = np.zeros_like(GRID)
     mean = np.clip(GRID[:, None] + 0.1 * ACTIONS[None, :], -0.9, 0.9)
     nxt = mean[..., None] + OFFSETS
     idx = np.rint((nxt + 1.0) / 0.1).astype(int)
     reward = ((1.0 - nxt**2) * WEIGHTS).sum(-1)
     for _ in range(iterations):
-        q = reward + gamma * ((1 - rho) * (v[idx] * WEIGHTS).sum(-1) + rho * v.min())
+        x = v[idx]  # [S, A, 3]
+        order = np.argsort(-x, -1)  # highest first
+        xs, p = np.take_along_axis(x, order, -1), WEIGHTS[order].copy()
+        left = np.full(x.shape[:-1], rho)
+        for k in range(3):
+            take = np.minimum(left, p[..., k])
+            p[..., k] -= take
+            left -= take
+        cont = (p * xs).sum(-1) + rho * v.min()
+        q = reward + gamma * cont
         v = q.max(-1)
     return v
 
@@ -403,3 +413,34 @@ def test_calibrated_radius_rule_is_per_state_action():
     r = planner.rho(s[:, None, :].expand(32, 3, 2), planner.actions[None].expand(32, 3, 1))
     assert r.shape == (32, 3) and (r > 0).all() and r.std() > 0
     planner.fit(2, 32, torch.Generator().manual_seed(0))
+
+
+def test_tv_over_s_target_is_the_exact_tv_ball_with_the_floor_as_an_atom():
+    """With spread atoms the TV-over-S value moves mass rho off the highest atoms onto m: below the
+    R-contamination form (1 - rho) E[V] + rho m, and equal to the dual over atoms + {argmin_S V}."""
+    from torchrl_dr.objectives import worst_case_expectation
+
+    nodes = torch.tensor(GRID, dtype=torch.float64)[:, None]
+    planner = _planner("tv", 0.3, lambda n, g: nodes, GridValueFunction([-1.0], [1.0], 21))
+    planner.fit(30, 21, torch.Generator().manual_seed(0))
+    planner.target = "tv_s"
+    planner.update_floor()
+    q = planner.q_values(nodes)
+    mean = planner.dynamics(nodes[:, None, :].expand(21, 3, 1), planner.actions[None].expand(21, 3, 1))
+    nxt = mean[:, :, None, :] + 0.1 * planner.noise_atoms
+    w = planner.atom_weights
+    v = planner.value(nxt)
+    r = (1.0 - nxt[..., 0] ** 2) @ w
+    atoms = torch.cat([v, torch.full((21, 3, 1), planner.floor, dtype=torch.float64)], -1)
+    exact = r + GAMMA * worst_case_expectation(atoms, 0.3, "tv", weights=torch.cat([w, torch.zeros(1, dtype=w.dtype)]))
+    torch.testing.assert_close(q, exact)
+    contamination = r + GAMMA * ((1 - 0.3) * (v @ w) + 0.3 * planner.floor)
+    assert (q <= contamination + 1e-12).all() and (contamination - q).max() > 1e-4
+
+
+def test_epistemic_widening_is_rejected_outside_the_k_sample_target():
+    nodes = torch.tensor(GRID, dtype=torch.float64)[:, None]
+    with pytest.raises(ValueError, match="K-sample set only"):
+        RobustFittedValueIteration(lambda s, a: s, 0.1, lambda s, a, s2: s2[..., 0], (0, 1), lambda n, g: nodes,
+                                   torch.zeros(2, 1), GridValueFunction([-1.0], [1.0], 3), target="tv_s", rho=0.2,
+                                   epistemic_std=lambda s, a, return_mean=False: s, epistemic_beta=1.0)

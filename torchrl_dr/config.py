@@ -612,6 +612,9 @@ def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
             raise ValueError(f"{k}.calibration_delta={p.calibration_delta!r} must be in (0, 1)")
         if not (math.isfinite(p.epistemic_beta) and p.epistemic_beta >= 0):
             raise ValueError(f"{k}.epistemic_beta={p.epistemic_beta!r} must be finite and >= 0")
+        if p.epistemic_beta > 0 and not (p.robust and p.target == "ksample"):
+            raise ValueError(f"{k}.epistemic_beta={p.epistemic_beta!r} widens the K-sample set only; it needs "
+                             f"robust=true and target=ksample, got robust={p.robust}, target={p.target!r}")
         if not 0.0 <= p.policy_state_fraction <= 1.0:
             raise ValueError(f"{k}.policy_state_fraction={p.policy_state_fraction!r} must be in [0, 1]")
         if not p.mlp_lr > 0:

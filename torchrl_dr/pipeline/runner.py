@@ -107,7 +107,8 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     common_key = {"env": env_cfg, "seed": seed}
     all_labels = [METHOD_LABELS[k] for k in METHOD_LABELS] + [PLANNER_LABELS[k] for k in PLANNER_LABELS] + [
         online_label, ZERO_ACTION_LABEL]
-    wanted = set(cfg.eval.methods) if len(cfg.eval.methods) > 0 else set(all_labels)
+    # a tagged planner variant ("MVR+RFVI [price]") is asked for by its method's label
+    wanted = {m.split(" [")[0] for m in cfg.eval.methods} if len(cfg.eval.methods) > 0 else set(all_labels)
     unknown = wanted - set(all_labels)
     if unknown:
         raise ValueError(f"eval.methods names {sorted(unknown)}, expected some of {all_labels}")

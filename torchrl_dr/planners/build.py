@@ -169,16 +169,15 @@ def fit_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int, wo
         nominal, _ = fit_one("nominal", None, False)
         r0 = _model_return(nominal, sim, settings, seed)
         threshold = r0 - float(settings["price_fraction"]) * abs(r0)
-        returns, chosen = {}, None
+        returns, chosen, smallest = {}, None, None
         for rho in sorted(float(r) for r in settings["radius_grid"]):
-            cand, h = fit_one(f"rho{rho:g}", rho, True)
-            returns[f"{rho:g}"] = _model_return(cand, sim, settings, seed)
-            if returns[f"{rho:g}"] >= threshold:
+            cand, h = fit_one(f"rho{rho!r}", rho, True)
+            smallest = smallest or (rho, cand, h)
+            returns[repr(rho)] = _model_return(cand, sim, settings, seed)
+            if returns[repr(rho)] >= threshold:
                 chosen, planner, hist = rho, cand, h
         if chosen is None:  # no radius keeps the price: the smallest one
-            rho = min(float(r) for r in settings["radius_grid"])
-            planner, hist = fit_one(f"rho{rho:g}", rho, True)
-            chosen = rho
+            chosen, planner, hist = smallest
         info.update(rho=chosen, nominal_model_return=r0, model_returns=returns, threshold=threshold)
     info.update(fit_seconds=hist.seconds, final_mean_target=hist.mean_value[-1],
                 final_max_change=hist.max_change[-1],

@@ -10,18 +10,21 @@ plan on the learned nominal model P_hat(s, a) = N(mu_n(s, a), Sigma) itself:
             Q(s_i, a_j) = robust target of the atoms y_k = r~(s_i, a_j, s'_k) + gamma V(s'_k)
         V <- fit(V, {(s_i, max_j Q(s_i, a_j))})
 
-Robust targets (``target``), all exact for the set they name:
+Robust targets (``target``), exact for the set they name over the K nominal atoms:
 
 * ``"ksample"``: inf over {p : D(p || p_hat) <= rho} of E_p[y] on the K atoms
   (:func:`~torchrl_dr.objectives.worst_case_expectation`, divergence ``kl`` / ``chi2`` / ``tv``).
   With ``epistemic_beta`` = beta > 0 the atoms are drawn from N(mu_n, sigma^2 + beta^2 sigma_n^2(s, a)):
   an epistemic set that is wide where the GP is unsure (plain N(mu_n, sigma^2) atoms with
   sigma = 0.01 barely differ, so KL / chi2 sets on them are nearly inert).
-* ``"tv_s"``: the paper's TV set over the whole state space S in closed form,
-  E[r~] + gamma [(1 - rho) E[V(s')] + rho m], m = min over S of V, estimated on a fixed large
-  uniform sample of S (``floor_states``, re-evaluated every iteration, never a minibatch). The
-  reward is that of the nominal transition, as in RFQI. On deterministic dynamics this is
-  R-contamination: the robust policy is the nominal one at discount gamma (1 - rho).
+* ``"tv_s"``: the paper's TV set over the whole state space S: mass rho may move anywhere in S,
+  E[r~] + gamma inf_{TV(p, p_hat) <= rho} E_p[V(s')]. The infimum moves mass rho from the highest
+  atoms onto m = min over S of V (the minimiser is one more atom, of nominal weight 0), so it is
+  exact for the K-atom nominal; with a deterministic nominal (or identical atoms) it is the closed
+  form (1 - rho) V(s') + rho m, i.e. R-contamination: the robust policy is the nominal one at
+  discount gamma (1 - rho). m is the exact minimum of a grid value (its nodes), or the minimum of V
+  on a fixed large uniform sample of S (``floor_states``, never a minibatch), re-evaluated every
+  iteration. The reward is that of the nominal transition, as in RFQI.
 * ``"nominal"``: E[y] (non-robust fitted value iteration; the MVR+FVI control).
 
 Rewards are computed on next states projected onto the state box (angles wrapped), as the
@@ -217,6 +220,9 @@ class RobustFittedValueIteration:
             raise ValueError(f"epistemic_beta must be finite and >= 0, got {epistemic_beta}")
         if epistemic_beta > 0 and epistemic_std is None:
             raise ValueError("epistemic_beta > 0 needs epistemic_std (the model's posterior std)")
+        if epistemic_beta > 0 and target != "ksample":
+            raise ValueError(f"epistemic_beta > 0 widens the K-sample set only; got target={target!r} "
+                             "(the nominal and TV-over-S targets use the nominal transition)")
         if not 0.0 <= policy_state_fraction <= 1.0:
             raise ValueError(f"policy_state_fraction must lie in [0, 1], got {policy_state_fraction}")
         if policy_state_fraction > 0 and (initial_state_sampler is None or horizon is None or horizon < 1):
@@ -298,7 +304,10 @@ class RobustFittedValueIteration:
         return torch.randn(m, j, self.num_samples, ds, generator=generator, dtype=_DTYPE)
 
     def update_floor(self) -> float:
-        """Re-estimates m = min_S V on the fixed floor sample (``tv_s``); returns it."""
+        """Re-estimates m = min_S V (``tv_s``): exact for a grid value, else on the fixed floor sample."""
+        if isinstance(self.value, GridValueFunction):
+            self.floor = float(self.value.values.min())  # a multilinear interpolant is extreme at nodes
+            return self.floor
         if self._floor_sample is None:
             gen = torch.Generator().manual_seed(self.floor_seed)
             self._floor_sample = self.state_sampler(self.floor_states, gen).to(_DTYPE)
@@ -339,7 +348,7 @@ class RobustFittedValueIteration:
             s_rep = s[:, None, :].expand(b, j, ds)
             a_rep = acts[None].expand(b, j, -1)
             std = self.noise_std.expand(ds)
-            if self.epistemic_beta > 0:
+            if self.epistemic_beta > 0:  # ksample only (checked in __init__)
                 mean, sig_n = self.epistemic_std(s_rep, a_rep, return_mean=True)
                 mean, sig_n = mean.to(_DTYPE), sig_n.to(_DTYPE)
                 std = torch.sqrt(std**2 + self.epistemic_beta**2 * sig_n**2)[:, :, None, :]  # [b, J, 1, ds]
@@ -358,9 +367,11 @@ class RobustFittedValueIteration:
             mean_r, mean_v = (r01 * w).sum(-1), (v * w).sum(-1)
             if self.target == "nominal":
                 out.append(mean_r + self.gamma * mean_v)
-            else:  # tv_s: (1 - rho) E[V] + rho m on the continuation, reward of the nominal transition
+            else:  # tv_s: the TV ball over S on the continuation, reward of the nominal transition
                 rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
-                out.append(mean_r + self.gamma * ((1 - rho) * mean_v + rho * self.floor))
+                floor = torch.full((*v.shape[:-1], 1), self.floor, dtype=_DTYPE)
+                w_s = torch.cat([w, torch.zeros(1, dtype=_DTYPE)])  # the minimiser of V over S: weight 0 under p_hat
+                out.append(mean_r + self.gamma * worst_case_expectation(torch.cat([v, floor], -1), rho, "tv", weights=w_s))
         return torch.cat(out)
 
     # ------------------------------------------------------------------ states
@@ -390,7 +401,7 @@ class RobustFittedValueIteration:
 
     def _fit_states(self, n: int, generator: torch.Generator, iteration: int) -> torch.Tensor:
         n_pol = int(round(self.policy_state_fraction * n))
-        uniform = self.state_sampler(n - n_pol, generator).to(_DTYPE)
+        uniform = self.state_sampler(n - n_pol, generator).to(_DTYPE) if n_pol < n else None
         if n_pol == 0:
             return uniform
         if self._visited is None or iteration % self.policy_refresh_every == 0:
@@ -400,7 +411,8 @@ class RobustFittedValueIteration:
             init = self.initial_state_sampler(self.policy_rollouts, generator).to(_DTYPE)
             self._visited = self.rollout(greedy, init, self.horizon)[0].reshape(-1, init.shape[-1])
         idx = torch.randint(0, self._visited.shape[0], (n_pol,), generator=generator)
-        return torch.cat([uniform, self._visited[idx]])
+        visited = self._visited[idx]
+        return visited if uniform is None else torch.cat([uniform, visited])
 
     # ------------------------------------------------------------------ fitting
     def state_dict(self) -> dict[str, Any]:
