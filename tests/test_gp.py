@@ -250,3 +250,40 @@ def test_corrupt_state_dict_raises():
     loaded = fresh()
     loaded.load_state_dict(exact.state_dict())
     assert torch.equal(loaded.noise_std, torch.zeros_like(loaded.noise_std))
+
+
+def test_tiled_mean_path_equals_direct_kernel_mean_on_reacher():
+    """The mean-only path (tiles of addmm + exp + mv) gives the float64 numbers of K(x, X) w."""
+    from torchrl_dr.envs import make_simulator
+
+    sim = make_simulator("reacher")
+    g = torch.Generator().manual_seed(0)
+    lo, hi = sim.state_bounds
+    alo, ahi = sim.action_bounds
+    s = lo + (hi - lo) * torch.rand(300, sim.state_dim, generator=g)
+    a = alo + (ahi - alo) * torch.rand(300, sim.action_dim, generator=g)
+    model = GPDynamicsModel.from_simulator(sim, hyperparams="reacher")
+    model.add_transitions(s, a, sim.query(s, a))
+    xq = torch.rand(77, model.input_dim, generator=g, dtype=torch.float64) * 2.4 - 1.2
+    w = model._mean_weights()[0]
+    direct = (model.kernel(xq, model.train_inputs).double() @ w[:, :, None])[..., 0].mT  # [77, do]
+    scale = model.train_targets.std(0)
+    for tile in (16, 25, 512):
+        tiled = model._posterior_mean_tiled(model.scale_inputs(xq), tile=tile)
+        assert ((tiled - direct).abs() / scale).max() < 1e-9, tile
+    mean, var = model.posterior(xq.reshape(7, 11, -1), return_var=False)
+    assert var is None and mean.shape == (7, 11, model.output_dim)
+    assert torch.allclose(mean.reshape(77, -1), direct, rtol=0, atol=1e-9 * float(scale.max()))
+    # with the variance requested the mean comes from the direct kernel path: same numbers
+    assert torch.allclose(model.posterior(xq)[0], direct, rtol=0, atol=1e-9 * float(scale.max()))
+
+
+def test_mean_path_far_inputs_fall_back_without_overflow():
+    """Query points with ½‖x/ℓ‖² beyond the exponent headroom use the capped direct kernel."""
+    model = _model(ds=2, da=1)
+    x, y = _data(40, 3, 2)
+    model.set_data(x, y)
+    far = torch.full((3, 3), 60.0, dtype=torch.float64)  # ‖x/ℓ‖² >> 1400
+    mean, _ = model.posterior(far, return_var=False)
+    assert torch.isfinite(mean).all()
+    assert torch.allclose(mean, torch.zeros_like(mean), atol=1e-12)  # k underflows: the prior mean

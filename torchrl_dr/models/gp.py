@@ -16,7 +16,10 @@ from the simulator's box bounds to [-1, 1]; a delta is scaled by the half-width 
 angle components of the delta are unwrapped (wrapped to [-π, π]) before scaling and the predicted
 next angle is wrapped back to [-π, π].
 
-All linear algebra is float64. Adding data is an incremental (block) Cholesky update, never a
+All linear algebra is float64. The mean-only path (``posterior(x, return_var=False)``, used by
+``GPModelEnv`` in mean mode) contracts cache-sized tiles of the kernel row with cached
+w = (K + λI)^{-1} y and scaled training inputs; it is float64 too (same numbers up to rounding).
+Adding data is an incremental (block) Cholesky update, never a
 refit, and data may be added as *pending inputs* (targets still unknown): the posterior variance
 does not depend on the targets, which is what MVR's batch mode uses.
 """
@@ -658,18 +661,57 @@ class GPDynamicsModel(nn.Module):
 
     # ------------------------------------------------------------------ posterior
     def _mean_weights(self) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor], torch.Tensor]:
-        """(K + λI)^{-1} y [do, n], the scaled training inputs, and w_i α² exp(-½‖x_i/ℓ‖²) [do, 1, n]."""
+        """(K + λI)^{-1} y [do, n], the scaled training inputs, and the mean-path cache.
+
+        The cache holds, per output l, w_l = (K_l + λI)^{-1} y_l [do, n] (contiguous), the scaled
+        training inputs a_i = x_i / ℓ_l [do, n, di] (contiguous) and c_li = log α_l² - ½‖a_i‖²
+        [do, n], so that the mean path needs one ``addmm`` + ``exp`` + ``mv`` per tile.
+        """
         if self._n_pending:
             raise RuntimeError(f"{self._n_pending} inputs have pending targets: the posterior mean is undefined")
         if self._weights is None:
             n = self._n
             L = self._L[:, :n, :n]
             z = solve_lower(L, self._y[:n].mT[:, :, None])
-            w = solve_upper_t(L, z)[..., 0]  # [do, n]
+            w = solve_upper_t(L, z)[..., 0].contiguous()  # [do, n]
             a, a2 = self.scale_inputs(self._x[:n])
-            w_scaled = (w * self.signal_std[:, None] ** 2 * torch.exp(-0.5 * a2))[:, None, :]
-            self._weights = (w, (a, a2), w_scaled)
+            c = (2 * torch.log(self.signal_std))[:, None] - 0.5 * a2  # [do, n]
+            self._weights = (w, (a.contiguous(), a2), c.contiguous())
         return self._weights
+
+    def _posterior_mean_tiled(
+        self, scaled: tuple[torch.Tensor, torch.Tensor], tile: int | None = None
+    ) -> torch.Tensor:
+        """Posterior mean μ_n(x, l) [b, do] (float64, no autograd) by cache-sized tiles.
+
+        k_l(x_i, x) = exp(c_li + a_i·b) · e^{-½‖b‖²} with b = x / ℓ_l: per output and per tile of
+        ``tile`` query points one ``addmm`` writes c + B Aᵀ [tile, n] into a reused buffer, ``exp_``
+        runs in place and one ``mv`` with w_l contracts it, so the [tile, n] block stays in the L2
+        cache (the untiled [do, n, b] block of a 1024 batch at n = 2000 is 131 MB). The exponent is
+        at most log α² + ½‖b‖², so the caller guarantees ``max(log α², 0) + ½‖b‖² < 700`` (no
+        overflow, no denormal e^{-½‖b‖²}). Same float64 numbers as the direct kernel up to rounding
+        (~1e-12 relative on Reacher, tests/test_gp.py).
+
+        Args:
+            scaled: :meth:`scale_inputs` of the normalised query inputs, (b [do, b, di], ‖b‖² [do, b]).
+            tile: query points per tile (default: about 1 MB of kernel entries, 16..512 points).
+
+        Returns:
+            μ_n [b, do] float64.
+        """
+        w, (a, _), c = self._mean_weights()
+        b, b2 = scaled
+        n, bsz = self._n, b.shape[1]
+        tile = tile or max(16, min(512, (1 << 17) // max(n, 1)))
+        out = torch.empty(self.output_dim, bsz, dtype=_DTYPE)
+        buf = torch.empty(min(tile, bsz), n, dtype=_DTYPE)
+        for l in range(self.output_dim):
+            a_t = a[l].mT
+            for s in range(0, bsz, tile):
+                bl = b[l, s : s + tile]
+                e = torch.addmm(c[l], bl, a_t, out=buf[: bl.shape[0]]).exp_()
+                torch.mv(e, w[l], out=out[l, s : s + tile])
+        return (out * torch.exp(-0.5 * b2)).mT
 
     def posterior(
         self, x: torch.Tensor, return_var: bool = True, chunk: int | None = None
@@ -692,8 +734,12 @@ class GPDynamicsModel(nn.Module):
         means, vars_ = [], []
         chunk = chunk or max(64, (1 << 22) // max(1, self.output_dim * n))
         if n > 0:
-            w, train_scaled, w_scaled = self._mean_weights()
-            factored_ok = bool(train_scaled[1].max() < 1400)
+            w, train_scaled, _ = self._mean_weights()
+            if not return_var and not (torch.is_grad_enabled() and xf.requires_grad) and xf.shape[0] > 0:
+                scaled = self.scale_inputs(xf)
+                headroom = (2 * torch.log(self.signal_std)).clamp_min(0) + 0.5 * scaled[1].max(-1).values
+                if bool(headroom.max() < 700):
+                    return self._posterior_mean_tiled(scaled).reshape(*lead, self.output_dim), None
         for s in range(0, max(xf.shape[0], 1), chunk):
             xc = xf[s : s + chunk]
             if xc.shape[0] == 0:
@@ -704,11 +750,6 @@ class GPDynamicsModel(nn.Module):
                 vars_.append(prior_var.clone())
                 continue
             b, b2 = self.scale_inputs(xc)
-            if not return_var and factored_ok and bool(b2.max() < 1400):
-                # k(x_i, x) = α² e^{-½‖a_i‖²} · e^{a_i·b} · e^{-½‖b‖²}: no overflow while ‖a‖², ‖b‖² < 1400
-                e = torch.bmm(train_scaled[0], b.mT).exp_()
-                means.append(((w_scaled @ e)[:, 0] * torch.exp(-0.5 * b2)).mT)
-                continue
             k = self.kernel_scaled(train_scaled, (b, b2))  # [do, n, b]
             means.append((w[:, None, :] @ k)[:, 0].mT)
             if return_var:
