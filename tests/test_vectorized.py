@@ -1,0 +1,150 @@
+"""Stacked training of S runs: batched layers, VectorizedOfflineTrainer == S sequential OfflineTrainer runs."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+from torchrl_dr.modules import BatchedMLP, stack_linears
+from torchrl_dr.objectives import ActionVAE, DualNetwork, FQILoss, PerturbationActor, RFQILoss, TwinCritic
+from torchrl_dr.trainers import OfflineTrainer, memmap_replay_buffer
+from torchrl_dr.trainers.vectorized import VectorizedOfflineTrainer
+
+
+def _data(n: int, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, 3, generator=g)
+    act = torch.rand(n, 1, generator=g) * 4 - 2
+    nxt = obs + 0.1 * act + 0.05 * torch.randn(n, 3, generator=g)
+    reward = -(nxt.square().sum(-1, keepdim=True)).clamp_max(16.0)
+    return TensorDict({
+        "observation": obs, "action": act, ("next", "observation"): nxt, ("next", "reward"): reward,
+        ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
+        ("next", "terminated"): torch.rand(n, 1, generator=g) < 0.05,
+        ("next", "truncated"): torch.zeros(n, 1, dtype=torch.bool),
+    }, [n])
+
+
+def _loss(robust: bool, seed: int, rho: float = 0.3, gamma: float = 0.99):
+    torch.manual_seed(seed)
+    nets = {
+        "vae_network": ActionVAE(3, 1, hidden=(32, 32)),
+        "actor_network": PerturbationActor(3, 1, hidden=(24, 16)),
+        "qvalue_network": TwinCritic(3, 1, hidden=(24, 16)),
+    }
+    kw = dict(action_bounds=([-2.0], [2.0]), reward_bounds=(-16.0, 0.0), seed=seed, gamma=gamma,
+              num_target_actions=4, **nets)
+    if robust:
+        return RFQILoss(3, 1, divergence="tv", rho=rho, sample_mode="single",
+                        dual_network=DualNetwork(3, 1, 1 / (1 - gamma), hidden=(16, 16)), **kw)
+    return FQILoss(3, 1, **kw)
+
+
+def test_batched_mlp_equals_each_runs_mlp() -> None:
+    torch.manual_seed(0)
+    mlps = [nn.Sequential(nn.Linear(5, 7), nn.ReLU(), nn.Linear(7, 3)) for _ in range(4)]
+    stacked = BatchedMLP.from_modules(mlps)
+    x = torch.randn(4, 6, 5)
+    out = stacked(x)
+    for s, m in enumerate(mlps):
+        assert torch.allclose(out[s], m(x[s]), atol=1e-6)
+    # ensemble layers contribute their heads as consecutive maps
+    critics = [TwinCritic(2, 1, hidden=(8,)) for _ in range(3)]
+    sc = BatchedMLP.from_modules(critics)
+    assert sc.num_runs == 6
+    with pytest.raises(ValueError, match="different depths"):
+        BatchedMLP.from_modules([mlps[0], nn.Sequential(nn.Linear(5, 3))])
+    with pytest.raises(ValueError, match="differ in shape"):
+        stack_linears([nn.Linear(5, 3), nn.Linear(4, 3)])
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_stacked_runs_follow_sequential_runs(tmp_path: Path, robust: bool) -> None:
+    """Run s of a stacked training == OfflineTrainer(seed=s) on the loss built with seed s (float rounding).
+
+    Also the statistics across the runs agree, which a shared-parameter implementation fails (its
+    runs would coincide: zero spread)."""
+    seeds, rhos, updates = [0, 1, 2, 3], [0.1, 0.3, 0.5, 0.9], 12
+    data = _data(500)
+    losses = [_loss(robust, s, rho) for s, rho in zip(seeds, rhos)]
+    fresh = [copy.deepcopy(l) for l in losses]
+    seq_q = []
+    for s, loss in zip(seeds, losses):
+        rb = memmap_replay_buffer(tmp_path / f"rb{s}", max_size=500, data=data)
+        trainer = OfflineTrainer(loss, rb, total_updates=updates, batch_size=32, lr=1e-3, tau=0.005,
+                                 progress_bar=False, seed=s)
+        for _ in range(updates):
+            out = trainer.step()
+        seq_q.append(out["loss_qvalue"].item())
+    vec = VectorizedOfflineTrainer(fresh, data, seeds, batch_size=32, lr=1e-3, tau=0.005)
+    out = vec.train(updates)
+    assert out.batch_size == torch.Size([4]) and vec.updates == updates
+    assert torch.allclose(out["loss_qvalue"], torch.tensor(seq_q), rtol=1e-4, atol=1e-6)
+    vec.write_back()
+    for seq, stacked in zip(losses, fresh):
+        a, b = seq.state_dict(), stacked.state_dict()
+        for key, value in a.items():
+            if isinstance(value, torch.Tensor) and value.is_floating_point():
+                assert torch.allclose(value, b[key], rtol=1e-4, atol=1e-6), key
+        assert torch.equal(seq.generator.get_state(), stacked.generator.get_state())
+    # the runs differ, as sequential runs do: same spread of the final critic losses
+    q = out["loss_qvalue"]
+    assert q.std() > 0.05 * q.abs().mean()
+    assert abs(q.std().item() - torch.tensor(seq_q).std().item()) < 1e-3 * q.abs().mean().item()
+
+
+def test_same_seeds_same_results_and_write_back_without_training_is_identity() -> None:
+    data = _data(300)
+    outs = []
+    for _ in range(2):
+        vec = VectorizedOfflineTrainer([_loss(True, s) for s in (5, 6)], data, [5, 6], batch_size=16)
+        outs.append(vec.train(5))
+    assert all(torch.equal(outs[0][k], outs[1][k]) for k in outs[0].keys())
+    losses = [_loss(False, s) for s in (1, 2)]
+    before = [copy.deepcopy(l.state_dict()) for l in losses]
+    VectorizedOfflineTrainer(losses, data, [1, 2]).write_back()
+    for b, l in zip(before, losses):
+        after = l.state_dict()
+        assert all(torch.equal(v, after[k]) for k, v in b.items() if isinstance(v, torch.Tensor))
+
+
+def test_per_run_logs_have_the_offline_trainer_layout(tmp_path: Path) -> None:
+    data = _data(200)
+    dirs = [tmp_path / "a", tmp_path / "b"]
+    vec = VectorizedOfflineTrainer([_loss(False, s) for s in (0, 1)], data, [0, 1], batch_size=16,
+                                   log_dirs=dirs, exp_name="train", log_every=2)
+    vec.train(4)
+    for d in dirs:
+        rows = (d / "train" / "scalars" / "loss_qvalue.csv").read_text().splitlines()
+        assert [int(float(r.split(",")[0])) for r in rows] == [2, 4]
+    a = (dirs[0] / "train" / "scalars" / "loss_qvalue.csv").read_text()
+    b = (dirs[1] / "train" / "scalars" / "loss_qvalue.csv").read_text()
+    assert a != b
+
+
+def test_bad_runs_and_data_raise() -> None:
+    data = _data(100)
+    with pytest.raises(ValueError, match="all runs must use"):
+        VectorizedOfflineTrainer([_loss(False, 0), _loss(True, 1)], data, [0, 1])
+    with pytest.raises(ValueError, match="one seed per run"):
+        VectorizedOfflineTrainer([_loss(False, 0), _loss(False, 1)], data, [0])
+    other = _loss(False, 1)
+    other.lmbda = 0.5
+    with pytest.raises(ValueError, match="share lmbda"):
+        VectorizedOfflineTrainer([_loss(False, 0), other], data, [0, 1])
+    bad = data.clone()
+    bad["observation"][3, 0] = float("nan")
+    with pytest.raises(ValueError, match="NaN or inf"):
+        VectorizedOfflineTrainer([_loss(False, 0)], bad, [0])
+    bad = data.clone()
+    bad["next", "reward"][0] = 5.0
+    with pytest.raises(ValueError, match="outside reward_bounds"):
+        VectorizedOfflineTrainer([_loss(False, 0)], bad, [0])
+    with pytest.raises(ValueError, match="sample_mode='single'"):
+        VectorizedOfflineTrainer([RFQILoss(3, 1, divergence="kl", rho=0.3, sample_mode="k_samples",
+                                           action_bounds=([-2.0], [2.0]), reward_bounds=(-16.0, 0.0))], data, [0])

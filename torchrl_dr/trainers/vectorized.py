@@ -1,0 +1,347 @@
+"""S independent offline runs (FQI or single-sample TV RFQI) trained in one process, stacked.
+
+:class:`VectorizedOfflineTrainer` takes S project loss modules (:class:`~torchrl_dr.objectives.FQILoss`
+or :class:`~torchrl_dr.objectives.RFQILoss` with ``sample_mode="single"``, ``divergence="tv"``),
+one per run, built as the sequential pipeline builds them (``torch.manual_seed(seed)`` then
+:func:`torchrl_dr.pipeline.offline.build_loss`). It stacks their networks along a run dimension
+(:mod:`torchrl_dr.modules.batched`) and does, for every run at once, exactly the update of
+:class:`~torchrl_dr.trainers.OfflineTrainer` on that loss:
+
+* minibatch indices ``torch.randint(N, (B,), generator=g_s)`` with ``g_s`` seeded by the run's
+  seed (what ``OfflineTrainer(seed=s)``'s replay-buffer sampler draws);
+* the loss's random numbers (VAE noise, target latents, actor latents) from a copy of the run's
+  loss generator, drawn in the loss's order and shapes;
+* the loss maths of ``FQILoss.forward`` / ``RFQILoss`` (see those modules for the symbols),
+  evaluated with one batched matmul per layer for all runs;
+* one Adam step over the stacked parameters (elementwise, so per run the same step) and the
+  Polyak update θ' <- (1 - τ) θ' + τ θ of the target actor and critics.
+
+So run s of a stacked training follows the sequential run with the same seed up to float
+rounding (tests/test_vectorized.py). Runs may differ in seed, radius ρ and discount γ; every
+other setting must agree (it changes shapes or code paths). :meth:`write_back` copies the trained
+weights into the S loss modules, so their policies and ``state_dict`` are used as usual.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import Tensor, nn
+from torchrl.record.loggers.csv import CSVLogger
+
+from torchrl_dr.modules.batched import BatchedMLP, linears_of, stack_linears
+from torchrl_dr.objectives.fqi import FQILoss
+from torchrl_dr.objectives.rfqi import RFQILoss
+from torchrl_dr.trainers.offline import make_adam
+
+__all__ = ["VectorizedOfflineTrainer"]
+
+_SAME = ("observation_dim", "action_dim", "sample_mode", "lmbda", "num_target_actions", "reward_bounds", "target_bf16")
+
+
+class _Frozen(nn.Module):
+    """A stand-in layer carrying (weight, bias) copies for :func:`stack_linears`."""
+
+    def __init__(self, w: Tensor, b: Tensor) -> None:
+        super().__init__()
+        self.weight, self.bias = w, b
+
+
+class VectorizedOfflineTrainer:
+    """Trains S FQI / single-sample TV RFQI runs stacked in one process (see the module docstring).
+
+    Args:
+        losses: one loss module per run (all ``FQILoss`` or all single-sample TV ``RFQILoss``);
+            their current weights, target weights, generators, ρ and γ are the runs' start.
+        data: the offline transitions, flat batch [N], with ``observation``, ``action``,
+            ``("next", "observation")``, ``("next", "reward")`` [N, 1] and ``("next", "terminated")``
+            [N, 1]; checked once here (finite, rewards inside ``reward_bounds``).
+        seeds: the runs' minibatch-sampler seeds (``OfflineTrainer(seed=...)``).
+
+    Keyword Args:
+        batch_size: minibatch size B of every run.
+        lr: Adam learning rate.
+        tau: Polyak coefficient τ of the target networks.
+        adam_impl: ``"fused"``, ``"foreach"`` or ``"single"``.
+        log_dirs: optional per-run CSV log directories (``<dir>/<exp_name>/scalars/*.csv``, the
+            layout and keys of ``OfflineTrainer``'s logs).
+        exp_name: CSV experiment name.
+        log_every: updates between log rows (0: never).
+
+    Raises:
+        ValueError: mixed or unsupported losses, settings that differ between runs, a seed count
+            that is not S, or bad data.
+    """
+
+    def __init__(
+        self,
+        losses: Sequence[FQILoss],
+        data: TensorDictBase,
+        seeds: Sequence[int],
+        *,
+        batch_size: int = 100,
+        lr: float = 1e-3,
+        tau: float = 0.005,
+        adam_impl: str = "fused",
+        log_dirs: Sequence[str | Path] | None = None,
+        exp_name: str = "train",
+        log_every: int = 0,
+    ) -> None:
+        losses = list(losses)
+        self._check_losses(losses)
+        S = len(losses)
+        if len(seeds) != S:
+            raise ValueError(f"need one seed per run: {S} losses, {len(seeds)} seeds")
+        if batch_size < 1 or not lr > 0 or not 0.0 < tau <= 1.0 or log_every < 0:
+            raise ValueError(
+                f"expected batch_size >= 1, lr > 0, tau in (0, 1], log_every >= 0; got {batch_size}, {lr}, {tau}, {log_every}"
+            )
+        if log_dirs is not None and len(log_dirs) != S:
+            raise ValueError(f"need one log dir per run: {S} losses, {len(log_dirs)} log dirs")
+        first = losses[0]
+        self.losses, self.num_runs, self.batch_size, self.tau = losses, S, int(batch_size), float(tau)
+        self.robust = isinstance(first, RFQILoss)
+        self.lmbda, self.n_target = first.lmbda, first.num_target_actions
+        self.latent_dim = first.vae_network.latent_dim
+        self.latent_clip = first.vae_network.latent_clip
+        self.phi = first.actor_network.phi
+        self.target_bf16 = first.target_bf16
+        self.gamma = torch.tensor([l.gamma for l in losses])[:, None]  # [S, 1]
+        self.rho = torch.tensor([l.rho for l in losses])[:, None] if self.robust else None
+        self.value_scale = torch.tensor([l.dual_network.value_scale for l in losses]) if self.robust else None
+        self.tv_floor = first.tv_floor if self.robust else None
+        self._prepare_data(first, data)
+        self.loss_generators = [torch.Generator().manual_seed(0) for _ in losses]
+        for g, l in zip(self.loss_generators, losses):
+            g.set_state(l.generator.get_state())
+        self.sampler_generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
+
+        self.vae_encoder = BatchedMLP.from_modules([l.vae_network.encoder for l in losses])
+        self.vae_head = stack_linears([l.vae_network.enc_head for l in losses])
+        self.vae_decoder = BatchedMLP.from_modules([l.vae_network.decoder for l in losses])
+        self.actor = self._stack(losses, "actor_network", "actor_network_params")
+        self.critic = self._stack(losses, "qvalue_network", "qvalue_network_params")
+        self.num_heads = first.qvalue_network.num_heads
+        self.target_actor = [p.detach().clone() for p in self._stack(losses, "actor_network", "target_actor_network_params").parameters()]
+        self.target_critic = [p.detach().clone() for p in self._stack(losses, "qvalue_network", "target_qvalue_network_params").parameters()]
+        self.dual = BatchedMLP.from_modules([l.dual_network.net for l in losses]) if self.robust else None
+        self.modules = nn.ModuleDict({"vae_encoder": self.vae_encoder, "vae_head": self.vae_head,
+                                      "vae_decoder": self.vae_decoder, "actor": self.actor, "critic": self.critic})
+        if self.dual is not None:
+            self.modules["dual"] = self.dual
+        self.optimizer = make_adam(list(self.modules.parameters()), lr, adam_impl)
+        self.updates = 0
+        self.log_every = int(log_every)
+        self.loggers = [CSVLogger(exp_name=exp_name, log_dir=str(d)) for d in log_dirs] if log_dirs is not None else None
+
+    # ------------------------------------------------------------------ construction
+    @staticmethod
+    def _check_losses(losses: list) -> None:
+        if not losses:
+            raise ValueError("need at least one loss module (one per run)")
+        kinds = {type(l) for l in losses}
+        if len(kinds) != 1 or kinds.pop() not in (FQILoss, RFQILoss):
+            raise ValueError(f"all runs must use FQILoss or all RFQILoss, got {sorted(t.__name__ for t in {type(l) for l in losses})}")
+        for l in losses:
+            if l.sample_mode != "single":
+                raise ValueError(f"vectorized training supports sample_mode='single' only, got {l.sample_mode!r}")
+            if isinstance(l, RFQILoss) and (l.divergence != "tv" or l.per_sample_rho):
+                raise ValueError(f"vectorized RFQI supports the TV dual with a constant rho, got divergence={l.divergence!r}, per_sample_rho={l.per_sample_rho}")
+        first = losses[0]
+        for l in losses[1:]:
+            for name in _SAME + (("tv_floor",) if isinstance(first, RFQILoss) else ()):
+                if getattr(l, name) != getattr(first, name):
+                    raise ValueError(f"runs must share {name}: {getattr(first, name)!r} vs {getattr(l, name)!r}")
+            for box in ("action_box", "observation_box"):
+                a, b = getattr(first, box), getattr(l, box)
+                if (a is None) != (b is None) or (a is not None and not (torch.equal(a.center, b.center) and torch.equal(a.half_width, b.half_width))):
+                    raise ValueError(f"runs must share {box}")
+
+    def _stack(self, losses, module_name: str, params_name: str) -> BatchedMLP:
+        per_run = []
+        for l in losses:
+            module = getattr(l, module_name)
+            with getattr(l, params_name).to_module(module):
+                per_run.append([_Frozen(lin.weight.detach().clone(), lin.bias.detach().clone()) for lin in linears_of(module)])
+        return BatchedMLP([stack_linears([p[i] for p in per_run]) for i in range(len(per_run[0]))])
+
+    def _prepare_data(self, loss: FQILoss, data: TensorDictBase) -> None:
+        if not isinstance(data, TensorDictBase) or data.batch_dims != 1:
+            raise ValueError(f"data must be a TensorDict with a flat batch [N], got {type(data).__name__}")
+        n = data.shape[0]
+        keys = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "terminated"))
+        missing = [k for k in keys if k not in data.keys(include_nested=True)]
+        if missing:
+            raise ValueError(f"data lacks the keys {missing}")
+        obs, act, nxt = (data.get(k).to(torch.float32) for k in keys[:3])
+        reward, term = data.get(("next", "reward")), data.get(("next", "terminated"))
+        for name, t, d in (("observation", obs, loss.observation_dim), ("action", act, loss.action_dim),
+                           ("next observation", nxt, loss.observation_dim)):
+            if t.shape != (n, d):
+                raise ValueError(f"{name} must have shape [{n}, {d}], got {tuple(t.shape)}")
+            if not torch.isfinite(t).all():
+                raise ValueError(f"{name}s contain {int((~torch.isfinite(t)).sum())} NaN or inf value(s)")
+        if reward.shape != (n, 1) or term.shape != (n, 1):
+            raise ValueError(f"reward and terminated must have shape [{n}, 1], got {tuple(reward.shape)}, {tuple(term.shape)}")
+        self.obs = loss._obs(obs)
+        self.act = loss.action_box.normalize(act)
+        self.next_obs = loss._obs(nxt)
+        self.reward = loss._map_reward(reward, "reward").squeeze(-1)
+        self.alive = (~term.squeeze(-1).bool()).to(torch.float32)
+        self.num_transitions = n
+
+    # ------------------------------------------------------------------ networks
+    def _vae_decode(self, obs: Tensor, z: Tensor) -> Tensor:
+        return torch.tanh(self.vae_decoder(torch.cat([obs, z], -1)))
+
+    def _perturb(self, actor_out: Tensor, action: Tensor) -> Tensor:
+        return (action + self.phi * torch.tanh(actor_out)).clamp(-1.0, 1.0)
+
+    def _critic(self, obs: Tensor, action: Tensor, params=None, detach: bool = False) -> Tensor:
+        """Q of every head [S, heads, rows] from inputs [S, rows, ·]."""
+        x = torch.cat([obs, action], -1)
+        S, rows, d = x.shape
+        x = x[:, None].expand(S, self.num_heads, rows, d).reshape(S * self.num_heads, rows, d)
+        q = self.critic.forward_with(params, x) if params is not None else self.critic(x, detach=detach)
+        return q.view(S, self.num_heads, rows)
+
+    def _randn(self, rows: int) -> Tensor:
+        return torch.stack([torch.randn(rows, self.latent_dim, generator=g) for g in self.loss_generators])
+
+    @torch.no_grad()
+    def _next_state_value(self, next_obs: Tensor) -> Tensor:
+        """V(s') [S, B]: max over n decoded, perturbed actions of the target critics' λ-mix."""
+        S, B, _ = next_obs.shape
+        n = self.n_target
+        rep = next_obs.repeat_interleave(n, 1)
+        z = self._randn(B * n).clamp(-self.latent_clip, self.latent_clip)
+        ta = [(self.target_actor[2 * i], self.target_actor[2 * i + 1]) for i in range(len(self.target_actor) // 2)]
+        tc = [(self.target_critic[2 * i], self.target_critic[2 * i + 1]) for i in range(len(self.target_critic) // 2)]
+        block = max(256, 4096 // S)
+        mixed = []
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.target_bf16):
+            for s_blk, z_blk in zip(rep.split(block, 1), z.split(block, 1)):
+                dec = self._vae_decode(s_blk, z_blk)
+                a = self._perturb(self.actor.forward_with(ta, torch.cat([s_blk, dec], -1)), dec)
+                q = self._critic(s_blk, a, params=tc).float()
+                mixed.append(self.lmbda * q.min(1).values + (1.0 - self.lmbda) * q.max(1).values)
+        return torch.cat(mixed, 1).view(S, B, n).max(-1).values
+
+    # ------------------------------------------------------------------ update
+    def sample_indices(self) -> Tensor:
+        """Next minibatch indices [S, B], one generator per run (``OfflineTrainer``'s draws)."""
+        return torch.stack([torch.randint(0, self.num_transitions, (self.batch_size,), generator=g)
+                            for g in self.sampler_generators])
+
+    def losses_of(self, idx: Tensor) -> dict[str, Tensor]:
+        """Per-run losses and diagnostics [S] of the minibatches ``idx`` [S, B] (draws the losses' noise)."""
+        obs, act = self.obs[idx], self.act[idx]
+        noise = self._randn(idx.shape[1])
+        h = torch.relu(self.vae_encoder(torch.cat([obs, act], -1)))
+        mean, log_std = self.vae_head(h).chunk(2, -1)
+        std = log_std.clamp(-4.0, 15.0).exp()
+        recon = self._vae_decode(obs, mean + std * noise)
+        recon_loss = (recon - act).square().mean((1, 2))
+        kl = -0.5 * (1 + std.square().log() - mean.square() - std.square()).mean((1, 2))
+        out = {"loss_vae": recon_loss + 0.5 * kl}
+
+        with torch.no_grad():
+            y = self.reward[idx] + self.gamma * self.alive[idx] * self._next_state_value(self.next_obs[idx])
+            if self.robust:
+                eta = self._dual(obs, act).detach()
+                floor = y.min(1, keepdim=True).values if self.tv_floor == "batch" else torch.zeros(self.num_runs, 1)
+                target = eta - (eta - y).clamp_min(0.0) - self.rho * (eta - floor).clamp_min(0.0)
+            else:
+                target = y
+        q = self._critic(obs, act)
+        out["loss_qvalue"] = (q - target[:, None]).square().mean(2).sum(1)
+
+        with torch.no_grad():
+            z = self._randn(idx.shape[1]).clamp(-self.latent_clip, self.latent_clip)
+            sampled = self._vae_decode(obs, z)
+        perturbed = self._perturb(self.actor(torch.cat([obs, sampled], -1)), sampled)
+        out["loss_actor"] = -self._critic(obs, perturbed, detach=True)[:, 0].mean(1)
+        out["pred_value"] = q.detach().mean((1, 2))
+        out["target_value"] = target.mean(1)
+        if self.robust:
+            out["nominal_target_value"] = y.mean(1)
+            eta = self._dual(obs, act)
+            objective = eta - (eta - y).clamp_min(0.0) - self.rho * (eta - floor).clamp_min(0.0)
+            out["loss_dual"] = -objective.mean(1) / self.value_scale
+            out["dual_value"] = eta.detach().mean(1)
+        return out
+
+    def _dual(self, obs: Tensor, act: Tensor) -> Tensor:
+        return self.value_scale[:, None] * self.dual(torch.cat([obs, act], -1)).squeeze(-1)
+
+    def step(self) -> TensorDict:
+        """One update of every run; returns the per-run losses and diagnostics, batch [S] (detached)."""
+        out = self.losses_of(self.sample_indices())
+        total = sum(v.sum() for k, v in out.items() if k.startswith("loss_"))
+        if not torch.isfinite(total):
+            raise FloatingPointError(f"non-finite loss at update {self.updates}: {out}")
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimizer.step()
+        with torch.no_grad():
+            live = list(self.actor.parameters()) + list(self.critic.parameters())
+            # SoftUpdate's weight 1 - eps with eps = 1 - tau (same rounding)
+            torch._foreach_lerp_(self.target_actor + self.target_critic, live, 1 - (1 - self.tau))
+        self.updates += 1
+        return TensorDict({k: v.detach() for k, v in out.items()}, batch_size=[self.num_runs])
+
+    def train(self, total_updates: int) -> TensorDict:
+        """Updates every run until ``total_updates``; logs per run every ``log_every``; returns the last step's outputs."""
+        if total_updates < self.updates:
+            raise ValueError(f"total_updates={total_updates} is below the {self.updates} updates already done")
+        out = None
+        t_last, n_last = time.perf_counter(), self.updates
+        while self.updates < total_updates:
+            out = self.step()
+            if self.loggers is not None and self.log_every and self.updates % self.log_every == 0:
+                now = time.perf_counter()
+                rate = (self.updates - n_last) / max(now - t_last, 1e-12)
+                t_last, n_last = now, self.updates
+                for s, logger in enumerate(self.loggers):
+                    for key, value in out[s].items():
+                        logger.log_scalar(key, float(value), step=self.updates)
+                    logger.log_scalar("updates_per_second", rate, step=self.updates)
+        return out
+
+    # ------------------------------------------------------------------ export
+    @torch.no_grad()
+    def write_back(self) -> list[FQILoss]:
+        """Copies every run's trained (and target) weights into its loss module; returns the losses."""
+        def copy(stacked: list[Tensor], layers: list[nn.Module], s: int, per_run: int) -> None:
+            for i, lin in enumerate(layers):
+                w, b = stacked[2 * i], stacked[2 * i + 1]
+                ws, bs = w[s * per_run:(s + 1) * per_run], b[s * per_run:(s + 1) * per_run]
+                if isinstance(lin, nn.Linear):
+                    lin.weight.copy_(ws[0].T)
+                    lin.bias.copy_(bs[0, 0])
+                else:
+                    lin.weight.copy_(ws)
+                    lin.bias.copy_(bs.reshape(lin.bias.shape))
+
+        for s, l in enumerate(self.losses):
+            heads = self.num_heads
+            copy(list(self.vae_encoder.parameters()), linears_of(l.vae_network.encoder), s, 1)
+            copy(list(self.vae_head.parameters()), [l.vae_network.enc_head], s, 1)
+            copy(list(self.vae_decoder.parameters()), linears_of(l.vae_network.decoder), s, 1)
+            for net, params, stacked, per in (
+                ("actor_network", "actor_network_params", list(self.actor.parameters()), 1),
+                ("actor_network", "target_actor_network_params", self.target_actor, 1),
+                ("qvalue_network", "qvalue_network_params", list(self.critic.parameters()), heads),
+                ("qvalue_network", "target_qvalue_network_params", self.target_critic, heads),
+            ):
+                module = getattr(l, net)
+                with getattr(l, params).to_module(module):
+                    copy(stacked, linears_of(module), s, per)
+            if self.robust:
+                copy(list(self.dual.parameters()), linears_of(l.dual_network.net), s, 1)
+            l.generator.set_state(self.loss_generators[s].get_state())
+        return self.losses
