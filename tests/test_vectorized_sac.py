@@ -1,0 +1,115 @@
+"""StackedSAC: one update equals TorchRL's SACLoss update; stacked runs equal separate runs."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from torchrl_dr.baselines import make_sac_actor, make_sac_qvalue
+from torchrl_dr.trainers.offline import make_adam
+from torchrl_dr.trainers.vectorized_sac import StackedSAC
+
+OBS, ACT = 8, 2
+
+
+def _sac_loss(seed: int, low: float = -1.0, high: float = 1.0) -> SACLoss:
+    """Built as torchrl_dr.baselines.train_sac builds it (small networks)."""
+    torch.manual_seed(seed)
+    lo, hi = torch.full((ACT,), low), torch.full((ACT,), high)
+    actor = make_sac_actor(OBS, lo, hi, (32, 32))
+    qvalue = make_sac_qvalue(OBS, ACT, (32, 32))
+    with torch.no_grad():
+        probe = TensorDict({"observation": torch.zeros(1, OBS)}, [1])
+        actor(probe)
+        qvalue(probe)
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0,
+                   action_spec=Bounded(lo, hi, shape=(ACT,)))
+    loss.make_value_estimator(gamma=0.99)
+    return loss
+
+
+def _batch(n: int, seed: int, low: float = -1.0, high: float = 1.0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict({
+        "observation": torch.randn(n, OBS, generator=g),
+        "action": low + (high - low) * torch.rand(n, ACT, generator=g),
+        ("next", "observation"): torch.randn(n, OBS, generator=g),
+        ("next", "reward"): -torch.rand(n, 1, generator=g),
+        ("next", "done"): torch.rand(n, 1, generator=g) < 0.1,
+        ("next", "terminated"): torch.rand(n, 1, generator=g) < 0.1,
+    }, [n])
+
+
+def _stacked_inputs(batches: list[TensorDict]) -> tuple[torch.Tensor, ...]:
+    return (torch.stack([b["observation"] for b in batches]), torch.stack([b["action"] for b in batches]),
+            torch.stack([b["next", "reward"][:, 0] for b in batches]),
+            torch.stack([b["next", "observation"] for b in batches]),
+            torch.stack([b["next", "terminated"][:, 0] for b in batches]))
+
+
+def _sacloss_update(loss: SACLoss, batch: TensorDict, noise_seed: int) -> TensorDict:
+    opt = make_adam(loss.parameters(), 1e-3)
+    upd = SoftUpdate(loss, tau=0.005)
+    torch.manual_seed(noise_seed)
+    out = loss(batch.clone())
+    total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+    opt.zero_grad(set_to_none=True)
+    total.backward()
+    opt.step()
+    upd.step()
+    return out.detach()
+
+
+@pytest.mark.parametrize("box", [(-1.0, 1.0), (-2.0, 3.0)])
+def test_one_update_equals_sacloss_on_same_params_batch_and_noise(box) -> None:
+    ref = _sac_loss(0, *box)
+    lean_src = copy.deepcopy(ref)
+    batch = _batch(64, 1, *box)
+    out_ref = _sacloss_update(ref, batch, noise_seed=7)
+    lean = StackedSAC.from_losses([lean_src], seeds=[7])
+    out = lean.update(*_stacked_inputs([batch]))
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha", "entropy"):
+        assert torch.allclose(out[key][0], out_ref[key], rtol=1e-5, atol=1e-6), key
+    lean.write_back([lean_src])
+    a, b = ref.state_dict(), lean_src.state_dict()
+    for key, value in a.items():
+        if isinstance(value, torch.Tensor) and value.is_floating_point():
+            assert torch.allclose(value, b[key], rtol=1e-5, atol=1e-6), key
+
+
+def test_stacked_runs_equal_separate_lean_runs_and_differ_from_each_other() -> None:
+    seeds = [0, 1, 2, 3]
+    batches = [[_batch(32, 100 * s + t) for t in range(5)] for s in seeds]
+    single = []
+    for s in seeds:
+        lean = StackedSAC.from_losses([_sac_loss(s)], seeds=[s])
+        for t in range(5):
+            out = lean.update(*_stacked_inputs([batches[s][t]]))
+        single.append(out["loss_qvalue"][0])
+    stacked = StackedSAC.from_losses([_sac_loss(s) for s in seeds], seeds=seeds)
+    for t in range(5):
+        out = stacked.update(*_stacked_inputs([batches[s][t] for s in range(len(seeds))]))
+    single = torch.stack(single)
+    assert torch.allclose(out["loss_qvalue"], single, rtol=1e-4, atol=1e-6)
+    assert single.std() > 0.01 * single.abs().mean()  # independent runs: they differ
+    # same seeds, same results
+    again = StackedSAC.from_losses([_sac_loss(s) for s in seeds], seeds=seeds)
+    for t in range(5):
+        out2 = again.update(*_stacked_inputs([batches[s][t] for s in range(len(seeds))]))
+    assert all(torch.equal(out[k], out2[k]) for k in out.keys())
+    assert stacked.act(torch.zeros(4, 3, OBS)).shape == (4, 3, ACT)
+
+
+def test_bad_construction_raises() -> None:
+    loss = _sac_loss(0)
+    with pytest.raises(ValueError, match="one seed per run"):
+        StackedSAC.from_losses([loss], seeds=[0, 1])
+    with pytest.raises(ValueError, match="tau"):
+        StackedSAC.from_losses([loss], seeds=[0], tau=0.0)
+    with pytest.raises(ValueError, match="at least one"):
+        StackedSAC.from_losses([], seeds=[])

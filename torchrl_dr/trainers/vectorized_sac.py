@@ -1,0 +1,239 @@
+"""The SAC update of TorchRL's ``SACLoss`` as plain tensor code, for S stacked runs at once.
+
+:class:`StackedSAC` holds S independent SAC learners (actor π_φ, twin critics Q_θ1, Q_θ2, their
+Polyak targets Q_θ̄1, Q_θ̄2, temperature α = exp(log α)) with their parameters stacked along a run
+dimension (:mod:`torchrl_dr.modules.batched`), and does one gradient update of all of them per
+call with one batched matmul per layer. It is also the *lean* single-run path (S = 1): the same
+maths as the update :func:`torchrl_dr.baselines.train_sac` does through ``SACLoss`` (v2, twin
+critics, learned α, ``loss_function="l2"``, TD(0) target, target entropy -d_a), without the
+tensordict / functional-parameter machinery (benchmarks/bench_vectorized.py measures both).
+
+One update on minibatches (s, a, r, s', term) of every run:
+
+* target: a' = tanh(u'), u' = μ_φ(s') + σ_φ(s') ε₁, y = r + γ (1 - term) (min_i Q_θ̄i(s', a') - α log π_φ(a' | s'));
+* ``loss_qvalue`` = mean_B Σ_i (Q_θi(s, a) - y)²;
+* ``loss_actor`` = mean_B (α log π_φ(a | s) - min_i Q_θi(s, a)) with a = tanh(μ_φ(s) + σ_φ(s) ε₂),
+  critics detached;
+* ``loss_alpha`` = mean_B (-log α (log π_φ(a | s) + target_entropy));
+* one Adam step on the sum, then θ̄ <- (1 - τ) θ̄ + τ θ.
+
+log π is TorchRL's ``TanhNormal`` log-density (Normal log-density of u minus the tanh and box
+Jacobians), σ = softplus(x + softplus⁻¹(1 - 0.01)) + 0.01 clamped at 1e-4 (``NormalParamExtractor``
+with ``"biased_softplus_1.0"``). ε₁, ε₂ are drawn from each run's own generator, in that order.
+tests/test_vectorized_sac.py checks one update against ``SACLoss`` on the same parameters, batch
+and noise.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn.utils import inv_softplus
+from torch import Tensor, nn
+from torchrl.modules.distributions.utils import safetanh_noeps
+from torchrl.objectives import SACLoss
+
+from torchrl_dr.modules.batched import BatchedMLP, linears_of, stack_linears
+from torchrl_dr.trainers.offline import make_adam
+
+__all__ = ["StackedSAC"]
+
+
+class _Copy(nn.Module):
+    def __init__(self, w: Tensor, b: Tensor) -> None:
+        super().__init__()
+        self.weight, self.bias = w, b
+
+
+def _layers_of(params, module: nn.Module) -> list[_Copy]:
+    with params.to_module(module):
+        return [_Copy(lin.weight.detach().clone(), lin.bias.detach().clone()) for lin in linears_of(module)]
+
+
+class StackedSAC(nn.Module):
+    """S SAC learners updated together (see the module docstring for the maths).
+
+    Build it with :meth:`from_losses` from S ``SACLoss`` modules (one per run, e.g. built as
+    :func:`torchrl_dr.baselines.train_sac` builds them after ``torch.manual_seed(seed)``).
+
+    Args:
+        actor: stacked actor MLPs, [S, B, d_s] -> [S, B, 2 d_a] (loc, raw scale).
+        critic: stacked critic MLPs, 2 per run (run-major), [2S, B, d_s + d_a] -> [2S, B, 1].
+        target_critic: copies of ``critic``'s parameters (the Polyak targets).
+        log_alpha: [S] initial log α.
+        action_low, action_high: the action box [d_a].
+        seeds: seeds of the runs' noise generators (ε₁, ε₂).
+        gamma: discount γ, scalar or [S].
+        tau: Polyak coefficient τ.
+        lr: Adam learning rate.
+        target_entropy: the temperature's target entropy (TorchRL's "auto": -d_a).
+        adam_impl: ``"fused"``, ``"foreach"`` or ``"single"``.
+    """
+
+    def __init__(
+        self,
+        actor: BatchedMLP,
+        critic: BatchedMLP,
+        target_critic: Sequence[Tensor],
+        log_alpha: Tensor,
+        action_low: Tensor,
+        action_high: Tensor,
+        seeds: Sequence[int],
+        *,
+        gamma: float | Sequence[float] = 0.99,
+        tau: float = 0.005,
+        lr: float = 1e-3,
+        target_entropy: float | None = None,
+        adam_impl: str = "fused",
+    ) -> None:
+        super().__init__()
+        S = actor.num_runs
+        if critic.num_runs != 2 * S or log_alpha.shape != (S,) or len(seeds) != S:
+            raise ValueError(
+                f"expected 2 critics, one log alpha and one seed per run for S={S} actors, got "
+                f"{critic.num_runs} critics, log_alpha {tuple(log_alpha.shape)}, {len(seeds)} seeds"
+            )
+        if not 0.0 < tau <= 1.0 or not lr > 0:
+            raise ValueError(f"expected tau in (0, 1] and lr > 0, got tau={tau}, lr={lr}")
+        gamma_t = torch.as_tensor(gamma, dtype=torch.float32).flatten().expand(S).clone()
+        if not bool(((gamma_t >= 0) & (gamma_t < 1)).all()):
+            raise ValueError(f"gamma must lie in [0, 1), got {gamma_t.tolist()}")
+        self.num_runs, self.tau = S, float(tau)
+        self.actor, self.critic = actor, critic
+        self.target_critic = [t.detach().clone() for t in target_critic]
+        self.log_alpha = nn.Parameter(log_alpha.detach().clone().float())
+        low, high = torch.as_tensor(action_low).float().flatten(), torch.as_tensor(action_high).float().flatten()
+        self.action_dim = low.numel()
+        self.register_buffer("gamma", gamma_t[:, None])
+        self.register_buffer("center", (high + low) / 2)
+        self.register_buffer("half_width", (high - low) / 2)
+        self.affine = bool((high != 1.0).any() or (low != -1.0).any())
+        self.target_entropy = float(-self.action_dim if target_entropy is None else target_entropy)
+        self.scale_bias = float(inv_softplus(1.0 - 0.01))
+        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
+        self.optimizer = make_adam(list(self.parameters()), lr, adam_impl)
+        self.updates = 0
+
+    @classmethod
+    def from_losses(cls, losses: Sequence[SACLoss], seeds: Sequence[int], **kwargs) -> "StackedSAC":
+        """Stacks S ``SACLoss`` modules (live, target critic parameters and log α).
+
+        Args:
+            losses: one ``SACLoss`` per run with ``num_qvalue_nets=2`` and the same networks' shapes.
+            seeds: the runs' noise seeds.
+            **kwargs: the other constructor arguments; ``action_low`` / ``action_high`` default to
+                the actor's ``TanhNormal`` box, ``target_entropy`` to the loss's.
+
+        Raises:
+            ValueError: a loss without two critics, or shapes that differ between runs.
+        """
+        if not losses:
+            raise ValueError("need at least one SACLoss")
+        actors, critics, targets = [], [], []
+        for loss in losses:
+            if loss.num_qvalue_nets != 2:
+                raise ValueError(f"StackedSAC needs num_qvalue_nets=2, got {loss.num_qvalue_nets}")
+            actors.append(_layers_of(loss.actor_network_params, loss.actor_network))
+            for i in range(2):
+                critics.append(_layers_of(loss.qvalue_network_params[i], loss.qvalue_network))
+                targets.append(_layers_of(loss.target_qvalue_network_params[i], loss.qvalue_network))
+        stack = lambda per: BatchedMLP([stack_linears([p[i] for p in per]) for i in range(len(per[0]))])  # noqa: E731
+        kw = dict(kwargs)
+        dist_kwargs = losses[0].actor_network.module[-1].distribution_kwargs
+        kw.setdefault("target_entropy", float(losses[0].target_entropy))
+        low = kw.pop("action_low", dist_kwargs.get("low", -1.0))
+        high = kw.pop("action_high", dist_kwargs.get("high", 1.0))
+        log_alpha = torch.stack([loss.log_alpha.detach().reshape(()) for loss in losses])
+        return cls(stack(actors), stack(critics), list(stack(targets).parameters()), log_alpha, low, high, seeds, **kw)
+
+    # ------------------------------------------------------------------ policy
+    def _dist(self, obs: Tensor, detach: bool = False) -> tuple[Tensor, Tensor]:
+        loc, raw = self.actor(obs, detach=detach).chunk(2, -1)
+        scale = (nn.functional.softplus(raw + self.scale_bias) + 0.01).clamp_min(1e-4)
+        return loc, scale
+
+    def _sample(self, loc: Tensor, scale: Tensor, eps: Tensor) -> tuple[Tensor, Tensor]:
+        """Action in the box and its ``TanhNormal`` log-density [S, B]."""
+        u = loc + eps * scale
+        a = safetanh_noeps(u)
+        var = scale**2
+        normal = -((u - loc) ** 2) / (2 * var) - scale.log() - math.log(math.sqrt(2 * math.pi))
+        ladj = 2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))
+        logp = (normal - ladj).sum(-1)
+        if self.affine:
+            a = a * self.half_width + self.center
+            logp = logp - self.half_width.abs().log().sum()
+        return a, logp
+
+    def _critic(self, obs: Tensor, action: Tensor, params=None, detach: bool = False) -> Tensor:
+        x = torch.cat([obs, action], -1)
+        S, B, d = x.shape
+        x = x[:, None].expand(S, 2, B, d).reshape(2 * S, B, d)
+        q = self.critic.forward_with(params, x) if params is not None else self.critic(x, detach=detach)
+        return q.view(S, 2, B)
+
+    def _noise(self, batch: int) -> Tensor:
+        return torch.stack([torch.randn(batch, self.action_dim, generator=g) for g in self.generators])
+
+    # ------------------------------------------------------------------ update
+    def losses(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor, terminated: Tensor) -> dict[str, Tensor]:
+        """Per-run losses [S] on minibatches [S, B, ·] (``reward`` and ``terminated`` [S, B]); draws ε₁, ε₂."""
+        alpha = self.log_alpha.detach().exp()[:, None]  # [S, 1]
+        with torch.no_grad():
+            loc, scale = self._dist(next_obs)
+            next_a, next_logp = self._sample(loc, scale, self._noise(next_obs.shape[1]))
+            tc = [(self.target_critic[2 * i], self.target_critic[2 * i + 1]) for i in range(len(self.target_critic) // 2)]
+            q_next = self._critic(next_obs, next_a, params=tc)
+            v_next = (q_next - alpha[:, None] * next_logp[:, None]).min(1).values
+            target = reward + self.gamma * (~terminated.bool()).int() * v_next
+        pred = self._critic(obs, action)
+        loss_q = (pred - target[:, None]).square().sum(1).mean(1)
+        loc, scale = self._dist(obs)
+        a, logp = self._sample(loc, scale, self._noise(obs.shape[1]))
+        min_q = self._critic(obs, a, detach=True).min(1).values
+        loss_actor = (alpha * logp - min_q).mean(1)
+        loss_alpha = (-self.log_alpha[:, None] * (logp.detach() + self.target_entropy)).mean(1)
+        return {"loss_actor": loss_actor, "loss_qvalue": loss_q, "loss_alpha": loss_alpha,
+                "alpha": alpha[:, 0], "entropy": -logp.detach().mean(1)}
+
+    def update(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor, terminated: Tensor) -> TensorDict:
+        """One SAC update of every run (see :meth:`losses`); returns the per-run losses, batch [S]."""
+        out = self.losses(obs, action, reward, next_obs, terminated)
+        total = (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).sum()
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimizer.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(self.target_critic, list(self.critic.parameters()), 1 - (1 - self.tau))
+        self.updates += 1
+        return TensorDict({k: v.detach() for k, v in out.items()}, batch_size=[self.num_runs])
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, deterministic: bool = False) -> Tensor:
+        """Actions [S, B, d_a] of every run's policy (the tanh of the mean if ``deterministic``)."""
+        loc, scale = self._dist(obs, detach=True)
+        eps = torch.zeros_like(loc) if deterministic else self._noise(obs.shape[1])
+        return self._sample(loc, scale, eps)[0]
+
+    @torch.no_grad()
+    def write_back(self, losses: Sequence[SACLoss]) -> None:
+        """Copies run s's actor, critics, target critics and log α into ``losses[s]``."""
+        if len(losses) != self.num_runs:
+            raise ValueError(f"need {self.num_runs} losses, got {len(losses)}")
+
+        def copy(stacked: list[Tensor], params, module: nn.Module, k: int) -> None:
+            with params.to_module(module):
+                for i, lin in enumerate(linears_of(module)):
+                    lin.weight.copy_(stacked[2 * i][k].T)
+                    lin.bias.copy_(stacked[2 * i + 1][k, 0])
+
+        actor, critic = list(self.actor.parameters()), list(self.critic.parameters())
+        for s, loss in enumerate(losses):
+            copy(actor, loss.actor_network_params, loss.actor_network, s)
+            for i in range(2):
+                copy(critic, loss.qvalue_network_params[i], loss.qvalue_network, 2 * s + i)
+                copy(self.target_critic, loss.target_qvalue_network_params[i], loss.qvalue_network, 2 * s + i)
+            loss.log_alpha.copy_(self.log_alpha[s].reshape(loss.log_alpha.shape))
