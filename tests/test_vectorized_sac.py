@@ -113,3 +113,54 @@ def test_bad_construction_raises() -> None:
         StackedSAC.from_losses([loss], seeds=[0], tau=0.0)
     with pytest.raises(ValueError, match="at least one"):
         StackedSAC.from_losses([], seeds=[])
+
+
+def _train_pendulum(steps: int, **kw):
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from torchrl_dr.baselines import train_sac
+    from torchrl_dr.envs import SimulatorEnv, make_simulator
+
+    torch.manual_seed(0)
+    env = SimulatorEnv(make_simulator("pendulum"), seed=0)
+    actor, info = train_sac(env, steps, num_envs=2, init_random_steps=40, frames_per_batch=20, batch_size=32,
+                            hidden=(32, 32), **kw)
+    obs = torch.linspace(-1, 1, 20).reshape(10, 2)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        actions = actor(TensorDict({"observation": obs}, [10]))["action"]
+    return actor, info, actions
+
+
+def test_train_sac_lean_follows_the_sacloss_run() -> None:
+    """Same maths and the same global-RNG draws: the lean run tracks the SACLoss run (float rounding)."""
+    ref_actor, ref_info, ref_actions = _train_pendulum(160)
+    actor, info, actions = _train_pendulum(160, update_impl="lean")
+    assert info["updates"] == ref_info["updates"] > 100
+    init_actor, _, init_actions = _train_pendulum(40)  # no update yet: the untrained policy
+    assert not torch.allclose(ref_actions, init_actions, atol=1e-3)  # training moved the policy
+    torch.testing.assert_close(actions, ref_actions, rtol=1e-4, atol=1e-4)
+    for key, value in ref_actor.state_dict().items():
+        torch.testing.assert_close(actor.state_dict()[key], value, rtol=1e-3, atol=1e-4)
+    with pytest.raises(ValueError, match="update_impl"):
+        _train_pendulum(10, update_impl="fast")
+
+
+def test_train_sac_lean_killed_and_resumed_equals_uninterrupted(tmp_path) -> None:
+    class Killed(RuntimeError):
+        pass
+
+    ck = tmp_path / "sac.pt"
+    _, ref_info, ref_actions = _train_pendulum(200, update_impl="lean")
+
+    def kill(line: str) -> None:
+        if line.startswith("SAC 120/"):
+            raise Killed(line)
+
+    with pytest.raises(Killed):
+        _train_pendulum(200, update_impl="lean", checkpoint_path=ck, checkpoint_every=50, progress=kill)
+    assert torch.load(ck, weights_only=False)["steps"] == 100
+    _, info, actions = _train_pendulum(200, update_impl="lean", checkpoint_path=ck, checkpoint_every=50)
+    torch.testing.assert_close(actions, ref_actions, rtol=0, atol=0)
+    assert info["updates"] == ref_info["updates"]
+    with pytest.raises(ValueError, match="update_impl"):  # a lean checkpoint is not resumed by SACLoss
+        _train_pendulum(200, checkpoint_path=ck, checkpoint_every=50)

@@ -135,6 +135,7 @@ def train_sac(
     progress: Callable[[str], None] | None = None,
     checkpoint_path: str | os.PathLike | None = None,
     checkpoint_every: int = 10_000,
+    update_impl: str = "sacloss",
 ) -> tuple[ProbabilisticActor, dict[str, Any]]:
     """Trains SAC (TorchRL ``SACLoss``, twin critics, learned temperature) on ``env``.
 
@@ -159,6 +160,11 @@ def train_sac(
             resumed run ends bit-identical to an uninterrupted one. The simulator's query counter
             (``env.simulator.num_queries``) is advanced by the queries made before the kill.
         checkpoint_every: environment steps between checkpoints (>= 1).
+        update_impl: ``"sacloss"`` (TorchRL's ``SACLoss`` + ``SoftUpdate``) or ``"lean"``
+            (:class:`torchrl_dr.trainers.vectorized_sac.StackedSAC` with one run: the same maths
+            and the same draws of the global RNG as plain tensor code, ~1.8x the updates/s at
+            Reacher sizes, benchmarks/bench_vectorized.py; the weights are copied back into the
+            actor after every update block).
 
     Returns:
         ``(actor, info)``: the trained actor and ``{"updates", "update_s", "env_steps",
@@ -168,6 +174,8 @@ def train_sac(
         ValueError: on a non-positive step count or batch size, or a checkpoint that is corrupt
             or was written by a run with other settings.
     """
+    if update_impl not in ("sacloss", "lean"):
+        raise ValueError(f"update_impl must be 'sacloss' or 'lean', got {update_impl!r}")
     for name, v in (("total_steps", total_steps), ("num_envs", num_envs), ("batch_size", batch_size),
                     ("frames_per_batch", frames_per_batch), ("checkpoint_every", checkpoint_every)):
         if v <= 0:
@@ -185,6 +193,11 @@ def train_sac(
     updater = SoftUpdate(loss, tau=tau)
     optim = fused_adam(loss.parameters(), lr)
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(min(buffer_size, total_steps)), batch_size=batch_size)
+    lean = None
+    if update_impl == "lean":
+        from torchrl_dr.trainers.vectorized_sac import StackedSAC
+
+        lean = StackedSAC.from_losses([loss], [torch.default_generator], gamma=gamma, tau=tau, lr=lr)
 
     steps_per_block = max(1, math.ceil(frames_per_batch / num_envs))
     td = env.reset(TensorDict({}, batch_size=[num_envs]))
@@ -199,6 +212,8 @@ def train_sac(
                 "frames_per_batch": int(frames_per_batch), "utd_ratio": float(utd_ratio), "batch_size": int(batch_size),
                 "buffer_size": int(buffer_size), "lr": float(lr), "hidden": [int(h) for h in hidden],
                 "gamma": float(gamma), "tau": float(tau)}
+    if lean is not None:  # absent for SACLoss, so older checkpoints still resume
+        settings["update_impl"] = update_impl
     if checkpoint_path is not None and Path(checkpoint_path).is_file():
         ck = load_checkpoint_dict(checkpoint_path, ("settings", "steps", "updates", "update_s", "ep_return", "finished",
                                                     "next_report", "td", "loss", "optim", "replay_buffer",
@@ -208,6 +223,8 @@ def train_sac(
                              f"expected {settings}; delete it or use the original settings")
         loss.load_state_dict(ck["loss"])
         optim.load_state_dict(ck["optim"])
+        if lean is not None:
+            lean.load_full_state(ck["lean"])
         rb.load_state_dict(ck["replay_buffer"])
         td = ck["td"]
         steps, updates, update_s = int(ck["steps"]), int(ck["updates"]), float(ck["update_s"])
@@ -228,6 +245,7 @@ def train_sac(
                 "torch_rng": torch.get_rng_state(),
                 "env_rng": env.rng.get_state() if isinstance(getattr(env, "rng", None), torch.Generator) else None,
                 "queries": getattr(sim, "num_queries", 0) - queries_at_start,
+                **({"lean": lean.full_state()} if lean is not None else {}),
             }, checkpoint_path)
             next_checkpoint += checkpoint_every
         for _ in range(steps_per_block):
@@ -253,12 +271,19 @@ def train_sac(
             t0 = time.perf_counter()
             for _ in range(n_up):
                 batch = rb.sample()
+                if lean is not None:
+                    lean.update(batch["observation"][None], batch["action"][None],
+                                batch["next", "reward"].reshape(1, -1), batch["next", "observation"][None],
+                                batch["next", "terminated"].reshape(1, -1))
+                    continue
                 out = loss(batch)
                 total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
                 optim.zero_grad(set_to_none=True)
                 total.backward()
                 optim.step()
                 updater.step()
+            if lean is not None:
+                lean.write_back([loss])  # the acting actor shares the loss's parameters
             update_s += time.perf_counter() - t0
             updates += n_up
         if progress is not None and steps >= next_report * total_steps:

@@ -65,7 +65,8 @@ class StackedSAC(nn.Module):
         target_critic: copies of ``critic``'s parameters (the Polyak targets).
         log_alpha: [S] initial log α.
         action_low, action_high: the action box [d_a].
-        seeds: seeds of the runs' noise generators (ε₁, ε₂).
+        seeds: per run, the seed of its own noise generator (ε₁, ε₂), or a ``torch.Generator`` to
+            draw from (``torch.default_generator``: the global RNG, in ``SACLoss``'s order).
         gamma: discount γ, scalar or [S].
         tau: Polyak coefficient τ.
         lr: Adam learning rate.
@@ -81,7 +82,7 @@ class StackedSAC(nn.Module):
         log_alpha: Tensor,
         action_low: Tensor,
         action_high: Tensor,
-        seeds: Sequence[int],
+        seeds: Sequence[int | torch.Generator],
         *,
         gamma: float | Sequence[float] = 0.99,
         tau: float = 0.005,
@@ -113,17 +114,17 @@ class StackedSAC(nn.Module):
         self.affine = bool((high != 1.0).any() or (low != -1.0).any())
         self.target_entropy = float(-self.action_dim if target_entropy is None else target_entropy)
         self.scale_bias = float(inv_softplus(1.0 - 0.01))
-        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
+        self.generators = [s if isinstance(s, torch.Generator) else torch.Generator().manual_seed(int(s)) for s in seeds]
         self.optimizer = make_adam(list(self.parameters()), lr, adam_impl)
         self.updates = 0
 
     @classmethod
-    def from_losses(cls, losses: Sequence[SACLoss], seeds: Sequence[int], **kwargs) -> "StackedSAC":
+    def from_losses(cls, losses: Sequence[SACLoss], seeds: Sequence[int | torch.Generator], **kwargs) -> "StackedSAC":
         """Stacks S ``SACLoss`` modules (live, target critic parameters and log α).
 
         Args:
             losses: one ``SACLoss`` per run with ``num_qvalue_nets=2`` and the same networks' shapes.
-            seeds: the runs' noise seeds.
+            seeds: the runs' noise seeds or generators (see the constructor).
             **kwargs: the other constructor arguments; ``action_low`` / ``action_high`` default to
                 the actor's ``TanhNormal`` box, ``target_entropy`` to the loss's.
 
@@ -217,6 +218,36 @@ class StackedSAC(nn.Module):
         loc, scale = self._dist(obs, detach=True)
         eps = torch.zeros_like(loc) if deterministic else self._noise(obs.shape[1])
         return self._sample(loc, scale, eps)[0]
+
+    def full_state(self) -> dict:
+        """Everything a resumed run needs: parameters, target critics, optimiser, own generators, update count."""
+        return {
+            "module": self.state_dict(),
+            "target_critic": [t.clone() for t in self.target_critic],
+            "optimizer": self.optimizer.state_dict(),
+            "generators": [g.get_state() for g in self.generators],
+            "updates": self.updates,
+        }
+
+    def load_full_state(self, state: dict) -> None:
+        """Restores :meth:`full_state` (generators shared with the caller, e.g. the global one, included).
+
+        Raises:
+            ValueError: missing entries or target critics of other shapes.
+        """
+        keys = ("module", "target_critic", "optimizer", "generators", "updates")
+        if not isinstance(state, dict) or any(k not in state for k in keys):
+            raise ValueError(f"StackedSAC state must be a dict with entries {list(keys)}")
+        if [tuple(t.shape) for t in state["target_critic"]] != [tuple(t.shape) for t in self.target_critic]:
+            raise ValueError("StackedSAC state has target critics of other shapes")
+        self.load_state_dict(state["module"])
+        with torch.no_grad():
+            for t, v in zip(self.target_critic, state["target_critic"]):
+                t.copy_(v)
+        self.optimizer.load_state_dict(state["optimizer"])
+        for g, gs in zip(self.generators, state["generators"]):
+            g.set_state(gs)
+        self.updates = int(state["updates"])
 
     @torch.no_grad()
     def write_back(self, losses: Sequence[SACLoss]) -> None:
