@@ -5,10 +5,16 @@ and stepped through TorchRL (``env.step`` on a [1024] TensorDict) in ``mean`` mo
 and with K = 8 next-state samples; the simulator is stepped the same way through ``SimulatorEnv``,
 and also called raw (``Simulator.query`` + ``reward``).
 
+It also times the GP's mean path alone (``posterior(x, return_var=False)``: float64 tiles of
+addmm + exp + mv, see ``GPDynamicsModel._posterior_mean_tiled``) against the direct float64 kernel
+contraction K(x, X) w it replaces, and measures the error a float32 evaluation of the same tiles
+would make, relative to each output's training-target std (the reason the path stays float64).
+
 Prints one JSON object::
 
     {"model_env_tps", "model_env_sample_tps", "model_env_k8_tps", "simulator_tps",
-     "simulator_query_tps", "train_points", "batch", ...}
+     "simulator_query_tps", "model_env_over_simulator", "goal_model_env_ge_simulator",
+     "mean_path_ms", "direct_mean_ms", "float32_mean_max_err_over_target_std", "train_points", "batch", ...}
 """
 
 from __future__ import annotations
@@ -38,6 +44,35 @@ def _tps(step, batch: int, min_time: float, repeats: int) -> float:
                 break
         best = max(best, calls * batch / el)
     return best
+
+
+def _mean_paths(model: GPDynamicsModel, x: torch.Tensor, min_time: float) -> dict[str, object]:
+    """ms of the tiled mean path vs the direct contraction, and the float32 error of the tiles."""
+    w, (a, _), c = model._mean_weights()
+
+    def direct():
+        return (model.kernel(x, model.train_inputs) @ w[:, :, None])[..., 0].mT
+
+    def ms(fn) -> float:
+        fn()
+        calls, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < min_time:
+            fn()
+            calls += 1
+        return round(1e3 * (time.perf_counter() - t0) / max(calls, 1), 2)
+
+    ref = direct()
+    b = x.float()[None] / model.lengthscales.float()[:, None, :]
+    e = torch.baddbmm(c.float()[:, None, :], b, a.float().mT).exp_()
+    mean32 = ((e @ w.float()[:, :, None])[..., 0] * torch.exp(-0.5 * (b * b).sum(-1))).mT.double()
+    err = ((mean32 - ref).abs().max(0).values / model.train_targets.std(0)).max().item()
+    tiled = model.posterior(x, return_var=False)[0]
+    return {
+        "mean_path_ms": ms(lambda: model.posterior(x, return_var=False)),
+        "direct_mean_ms": ms(direct),
+        "mean_path_max_abs_diff_vs_direct": float((tiled - ref).abs().max()),
+        "float32_mean_max_err_over_target_std": float(f"{err:.3g}"),
+    }
 
 
 def main() -> None:
@@ -73,6 +108,9 @@ def main() -> None:
         sim.reward(init, act, nxt)
 
     res["simulator_query_tps"] = round(_tps(raw, args.batch, args.min_time, args.repeats), 1)
+    res["model_env_over_simulator"] = round(res["model_env_tps"] / res["simulator_tps"], 3)
+    res["goal_model_env_ge_simulator"] = res["model_env_tps"] >= res["simulator_tps"]
+    res.update(_mean_paths(model, model.normalize_input(init, act), args.min_time))
     res["load_avg_1min_before_after"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     res["torch_threads"] = torch.get_num_threads()
     print(json.dumps(res))

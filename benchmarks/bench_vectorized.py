@@ -16,6 +16,9 @@ Per algorithm:
   written below (separate ``nn.Linear`` layers, two critic modules, global RNG);
 * ``vectorized``: updates/s *per run* with S runs stacked (``trainers.vectorized`` /
   ``trainers.vectorized_sac``), S = 1, 4, 8 (S = 1 is the lean single-run path);
+* ``vectorized_bf16`` (reported apart, *other* maths): S = 8 with bfloat16 autocast, for FQI /
+  RFQI the losses' ``target_bf16`` (target candidates only), for SAC ``autocast_bf16`` (all
+  matmuls of the loss, forward and backward);
 * SAC also ``compile``: ``torch.compile`` (inductor, CPU) of the lean loss, with ``--compile``.
 
 ``setup`` holds the threads, load, sizes, a stacked-MLP backend comparison (batched matmuls vs
@@ -31,6 +34,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import logging
 import math
 import os
 import statistics
@@ -239,15 +243,16 @@ def _ref_sac(data: TensorDict, batch: int) -> Callable[[], None]:
 def _offline_variants(data: TensorDict, robust: bool, rho: float, batch: int) -> dict[str, Callable[[], None]]:
     method = {"robust": robust, "rho": rho, "divergence": "tv", "k_samples": 0}
 
-    def loss(seed: int):
+    def loss(seed: int, bf16: bool = False):
         torch.manual_seed(seed)
-        return build_loss(method, {"gamma": 0.99}, {"name": "reacher"}, seed=seed)
+        return build_loss(method, {"gamma": 0.99, "loss_kwargs": {"target_bf16": bf16}}, {"name": "reacher"}, seed=seed)
 
     trainer = OfflineTrainer(loss(0), _buffer(data, batch), total_updates=10**9, batch_size=batch,
                              progress_bar=False, seed=0)
     out = {"single": trainer.step, "reference": _ref_offline(data, batch, robust, rho)}
     for S in STACKS:
         out[f"vec{S}"] = VectorizedOfflineTrainer([loss(s) for s in range(S)], data, list(range(S)), batch_size=batch).step
+    out["vec8_bf16"] = VectorizedOfflineTrainer([loss(s, True) for s in range(8)], data, list(range(8)), batch_size=batch).step
     return out
 
 
@@ -302,6 +307,8 @@ def _sac_variants(data: TensorDict, batch: int) -> dict[str, Callable[[], None]]
     out = {"single": single, "reference": _ref_sac(data, batch)}
     for S in STACKS:
         out[f"vec{S}"] = _stacked_sac_step(StackedSAC.from_losses([_sac_loss(s) for s in range(S)], list(range(S))), data, batch)
+    bf16 = StackedSAC.from_losses([_sac_loss(s) for s in range(8)], list(range(8)), autocast_bf16=True)
+    out["vec8_bf16"] = _stacked_sac_step(bf16, data, batch)
     return out
 
 
@@ -339,6 +346,8 @@ def _entry(rates: dict[str, float]) -> dict[str, object]:
         "lean_single": vec["1"], "vectorized_8_speedup_vs_single": round(speedup8, 2),
         "goal_vectorized_8_ge_3.2x": speedup8 >= 3.2,
         "single_ge_reference": single >= ref, "lean_single_ge_reference": vec["1"] >= ref,
+        "vectorized_bf16": {"8": round(rates["vec8_bf16"] * 8, 3)},
+        "vectorized_bf16_8_speedup_vs_single": round(rates["vec8_bf16"] * 8 / single, 2),
     }
 
 
@@ -350,6 +359,7 @@ def main() -> None:
     p.add_argument("--sac-batch", type=int, default=256)
     p.add_argument("--compile", action="store_true", help="also time torch.compile (inductor) of the lean SAC loss")
     args = p.parse_args()
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # keep stdout to the one JSON object
     load_before = os.getloadavg()[0]
     t_start = time.perf_counter()
     data = _reacher_data()

@@ -164,3 +164,14 @@ def test_train_sac_lean_killed_and_resumed_equals_uninterrupted(tmp_path) -> Non
     assert info["updates"] == ref_info["updates"]
     with pytest.raises(ValueError, match="update_impl"):  # a lean checkpoint is not resumed by SACLoss
         _train_pendulum(200, checkpoint_path=ck, checkpoint_every=50)
+
+
+def test_bf16_autocast_update_stays_close_to_float32() -> None:
+    batch = _stacked_inputs([_batch(64, 3)])
+    ref = StackedSAC.from_losses([_sac_loss(0)], seeds=[1]).update(*batch)
+    bf = StackedSAC.from_losses([_sac_loss(0)], seeds=[1], autocast_bf16=True)
+    out = bf.update(*batch)
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha"):
+        assert torch.allclose(out[key], ref[key], rtol=5e-2, atol=1e-2), key
+    assert not torch.equal(out["loss_qvalue"], ref["loss_qvalue"])  # bfloat16 was in effect
+    assert all(p.dtype == torch.float32 for p in bf.parameters())

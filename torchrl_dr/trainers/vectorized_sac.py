@@ -72,6 +72,11 @@ class StackedSAC(nn.Module):
         lr: Adam learning rate.
         target_entropy: the temperature's target entropy (TorchRL's "auto": -d_a).
         adam_impl: ``"fused"``, ``"foreach"`` or ``"single"``.
+        autocast_bf16: evaluate the losses (forward and backward matmuls) under bfloat16 autocast;
+            parameters, Adam and the targets stay float32. About 1.9x the updates/s with S = 8 on
+            CPUs with AMX (benchmarks/bench_vectorized.py), at bfloat16 precision of the
+            activations (~1e-2 relative on the losses): *not* the float32 maths of ``SACLoss``,
+            off by default.
     """
 
     def __init__(
@@ -89,6 +94,7 @@ class StackedSAC(nn.Module):
         lr: float = 1e-3,
         target_entropy: float | None = None,
         adam_impl: str = "fused",
+        autocast_bf16: bool = False,
     ) -> None:
         super().__init__()
         S = actor.num_runs
@@ -114,6 +120,7 @@ class StackedSAC(nn.Module):
         self.affine = bool((high != 1.0).any() or (low != -1.0).any())
         self.target_entropy = float(-self.action_dim if target_entropy is None else target_entropy)
         self.scale_bias = float(inv_softplus(1.0 - 0.01))
+        self.autocast_bf16 = bool(autocast_bf16)
         self.generators = [s if isinstance(s, torch.Generator) else torch.Generator().manual_seed(int(s)) for s in seeds]
         self.optimizer = make_adam(list(self.parameters()), lr, adam_impl)
         self.updates = 0
@@ -202,7 +209,8 @@ class StackedSAC(nn.Module):
 
     def update(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor, terminated: Tensor) -> TensorDict:
         """One SAC update of every run (see :meth:`losses`); returns the per-run losses, batch [S]."""
-        out = self.losses(obs, action, reward, next_obs, terminated)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.autocast_bf16):
+            out = self.losses(obs, action, reward, next_obs, terminated)
         total = (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).sum()
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
