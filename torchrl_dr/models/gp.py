@@ -720,8 +720,10 @@ class GPDynamicsModel(nn.Module):
 
         Args:
             x: normalised inputs [..., di].
-            return_var: whether to compute the variance (O(n²) per point instead of O(n)).
-            chunk: points per chunk (default: about 4M kernel entries per chunk).
+            return_var: whether to compute the variance (O(n²) per point instead of O(n)). Without
+                it (and without autograd through ``x``) the mean comes from the tiled float64 path
+                :meth:`_posterior_mean_tiled` (same numbers up to rounding, ~3x faster at n = 2000).
+            chunk: points per chunk of the direct path (default: about 4M kernel entries per chunk).
 
         Returns:
             ``(mean, var)`` each [..., do] float64 (``var`` None when not requested). With no data
