@@ -148,3 +148,25 @@ def test_bad_runs_and_data_raise() -> None:
     with pytest.raises(ValueError, match="sample_mode='single'"):
         VectorizedOfflineTrainer([RFQILoss(3, 1, divergence="kl", rho=0.3, sample_mode="k_samples",
                                            action_bounds=([-2.0], [2.0]), reward_bounds=(-16.0, 0.0))], data, [0])
+
+
+def test_per_run_datasets_follow_sequential_runs_on_their_own_data(tmp_path: Path) -> None:
+    """A seed sweep: each run trains on its own dataset (sizes differ), as OfflineTrainer on that dataset."""
+    datasets, seeds, updates = [_data(300, seed=10), _data(450, seed=11)], [3, 4], 8
+    losses = [_loss(True, s) for s in seeds]
+    fresh = [copy.deepcopy(l) for l in losses]
+    seq = []
+    for s, loss, d in zip(seeds, losses, datasets):
+        rb = memmap_replay_buffer(tmp_path / f"rb{s}", max_size=d.shape[0], data=d)
+        trainer = OfflineTrainer(loss, rb, total_updates=updates, batch_size=16, progress_bar=False, seed=s)
+        for _ in range(updates):
+            out = trainer.step()
+        seq.append(out["loss_qvalue"].item())
+    vec = VectorizedOfflineTrainer(fresh, datasets, seeds, batch_size=16)
+    out = vec.train(updates)
+    assert torch.allclose(out["loss_qvalue"], torch.tensor(seq), rtol=1e-4, atol=1e-6)
+    # the one shared dataset instead gives other numbers
+    other = VectorizedOfflineTrainer([_loss(True, s) for s in seeds], datasets[0], seeds, batch_size=16).train(updates)
+    assert not torch.allclose(other["loss_qvalue"][1], out["loss_qvalue"][1], rtol=1e-3)
+    with pytest.raises(ValueError, match="one dataset for all runs or one per run"):
+        VectorizedOfflineTrainer([_loss(True, s) for s in seeds], datasets + datasets[:1], seeds)

@@ -59,7 +59,9 @@ class VectorizedOfflineTrainer:
             their current weights, target weights, generators, ρ and γ are the runs' start.
         data: the offline transitions, flat batch [N], with ``observation``, ``action``,
             ``("next", "observation")``, ``("next", "reward")`` [N, 1] and ``("next", "terminated")``
-            [N, 1]; checked once here (finite, rewards inside ``reward_bounds``).
+            [N, 1], shared by all runs (e.g. a radius sweep), or a list of S such datasets, one per
+            run (e.g. a seed sweep, sizes may differ); checked once here (finite, rewards inside
+            ``reward_bounds``).
         seeds: the runs' minibatch-sampler seeds (``OfflineTrainer(seed=...)``).
 
     Keyword Args:
@@ -80,7 +82,7 @@ class VectorizedOfflineTrainer:
     def __init__(
         self,
         losses: Sequence[FQILoss],
-        data: TensorDictBase,
+        data: TensorDictBase | Sequence[TensorDictBase],
         seeds: Sequence[int],
         *,
         batch_size: int = 100,
@@ -169,30 +171,41 @@ class VectorizedOfflineTrainer:
                 per_run.append([_Frozen(lin.weight.detach().clone(), lin.bias.detach().clone()) for lin in linears_of(module)])
         return BatchedMLP([stack_linears([p[i] for p in per_run]) for i in range(len(per_run[0]))])
 
-    def _prepare_data(self, loss: FQILoss, data: TensorDictBase) -> None:
-        if not isinstance(data, TensorDictBase) or data.batch_dims != 1:
-            raise ValueError(f"data must be a TensorDict with a flat batch [N], got {type(data).__name__}")
+    def _prepare_data(self, loss: FQILoss, data: TensorDictBase | Sequence[TensorDictBase]) -> None:
+        """Checks the data once and stores it normalised, all runs' datasets concatenated."""
+        datasets = [data] if isinstance(data, TensorDictBase) else list(data)
+        if len(datasets) not in (1, self.num_runs):
+            raise ValueError(f"need one dataset for all runs or one per run ({self.num_runs}), got {len(datasets)}")
+        parts = [self._check_dataset(loss, d, i) for i, d in enumerate(datasets)]
+        sizes = [p[0].shape[0] for p in parts]
+        if len(parts) == 1:
+            sizes = sizes * self.num_runs
+        self.num_transitions = torch.tensor(sizes)
+        self.offsets = torch.tensor([0, *sizes[:-1]]).cumsum(0) if len(parts) > 1 else torch.zeros(self.num_runs, dtype=torch.long)
+        self.obs, self.act, self.next_obs, self.reward, self.alive = (torch.cat(t) for t in zip(*parts))
+
+    @staticmethod
+    def _check_dataset(loss: FQILoss, data: TensorDictBase, i: int) -> tuple[Tensor, ...]:
+        if not isinstance(data, TensorDictBase) or data.batch_dims != 1 or data.shape[0] == 0:
+            raise ValueError(f"dataset {i} must be a non-empty TensorDict with a flat batch [N], got {type(data).__name__}")
         n = data.shape[0]
         keys = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "terminated"))
         missing = [k for k in keys if k not in data.keys(include_nested=True)]
         if missing:
-            raise ValueError(f"data lacks the keys {missing}")
+            raise ValueError(f"dataset {i} lacks the keys {missing}")
         obs, act, nxt = (data.get(k).to(torch.float32) for k in keys[:3])
         reward, term = data.get(("next", "reward")), data.get(("next", "terminated"))
         for name, t, d in (("observation", obs, loss.observation_dim), ("action", act, loss.action_dim),
                            ("next observation", nxt, loss.observation_dim)):
             if t.shape != (n, d):
-                raise ValueError(f"{name} must have shape [{n}, {d}], got {tuple(t.shape)}")
+                raise ValueError(f"dataset {i}: {name} must have shape [{n}, {d}], got {tuple(t.shape)}")
             if not torch.isfinite(t).all():
-                raise ValueError(f"{name}s contain {int((~torch.isfinite(t)).sum())} NaN or inf value(s)")
+                raise ValueError(f"dataset {i}: {name}s contain {int((~torch.isfinite(t)).sum())} NaN or inf value(s)")
         if reward.shape != (n, 1) or term.shape != (n, 1):
-            raise ValueError(f"reward and terminated must have shape [{n}, 1], got {tuple(reward.shape)}, {tuple(term.shape)}")
-        self.obs = loss._obs(obs)
-        self.act = loss.action_box.normalize(act)
-        self.next_obs = loss._obs(nxt)
-        self.reward = loss._map_reward(reward, "reward").squeeze(-1)
-        self.alive = (~term.squeeze(-1).bool()).to(torch.float32)
-        self.num_transitions = n
+            raise ValueError(f"dataset {i}: reward and terminated must have shape [{n}, 1], got "
+                             f"{tuple(reward.shape)}, {tuple(term.shape)}")
+        return (loss._obs(obs), loss.action_box.normalize(act), loss._obs(nxt),
+                loss._map_reward(reward, f"dataset {i} reward").squeeze(-1), (~term.squeeze(-1).bool()).to(torch.float32))
 
     # ------------------------------------------------------------------ networks
     def _vae_decode(self, obs: Tensor, z: Tensor) -> Tensor:
@@ -233,9 +246,10 @@ class VectorizedOfflineTrainer:
 
     # ------------------------------------------------------------------ update
     def sample_indices(self) -> Tensor:
-        """Next minibatch indices [S, B], one generator per run (``OfflineTrainer``'s draws)."""
-        return torch.stack([torch.randint(0, self.num_transitions, (self.batch_size,), generator=g)
-                            for g in self.sampler_generators])
+        """Next minibatch indices [S, B] into the concatenated data, one generator per run
+        (``OfflineTrainer``'s draws ``randint(N_s, (B,))`` on run s's own dataset)."""
+        return torch.stack([torch.randint(0, int(n), (self.batch_size,), generator=g) + int(o)
+                            for g, n, o in zip(self.sampler_generators, self.num_transitions, self.offsets)])
 
     def losses_of(self, idx: Tensor) -> dict[str, Tensor]:
         """Per-run losses and diagnostics [S] of the minibatches ``idx`` [S, B] (draws the losses' noise)."""
