@@ -268,6 +268,7 @@ def test_tiled_mean_path_equals_direct_kernel_mean_on_reacher():
     w = model._mean_weights()[0]
     direct = (model.kernel(xq, model.train_inputs).double() @ w[:, :, None])[..., 0].mT  # [77, do]
     scale = model.train_targets.std(0)
+    assert [2, 3] in model._mean_tiles()[1]  # the two target outputs share ℓ and α: one exp tile
     for tile in (16, 25, 512):
         tiled = model._posterior_mean_tiled(model.scale_inputs(xq), tile=tile)
         assert ((tiled - direct).abs() / scale).max() < 1e-9, tile

@@ -661,11 +661,12 @@ class GPDynamicsModel(nn.Module):
 
     # ------------------------------------------------------------------ posterior
     def _mean_weights(self) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor], torch.Tensor]:
-        """(K + λI)^{-1} y [do, n], the scaled training inputs, and the mean-path cache.
+        """(K + λI)^{-1} y [do, n], the scaled training inputs, and c = log α² - ½‖a‖² [do, n].
 
-        The cache holds, per output l, w_l = (K_l + λI)^{-1} y_l [do, n] (contiguous), the scaled
-        training inputs a_i = x_i / ℓ_l [do, n, di] (contiguous) and c_li = log α_l² - ½‖a_i‖²
-        [do, n], so that the mean path needs one ``addmm`` + ``exp`` + ``mv`` per tile.
+        Cached until the data or hyperparameters change: w_l = (K_l + λI)^{-1} y_l (contiguous),
+        the scaled training inputs a_i = x_i / ℓ_l [do, n, di] with their squared norms, and c, so
+        that the mean path needs one ``addmm`` + ``exp`` + ``mv`` per tile. The mean path's
+        transposed inputs and output groups are cached beside (:meth:`_mean_tiles`).
         """
         if self._n_pending:
             raise RuntimeError(f"{self._n_pending} inputs have pending targets: the posterior mean is undefined")
@@ -677,7 +678,28 @@ class GPDynamicsModel(nn.Module):
             a, a2 = self.scale_inputs(self._x[:n])
             c = (2 * torch.log(self.signal_std))[:, None] - 0.5 * a2  # [do, n]
             self._weights = (w, (a.contiguous(), a2), c.contiguous())
+            self._tiles = None
         return self._weights
+
+    def _mean_tiles(self) -> tuple[torch.Tensor, list[list[int]]]:
+        """Aᵀ [do, di, n] (contiguous) and the groups of outputs with identical ℓ_l and α_l.
+
+        Outputs of one group have the same kernel k_l, hence the same exp tile: it is computed once
+        and contracted with each output's w_l (Reacher's two target outputs share one).
+        """
+        w, (a, _), _ = self._mean_weights()
+        if getattr(self, "_tiles", None) is None:
+            groups: list[list[int]] = []
+            for l in range(self.output_dim):
+                for g in groups:
+                    m = g[0]
+                    if torch.equal(self.lengthscales[l], self.lengthscales[m]) and bool(self.signal_std[l] == self.signal_std[m]):
+                        g.append(l)
+                        break
+                else:
+                    groups.append([l])
+            self._tiles = (a.mT.contiguous(), groups)
+        return self._tiles
 
     def _posterior_mean_tiled(
         self, scaled: tuple[torch.Tensor, torch.Tensor], tile: int | None = None
@@ -686,7 +708,8 @@ class GPDynamicsModel(nn.Module):
 
         k_l(x_i, x) = exp(c_li + a_i·b) · e^{-½‖b‖²} with b = x / ℓ_l: per output and per tile of
         ``tile`` query points one ``addmm`` writes c + B Aᵀ [tile, n] into a reused buffer, ``exp_``
-        runs in place and one ``mv`` with w_l contracts it, so the [tile, n] block stays in the L2
+        runs in place and one ``mv`` with w_l contracts it (outputs with identical ℓ and α share
+        the tile, :meth:`_mean_tiles`), so the [tile, n] block stays in the L2
         cache (the untiled [do, n, b] block of a 1024 batch at n = 2000 is 131 MB). The exponent is
         at most log α² + ½‖b‖², so the caller guarantees ``max(log α², 0) + ½‖b‖² < 700`` (no
         overflow, no denormal e^{-½‖b‖²}). Same float64 numbers as the direct kernel up to rounding
@@ -699,18 +722,20 @@ class GPDynamicsModel(nn.Module):
         Returns:
             μ_n [b, do] float64.
         """
-        w, (a, _), c = self._mean_weights()
+        w, _, c = self._mean_weights()
+        a_t, groups = self._mean_tiles()
         b, b2 = scaled
         n, bsz = self._n, b.shape[1]
         tile = tile or max(16, min(512, (1 << 17) // max(n, 1)))
         out = torch.empty(self.output_dim, bsz, dtype=_DTYPE)
         buf = torch.empty(min(tile, bsz), n, dtype=_DTYPE)
-        for l in range(self.output_dim):
-            a_t = a[l].mT
+        for group in groups:
+            l = group[0]
             for s in range(0, bsz, tile):
                 bl = b[l, s : s + tile]
-                e = torch.addmm(c[l], bl, a_t, out=buf[: bl.shape[0]]).exp_()
-                torch.mv(e, w[l], out=out[l, s : s + tile])
+                e = torch.addmm(c[l], bl, a_t[l], out=buf[: bl.shape[0]]).exp_()
+                for m in group:
+                    torch.mv(e, w[m], out=out[m, s : s + tile])
         return (out * torch.exp(-0.5 * b2)).mT
 
     def posterior(
