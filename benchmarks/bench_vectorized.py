@@ -14,8 +14,10 @@ Per algorithm:
   samples, as ``baselines.train_sac``);
 * ``reference``: a plain-PyTorch (cleanrl / BCQ-author style) implementation of the same update,
   written below (separate ``nn.Linear`` layers, two critic modules, global RNG);
-* ``vectorized``: updates/s *per run* with S runs stacked (``trainers.vectorized`` /
-  ``trainers.vectorized_sac``), S = 1, 4, 8 (S = 1 is the lean single-run path);
+* ``vectorized``: the per-run throughput with S runs stacked (``trainers.vectorized`` /
+  ``trainers.vectorized_sac``), S = 4, 8, counted as the issue's goal counts it: S × (stacked
+  steps/s), i.e. run-updates per second (8 runs cost 8 / (this / single) of one run);
+  ``lean_single`` is S = 1 (the lean single-run path);
 * ``vectorized_bf16`` (reported apart, *other* maths): S = 8 with bfloat16 autocast, for FQI /
   RFQI the losses' ``target_bf16`` (target candidates only), for SAC ``autocast_bf16`` (all
   matmuls of the loss, forward and backward);
@@ -394,6 +396,7 @@ def main() -> None:
         "torch_threads": torch.get_num_threads(), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
         "torch": torch.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "cores": os.cpu_count(), "load_avg_1min_before_after": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+        "vectorized_definition": "S x stacked steps/s (run-updates per second); each stacked step advances every run by one update",
         "rounds": args.rounds, "min_time_s": args.min_time, "reacher_dims": [OBS, ACT], "dataset": N,
         "stacking_backends_S8_sac_critic": _stacking_backends(),
         "paper_sac_1e6_updates_hours": {
