@@ -137,6 +137,14 @@ def test_bad_runs_and_data_raise() -> None:
     other.lmbda = 0.5
     with pytest.raises(ValueError, match="share lmbda"):
         VectorizedOfflineTrainer([_loss(False, 0), other], data, [0, 1])
+    other = _loss(False, 1)
+    other.actor_network.phi = 0.2
+    with pytest.raises(ValueError, match="share phi"):
+        VectorizedOfflineTrainer([_loss(False, 0), other], data, [0, 1])
+    custom = _loss(False, 0)
+    custom.vae_network = nn.Sequential(custom.vae_network)
+    with pytest.raises(ValueError, match="default ActionVAE"):
+        VectorizedOfflineTrainer([custom], data, [0])
     bad = data.clone()
     bad["observation"][3, 0] = float("nan")
     with pytest.raises(ValueError, match="NaN or inf"):

@@ -113,6 +113,10 @@ def test_bad_construction_raises() -> None:
         StackedSAC.from_losses([loss], seeds=[0], tau=0.0)
     with pytest.raises(ValueError, match="at least one"):
         StackedSAC.from_losses([], seeds=[])
+    other = _sac_loss(0)
+    other.loss_function = "smooth_l1"
+    with pytest.raises(ValueError, match="loss_function"):
+        StackedSAC.from_losses([other], seeds=[0])
 
 
 def _train_pendulum(steps: int, **kw):

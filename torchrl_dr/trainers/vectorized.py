@@ -34,6 +34,7 @@ from torch import Tensor, nn
 from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_dr.modules.batched import BatchedMLP, linears_of, stack_linears
+from torchrl_dr.objectives.bcq import ActionVAE, DualNetwork, PerturbationActor, TwinCritic
 from torchrl_dr.objectives.fqi import FQILoss
 from torchrl_dr.objectives.rfqi import RFQILoss
 from torchrl_dr.trainers.offline import make_adam
@@ -153,8 +154,19 @@ class VectorizedOfflineTrainer:
                 raise ValueError(f"vectorized training supports sample_mode='single' only, got {l.sample_mode!r}")
             if isinstance(l, RFQILoss) and (l.divergence != "tv" or l.per_sample_rho):
                 raise ValueError(f"vectorized RFQI supports the TV dual with a constant rho, got divergence={l.divergence!r}, per_sample_rho={l.per_sample_rho}")
+        nets = (("vae_network", ActionVAE), ("actor_network", PerturbationActor), ("qvalue_network", TwinCritic))
+        for l in losses:
+            for name, cls in nets + ((("dual_network", DualNetwork),) if isinstance(l, RFQILoss) else ()):
+                if type(getattr(l, name)) is not cls:
+                    raise ValueError(f"vectorized training reimplements the default {cls.__name__} as {name}, "
+                                     f"got a {type(getattr(l, name)).__name__}")
         first = losses[0]
         for l in losses[1:]:
+            for attr, a, b in (("phi", l.actor_network.phi, first.actor_network.phi),
+                               ("latent_clip", l.vae_network.latent_clip, first.vae_network.latent_clip),
+                               ("latent_dim", l.vae_network.latent_dim, first.vae_network.latent_dim)):
+                if a != b:
+                    raise ValueError(f"runs must share {attr}: {b!r} vs {a!r}")
             for name in _SAME + (("tv_floor",) if isinstance(first, RFQILoss) else ()):
                 if getattr(l, name) != getattr(first, name):
                     raise ValueError(f"runs must share {name}: {getattr(first, name)!r} vs {getattr(l, name)!r}")

@@ -53,6 +53,36 @@ def _layers_of(params, module: nn.Module) -> list[_Copy]:
         return [_Copy(lin.weight.detach().clone(), lin.bias.detach().clone()) for lin in linears_of(module)]
 
 
+_LEAVES = {"Linear", "ReLU", "NormalParamExtractor", "biased_softplus", "SafeProbabilisticModule"}
+
+
+def _check_sac_loss(loss: SACLoss) -> None:
+    """Raises ``ValueError`` unless ``loss`` is the SAC of ``baselines.train_sac`` that StackedSAC reimplements."""
+    if not isinstance(loss, SACLoss):
+        raise ValueError(f"expected a torchrl SACLoss, got {type(loss).__name__}")
+    settings = {"num_qvalue_nets": (loss.num_qvalue_nets, 2), "loss_function": (loss.loss_function, "l2"),
+                "version": (loss._version, 2), "delay_qvalue": (loss.delay_qvalue, True),
+                "delay_actor": (loss.delay_actor, False), "fixed_alpha": (loss.fixed_alpha, False),
+                "min_alpha": (loss.min_log_alpha, None), "max_alpha": (loss.max_log_alpha, None)}
+    bad = {k: got for k, (got, want) in settings.items() if got != want}
+    leaves = {type(m).__name__ for net in (loss.actor_network, loss.qvalue_network) for m in net.modules()
+              if not list(m.children())}
+    actor = loss.actor_network
+    try:
+        extractor = actor.module[0].module[1]
+        dist_ok = (actor.module[1].distribution_class.__name__ == "TanhNormal"
+                   and not actor.module[1].distribution_kwargs.get("tanh_loc", False)
+                   and type(extractor.scale_mapping).__name__ == "biased_softplus")
+    except (AttributeError, IndexError, TypeError):
+        dist_ok = False
+    if bad or not leaves <= _LEAVES or not dist_ok:
+        raise ValueError(
+            "StackedSAC reimplements the SACLoss of torchrl_dr.baselines.train_sac (2 critics, l2, v2, "
+            "ReLU MLPs, TanhNormal actor with a biased-softplus scale); got "
+            f"settings {bad or 'ok'}, layers {sorted(leaves)}, distribution {'ok' if dist_ok else 'other'}"
+        )
+
+
 class StackedSAC(nn.Module):
     """S SAC learners updated together (see the module docstring for the maths).
 
@@ -72,6 +102,8 @@ class StackedSAC(nn.Module):
         lr: Adam learning rate.
         target_entropy: the temperature's target entropy (TorchRL's "auto": -d_a).
         adam_impl: ``"fused"``, ``"foreach"`` or ``"single"``.
+        scale_bias, scale_min, scale_lb: σ = softplus(x + scale_bias) + scale_min, at least
+            scale_lb (``NormalParamExtractor("biased_softplus_1.0")``: softplus⁻¹(0.99), 0.01, 1e-4).
         autocast_bf16: evaluate the losses (forward and backward matmuls) under bfloat16 autocast;
             parameters, Adam and the targets stay float32. About 1.9x the updates/s with S = 8 on
             CPUs with AMX (benchmarks/bench_vectorized.py), at bfloat16 precision of the
@@ -95,6 +127,9 @@ class StackedSAC(nn.Module):
         target_entropy: float | None = None,
         adam_impl: str = "fused",
         autocast_bf16: bool = False,
+        scale_bias: float | None = None,
+        scale_min: float = 0.01,
+        scale_lb: float = 1e-4,
     ) -> None:
         super().__init__()
         S = actor.num_runs
@@ -119,7 +154,8 @@ class StackedSAC(nn.Module):
         self.register_buffer("half_width", (high - low) / 2)
         self.affine = bool((high != 1.0).any() or (low != -1.0).any())
         self.target_entropy = float(-self.action_dim if target_entropy is None else target_entropy)
-        self.scale_bias = float(inv_softplus(1.0 - 0.01))
+        self.scale_bias = float(inv_softplus(1.0 - scale_min) if scale_bias is None else scale_bias)
+        self.scale_min, self.scale_lb = float(scale_min), float(scale_lb)
         self.autocast_bf16 = bool(autocast_bf16)
         self.generators = [s if isinstance(s, torch.Generator) else torch.Generator().manual_seed(int(s)) for s in seeds]
         self.optimizer = make_adam(list(self.parameters()), lr, adam_impl)
@@ -142,8 +178,7 @@ class StackedSAC(nn.Module):
             raise ValueError("need at least one SACLoss")
         actors, critics, targets = [], [], []
         for loss in losses:
-            if loss.num_qvalue_nets != 2:
-                raise ValueError(f"StackedSAC needs num_qvalue_nets=2, got {loss.num_qvalue_nets}")
+            _check_sac_loss(loss)
             actors.append(_layers_of(loss.actor_network_params, loss.actor_network))
             for i in range(2):
                 critics.append(_layers_of(loss.qvalue_network_params[i], loss.qvalue_network))
@@ -154,13 +189,17 @@ class StackedSAC(nn.Module):
         kw.setdefault("target_entropy", float(losses[0].target_entropy))
         low = kw.pop("action_low", dist_kwargs.get("low", -1.0))
         high = kw.pop("action_high", dist_kwargs.get("high", 1.0))
+        extractor = losses[0].actor_network.module[0].module[1]
+        kw.setdefault("scale_min", float(extractor.scale_mapping.min_val))
+        kw.setdefault("scale_bias", float(extractor.scale_mapping.bias))
+        kw.setdefault("scale_lb", float(extractor.scale_lb))
         log_alpha = torch.stack([loss.log_alpha.detach().reshape(()) for loss in losses])
         return cls(stack(actors), stack(critics), list(stack(targets).parameters()), log_alpha, low, high, seeds, **kw)
 
     # ------------------------------------------------------------------ policy
     def _dist(self, obs: Tensor, detach: bool = False) -> tuple[Tensor, Tensor]:
         loc, raw = self.actor(obs, detach=detach).chunk(2, -1)
-        scale = (nn.functional.softplus(raw + self.scale_bias) + 0.01).clamp_min(1e-4)
+        scale = (nn.functional.softplus(raw + self.scale_bias) + self.scale_min).clamp_min(self.scale_lb)
         return loc, scale
 
     def _sample(self, loc: Tensor, scale: Tensor, eps: Tensor) -> tuple[Tensor, Tensor]:
