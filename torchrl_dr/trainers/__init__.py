@@ -1,5 +1,7 @@
 """Training loops."""
 
 from torchrl_dr.trainers.offline import OfflineTrainer, make_adam, memmap_replay_buffer
+from torchrl_dr.trainers.vectorized import VectorizedOfflineTrainer
+from torchrl_dr.trainers.vectorized_sac import StackedSAC
 
-__all__ = ["OfflineTrainer", "memmap_replay_buffer", "make_adam"]
+__all__ = ["OfflineTrainer", "memmap_replay_buffer", "make_adam", "VectorizedOfflineTrainer", "StackedSAC"]
