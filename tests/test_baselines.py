@@ -41,7 +41,7 @@ def test_killed_and_resumed_sac_equals_uninterrupted(tmp_path):
     with pytest.raises(Killed):
         _train(200, checkpoint_path=ck, checkpoint_every=50, progress=kill)
     assert ck.is_file()
-    assert torch.load(ck, weights_only=False)["steps"] == 100
+    assert torch.load(ck, weights_only=True)["steps"] == 100
     env, actor, info = _train(200, checkpoint_path=ck, checkpoint_every=50)
     for key, value in ref_actor.state_dict().items():
         torch.testing.assert_close(actor.state_dict()[key], value, rtol=0, atol=0)

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from torchrl_dr.collectors import MVRCollector
@@ -251,8 +252,9 @@ def test_corrupt_checkpoint_raises(tmp_path):
         c3.run()
     # a checkpoint claiming more queries than it holds transitions
     ckpt.write_bytes(data)
-    state = torch.load(ckpt, weights_only=False)
-    state["transitions"] = state["transitions"][:2]
+    state = torch.load(ckpt, weights_only=True)
+    stored = TensorDict(state["transitions"]["data"], batch_size=state["transitions"]["batch_size"])
+    state["transitions"] = {"batch_size": [2], "data": stored[:2].to_dict()}
     torch.save(state, ckpt)
     _, _, c4 = _setup(budget=4, seed=1, checkpoint_path=ckpt, resume=True)
     with pytest.raises(ValueError, match="records 4 queries but holds 2 transitions"):

@@ -37,7 +37,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, CEMPlanner, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic
+from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic, tensordict_from_plain, tensordict_to_plain
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
 
 __all__ = [
@@ -209,7 +209,7 @@ def train_sac(
         loss.load_state_dict(ck["loss"])
         optim.load_state_dict(ck["optim"])
         rb.load_state_dict(ck["replay_buffer"])
-        td = ck["td"]
+        td = tensordict_from_plain(ck["td"], f"td of SAC checkpoint {checkpoint_path}")
         steps, updates, update_s = int(ck["steps"]), int(ck["updates"]), float(ck["update_s"])
         ep_return, finished, next_report = ck["ep_return"], list(ck["finished"]), float(ck["next_report"])
         torch.set_rng_state(ck["torch_rng"])
@@ -223,7 +223,7 @@ def train_sac(
         if checkpoint_path is not None and steps >= next_checkpoint:
             save_atomic({
                 "settings": settings, "steps": steps, "updates": updates, "update_s": update_s,
-                "ep_return": ep_return, "finished": finished, "next_report": next_report, "td": td,
+                "ep_return": ep_return, "finished": finished, "next_report": next_report, "td": tensordict_to_plain(td),
                 "loss": loss.state_dict(), "optim": optim.state_dict(), "replay_buffer": rb.state_dict(),
                 "torch_rng": torch.get_rng_state(),
                 "env_rng": env.rng.get_state() if isinstance(getattr(env, "rng", None), torch.Generator) else None,

@@ -1,21 +1,41 @@
-"""Atomic checkpoint files and argument checks shared by the MVR collector and the offline trainer.
+"""Safe, atomic checkpoint and artefact files, and argument checks shared by the long-running loops.
 
-Both long-running loops (MVR data collection, RFQI/FQI/BCQ training) save a dict with
-``torch.save`` and resume from it; a missing, truncated or foreign file must fail with a
-``ValueError`` that names the file and what was expected, never with a bare unpickling error or a
-``KeyError`` half-way through restoring state.
+The long-running loops (MVR data collection, SAC, RFQI/FQI/BCQ training) save a dict with
+``torch.save`` and resume from it; the pipeline stages save their artefacts (GP model, actor,
+loss) the same way. Every such file holds only tensors and plain containers (dict, list, tuple,
+int, float, str, bool, None): :func:`save_atomic` refuses anything else, and
+:func:`load_tensors` reads files with ``torch.load(weights_only=True)``, so a planted pickle
+payload (an object whose ``__reduce__`` would run code) is refused, never executed. TensorDicts
+are stored as plain dicts with :func:`tensordict_to_plain` / :func:`tensordict_from_plain`.
+
+A missing, truncated, foreign or unsafe file fails with a ``ValueError`` that names the file and
+what was expected, never with a bare unpickling error or a ``KeyError`` half-way through
+restoring state.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable
+import pickle
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
 
-__all__ = ["check_int_args", "load_checkpoint_dict", "save_atomic"]
+__all__ = [
+    "check_int_args",
+    "check_plain",
+    "load_checkpoint_dict",
+    "load_tensors",
+    "save_atomic",
+    "tensordict_from_plain",
+    "tensordict_to_plain",
+]
+
+#: the container and scalar types a checkpoint may hold besides tensors (all allowed by
+#: ``torch.load(weights_only=True)``).
+_PLAIN_SCALARS = (type(None), bool, int, float, str, torch.dtype, torch.device, torch.Size)
 
 
 def check_int_args(items: Iterable[tuple[str, Any, int]]) -> None:
@@ -32,24 +52,128 @@ def check_int_args(items: Iterable[tuple[str, Any, int]]) -> None:
             raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
 
 
+def check_plain(obj: Any, where: str = "state") -> None:
+    """Checks that ``obj`` holds only tensors and plain containers (what ``weights_only`` loads).
+
+    Args:
+        obj: the object to be saved.
+        where: its name, for the error message (nested entries are named ``where.key[i]``).
+
+    Raises:
+        TypeError: naming the first entry of another type (e.g. a TensorDict or a module).
+    """
+    if isinstance(obj, torch.Tensor):
+        if type(obj) is not torch.Tensor and not isinstance(obj, torch.nn.Parameter):
+            raise TypeError(f"{where} is a {type(obj).__name__}; only plain tensors can be saved (use .as_subclass(torch.Tensor))")
+        return
+    if isinstance(obj, _PLAIN_SCALARS):
+        return
+    if isinstance(obj, Mapping) and type(obj).__module__ in ("builtins", "collections"):
+        for key, value in obj.items():
+            if not isinstance(key, (str, int)):
+                raise TypeError(f"{where} has a key {key!r} of type {type(key).__name__}; expected str or int keys")
+            check_plain(value, f"{where}.{key}")
+        return
+    if type(obj) in (list, tuple):
+        for i, value in enumerate(obj):
+            check_plain(value, f"{where}[{i}]")
+        return
+    raise TypeError(
+        f"{where} is a {type(obj).__module__}.{type(obj).__name__}; a checkpoint may hold only tensors, dicts, "
+        "lists, tuples, int, float, str, bool and None (store TensorDicts with tensordict_to_plain)"
+    )
+
+
 def save_atomic(state: dict, path: str | os.PathLike) -> Path:
     """Writes ``state`` with ``torch.save`` to a temporary file and renames it onto ``path``.
 
-    A crash mid-write therefore never leaves a truncated checkpoint at ``path``.
+    A crash mid-write therefore never leaves a truncated checkpoint at ``path``. ``state`` must
+    hold only tensors and plain containers (checked first), so :func:`load_tensors` can read it
+    with ``weights_only=True``.
 
     Args:
-        state: the checkpoint dict.
+        state: the checkpoint dict (or any tensor / plain container).
         path: destination file (parent directories are created).
 
     Returns:
         The destination path.
+
+    Raises:
+        TypeError: ``state`` holds another type (see :func:`check_plain`).
     """
+    check_plain(state, Path(path).name)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")
     torch.save(state, tmp)
     os.replace(tmp, path)
     return path
+
+
+def load_tensors(path: str | os.PathLike, what: str = "file") -> Any:
+    """Reads a file written by ``torch.save`` that holds only tensors and plain containers.
+
+    The file is read with ``torch.load(weights_only=True, map_location="cpu")``: a pickle that
+    references any other global (a class, or a function such as ``os.system`` that a planted
+    ``__reduce__`` payload calls) is refused before anything of it runs.
+
+    Args:
+        path: the file.
+        what: what the file is, for error messages (e.g. ``"GP model artefact"``).
+
+    Returns:
+        The loaded object.
+
+    Raises:
+        ValueError: the file is missing, refused as unsafe (it holds objects other than tensors
+            and plain containers), or unreadable (truncated or corrupt); the message names it.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{what} {path} does not exist")
+    try:
+        return torch.load(path, weights_only=True, map_location="cpu")
+    except pickle.UnpicklingError as err:
+        lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+        globals_named = [ln for ln in lines if "GLOBAL" in ln]
+        if globals_named:  # a pickle that references a class or function: never run it
+            raise ValueError(
+                f"{what} {path} was refused: it holds objects other than tensors and plain containers, which "
+                f"torch.load(weights_only=True) does not unpickle (a planted or foreign file?): "
+                f"{globals_named[0].split(' was not an allowed global')[0].split('. Please use')[0]}"
+            ) from None
+        detail = next((ln for ln in lines if "Unsupported" in ln), lines[-1] if lines else "")
+        raise ValueError(
+            f"{what} {path} could not be read (UnpicklingError: {detail}); expected a file written by torch.save "
+            "(truncated or corrupt?)"
+        ) from None
+    except Exception as err:  # zip / unpickling errors of a truncated or foreign file
+        raise ValueError(
+            f"{what} {path} could not be read ({type(err).__name__}: {err}); expected a file written by torch.save "
+            "(truncated or corrupt?)"
+        ) from err
+
+
+def tensordict_to_plain(td: Any) -> dict:
+    """A TensorDict as a plain dict ``{"batch_size": [...], "data": nested dict of tensors}``."""
+    return {"batch_size": list(td.batch_size), "data": td.to_dict()}
+
+
+def tensordict_from_plain(blob: Any, what: str = "entry") -> Any:
+    """Rebuilds the TensorDict stored by :func:`tensordict_to_plain`.
+
+    Raises:
+        ValueError: ``blob`` is not such a dict (naming ``what``).
+    """
+    from tensordict import TensorDict
+
+    if not (isinstance(blob, dict) and set(blob) == {"batch_size", "data"} and isinstance(blob["data"], dict)):
+        got = sorted(blob) if isinstance(blob, dict) else type(blob).__name__
+        raise ValueError(f"{what} holds {got}; expected a dict with 'batch_size' and 'data' (a stored TensorDict)")
+    try:
+        return TensorDict(blob["data"], batch_size=list(blob["batch_size"]))
+    except Exception as err:
+        raise ValueError(f"{what} could not be rebuilt as a TensorDict: {err}") from err
 
 
 def load_checkpoint_dict(path: str | os.PathLike, required: Iterable[str], what: str = "checkpoint") -> dict:
@@ -64,19 +188,11 @@ def load_checkpoint_dict(path: str | os.PathLike, required: Iterable[str], what:
         The loaded dict.
 
     Raises:
-        ValueError: the file is missing, unreadable (truncated or corrupt), not a dict, or lacks
-            one of the ``required`` keys.
+        ValueError: the file is missing, refused as unsafe (see :func:`load_tensors`), unreadable
+            (truncated or corrupt), not a dict, or lacks one of the ``required`` keys.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{what} {path} does not exist")
-    try:
-        state = torch.load(path, weights_only=False)
-    except Exception as err:  # unpickling / zip errors of a truncated or foreign file
-        raise ValueError(
-            f"{what} {path} could not be read ({type(err).__name__}: {err}); expected a file written by torch.save "
-            "(truncated or corrupt?)"
-        ) from err
+    state = load_tensors(path, what)
     if not isinstance(state, dict):
         raise ValueError(f"{what} {path} holds a {type(state).__name__}, expected a dict")
     missing = [k for k in required if k not in state]

@@ -28,7 +28,13 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from tqdm.auto import tqdm
 
-from torchrl_dr.checkpointing import check_int_args, load_checkpoint_dict, save_atomic
+from torchrl_dr.checkpointing import (
+    check_int_args,
+    load_checkpoint_dict,
+    save_atomic,
+    tensordict_from_plain,
+    tensordict_to_plain,
+)
 from torchrl_dr.models.gp import GPDynamicsModel, solve_lower
 
 if TYPE_CHECKING:
@@ -39,7 +45,7 @@ __all__ = ["MVRCollector"]
 log = logging.getLogger(__name__)
 
 _STRATEGIES = ("mvr", "random")
-_CKPT_VERSION = 1
+_CKPT_VERSION = 2  # 2: transitions stored as a plain dict (weights_only loading)
 
 
 class MVRCollector:
@@ -491,7 +497,7 @@ class MVRCollector:
             "version": _CKPT_VERSION,
             "fingerprint": self._init_fingerprint,
             "num_queries": self.num_queries,
-            "transitions": self.transitions if self._transitions else None,
+            "transitions": tensordict_to_plain(self.transitions) if self._transitions else None,
             "noise_generator": self.noise_generator.get_state(),
         }
         save_atomic(state, path)
@@ -525,6 +531,8 @@ class MVRCollector:
         if done == 0:
             return 0
         stored = state["transitions"]
+        if stored is not None:
+            stored = tensordict_from_plain(stored, f"transitions of MVR checkpoint {self.checkpoint_path}")
         if not isinstance(stored, TensorDictBase) or len(stored) < done:
             got = f"{len(stored)} transitions" if isinstance(stored, TensorDictBase) else type(stored).__name__
             raise ValueError(

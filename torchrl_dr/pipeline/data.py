@@ -124,10 +124,16 @@ def load_dataset(path: Path | str, batch_size: int | None = None) -> TensorDictR
         A ``TensorDictReplayBuffer`` over a ``TensorStorage`` of memory-mapped tensors.
 
     Raises:
-        ValueError: if ``path`` holds no dataset.
+        ValueError: if ``path`` holds no dataset, or its storage holds pickled (non-tensor) data,
+            which is refused rather than unpickled.
     """
     storage_dir = Path(path) / "storage"
     if not (storage_dir / "meta.json").exists():
         raise ValueError(f"{path} holds no dataset (expected {storage_dir}/meta.json)")
-    data = TensorDict.load_memmap(storage_dir)
+    try:
+        data = TensorDict.load_memmap(storage_dir, allow_pickle=False)
+    except RuntimeError as err:
+        if "pickle" not in str(err).lower():
+            raise
+        raise ValueError(f"dataset {storage_dir} was refused: it holds pickled non-tensor data ({err})") from None
     return TensorDictReplayBuffer(storage=TensorStorage(data), batch_size=batch_size)

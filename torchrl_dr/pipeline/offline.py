@@ -18,6 +18,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from torchrl_dr.checkpointing import load_tensors, save_atomic
 from torchrl_dr.pipeline.data import load_dataset
 
 __all__ = ["build_loss", "offline_stage", "load_offline_policy"]
@@ -81,7 +82,7 @@ def offline_stage(dataset_path: Path, method: Mapping[str, Any], algo: Mapping[s
         t0 = time.perf_counter()
         final = trainer.train()
         update_s = time.perf_counter() - t0
-        torch.save(loss.state_dict(), out / "loss.pt")
+        save_atomic(loss.state_dict(), out / "loss.pt")
         (out / "method.json").write_text(json.dumps(
             {"method": dict(method), "algo": dict(algo), "env": dict(env_cfg), "seed": seed}, default=str))
         return {"queries": 0, "updates": trainer.updates, "update_s": update_s,
@@ -100,5 +101,5 @@ def load_offline_policy(path: Path, env_cfg: Mapping[str, Any], num_samples: int
     """
     spec = json.loads((Path(path) / "method.json").read_text())
     loss = build_loss(spec["method"], spec["algo"], env_cfg, int(spec["seed"]))
-    loss.load_state_dict(torch.load(Path(path) / "loss.pt", weights_only=False))
+    loss.load_state_dict(load_tensors(Path(path) / "loss.pt", "offline method artefact"))
     return loss.policy(num_samples=int(num_samples), seed=int(spec["seed"]))

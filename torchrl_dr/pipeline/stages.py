@@ -26,6 +26,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
 from torchrl_dr.baselines import EpsilonGreedy, MPCPolicy, make_sac_actor, train_sac
+from torchrl_dr.checkpointing import load_tensors, save_atomic
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.pipeline.data import generate_dataset
@@ -104,8 +105,8 @@ def mvr_stage(env_cfg: Mapping[str, Any], model_cfg: Mapping[str, Any], collecto
             progress=progress,
         )
         model = collector.run()
-        torch.save(model.state_dict(), out / "model.pt")
-        torch.save(collector.transitions.to_dict(), out / "transitions.pt")
+        save_atomic(model.state_dict(), out / "model.pt")
+        save_atomic(collector.transitions.to_dict(), out / "transitions.pt")
         trace = [float(v) for v in collector.max_sigma_trace]
         return {"queries": sim.num_queries, "fit_queries": fit_queries, "mvr_queries": sim.num_queries - fit_queries,
                 "max_sigma_first": trace[0], "max_sigma_last": trace[-1], **hp_info}
@@ -119,7 +120,7 @@ def load_gp_model(path: Path, env_cfg: Mapping[str, Any]):
 
     sim = build_simulator(env_cfg)
     model = GPDynamicsModel.from_simulator(sim, hyperparams=sim.name)
-    model.load_state_dict(torch.load(Path(path) / "model.pt", weights_only=False))
+    model.load_state_dict(load_tensors(Path(path) / "model.pt", "GP model artefact"))
     return model
 
 
@@ -173,7 +174,7 @@ def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], sac_cfg: Map
             hidden=list(sac_cfg["hidden"]), gamma=float(sac_cfg["gamma"]), tau=float(sac_cfg["tau"]), progress=log,
             checkpoint_path=work / "sac_checkpoint.pt", checkpoint_every=int(sac_cfg.get("checkpoint_every", 10_000)),
         )
-        torch.save({"state_dict": actor.state_dict(), "hidden": list(sac_cfg["hidden"])}, out / "actor.pt")
+        save_atomic({"state_dict": actor.state_dict(), "hidden": [int(h) for h in sac_cfg["hidden"]]}, out / "actor.pt")
         return {"queries": true_sim.num_queries - before, "projected_fraction": projected_fraction(env), **info}
 
     return run
@@ -181,7 +182,10 @@ def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], sac_cfg: Map
 
 def load_sac_actor(path: Path, sim: Simulator):
     """Rebuilds the SAC actor saved by :func:`sac_stage` for the action box of ``sim``."""
-    blob = torch.load(Path(path) / "actor.pt", weights_only=False)
+    blob = load_tensors(Path(path) / "actor.pt", "SAC actor artefact")
+    if not (isinstance(blob, dict) and {"state_dict", "hidden"} <= set(blob)):
+        got = sorted(blob) if isinstance(blob, dict) else type(blob).__name__
+        raise ValueError(f"SAC actor artefact {Path(path) / 'actor.pt'} holds {got}; expected 'state_dict' and 'hidden'")
     low, high = sim.action_bounds
     actor = make_sac_actor(sim.state_dim, low, high, blob["hidden"])
     actor.load_state_dict(blob["state_dict"])
