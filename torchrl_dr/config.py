@@ -20,6 +20,7 @@ Glossary (config name -> paper symbol):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional
 
@@ -379,8 +380,32 @@ VALID_CHOICES: Dict[str, List[str]] = {
 }
 
 
+#: uncertainty-set radius range (low, high] per divergence, as ``objectives.functional.check_rho``
+#: enforces it (tv: (0, 1]; kl, chi2: (0, inf)).
+RHO_RANGES: Dict[str, tuple] = {"tv": (0.0, 1.0), "kl": (0.0, math.inf), "chi2": (0.0, math.inf)}
+#: divergences single-sample RFQI (``k_samples = 0``, a dual network eta(s, a)) supports, as
+#: ``objectives.rfqi.RFQILoss(sample_mode="single")`` does; the others need K > 0 next-state samples.
+SINGLE_SAMPLE_DIVERGENCES: tuple = ("tv",)
+#: ``perturbation.knob`` value that perturbs the action instead of a simulator constant.
+RANDOM_ACTION_KNOB = "random_action"
+
+
 def validate(cfg: Any) -> None:
-    """Checks choices and ranges hydra's type check cannot express, before any work starts.
+    """Checks every choice, range and cross-key rule of ``cfg`` before any work starts.
+
+    Called by :func:`torchrl_dr.pipeline.runner.run_pipeline` (and the hydra entry point) before
+    a directory or an artefact is written, so a bad value fails within seconds rather than after
+    hours of upstream stages. Beyond single-key ranges it checks:
+
+    * per robust method, rho against its divergence (:data:`RHO_RANGES`), and that single-sample
+      RFQI (``k_samples = 0``) uses a divergence in :data:`SINGLE_SAMPLE_DIVERGENCES` (KL and
+      chi2 need ``k_samples > 0``, which needs ``data = model``);
+    * budgets and step counts >= 1, non-empty perturbation sweeps and value grids;
+    * ``env.params``, each perturbation's knob(s) and ``fixed`` keys against the system's
+      ``sim.params`` (plus ``random_action``), and every swept value giving a physical
+      simulator (e.g. a relative length change p <= -1 is rejected);
+    * ``eval.methods`` against the labels of the run, and that something is left to evaluate;
+    * ``algo.loss_kwargs`` against the loss constructors of the enabled methods.
 
     Args:
         cfg: a composed :class:`Config` (DictConfig or dataclass instance).
@@ -388,62 +413,222 @@ def validate(cfg: Any) -> None:
     Raises:
         ValueError: naming the offending key, its value and what was expected.
     """
-
-    def choice(key: str, value: Any, kind: Optional[str] = None) -> None:
-        valid = VALID_CHOICES[kind or key]
-        if value not in valid:
-            raise ValueError(f"{key}={value!r} is not valid; expected one of {valid}")
-
-    def positive(key: str, value: Any, allow_zero: bool = False) -> None:
-        if value < 0 or (value == 0 and not allow_zero):
-            raise ValueError(f"{key}={value!r} must be {'>= 0' if allow_zero else '> 0'}")
-
-    choice("env.name", cfg.env.name)
-    choice("model.hyperparameters", cfg.model.hyperparameters)
-    choice("collector.strategy", cfg.collector.strategy)
-    choice("behavior.kind", cfg.behavior.kind)
-    choice("behavior.dataset.model_mode", cfg.behavior.dataset.model_mode)
-    positive("collector.budget", cfg.collector.budget)
-    positive("collector.num_candidates", cfg.collector.num_candidates)
-    positive("collector.queries_per_batch", cfg.collector.queries_per_batch)
-    positive("behavior.dataset.num_transitions", cfg.behavior.dataset.num_transitions)
-    positive("behavior.dataset.num_envs", cfg.behavior.dataset.num_envs)
-    positive("behavior.sac.model_steps", cfg.behavior.sac.model_steps)
-    positive("behavior.sac.true_steps", cfg.behavior.sac.true_steps)
-    positive("behavior.sac.batch_size", cfg.behavior.sac.batch_size)
-    positive("behavior.sac.frames_per_batch", cfg.behavior.sac.frames_per_batch)
-    positive("behavior.sac.utd_ratio", cfg.behavior.sac.utd_ratio)
-    positive("behavior.sac.num_envs", cfg.behavior.sac.num_envs)
-    positive("behavior.sac.checkpoint_every", cfg.behavior.sac.checkpoint_every)
-    positive("eval.episodes", cfg.eval.episodes)
-    positive("eval.policy_samples", cfg.eval.policy_samples)
-    if not 0.0 < cfg.algo.gamma < 1.0:
-        raise ValueError(f"algo.gamma={cfg.algo.gamma!r} must be in (0, 1)")
+    _validate_choices(cfg)
+    _validate_budgets(cfg)
     for key in METHOD_LABELS:
-        m = getattr(cfg.algo, key)
-        choice(f"algo.{key}.data", m.data, "method.data")
-        choice(f"algo.{key}.divergence", m.divergence, "method.divergence")
-        positive(f"algo.{key}.steps", m.steps)
-        positive(f"algo.{key}.batch_size", m.batch_size)
-        positive(f"algo.{key}.k_samples", m.k_samples, allow_zero=True)
-        if not 0.0 <= m.epsilon <= 1.0:
-            raise ValueError(f"algo.{key}.epsilon={m.epsilon!r} must be a probability in [0, 1]")
-        if m.robust and not m.rho > 0:
-            raise ValueError(f"algo.{key}.rho={m.rho!r} must be > 0 for a robust method")
-        if m.k_samples > 0 and m.data != "model":
+        _validate_method(f"algo.{key}", getattr(cfg.algo, key))
+    _validate_env(cfg)
+    _validate_perturbations(cfg)
+    _validate_eval_methods(cfg)
+    _validate_loss_kwargs(cfg)
+
+
+def _choice(key: str, value: Any, kind: Optional[str] = None) -> None:
+    valid = VALID_CHOICES[kind or key]
+    if value not in valid:
+        raise ValueError(f"{key}={value!r} is not valid; expected one of {valid}")
+
+
+def _at_least(key: str, value: Any, low: float) -> None:
+    """``value >= low`` (and finite); ``low = 1`` for counts, ``0`` for optional counts."""
+    if value is None or not math.isfinite(float(value)) or value < low:
+        raise ValueError(f"{key}={value!r} must be >= {low:g}")
+
+
+def _positive(key: str, value: Any) -> None:
+    if value is None or not math.isfinite(float(value)) or not value > 0:
+        raise ValueError(f"{key}={value!r} must be a finite number > 0")
+
+
+def _in_range(key: str, value: Any, low: float, high: float, low_open: bool, high_open: bool) -> None:
+    ok = value is not None and math.isfinite(float(value))
+    ok = ok and (value > low if low_open else value >= low) and (value < high if high_open else value <= high)
+    if not ok:
+        interval = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        raise ValueError(f"{key}={value!r} must lie in {interval}")
+
+
+def _validate_choices(cfg: Any) -> None:
+    _choice("env.name", cfg.env.name)
+    _choice("model.hyperparameters", cfg.model.hyperparameters)
+    _choice("collector.strategy", cfg.collector.strategy)
+    _choice("behavior.kind", cfg.behavior.kind)
+    _choice("behavior.dataset.model_mode", cfg.behavior.dataset.model_mode)
+
+
+def _validate_budgets(cfg: Any) -> None:
+    """Budgets, step counts and sizes >= 1; rates and coefficients in their ranges."""
+    _at_least("num_threads", cfg.num_threads, 0)
+    col = cfg.collector
+    for name in ("budget", "num_candidates", "queries_per_batch"):
+        _at_least(f"collector.{name}", getattr(col, name), 1)
+    _at_least("collector.refine_top", col.refine_top, 0)
+    _at_least("collector.refine_steps", col.refine_steps, 0)
+    if col.pool_refresh_every is not None:
+        _at_least("collector.pool_refresh_every", col.pool_refresh_every, 1)
+    if cfg.model.hyperparameters == "fit":
+        _at_least("model.fit_points", cfg.model.fit_points, 1)
+        _at_least("model.fit_iterations", cfg.model.fit_iterations, 1)
+    if cfg.model.noise_std is not None:
+        _at_least("model.noise_std", cfg.model.noise_std, 0)
+    ds = cfg.behavior.dataset
+    _at_least("behavior.dataset.num_transitions", ds.num_transitions, 1)
+    _at_least("behavior.dataset.num_envs", ds.num_envs, 1)
+    sac = cfg.behavior.sac
+    for name in ("model_steps", "true_steps", "batch_size", "frames_per_batch", "num_envs", "checkpoint_every",
+                 "buffer_size"):
+        _at_least(f"behavior.sac.{name}", getattr(sac, name), 1)
+    _at_least("behavior.sac.init_random_steps", sac.init_random_steps, 0)
+    _positive("behavior.sac.utd_ratio", sac.utd_ratio)
+    _positive("behavior.sac.lr", sac.lr)
+    _in_range("behavior.sac.gamma", sac.gamma, 0.0, 1.0, True, True)
+    _in_range("behavior.sac.tau", sac.tau, 0.0, 1.0, True, False)
+    if len(sac.hidden) == 0 or not all(int(h) >= 1 for h in sac.hidden):
+        raise ValueError(f"behavior.sac.hidden={list(sac.hidden)!r} must be a non-empty list of layer widths >= 1")
+    if cfg.behavior.kind == "mpc":
+        mpc = cfg.behavior.mpc
+        for name in ("num_candidates", "planning_horizon", "optim_steps"):
+            _at_least(f"behavior.mpc.{name}", getattr(mpc, name), 1)
+        if not 1 <= mpc.top_k <= mpc.num_candidates:
             raise ValueError(
-                f"algo.{key}.k_samples={m.k_samples} needs data=model (K next-state samples come "
-                f"from the learned model), got data={m.data!r}"
+                f"behavior.mpc.top_k={mpc.top_k!r} must lie in [1, behavior.mpc.num_candidates={mpc.num_candidates}]"
             )
-    for name, p in perturbation_configs(cfg).items():
-        choice(f"eval.perturbations.{name}.mode", p.mode, "perturbation.mode")
-        if len(p["values"]) == 0:
-            raise ValueError(f"eval.perturbations.{name}.values is empty; expected at least one value")
-        if p.knob == "random_action" and not all(0.0 <= v <= 1.0 for v in p["values"]):
-            raise ValueError(
-                f"eval.perturbations.{name}.values={list(p['values'])} must be probabilities in [0, 1] "
-                "for knob=random_action"
-            )
+    algo = cfg.algo
+    _in_range("algo.gamma", algo.gamma, 0.0, 1.0, True, True)
+    _positive("algo.lr", algo.lr)
+    _in_range("algo.tau", algo.tau, 0.0, 1.0, True, False)
+    _at_least("algo.log_every", algo.log_every, 0)
+    _at_least("algo.checkpoint_every", algo.checkpoint_every, 0)
+    _at_least("eval.episodes", cfg.eval.episodes, 1)
+    _at_least("eval.policy_samples", cfg.eval.policy_samples, 1)
+
+
+def _validate_method(prefix: str, m: Any) -> None:
+    """One offline method: data source, counts, epsilon, and the robust set (rho, divergence, K)."""
+    _choice(f"{prefix}.data", m.data, "method.data")
+    _choice(f"{prefix}.divergence", m.divergence, "method.divergence")
+    _at_least(f"{prefix}.steps", m.steps, 1)
+    _at_least(f"{prefix}.batch_size", m.batch_size, 1)
+    _at_least(f"{prefix}.k_samples", m.k_samples, 0)
+    _in_range(f"{prefix}.epsilon", m.epsilon, 0.0, 1.0, False, False)
+    if m.k_samples > 0 and m.data != "model":
+        raise ValueError(
+            f"{prefix}.k_samples={m.k_samples} needs data=model (K next-state samples come "
+            f"from the learned model), got data={m.data!r}"
+        )
+    if not m.robust:
+        return  # FQI: rho and divergence are not used
+    low, high = RHO_RANGES[m.divergence]
+    if not (math.isfinite(float(m.rho)) and low < m.rho <= high):
+        raise ValueError(
+            f"{prefix}.rho={m.rho!r} is out of range for divergence={m.divergence!r}: expected rho in "
+            f"({low:g}, {high:g}]" + ("" if math.isfinite(high) else " (finite)")
+        )
+    if m.k_samples == 0 and m.divergence not in SINGLE_SAMPLE_DIVERGENCES:
+        raise ValueError(
+            f"{prefix}.divergence={m.divergence!r} with {prefix}.k_samples=0 is not supported: single-sample RFQI "
+            f"supports divergence in {list(SINGLE_SAMPLE_DIVERGENCES)}; {m.divergence} needs k_samples >= 1 "
+            "(K next-state samples from the learned model, data=model)"
+        )
+
+
+def _nominal_simulator(cfg: Any):
+    from torchrl_dr.envs import make_simulator
+
+    params = {str(k): v for k, v in dict(cfg.env.params).items()}
+    try:
+        return make_simulator(cfg.env.name, noise_std=float(cfg.env.noise_std), **params)
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"env.params={params!r} / env.noise_std={cfg.env.noise_std!r} for env.name="
+                         f"{cfg.env.name!r}: {err}") from None
+
+
+def _validate_env(cfg: Any) -> None:
+    _nominal_simulator(cfg)
+
+
+def _validate_perturbations(cfg: Any) -> None:
+    """Each sweep's mode, values, knob names and fixed keys, by building its simulators (no query)."""
+    from torchrl_dr.eval.harness import Perturbation, evaluation_sims
+
+    perts = perturbation_configs(cfg)
+    if not perts:
+        raise ValueError("eval.perturbations is empty; expected at least one sweep (name -> {knob, values})")
+    nominal = _nominal_simulator(cfg)
+    valid_knobs = sorted(nominal.params)
+    for name, p in perts.items():
+        key = f"eval.perturbations.{name}"
+        _choice(f"{key}.mode", p.mode, "perturbation.mode")
+        values = list(p["values"])
+        if len(values) == 0:
+            raise ValueError(f"{key}.values is empty; expected at least one value")
+        if not all(math.isfinite(float(v)) for v in values):
+            raise ValueError(f"{key}.values={values} must be finite numbers")
+        if p.knob == RANDOM_ACTION_KNOB and not all(0.0 <= v <= 1.0 for v in values):
+            raise ValueError(f"{key}.values={values} must be probabilities in [0, 1] for knob=random_action")
+        knobs = [k.strip() for k in str(p.knob).split(",")]
+        if p.knob != RANDOM_ACTION_KNOB:
+            bad = [k for k in knobs if k not in nominal.params]
+            if bad:
+                raise ValueError(f"{key}.knob={p.knob!r} names unknown knob(s) {bad} for env.name={cfg.env.name!r}; "
+                                 f"expected {RANDOM_ACTION_KNOB!r} or comma-separated names among {valid_knobs}")
+        unknown_fixed = [k for k in p.fixed if k not in nominal.params]
+        if unknown_fixed:
+            raise ValueError(f"{key}.fixed has unknown knob(s) {unknown_fixed} for env.name={cfg.env.name!r}; "
+                             f"expected names among {valid_knobs}")
+        try:
+            evaluation_sims(nominal, Perturbation(name=str(name), knob=p.knob, values=values, mode=p.mode,
+                                                  fixed=dict(p.fixed)))
+        except ValueError as err:
+            raise ValueError(f"{key} (knob={p.knob!r}, mode={p.mode!r}, values={values}, fixed={dict(p.fixed)}) "
+                             f"gives no valid simulator: {err}") from None
+
+
+def _online_label(cfg: Any) -> str:
+    return "SAC" if cfg.behavior.kind == "sac" else "MPC"
+
+
+def _validate_eval_methods(cfg: Any) -> None:
+    """``eval.methods`` names known labels, and at least one method is left to train and evaluate."""
+    labels = [METHOD_LABELS[k] for k in METHOD_LABELS] + [_online_label(cfg)]
+    wanted = set(cfg.eval.methods) if len(cfg.eval.methods) > 0 else set(labels)
+    unknown = sorted(wanted - set(labels))
+    if unknown:
+        raise ValueError(f"eval.methods={list(cfg.eval.methods)} names {unknown}; expected some of {labels} "
+                         f"(behavior.kind={cfg.behavior.kind!r})")
+    runnable = [METHOD_LABELS[k] for k in METHOD_LABELS if getattr(cfg.algo, k).enabled] + [_online_label(cfg)]
+    if not wanted & set(runnable):
+        raise ValueError(f"eval.methods={sorted(wanted)} leaves no method to evaluate: enabled methods are "
+                         f"{runnable}")
+
+
+def _validate_loss_kwargs(cfg: Any) -> None:
+    """Builds the loss of every method the run trains (cheap: small networks, no data)."""
+    from omegaconf import OmegaConf
+
+    from torchrl_dr.pipeline.offline import build_loss
+
+    def plain(node: Any) -> Any:
+        return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+    labels = [METHOD_LABELS[k] for k in METHOD_LABELS] + [_online_label(cfg)]
+    wanted = set(cfg.eval.methods) if len(cfg.eval.methods) > 0 else set(labels)
+    algo = {k: plain(v) for k, v in dict(plain(cfg.algo)).items() if k not in METHOD_LABELS}
+    env_cfg = plain(cfg.env)
+    built = set()
+    for key in METHOD_LABELS:
+        m = plain(getattr(cfg.algo, key))
+        if not (m["enabled"] and METHOD_LABELS[key] in wanted):
+            continue
+        kind = (bool(m["robust"]), m["divergence"], float(m["rho"]), int(m["k_samples"]) > 0) if m["robust"] else (False,)
+        if kind in built:
+            continue
+        built.add(kind)
+        try:
+            build_loss(m, algo, env_cfg, 0)
+        except (ValueError, TypeError) as err:
+            raise ValueError(f"algo.loss_kwargs={algo.get('loss_kwargs')!r} is not accepted by the loss of algo.{key} "
+                             f"(robust={m['robust']}): {err}") from None
 
 
 def perturbation_configs(cfg: Any) -> Dict[str, Any]:
