@@ -60,7 +60,7 @@ def test_sac_checkpoint_of_other_settings_or_corrupt_is_rejected(tmp_path):
         train_sac(SimulatorEnv(make_simulator("pendulum"), seed=0), 100, checkpoint_path=ck,
                   checkpoint_every=50, **{**KW, "batch_size": 16})
     ck.write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="could not be read"):
+    with pytest.raises(ValueError, match=r"sac.pt is corrupt \(truncated\)"):
         _train(100, checkpoint_path=ck, checkpoint_every=50)
     with pytest.raises(ValueError, match="checkpoint_every"):
         _train(120, checkpoint_every=0)

@@ -244,6 +244,10 @@ def test_corrupt_checkpoint_raises(tmp_path):
     data = ckpt.read_bytes()
     ckpt.write_bytes(data[: len(data) // 2])
     _, _, c2 = _setup(budget=4, seed=1, checkpoint_path=ckpt, resume=True)
+    with pytest.raises(ValueError, match=r"mvr.pt is corrupt \(truncated\)"):  # its size / sha256 record
+        c2.run()
+    ckpt.with_name("mvr.pt.sha256").unlink()  # without the record, torch.load itself fails
+    _, _, c2 = _setup(budget=4, seed=1, checkpoint_path=ckpt, resume=True)
     with pytest.raises(ValueError, match="could not be read"):
         c2.run()
     torch.save({"version": 1}, ckpt)

@@ -186,5 +186,6 @@ def test_corrupt_or_foreign_checkpoint_raises(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="does not exist"):
         trainer.load_checkpoint(tmp_path / "missing.pt")
     good.write_bytes(b"not a checkpoint")  # train(resume=True) goes through the same check
-    with pytest.raises(ValueError, match="could not be read"):
+    # the size / sha256 record that save_checkpoint wrote beside it catches the damage first
+    with pytest.raises(ValueError, match=r"checkpoint.pt is corrupt \(truncated\)"):
         trainer.train()

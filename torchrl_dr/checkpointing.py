@@ -8,13 +8,21 @@ int, float, str, bool, None): :func:`save_atomic` refuses anything else, and
 payload (an object whose ``__reduce__`` would run code) is refused, never executed. TensorDicts
 are stored as plain dicts with :func:`tensordict_to_plain` / :func:`tensordict_from_plain`.
 
-A missing, truncated, foreign or unsafe file fails with a ``ValueError`` that names the file and
-what was expected, never with a bare unpickling error or a ``KeyError`` half-way through
+Integrity: ``torch.load`` does not check the CRC of a zip record, so a flipped byte inside a
+tensor loads silently. :func:`save_atomic` therefore records the file's size and sha256 in a
+sidecar ``<file>.sha256`` and :func:`load_tensors` refuses a file that matches no record
+(truncated or altered). The sidecar is rewritten around the rename so that a kill at any moment
+leaves a file that matches it.
+
+A missing, truncated, altered, foreign or unsafe file fails with a ``ValueError`` that names the
+file and what was expected, never with a bare unpickling error or a ``KeyError`` half-way through
 restoring state.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import pickle
 from collections.abc import Iterable, Mapping
@@ -26,6 +34,7 @@ import torch
 __all__ = [
     "check_int_args",
     "check_plain",
+    "file_digest",
     "load_checkpoint_dict",
     "load_tensors",
     "save_atomic",
@@ -84,12 +93,49 @@ def check_plain(obj: Any, where: str = "state") -> None:
     )
 
 
+def file_digest(path: str | os.PathLike, chunk: int = 1 << 22) -> dict[str, Any]:
+    """``{"size": bytes, "sha256": hex}`` of a file (read in chunks; memmap files are not loaded)."""
+    h = hashlib.sha256()
+    size = 0
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+            size += len(block)
+    return {"size": size, "sha256": h.hexdigest()}
+
+
+def _sidecar(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def _write_json_atomic(path: Path, obj: Any) -> None:
+    tmp = path.with_name(f"{path.name}.part{os.getpid()}")
+    tmp.write_text(json.dumps(obj))
+    os.replace(tmp, path)
+
+
+def _accepted_digests(path: Path) -> list[dict[str, Any]] | None:
+    """The digests the sidecar of ``path`` accepts (None: no sidecar)."""
+    side = _sidecar(path)
+    if not side.is_file():
+        return None
+    try:
+        accepted = json.loads(side.read_text())["accepted"]
+        if not all(isinstance(d, dict) and {"size", "sha256"} <= set(d) for d in accepted):
+            raise ValueError("malformed digest entry")
+        return accepted
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"integrity record {side} of {path} is unreadable ({err}); expected JSON "
+                         '{"accepted": [{"size", "sha256"}]}') from None
+
+
 def save_atomic(state: dict, path: str | os.PathLike) -> Path:
     """Writes ``state`` with ``torch.save`` to a temporary file and renames it onto ``path``.
 
     A crash mid-write therefore never leaves a truncated checkpoint at ``path``. ``state`` must
     hold only tensors and plain containers (checked first), so :func:`load_tensors` can read it
-    with ``weights_only=True``.
+    with ``weights_only=True``. The size and sha256 of the file go to ``<path>.sha256``, which
+    :func:`load_tensors` checks (a kill at any moment leaves a file that its record accepts).
 
     Args:
         state: the checkpoint dict (or any tensor / plain container).
@@ -106,7 +152,22 @@ def save_atomic(state: dict, path: str | os.PathLike) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")
     torch.save(state, tmp)
+    new = file_digest(tmp)
+    side = _sidecar(path)
+    if path.is_file():
+        # while the rename happens accept the current file (when it is intact) and the new one,
+        # so a kill in between leaves a recorded file; afterwards the new one only
+        current = file_digest(path)
+        try:
+            record = _accepted_digests(path)
+        except ValueError:
+            record = []  # an unreadable record vouches for nothing
+        keep = [current] if record is None or current in record else []
+        _write_json_atomic(side, {"accepted": [*keep, new]})
+    else:
+        _write_json_atomic(side, {"accepted": [new]})
     os.replace(tmp, path)
+    _write_json_atomic(side, {"accepted": [new]})
     return path
 
 
@@ -125,12 +186,24 @@ def load_tensors(path: str | os.PathLike, what: str = "file") -> Any:
         The loaded object.
 
     Raises:
-        ValueError: the file is missing, refused as unsafe (it holds objects other than tensors
-            and plain containers), or unreadable (truncated or corrupt); the message names it.
+        ValueError: the file is missing, does not match its ``.sha256`` integrity record
+            (truncated or altered), is refused as unsafe (it holds objects other than tensors and
+            plain containers), or is unreadable (truncated or corrupt); the message names it.
     """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{what} {path} does not exist")
+    accepted = _accepted_digests(path)
+    if accepted is not None:
+        got = file_digest(path)
+        if got not in accepted:
+            want = accepted[-1]
+            how = "truncated" if got["size"] < want["size"] else "altered"
+            raise ValueError(
+                f"{what} {path} is corrupt ({how}): {got['size']} bytes with sha256 {got['sha256'][:16]}..., but "
+                f"{_sidecar(path).name} records {want['size']} bytes with sha256 {want['sha256'][:16]}...; "
+                "delete it (and its .sha256) to recompute"
+            )
     try:
         return torch.load(path, weights_only=True, map_location="cpu")
     except pickle.UnpicklingError as err:

@@ -11,6 +11,13 @@ covers the stage's own settings and the hashes of the stages it consumes. So:
 A stage is finished when its directory holds ``meta.json`` (written last, atomically). A stage
 interrupted mid-way leaves only ``<dir>.tmp``, which the next run deletes and recomputes (stages
 that checkpoint internally may keep their checkpoints under ``<dir>.work``).
+
+Integrity: ``meta.json`` records the size and sha256 of every file of the artefact (memmap
+dataset files, model / actor / loss files, logs) under ``files``, and its own checksum under
+``meta_sha256``. Before a finished artefact is reused every record is checked; a missing,
+truncated, altered or unexpected file, or a meta.json that is unreadable or does not match its
+checksum, is reported (``[corrupt]``), the directory is moved aside to ``<dir>.corrupt`` and
+the stage is recomputed: a damaged artefact is never silently reused.
 """
 
 from __future__ import annotations
@@ -27,9 +34,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from torchrl_dr.checkpointing import file_digest
 from torchrl_dr.pipeline.timing import StageTimer
 
-__all__ = ["Artefact", "ArtefactStore", "config_hash"]
+__all__ = ["Artefact", "ArtefactStore", "config_hash", "verify_artefact"]
 
 
 def _canonical(obj: Any) -> Any:
@@ -100,6 +108,8 @@ class ArtefactStore:
         self.timing_log = Path(timing_log) if timing_log is not None else None
         self.log = log
         self.entries: list[dict[str, Any]] = []
+        #: artefacts found damaged (and recomputed) by this store: stage, artefact, problem
+        self.corruptions: list[dict[str, Any]] = []
 
     @contextlib.contextmanager
     def _lock(self, name: str) -> Iterator[None]:
@@ -137,12 +147,27 @@ class ArtefactStore:
         with self._lock(final.name):
             meta_path = final / "meta.json"
             if meta_path.exists():
-                meta = json.loads(meta_path.read_text())
-                self.log(f"[skip] {stage} ({final.name}): artefact exists")
-                # the log keeps the cost of the run that computed it
-                self._record(stage, key_hash, final, skipped=True, wall_s=float(meta.get("wall_s", 0.0)),
-                             peak_rss_mb=meta.get("peak_rss_mb"), meta=meta)
-                return Artefact(stage, final, key_hash, meta, skipped=True)
+                meta, problem = verify_artefact(final)
+                if problem == LEGACY:
+                    # written before integrity records existed: record the files as they are now,
+                    # so damage from here on is detected (it cannot be checked retroactively)
+                    self.log(f"[warn] {stage} ({final.name}): {LEGACY}; recording its file checksums now")
+                    meta.update(files=_file_records(final))
+                    meta["meta_sha256"] = _meta_checksum(meta)
+                    _write_json_atomic(meta_path, meta)
+                    problem = None
+                if problem is None:
+                    self.log(f"[skip] {stage} ({final.name}): artefact exists")
+                    # the log keeps the cost of the run that computed it
+                    self._record(stage, key_hash, final, skipped=True, wall_s=float(meta.get("wall_s", 0.0)),
+                                 peak_rss_mb=meta.get("peak_rss_mb"), meta=meta)
+                    return Artefact(stage, final, key_hash, meta, skipped=True)
+                aside = final.with_name(final.name + ".corrupt")
+                self.log(f"[corrupt] {stage} ({final.name}): {problem}; moved to {aside.name}, recomputing")
+                if aside.exists():
+                    shutil.rmtree(aside)
+                os.replace(final, aside)
+                self.corruptions.append({"stage": stage, "artefact": final.name, "problem": problem})
             tmp = final.with_name(final.name + ".tmp")
             work = final.with_name(final.name + ".work")
             if tmp.exists():
@@ -154,8 +179,9 @@ class ArtefactStore:
                 meta = dict(fn(tmp, work) or {})
             meta.update(
                 key=_canonical(key), wall_s=timer.wall_s, cpu_s=timer.cpu_s, peak_rss_mb=timer.peak_rss_mb,
-                finished=time.strftime("%Y-%m-%dT%H:%M:%S"),
+                finished=time.strftime("%Y-%m-%dT%H:%M:%S"), files=_file_records(tmp),
             )
+            meta["meta_sha256"] = _meta_checksum(meta)
             _write_json_atomic(tmp / "meta.json", meta)
             if final.exists():  # a stale directory without meta.json
                 shutil.rmtree(final)
@@ -178,6 +204,66 @@ class ArtefactStore:
         self.entries.append(entry)
         if self.timing_log is not None:
             _write_json_atomic(self.timing_log, {"stages": self.entries})
+
+
+#: ``verify_artefact``'s problem for an artefact written before integrity records existed.
+LEGACY = "meta.json has no integrity records (written by an older version)"
+
+
+def _file_records(directory: Path) -> dict[str, dict[str, Any]]:
+    """Relative path -> ``{"size", "sha256"}`` of every file under ``directory`` but meta.json."""
+    return {
+        str(p.relative_to(directory)): file_digest(p)
+        for p in sorted(directory.rglob("*"))
+        if p.is_file() and p.relative_to(directory) != Path("meta.json")
+    }
+
+
+def _meta_checksum(meta: Mapping[str, Any]) -> str:
+    body = {k: v for k, v in meta.items() if k != "meta_sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def verify_artefact(path: Path | str) -> tuple[dict[str, Any], str | None]:
+    """Checks a finished artefact directory against the records of its ``meta.json``.
+
+    Args:
+        path: the artefact directory.
+
+    Returns:
+        ``(meta, problem)``: ``problem`` is None when meta.json matches its checksum and every
+        recorded file is present with its size and sha256, and no other file is there;
+        otherwise a sentence naming the first damaged file. An artefact written before
+        integrity records existed (no ``files`` entry) gives ``problem ==`` :data:`LEGACY`.
+    """
+    path = Path(path)
+    meta_path = path / "meta.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as err:
+        return {}, f"meta.json is unreadable ({type(err).__name__}: {err})"
+    if not isinstance(meta, dict):
+        return {}, f"meta.json holds a {type(meta).__name__}, expected an object"
+    if "files" not in meta or "meta_sha256" not in meta:
+        return meta, LEGACY
+    if meta["meta_sha256"] != _meta_checksum(meta):
+        return meta, "meta.json does not match its checksum meta_sha256 (altered)"
+    records = meta["files"]
+    present = {str(p.relative_to(path)) for p in path.rglob("*") if p.is_file()} - {"meta.json"}
+    for name, want in sorted(records.items()):
+        file = path / name
+        if name not in present:
+            return meta, f"{name} is missing"
+        size = file.stat().st_size
+        if size != want["size"]:
+            return meta, f"{name} has {size} bytes, meta.json records {want['size']} (truncated or altered)"
+        got = file_digest(file)["sha256"]
+        if got != want["sha256"]:
+            return meta, f"{name} has sha256 {got[:16]}..., meta.json records {want['sha256'][:16]}... (altered)"
+    extra = sorted(present - set(records))
+    if extra:
+        return meta, f"unexpected file(s) {extra} not recorded in meta.json"
+    return meta, None
 
 
 def _write_json_atomic(path: Path, obj: Any) -> None:
