@@ -1,0 +1,59 @@
+"""One SIGKILL and one corruption on a tiny smoke pipeline (the full study: benchmarks/fault_injection.py).
+
+The pipeline (hydra CLI, in a subprocess) is killed with SIGKILL inside the SAC stage once it has
+written a resumable checkpoint; the resumed run must produce the ``results.csv`` of an
+uninterrupted run byte for byte. Then a memmap file of a finished dataset artefact is altered:
+the next run must report it, recompute it, and again reproduce the same ``results.csv``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from torchrl_dr.config import register_configs
+from torchrl_dr.pipeline.runner import run_pipeline
+
+ROOT = Path(__file__).resolve().parent.parent
+_spec = importlib.util.spec_from_file_location("fault_injection", ROOT / "benchmarks" / "fault_injection.py")
+fi = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(fi)
+register_configs()
+
+#: one torch thread in the subprocess and in-process runs alike, so their floats agree bitwise
+EXTRA = [*fi.CHECKPOINTS, *fi.TINY, "num_threads=1"]
+
+
+def _compose(overrides: list[str]):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose(config_name="config", overrides=["experiment=smoke", *overrides])
+
+
+@pytest.mark.timeout(600)
+def test_killed_run_resumes_identically_and_a_corrupted_artefact_is_recomputed(tmp_path):
+    cfg = _compose(EXTRA)
+    run_pipeline(cfg, tmp_path / "ref", log=lambda m: None)
+    reference = (tmp_path / "ref" / "results.csv").read_bytes()
+
+    run_dir = tmp_path / "run"
+    checkpoint = str(run_dir / "artefacts" / "behavior_model-*.work" / "sac_checkpoint.pt")
+    kill = fi.run_and_kill(fi.command(run_dir, None, EXTRA), "behavior_model", "inside", 0.0, {}, wait_for=checkpoint)
+    assert kill["killed"] and kill["rc"] == -9, kill
+    assert kill["in_stage"] == "behavior_model"
+    assert not (run_dir / "results.csv").exists()
+
+    lines: list[str] = []
+    run_pipeline(cfg, run_dir, log=lines.append)  # resume: finished stages skipped, SAC from its checkpoint
+    assert any(line.startswith("[skip] mvr") for line in lines)
+    assert (run_dir / "results.csv").read_bytes() == reference
+
+    dataset = next(p for p in (run_dir / "artefacts").glob("dataset_model-*") if p.name.count(".") == 0)
+    fi._flip(max(dataset.glob("storage/**/*.memmap"), key=lambda p: p.stat().st_size))
+    lines.clear()
+    run_pipeline(cfg, run_dir, log=lines.append)
+    assert [line.split()[1] for line in lines if line.startswith("[corrupt]")] == ["dataset_model"]
+    assert any(line.startswith("[run ] dataset_model") for line in lines)
+    assert (run_dir / "results.csv").read_bytes() == reference
