@@ -4,6 +4,7 @@
 2. **Kills**: ``--kills N`` fresh runs, each killed with SIGKILL at a random moment, alternately
    *inside* a stage (a random fraction of its reference wall time after its ``[run ]`` line) and
    *between* stages (right after a ``[done]`` line), then resumed with the same command. The
+   stages are targeted in turn, in a random order (``--kills`` >= the 9 stages covers each). The
    resumed ``results.csv`` must be byte-identical to the reference.
 3. **Artefact corruptions**: in a copy of the reference's artefacts, one artefact of each stage is
    damaged a different way (truncated / altered memmap dataset files, model / actor / loss files,
@@ -216,11 +217,15 @@ def main() -> None:
     stages_in_order = [e["artefact"].rsplit("-", 1)[0] for e in timings]
 
     # 2. kills
+    # every stage is a target in turn (in a random order), alternately inside and right after it
+    targets = stages_in_order[:]
+    rng.shuffle(targets)
     kill_trials = []
     for i in range(args.kills):
         mode = "inside" if i % 2 == 0 else "between"
-        candidates = stages_in_order if mode == "inside" else stages_in_order[:-1]
-        target = rng.choice(candidates)
+        target = targets[i % len(targets)]
+        if mode == "between" and target == stages_in_order[-1]:
+            mode = "inside"  # nothing runs after the last stage but the report
         fraction = rng.uniform(0.05, 0.95)
         run_dir = work / f"kill_{i}"
         trial = run_and_kill(command(run_dir, None, extra), target, mode, fraction, ref_wall)
