@@ -413,6 +413,10 @@ def validate(cfg: Any) -> None:
     Raises:
         ValueError: naming the offending key, its value and what was expected.
     """
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.is_config(cfg):  # a Config dataclass instance
+        cfg = OmegaConf.structured(cfg)
     _validate_choices(cfg)
     _validate_budgets(cfg)
     for key in METHOD_LABELS:
