@@ -128,3 +128,45 @@ def test_save_atomic_refuses_objects_that_safe_loading_cannot_read(tmp_path):
     assert back.batch_size == td.batch_size
     assert (back == td).all()
     check_plain(load_tensors(tmp_path / "ck.pt"))
+
+
+def test_checkpoints_of_the_previous_format_still_resume(tmp_path):
+    """MVR (version 1) and SAC checkpoints that stored TensorDicts themselves resume as before."""
+    from torchrl_dr.baselines import train_sac
+    from torchrl_dr.collectors import MVRCollector
+    from torchrl_dr.envs import SimulatorEnv, make_simulator
+    from torchrl_dr.models import GPDynamicsModel
+
+    def collector(**kw):
+        sim = make_simulator("pendulum", noise_std=0.02)
+        return sim, MVRCollector(sim, GPDynamicsModel.from_simulator(sim), 6, seed=5, num_candidates=64,
+                                 progress=False, **kw)
+
+    _, full = collector()
+    full.run()
+    ck = tmp_path / "mvr.pt"
+    _, first = collector(checkpoint_path=ck, checkpoint_every=2)
+    for i, _ in enumerate(first):
+        if i == 2:
+            break
+    state = torch.load(ck, weights_only=True)
+    state.update(version=1, transitions=tensordict_from_plain(state["transitions"]))
+    torch.save(state, ck)  # as version 1 wrote it: a TensorDict, no integrity record
+    ck.with_name("mvr.pt.sha256").unlink()
+    sim, resumed = collector(checkpoint_path=ck, resume=True)
+    resumed.run()
+    assert sim.num_queries == 6 - state["num_queries"]
+    assert (resumed.transitions == full.transitions).all()
+
+    kw = dict(num_envs=2, init_random_steps=40, frames_per_batch=20, batch_size=32, hidden=(32, 32))
+    sac_ck = tmp_path / "sac.pt"
+    torch.manual_seed(0)
+    train_sac(SimulatorEnv(make_simulator("pendulum"), seed=0), 100, checkpoint_path=sac_ck, checkpoint_every=50, **kw)
+    blob = torch.load(sac_ck, weights_only=True)
+    blob["td"] = tensordict_from_plain(blob["td"])
+    torch.save(blob, sac_ck)
+    sac_ck.with_name("sac.pt.sha256").unlink()
+    torch.manual_seed(0)
+    _, info = train_sac(SimulatorEnv(make_simulator("pendulum"), seed=0), 100, checkpoint_path=sac_ck,
+                        checkpoint_every=50, **kw)
+    assert info["env_steps"] == 100

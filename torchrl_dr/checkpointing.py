@@ -233,13 +233,15 @@ def tensordict_to_plain(td: Any) -> dict:
 
 
 def tensordict_from_plain(blob: Any, what: str = "entry") -> Any:
-    """Rebuilds the TensorDict stored by :func:`tensordict_to_plain`.
+    """Rebuilds the TensorDict stored by :func:`tensordict_to_plain` (a TensorDict is returned as is).
 
     Raises:
         ValueError: ``blob`` is not such a dict (naming ``what``).
     """
-    from tensordict import TensorDict
+    from tensordict import TensorDict, TensorDictBase
 
+    if isinstance(blob, TensorDictBase):  # checkpoints of earlier versions stored the TensorDict itself
+        return blob
     if not (isinstance(blob, dict) and set(blob) == {"batch_size", "data"} and isinstance(blob["data"], dict)):
         got = sorted(blob) if isinstance(blob, dict) else type(blob).__name__
         raise ValueError(f"{what} holds {got}; expected a dict with 'batch_size' and 'data' (a stored TensorDict)")

@@ -45,7 +45,7 @@ __all__ = ["MVRCollector"]
 log = logging.getLogger(__name__)
 
 _STRATEGIES = ("mvr", "random")
-_CKPT_VERSION = 2  # 2: transitions stored as a plain dict (weights_only loading)
+_CKPT_VERSION = 2  # 2: transitions stored as a plain dict (weights_only loading); 1 still resumes
 
 
 class MVRCollector:
@@ -512,8 +512,8 @@ class MVRCollector:
             ("version", "fingerprint", "num_queries", "transitions", "noise_generator"),
             "MVR checkpoint",
         )
-        if state["version"] != _CKPT_VERSION:
-            raise ValueError(f"checkpoint version {state.get('version')} is not {_CKPT_VERSION}")
+        if state["version"] not in (1, _CKPT_VERSION):
+            raise ValueError(f"checkpoint version {state.get('version')} is not 1 or {_CKPT_VERSION}")
         if not isinstance(state["fingerprint"], dict):
             raise ValueError(
                 f"checkpoint {self.checkpoint_path} has a {type(state['fingerprint']).__name__} fingerprint, expected a dict"
