@@ -4,7 +4,7 @@
 2. **Kills**: ``--kills N`` fresh runs, each killed with SIGKILL at a random moment, alternately
    *inside* a stage (a random fraction of its reference wall time after its ``[run ]`` line) and
    *between* stages (right after a ``[done]`` line), then resumed with the same command. The
-   stages are targeted in turn, in a random order (``--kills`` >= the 9 stages covers each). The
+   stages are targeted in turn, in a random order (``--kills 10`` covers the 10 stages of smoke). The
    resumed ``results.csv`` must be byte-identical to the reference.
 3. **Artefact corruptions**: in a copy of the reference's artefacts, one artefact of each stage is
    damaged a different way (truncated / altered memmap dataset files, model / actor / loss files,
