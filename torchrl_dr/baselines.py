@@ -38,7 +38,7 @@ from torchrl.modules import MLP, CEMPlanner, NormalParamExtractor, Probabilistic
 from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.record.loggers import Logger
 
-from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic
+from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic, tensordict_from_plain, tensordict_to_plain
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
 
 __all__ = [
@@ -232,7 +232,7 @@ def train_sac(
         if lean is not None:
             lean.load_full_state(ck["lean"])
         rb.load_state_dict(ck["replay_buffer"])
-        td = ck["td"]
+        td = tensordict_from_plain(ck["td"], f"td of SAC checkpoint {checkpoint_path}")
         steps, updates, update_s = int(ck["steps"]), int(ck["updates"]), float(ck["update_s"])
         ep_return, finished, next_report = ck["ep_return"], list(ck["finished"]), float(ck["next_report"])
         torch.set_rng_state(ck["torch_rng"])
@@ -246,7 +246,7 @@ def train_sac(
         if checkpoint_path is not None and steps >= next_checkpoint:
             save_atomic({
                 "settings": settings, "steps": steps, "updates": updates, "update_s": update_s,
-                "ep_return": ep_return, "finished": finished, "next_report": next_report, "td": td,
+                "ep_return": ep_return, "finished": finished, "next_report": next_report, "td": tensordict_to_plain(td),
                 "loss": loss.state_dict(), "optim": optim.state_dict(), "replay_buffer": rb.state_dict(),
                 "torch_rng": torch.get_rng_state(),
                 "env_rng": env.rng.get_state() if isinstance(getattr(env, "rng", None), torch.Generator) else None,
