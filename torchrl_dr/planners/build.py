@@ -29,6 +29,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from torchrl_dr.checkpointing import load_tensors
 from torchrl_dr.planners.fvi import RobustFittedValueIteration, planner_from_gp
 from torchrl_dr.planners.policies import ModelCEMPolicy, RobustGreedyPolicy
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction
@@ -200,6 +201,6 @@ def load_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int,
     rho = info.get("rho")
     use_rho = rho if settings["robust"] and settings["radius_rule"] == "price" else None
     planner = make_planner(model, sim, settings, seed, rho=use_rho)
-    planner.load_state_dict(torch.load(out / "planner.pt", weights_only=True))
+    planner.load_state_dict(load_tensors(out / "planner.pt", what="planner artefact"))
     return planner, make_policy(planner, settings, seed)
 

@@ -54,6 +54,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import torch
 
 from torchrl_dr.angles import wrap_angle
+from torchrl_dr.checkpointing import load_tensors, save_atomic
 from torchrl_dr.objectives.functional import DIVERGENCES, check_rho, worst_case_expectation
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, ValueFunction
 
@@ -449,7 +450,7 @@ class RobustFittedValueIteration:
         hist, start = FitHistory(), 0
         path = Path(checkpoint_path) if checkpoint_path is not None else None
         if path is not None and path.exists():
-            ck = torch.load(path, weights_only=True)
+            ck = load_tensors(path, what="planner checkpoint")
             self.load_state_dict(ck["planner"])
             generator.set_state(ck["generator"])
             hist = FitHistory(**ck["history"])
@@ -472,10 +473,8 @@ class RobustFittedValueIteration:
             if path is not None and checkpoint_every > 0 and (it + 1) % checkpoint_every == 0 and it + 1 < iterations:
                 hist.seconds += time.perf_counter() - t0
                 t0 = time.perf_counter()
-                tmp = path.with_name(path.name + ".tmp")
-                torch.save({"planner": self.state_dict(), "generator": generator.get_state(),
-                            "history": asdict(hist), "iteration": it + 1}, tmp)
-                tmp.replace(path)
+                save_atomic({"planner": self.state_dict(), "generator": generator.get_state(),
+                             "history": asdict(hist), "iteration": it + 1}, path)
         if self.target == "tv_s":
             self.update_floor()
         hist.seconds += time.perf_counter() - t0
