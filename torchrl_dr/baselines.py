@@ -296,7 +296,7 @@ def train_sac(
                 recent = finished[-10:]
                 # the lean path computes no loss TensorDict: only the returns are logged there
                 scalars = {} if lean is not None else {
-                    k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha") if k in out}
+                    k: float(out[k].detach()) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha") if k in out}
                 if recent:
                     scalars["recent_return"] = sum(recent) / len(recent)
                 for key, value in scalars.items():
