@@ -8,6 +8,8 @@ Glossary (code name -> RFQI / BCQ symbol):
     PerturbationActor   -> xi_phi(s, a) with |xi| <= phi (phi = 0.05 in RFQI)
     TwinCritic          -> Q_theta1, Q_theta2 (one module, two heads, batched matmuls)
     DualNetwork         -> eta(s, a), the functional TV dual variable of single-sample RFQI
+    StateFeatures       -> the input map of every network: box-normalised coordinates, with each
+                           angle theta replaced by (cos theta, sin theta) (no seam at +-pi)
     BCQPolicy           -> pi(s) = argmax_{a_j} Q_theta1(s, a_j), a_j = a_hat_j + xi(s, a_hat_j),
                            a_hat_j ~ G_omega(s), j = 1..n
 
@@ -17,7 +19,7 @@ Every network is replaceable: the losses only use the call signatures documented
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -31,6 +33,7 @@ __all__ = [
     "DualNetwork",
     "BCQPolicy",
     "BoxNormalizer",
+    "StateFeatures",
 ]
 
 
@@ -78,6 +81,48 @@ class BoxNormalizer(nn.Module):
     def unnormalize(self, x: Tensor) -> Tensor:
         """Inverse of :meth:`normalize`."""
         return x * self.half_width + self.center
+
+
+class StateFeatures:
+    """The state features every network sees: phi(s) = (normalised non-angle coords, cos theta, sin theta).
+
+    Angles wrap at +-pi: a network fed the raw (or box-normalised) angle sees theta = pi - eps and
+    -pi + eps, the same physical state, as inputs 2 apart, so its Q has a seam there. The features
+    replace each angle coordinate by (cos theta, sin theta) of the raw angle (radians); the other
+    coordinates are mapped from their box to [-1, 1] (or kept as they are without a box).
+
+    Args:
+        observation_box: optional box normaliser of the raw state (the angles' entries are unused).
+        angle_dims: indices of the angle coordinates (``sim.angle_dims``); ``()``: no angle features,
+            phi(s) = the normalised state.
+        state_dim: d_s, the raw state dimension.
+
+    Attributes:
+        dim: feature dimension d_s + len(angle_dims) (the networks' observation input size).
+
+    Raises:
+        ValueError: ``angle_dims`` not distinct indices in [0, d_s), or a box of another dimension.
+    """
+
+    def __init__(self, observation_box: BoxNormalizer | None, angle_dims: Sequence[int], state_dim: int) -> None:
+        dims = tuple(int(d) for d in angle_dims)
+        if len(set(dims)) != len(dims) or any(not 0 <= d < state_dim for d in dims):
+            raise ValueError(f"angle_dims must be distinct indices in [0, {state_dim}), got {tuple(angle_dims)}")
+        if observation_box is not None and observation_box.dim != state_dim:
+            raise ValueError(f"observation box has dim {observation_box.dim}, expected state_dim={state_dim}")
+        self.box = observation_box  # shared with (owned by) the loss, not copied
+        self.angle_dims = dims
+        self.state_dim = int(state_dim)
+        self.other_dims = tuple(d for d in range(state_dim) if d not in dims)
+        self.dim = self.state_dim + len(dims)
+
+    def __call__(self, x: Tensor) -> Tensor:
+        """phi(s) of raw states ``x`` [..., d_s] -> [..., dim]."""
+        z = self.box.normalize(x) if self.box is not None else x
+        if not self.angle_dims:
+            return z
+        theta = x[..., list(self.angle_dims)]
+        return torch.cat([z[..., list(self.other_dims)], theta.cos(), theta.sin()], -1)
 
 
 class ActionVAE(nn.Module):
@@ -229,23 +274,22 @@ class _BCQPolicyNet(nn.Module):
         actor: nn.Module,
         critic: nn.Module,
         action_box: BoxNormalizer,
-        observation_box: BoxNormalizer | None,
+        features: Callable[[Tensor], Tensor],
         num_samples: int,
         generator: torch.Generator,
     ) -> None:
         super().__init__()
         # Plain references (not submodules): the policy shares the loss's live parameters.
-        self.__dict__["_nets"] = (vae, actor, critic, action_box, observation_box)
+        self.__dict__["_nets"] = (vae, actor, critic, action_box, features)
         self.num_samples = num_samples
         self.generator = generator
 
     @torch.no_grad()
     def forward(self, observation: Tensor) -> Tensor:
-        vae, actor, critic, action_box, observation_box = self.__dict__["_nets"]
+        vae, actor, critic, action_box, features = self.__dict__["_nets"]
         if not torch.isfinite(observation).all():
             raise ValueError("observation given to the BCQ policy contains NaN or inf; expected finite states")
-        obs = observation.to(action_box.center.dtype)  # e.g. float64 MuJoCo observations
-        obs = observation_box.normalize(obs) if observation_box is not None else obs
+        obs = features(observation.to(action_box.center.dtype))  # e.g. float64 MuJoCo observations
         lead = obs.shape[:-1]
         flat = obs.reshape(-1, obs.shape[-1])
         rep = flat.repeat_interleave(self.num_samples, 0)
@@ -262,7 +306,7 @@ def BCQPolicy(
     actor: nn.Module,
     critic: nn.Module,
     action_box: BoxNormalizer,
-    observation_box: BoxNormalizer | None = None,
+    observation_box: BoxNormalizer | StateFeatures | None = None,
     *,
     num_samples: int = 10,
     seed: int = 0,
@@ -274,7 +318,8 @@ def BCQPolicy(
     Args:
         vae, actor, critic: the trained networks (shared, not copied).
         action_box: maps the simulator action box to [-1, 1].
-        observation_box: optional observation normaliser used during training.
+        observation_box: the state features used during training (a :class:`StateFeatures`), or
+            an optional box normaliser (the features are then the normalised state).
         num_samples: n decoded candidate actions per state (BCQ: 10).
         seed: seed of the policy's own generator of decoder latents (same seed, same actions).
         observation_key, action_key: TensorDict keys.
@@ -289,5 +334,9 @@ def BCQPolicy(
     if num_samples < 1:
         raise ValueError(f"num_samples must be >= 1, got {num_samples}")
     generator = torch.Generator(device=action_box.center.device).manual_seed(seed)
-    net = _BCQPolicyNet(vae, actor, critic, action_box, observation_box, num_samples, generator)
+    if isinstance(observation_box, StateFeatures) or observation_box is None:
+        features = observation_box if observation_box is not None else (lambda x: x)
+    else:
+        features = StateFeatures(observation_box, (), observation_box.dim)
+    net = _BCQPolicyNet(vae, actor, critic, action_box, features, num_samples, generator)
     return TensorDictModule(net, in_keys=[observation_key], out_keys=[action_key])

@@ -30,7 +30,7 @@ from torch import Tensor, nn
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators
 
-from torchrl_dr.objectives.bcq import ActionVAE, BCQPolicy, BoxNormalizer, PerturbationActor, TwinCritic
+from torchrl_dr.objectives.bcq import ActionVAE, BCQPolicy, BoxNormalizer, PerturbationActor, StateFeatures, TwinCritic
 
 __all__ = ["FQILoss"]
 
@@ -54,12 +54,16 @@ class FQILoss(LossModule):
     reaches its own networks, so their sum can be minimised by one optimiser.
 
     Args:
-        observation_dim: d_s (used for the default networks).
+        observation_dim: d_s, the raw state dimension.
         action_dim: d_a (used for the default networks).
 
     Keyword Args:
         action_bounds: (low, high) of the simulator's action box; actions are normalised to [-1, 1].
         observation_bounds: optional (low, high) box to normalise observations to [-1, 1].
+        angle_dims: state coordinates that are angles (``sim.angle_dims``): every network sees them
+            as (cos theta, sin theta) (:class:`StateFeatures`), so Q has no seam at +-pi. ``()``
+            (default): the networks see the normalised state. The networks' observation input has
+            ``feature_dim = observation_dim + len(angle_dims)`` entries.
         reward_bounds: (r_min, r_max) of one-step rewards (``sim.reward_bounds``); rewards are mapped
             to [0, 1] before any backup. A reward outside the bounds raises ``ValueError``. ``None``
             (FQI only) keeps rewards as they are.
@@ -69,7 +73,8 @@ class FQILoss(LossModule):
             the K backups, i.e. the nominal expectation).
         vae_network, actor_network, qvalue_network: replacements for the default
             :class:`ActionVAE`, :class:`PerturbationActor`, :class:`TwinCritic` with the same call
-            signatures (normalised actions; the critic returns [..., n_heads]).
+            signatures (state features [..., feature_dim], normalised actions; the critic returns
+            [..., n_heads]).
         phi: perturbation bound of the default actor (normalised units).
         lmbda: mixing weight of min / max over critic heads in the target (0.75).
         num_target_actions: decoded candidate actions per next state in the target (10).
@@ -127,6 +132,7 @@ class FQILoss(LossModule):
         *,
         action_bounds: tuple,
         observation_bounds: tuple | None = None,
+        angle_dims: Sequence[int] = (),
         reward_bounds: tuple[float, float] | None = None,
         gamma: float = 0.99,
         sample_mode: SampleMode = "single",
@@ -174,6 +180,9 @@ class FQILoss(LossModule):
             raise ValueError(
                 f"observation_bounds have dim {self.observation_box.dim}, expected {observation_dim}"
             )
+        self.features = StateFeatures(self.observation_box, angle_dims, observation_dim)
+        self.angle_dims = self.features.angle_dims
+        self.feature_dim = self.features.dim
         if reward_bounds is not None:
             r_min, r_max = (float(reward_bounds[0]), float(reward_bounds[1]))
             if not (torch.isfinite(torch.tensor([r_min, r_max])).all() and r_max > r_min):
@@ -183,9 +192,10 @@ class FQILoss(LossModule):
             self.reward_bounds = None
 
         self.generator = torch.Generator().manual_seed(int(seed))
-        self.vae_network = vae_network if vae_network is not None else ActionVAE(observation_dim, action_dim)
-        actor = actor_network if actor_network is not None else PerturbationActor(observation_dim, action_dim, phi)
-        critic = qvalue_network if qvalue_network is not None else TwinCritic(observation_dim, action_dim)
+        fd = self.feature_dim
+        self.vae_network = vae_network if vae_network is not None else ActionVAE(fd, action_dim)
+        actor = actor_network if actor_network is not None else PerturbationActor(fd, action_dim, phi)
+        critic = qvalue_network if qvalue_network is not None else TwinCritic(fd, action_dim)
         self.convert_to_functional(actor, "actor_network", create_target_params=True)
         self.convert_to_functional(critic, "qvalue_network", create_target_params=True)
 
@@ -264,7 +274,7 @@ class FQILoss(LossModule):
             self.actor_network,
             self.qvalue_network,
             self.action_box,
-            self.observation_box,
+            self.features,
             num_samples=num_samples,
             seed=seed,
             observation_key=self.tensor_keys.observation,
@@ -287,7 +297,8 @@ class FQILoss(LossModule):
         return (reward - r_min) / (r_max - r_min)
 
     def _obs(self, x: Tensor) -> Tensor:
-        return self.observation_box.normalize(x) if self.observation_box is not None else x
+        """The networks' input phi(s) of raw states (normalised, angles as (cos, sin))."""
+        return self.features(x)
 
     def _get(self, td: TensorDictBase, key: NestedKey, what: str) -> Tensor:
         value = td.get(key, None)
@@ -302,8 +313,8 @@ class FQILoss(LossModule):
             raise ValueError(f"{what} at key {key!r} contain {bad} NaN or inf value(s); expected finite data")
         return value
 
-    def _backups(self, td: TensorDictBase) -> tuple[Tensor, Tensor]:
-        """(y, valid): one-step backups r~ + gamma (1 - term) V(s') of shape [B] or [B, K]."""
+    def _backups(self, td: TensorDictBase) -> Tensor:
+        """One-step backups y = r~ + gamma (1 - term) V(s'): [B] (single mode) or [B, K] (K atoms)."""
         k = self.tensor_keys
         if self.sample_mode == "single":
             next_obs = self._obs(self._get_finite(td, ("next", k.observation), "next observations"))
@@ -331,10 +342,14 @@ class FQILoss(LossModule):
         return reward.squeeze(-1) + self.gamma * alive * value
 
     @torch.no_grad()
-    def _next_state_value(self, next_obs: Tensor, n: int) -> Tensor:
-        """V(s') = max over n decoded, perturbed actions of the target critics' lmbda-mix. [N]."""
+    def _next_state_value(self, next_obs: Tensor, n: int, latents: Tensor | None = None) -> Tensor:
+        """V(s') = max over n decoded, perturbed actions of the target critics' lmbda-mix. [N].
+
+        ``next_obs`` are state features [N, feature_dim]; ``latents`` ([N * n, latent_dim], optional)
+        replace the decoder latents drawn from the loss's generator.
+        """
         rep = next_obs.repeat_interleave(n, 0)
-        z = self.vae_network.sample_latent((rep.shape[0],), self.generator, rep)
+        z = self.vae_network.sample_latent((rep.shape[0],), self.generator, rep) if latents is None else latents
         mixed = []
         # Row blocks keep the 750-wide activations in cache (same numbers as one block).
         autocast = torch.autocast(rep.device.type, dtype=torch.bfloat16, enabled=self.target_bf16)
@@ -373,13 +388,14 @@ class FQILoss(LossModule):
         k = self.tensor_keys
         if tensordict.batch_dims != 1:
             raise ValueError(f"expected a flat batch [B], got batch_size {tuple(tensordict.batch_size)}")
-        obs = self._obs(self._get_finite(tensordict, k.observation, "observations"))
+        raw_obs = self._get_finite(tensordict, k.observation, "observations")
         action = self.action_box.normalize(self._get_finite(tensordict, k.action, "actions"))
-        if obs.shape[-1] != self.observation_dim or action.shape[-1] != self.action_dim:
+        if raw_obs.shape[-1] != self.observation_dim or action.shape[-1] != self.action_dim:
             raise ValueError(
                 f"expected observation [B, {self.observation_dim}] and action [B, {self.action_dim}], "
-                f"got {tuple(obs.shape)} and {tuple(action.shape)}"
+                f"got {tuple(raw_obs.shape)} and {tuple(action.shape)}"
             )
+        obs = self._obs(raw_obs)
 
         # Action VAE: reconstruction + 0.5 KL(N(mean, std) || N(0, I)) as in BCQ.
         noise = torch.randn(
