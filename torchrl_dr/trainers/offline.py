@@ -2,8 +2,8 @@
 
 One job: run gradient updates of a TorchRL ``LossModule`` (e.g. :class:`~torchrl_dr.objectives.FQILoss`,
 :class:`~torchrl_dr.objectives.RFQILoss`) on minibatches drawn from a replay buffer (typically a
-``LazyMemmapStorage`` of 10^6 transitions on disk), with Polyak target updates (TorchRL
-``SoftUpdate``), a tqdm progress bar, TorchRL ``CSVLogger`` logs and resumable checkpoints.
+``LazyMemmapStorage`` of 10^6 transitions on disk), with target-network updates outside the loss
+(TorchRL ``SoftUpdate``: Polyak tau, or ``HardUpdate``: a copy every M updates), a tqdm progress bar, TorchRL ``CSVLogger`` logs and resumable checkpoints.
 Library code: no hydra; the pipeline passes plain keyword arguments.
 
 Determinism: minibatch indices come from the trainer's own ``torch.Generator`` (seeded by ``seed``,
@@ -23,13 +23,16 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import ReplayBuffer
-from torchrl.objectives import LossModule, SoftUpdate
+from torchrl.objectives import HardUpdate, LossModule, SoftUpdate
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
 from torchrl_dr.checkpointing import check_int_args, load_checkpoint_dict, save_atomic
 
-__all__ = ["OfflineTrainer", "memmap_replay_buffer", "make_adam"]
+__all__ = ["OfflineTrainer", "memmap_replay_buffer", "make_adam", "TARGET_UPDATES"]
+
+#: target-network schedules: Polyak averaging every update, or a hard copy every M updates.
+TARGET_UPDATES = ("soft", "hard")
 
 CHECKPOINT_NAME = "checkpoint.pt"
 _STATE_KEYS = ("updates", "loss", "optimizer", "target_updater", "generator", "last_metrics")
@@ -93,7 +96,9 @@ class OfflineTrainer:
 
     Each update: sample ``batch_size`` transitions, evaluate the loss, sum every ``loss_*`` entry,
     one optimiser step over all loss parameters (the FQI / RFQI losses keep their terms separated,
-    so the sum is equivalent to one step per network), then a ``SoftUpdate`` of the target networks.
+    so the sum is equivalent to one step per network), then the target-network update: a
+    ``SoftUpdate`` (theta' <- (1 - tau) theta' + tau theta, about N tau backups in N updates) or a
+    ``HardUpdate`` (theta' <- theta every M updates: N / M backups, each fitted for M updates).
 
     Args:
         loss_module: a TorchRL ``LossModule`` returning ``loss_*`` keys.
@@ -103,8 +108,11 @@ class OfflineTrainer:
         total_updates: number of gradient updates of the whole run (a resumed run stops there too).
         batch_size: minibatch size.
         lr: learning rate of the default Adam optimiser.
-        tau: Polyak coefficient of the target networks (theta' <- (1 - tau) theta' + tau theta);
-            ``None`` for a loss without target networks.
+        tau: Polyak coefficient of the target networks (theta' <- (1 - tau) theta' + tau theta) of
+            ``target_update="soft"``; ``None`` for a loss without target networks.
+        target_update: ``"soft"`` (Polyak ``tau``, TorchRL ``SoftUpdate``) or ``"hard"`` (copy every
+            ``target_update_period`` updates, TorchRL ``HardUpdate``).
+        target_update_period: M, updates between hard copies (``target_update="hard"``).
         optimizer: optional factory ``params -> torch.optim.Optimizer`` replacing Adam.
         adam_impl: ``"fused"``, ``"foreach"`` or ``"single"`` for the default Adam.
         log_dir: directory of the CSV logs (``<log_dir>/<exp_name>/scalars/*.csv``); ``None``: no logs.
@@ -126,6 +134,8 @@ class OfflineTrainer:
         batch_size: int = 100,
         lr: float = 1e-3,
         tau: float | None = 0.005,
+        target_update: str = "soft",
+        target_update_period: int = 200,
         optimizer: Callable[[Iterable[nn.Parameter]], torch.optim.Optimizer] | None = None,
         adam_impl: str = "fused",
         log_dir: str | Path | None = None,
@@ -149,8 +159,13 @@ class OfflineTrainer:
         )
         if not lr > 0:
             raise ValueError(f"lr must be > 0, got {lr}")
-        if tau is not None and not 0.0 < tau <= 1.0:
+        if target_update not in TARGET_UPDATES:
+            raise ValueError(f"target_update must be one of {TARGET_UPDATES}, got {target_update!r}")
+        if target_update == "soft" and tau is not None and not 0.0 < tau <= 1.0:
             raise ValueError(f"tau must lie in (0, 1], got {tau}")
+        if target_update == "hard" and (isinstance(target_update_period, bool) or int(target_update_period) != target_update_period
+                                        or target_update_period < 1):
+            raise ValueError(f"target_update_period must be an int >= 1, got {target_update_period!r}")
         if checkpoint_every and checkpoint_dir is None:
             raise ValueError("checkpoint_every > 0 needs a checkpoint_dir")
         if len(replay_buffer) == 0:
@@ -168,7 +183,10 @@ class OfflineTrainer:
         replay_buffer.set_rng(self.generator)
         params = list(loss_module.parameters())
         self.optimizer = optimizer(params) if optimizer is not None else make_adam(params, lr, adam_impl)
-        self.target_updater = SoftUpdate(loss_module, tau=tau) if tau is not None else None
+        if target_update == "hard":
+            self.target_updater = HardUpdate(loss_module, value_network_update_interval=int(target_update_period))
+        else:
+            self.target_updater = SoftUpdate(loss_module, tau=tau) if tau is not None else None
         self.logger = CSVLogger(exp_name=exp_name, log_dir=str(log_dir)) if log_dir is not None else None
         self.updates = 0
         self.last_metrics: dict[str, float] = {}
