@@ -82,7 +82,7 @@ def test_forward_contract(name: str) -> None:
     if name.startswith("rfqi"):
         expected.add("nominal_target_value")
     if name == "rfqi_tv_single":
-        expected |= {"loss_dual", "dual_value"}
+        expected |= {"loss_dual", "dual_value", "tv_floor_value"}
     assert set(out.keys()) == expected
     for key, value in out.items():
         assert value.shape == () and torch.isfinite(value), key

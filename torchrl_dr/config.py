@@ -38,6 +38,7 @@ __all__ = [
     "Config",
     "register_configs",
     "validate",
+    "validate_offline_targets",
     "perturbation_configs",
     "METHOD_LABELS",
 ]
@@ -221,6 +222,20 @@ class MethodConfig:
         k_samples: K next-state samples per (s, a) (K-sample target); 0 = single-sample
             RFQI with a dual network (TV only). K > 0 needs ``data: model``.
         epsilon: random-action probability of the data-generating epsilon-greedy rule.
+        tv_target: per-sample TV target of single-sample RFQI (k_samples = 0):
+            ``closed_form`` ((1 - rho) y + rho min(y, m), exact on deterministic data: the learned
+            model's mean, a noise-free simulator), ``dual_clamped`` (the dual at the network's
+            eta(s, a), clamped below at m: for stochastic data) or ``dual`` (the released RFQI's
+            unclamped dual, kept for comparison). See :mod:`torchrl_dr.objectives.rfqi`.
+        tv_floor: estimate of m, the lowest value the TV adversary moves mass to:
+            ``state_sample`` (gamma * a low quantile of V over a fixed uniform sample of the state
+            box), ``batch`` (minibatch minimum of y, kept for comparison) or ``zero`` (the released
+            RFQI's convention).
+        tv_floor_quantile: the quantile alpha in [0, 1) of ``state_sample`` (0 = the minimum).
+        tv_floor_states: size of the fixed uniform state sample of ``state_sample``.
+        tv_floor_every: updates between refreshes of the ``state_sample`` floor.
+        num_target_actions_per_sample: decoded candidate actions per next-state atom in the
+            K-sample target (None: the loss's ``num_target_actions``, 10). Fewer bias V(s'_k) low.
     """
 
     enabled: bool = True
@@ -232,6 +247,12 @@ class MethodConfig:
     divergence: str = "tv"
     k_samples: int = 0
     epsilon: float = 0.5
+    tv_target: str = "closed_form"
+    tv_floor: str = "state_sample"
+    tv_floor_quantile: float = 0.0
+    tv_floor_states: int = 1024
+    tv_floor_every: int = 100
+    num_target_actions_per_sample: Optional[int] = None
 
 
 @dataclass
@@ -242,7 +263,13 @@ class AlgoConfig:
         mvr_rfqi, mvr_fqi, rfqi, fqi: per-method settings.
         gamma: discount gamma.
         lr: Adam learning rate.
-        tau: Polyak coefficient of target networks.
+        tau: Polyak coefficient of target networks (``target_update: soft``).
+        target_update: ``soft`` (Polyak ``tau`` every update: about N tau backups in N updates) or
+            ``hard`` (copy every ``target_update_period`` updates: N / M backups). The appendix's
+            Polyak 0.005 is the preset ``target=appendix`` (``conf/target/``).
+        target_update_period: M, updates between hard target copies.
+        angle_features: every network (critics, dual network, BCQ VAE and actor) sees each angle
+            of the state (``sim.angle_dims``) as (cos theta, sin theta): no seam in Q at +-pi.
         log_every: updates between CSV log rows of the trainer.
         checkpoint_every: updates between trainer checkpoints (0 = only at the end); they live in
             the stage's work directory, so an interrupted training resumes.
@@ -264,6 +291,9 @@ class AlgoConfig:
     gamma: float = 0.99
     lr: float = 1e-3
     tau: float = 0.005
+    target_update: str = "soft"
+    target_update_period: int = 200
+    angle_features: bool = True
     log_every: int = 100
     checkpoint_every: int = 1000
     loss_kwargs: Dict[str, Any] = field(default_factory=dict)
@@ -376,6 +406,9 @@ VALID_CHOICES: Dict[str, List[str]] = {
     "method.data": ["model", "simulator"],
     "method.divergence": ["tv", "kl", "chi2"],
     "perturbation.mode": ["relative", "absolute"],
+    "method.tv_target": ["closed_form", "dual_clamped", "dual"],
+    "method.tv_floor": ["state_sample", "batch", "zero"],
+    "algo.target_update": ["soft", "hard"],
 }
 
 
@@ -443,6 +476,52 @@ def validate(cfg: Any) -> None:
             raise ValueError(
                 f"eval.perturbations.{name}.values={list(p['values'])} must be probabilities in [0, 1] "
                 "for knob=random_action"
+            )
+    validate_offline_targets(cfg)
+
+
+def validate_offline_targets(cfg: Any) -> None:
+    """Checks the offline losses' target settings (TV target and floor, target-network schedule).
+
+    Args:
+        cfg: a composed :class:`Config`.
+
+    Raises:
+        ValueError: naming the key, its value and what was expected; ``tv_target=closed_form`` on
+            stochastic single-sample data (where it is optimistic: use ``dual_clamped``).
+    """
+    algo = cfg.algo
+    if algo.target_update not in VALID_CHOICES["algo.target_update"]:
+        raise ValueError(
+            f"algo.target_update={algo.target_update!r} is not valid; expected one of {VALID_CHOICES['algo.target_update']}"
+        )
+    if algo.target_update == "soft" and not 0.0 < algo.tau <= 1.0:
+        raise ValueError(f"algo.tau={algo.tau!r} must be in (0, 1]")
+    if algo.target_update_period < 1:
+        raise ValueError(f"algo.target_update_period={algo.target_update_period!r} must be >= 1")
+    for key in METHOD_LABELS:
+        m = getattr(algo, key)
+        for field_name, kind in (("tv_target", "method.tv_target"), ("tv_floor", "method.tv_floor")):
+            value = getattr(m, field_name)
+            if value not in VALID_CHOICES[kind]:
+                raise ValueError(f"algo.{key}.{field_name}={value!r} is not valid; expected one of {VALID_CHOICES[kind]}")
+        if not 0.0 <= m.tv_floor_quantile < 1.0:
+            raise ValueError(f"algo.{key}.tv_floor_quantile={m.tv_floor_quantile!r} must be in [0, 1)")
+        if m.tv_floor_states < 1 or m.tv_floor_every < 1:
+            raise ValueError(
+                f"algo.{key}.tv_floor_states={m.tv_floor_states!r} and tv_floor_every={m.tv_floor_every!r} must be >= 1"
+            )
+        if m.num_target_actions_per_sample is not None and m.num_target_actions_per_sample < 1:
+            raise ValueError(
+                f"algo.{key}.num_target_actions_per_sample={m.num_target_actions_per_sample!r} must be >= 1 (or null)"
+            )
+        single_tv = m.robust and m.k_samples == 0 and m.divergence == "tv"
+        stochastic = (cfg.env.noise_std > 0) if m.data == "simulator" else (cfg.behavior.dataset.model_mode == "sample")
+        if single_tv and m.tv_target == "closed_form" and stochastic and m.enabled:
+            raise ValueError(
+                f"algo.{key}.tv_target='closed_form' is exact only on deterministic data, but the {m.data} data "
+                f"are stochastic (env.noise_std={cfg.env.noise_std}, behavior.dataset.model_mode="
+                f"{cfg.behavior.dataset.model_mode!r}); use tv_target=dual_clamped"
             )
 
 

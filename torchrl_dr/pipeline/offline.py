@@ -2,9 +2,15 @@
 
 RFQI (``robust=True``) uses :class:`torchrl_dr.objectives.RFQILoss` with the method's divergence
 and radius rho; ``k_samples > 0`` selects the K-sample target inf_{p in P(s, a)} E_p[V(s')] on the
-K next-state samples stored with the data, ``k_samples = 0`` the single-sample TV target with a
-dual network eta(s, a) (as RFQI). FQI uses :class:`torchrl_dr.objectives.FQILoss`. Rewards are
-mapped to [0, 1] with the simulator's ``reward_bounds`` inside the losses.
+K next-state samples stored with the data, ``k_samples = 0`` the single-sample TV target
+(``tv_target``: closed form, or the dual at a network eta(s, a), clamped or not) with the floor
+``tv_floor``. FQI uses :class:`torchrl_dr.objectives.FQILoss`; with ``k_samples > 0`` it is the
+K-sample control: the nominal mean over the same K atoms. Rewards are mapped to [0, 1] with the
+simulator's ``reward_bounds`` inside the losses; with ``algo.angle_features`` the networks see the
+simulator's angles as (cos, sin).
+
+Artefacts written before these settings existed hold no such keys; they are rebuilt with the
+behaviour of that time (dual target, batch floor, raw angles, Polyak tau).
 """
 
 from __future__ import annotations
@@ -31,8 +37,10 @@ def build_loss(method: Mapping[str, Any], algo: Mapping[str, Any], env_cfg: Mapp
     """The FQI / RFQI loss module of one method.
 
     Args:
-        method: the ``algo.<method>`` config (robust, rho, divergence, k_samples).
-        algo: shared settings (gamma, loss_kwargs).
+        method: the ``algo.<method>`` config (robust, rho, divergence, k_samples, tv_target,
+            tv_floor, tv_floor_quantile, tv_floor_states, tv_floor_every,
+            num_target_actions_per_sample).
+        algo: shared settings (gamma, angle_features, loss_kwargs).
         env_cfg: the ``env`` config (dimensions and boxes of the simulator).
         seed: seed of the loss's generator.
 
@@ -47,12 +55,21 @@ def build_loss(method: Mapping[str, Any], algo: Mapping[str, Any], env_cfg: Mapp
         action_bounds=sim.action_bounds, observation_bounds=sim.state_bounds, reward_bounds=sim.reward_bounds,
         gamma=float(algo["gamma"]), seed=int(seed), **dict(algo.get("loss_kwargs", {})),
     )
+    # .get defaults: the behaviour of artefacts trained before these keys existed
+    if algo.get("angle_features", False):
+        kwargs["angle_dims"] = tuple(sim.angle_dims)
+    if method.get("num_target_actions_per_sample") is not None:
+        kwargs["num_target_actions_per_sample"] = int(method["num_target_actions_per_sample"])
+    mode = "k_samples" if int(method["k_samples"]) > 0 else "single"
     if method["robust"]:
-        mode = "k_samples" if int(method["k_samples"]) > 0 else "single"
+        tv = dict(tv_target=method.get("tv_target", "dual"), tv_floor=method.get("tv_floor", "batch"),
+                  floor_quantile=float(method.get("tv_floor_quantile", 0.0)),
+                  floor_states=int(method.get("tv_floor_states", 1024)),
+                  floor_every=int(method.get("tv_floor_every", 100)))
         loss = RFQILoss(sim.state_dim, sim.action_dim, divergence=method["divergence"], rho=float(method["rho"]),
-                        sample_mode=mode, **kwargs)
+                        sample_mode=mode, **tv, **kwargs)
     else:
-        loss = FQILoss(sim.state_dim, sim.action_dim, sample_mode="single", **kwargs)
+        loss = FQILoss(sim.state_dim, sim.action_dim, sample_mode=mode, **kwargs)
     loss.make_value_estimator(gamma=float(algo["gamma"]))
     return loss
 
@@ -61,7 +78,8 @@ def offline_stage(dataset_path: Path, method: Mapping[str, Any], algo: Mapping[s
                   seed: int, progress: bool):
     """Stage function: trains one method on the dataset at ``dataset_path``; writes ``loss.pt``.
 
-    Training runs in :class:`torchrl_dr.trainers.OfflineTrainer` (fused Adam, ``SoftUpdate``,
+    Training runs in :class:`torchrl_dr.trainers.OfflineTrainer` (fused Adam, ``SoftUpdate`` or
+    ``HardUpdate`` of the target networks,
     CSV logs in the artefact, checkpoints in the stage's work directory so an interrupted run
     resumes where it stopped).
     """
@@ -74,7 +92,8 @@ def offline_stage(dataset_path: Path, method: Mapping[str, Any], algo: Mapping[s
         loss = build_loss(method, algo, env_cfg, seed)
         trainer = OfflineTrainer(
             loss, rb, total_updates=int(method["steps"]), batch_size=int(method["batch_size"]), lr=float(algo["lr"]),
-            tau=float(algo["tau"]), adam_impl="fused", log_dir=out / "logs", exp_name="train",
+            tau=float(algo["tau"]), target_update=str(algo.get("target_update", "soft")),
+            target_update_period=int(algo.get("target_update_period", 200)), adam_impl="fused", log_dir=out / "logs", exp_name="train",
             log_every=int(algo["log_every"]), checkpoint_dir=work, checkpoint_every=int(algo["checkpoint_every"]),
             resume=True, progress_bar=progress, seed=seed,
         )
