@@ -6,11 +6,11 @@
 # Usage: bash results/ablations/issue13/run_study.sh <seed> <group> [group...]
 #   groups: schedule (MVR+FQI 2000x100 under 5 target schedules), fqi (FQI 5000x100 and 5000x500),
 #           rfqi (MVR+RFQI 5000x100 at rho 0.02 / 0.05 / 0.1 with the repaired target; RFQI 2000x100)
-#   env: RUNS (default /work/wt/chain13_runs), SCHED (the schedule of the fqi / rfqi groups,
+#   env: CODE (a copy of the repo to import, so edits during a study do not change it), RUNS (default /work/wt/chain13_runs), SCHED (the schedule of the fqi / rfqi groups,
 #        e.g. "algo.target_update=hard algo.target_update_period=50").
 set -e
 SEED=$1; shift
-REPO=$(cd "$(dirname "$0")/../../.." && pwd)
+REPO=${CODE:-$(cd "$(dirname "$0")/../../.." && pwd)}  # CODE: a snapshot of the repo to run
 RUNS=${RUNS:-/work/wt/chain13_runs}
 SCHED=${SCHED:-"algo.target_update=soft algo.tau=0.005"}
 mkdir -p "$RUNS" && cd "$RUNS"
