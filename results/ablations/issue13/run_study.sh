@@ -5,7 +5,8 @@
 # computed once in a shared artefact_dir outside git.
 # Usage: bash results/ablations/issue13/run_study.sh <seed> <group> [group...]
 #   groups: schedule (MVR+FQI 2000x100 under 5 target schedules), fqi (FQI 5000x100 and 5000x500),
-#           rfqi (MVR+RFQI 5000x100 at rho 0.02 / 0.05 / 0.1 with the repaired target; RFQI 2000x100)
+#           rfqi (MVR+RFQI 5000x100 at rho 0.02 / 0.05 / 0.1 with the repaired target; RFQI 2000x100),
+#           or single runs: mvr_rfqi_rho<rho>, fqi_5000x100, fqi_5000x500, rfqi_sim
 #   env: CODE (a copy of the repo to import, so edits during a study do not change it), RUNS (default /work/wt/chain13_runs), SCHED (the schedule of the fqi / rfqi groups,
 #        e.g. "algo.target_update=hard algo.target_update_period=50").
 set -e
@@ -37,6 +38,12 @@ for group in "$@"; do
         run mvr_rfqi_rho${rho}_$(echo $SCHED | tr ' =' '_-') 'eval.methods=[MVR+RFQI]' algo.mvr_rfqi.rho=$rho $SCHED
       done
       run rfqi_rho0.9_$(echo $SCHED | tr ' =' '_-') 'eval.methods=[RFQI]' $SCHED ;;
+    mvr_rfqi_rho*)
+      rho=${group#mvr_rfqi_rho}
+      run mvr_rfqi_rho${rho}_$(echo $SCHED | tr ' =' '_-') 'eval.methods=[MVR+RFQI]' algo.mvr_rfqi.rho=$rho $SCHED ;;
+    fqi_5000x100) run fqi_5000x100_$(echo $SCHED | tr ' =' '_-') 'eval.methods=[FQI]' algo.fqi.batch_size=100 $SCHED ;;
+    fqi_5000x500) run fqi_5000x500_$(echo $SCHED | tr ' =' '_-') 'eval.methods=[FQI]' $SCHED ;;
+    rfqi_sim) run rfqi_rho0.9_$(echo $SCHED | tr ' =' '_-') 'eval.methods=[RFQI]' $SCHED ;;
     *) echo "unknown group $group"; exit 2 ;;
   esac
 done
