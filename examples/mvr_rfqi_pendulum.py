@@ -61,8 +61,12 @@ def main() -> None:
     data = load_dataset(out / "data")  # memory-mapped LazyMemmapStorage files
 
     # --- Module 2: robust (RFQI, TV ball of radius rho) and nominal (FQI) policies -------------
-    boxes = dict(action_bounds=sim.action_bounds, observation_bounds=sim.state_bounds, reward_bounds=sim.reward_bounds)
-    rfqi = RFQILoss(sim.state_dim, sim.action_dim, divergence="tv", rho=0.3, sample_mode="single", **boxes)
+    # every network sees theta as (cos, sin); the data are deterministic (s' = mu_n), so the TV target
+    # is its closed form (1 - rho) y + rho min(y, m), with m from a fixed uniform sample of S
+    boxes = dict(action_bounds=sim.action_bounds, observation_bounds=sim.state_bounds, reward_bounds=sim.reward_bounds,
+                 angle_dims=sim.angle_dims)
+    rfqi = RFQILoss(sim.state_dim, sim.action_dim, divergence="tv", rho=0.3, sample_mode="single",
+                    tv_target="closed_form", tv_floor="state_sample", **boxes)
     fqi = FQILoss(sim.state_dim, sim.action_dim, **boxes)
     for loss, steps in ((rfqi, rfqi_steps), (fqi, fqi_steps)):
         loss.make_value_estimator(gamma=0.99)
