@@ -298,6 +298,8 @@ def test_validate_rejects_bad_offline_target_settings(override: str, message: st
 def test_appendix_target_preset_composes() -> None:
     from torchrl_dr.config import validate
 
+    default = _compose(["experiment=pendulum"]).algo
+    assert (default.target_update, default.target_update_period) == ("hard", 200)
     cfg = _compose(["experiment=pendulum", "+target=appendix"])
     validate(cfg)
     assert (cfg.algo.target_update, cfg.algo.tau) == ("soft", 0.005)
