@@ -596,8 +596,8 @@ def validate(cfg: Any) -> None:
     _validate_env(cfg)
     _validate_perturbations(cfg)
     _validate_eval_methods(cfg)
-    _validate_loss_kwargs(cfg)
     validate_offline_targets(cfg)
+    _validate_loss_kwargs(cfg)
 
 
 def _choice(key: str, value: Any, kind: Optional[str] = None) -> None:
