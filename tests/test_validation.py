@@ -57,7 +57,9 @@ BAD_CONFIGS = [
     (["eval.episodes=0"], "eval.episodes=0 must be >= 1"),
     (["eval.methods=[MPC]"], "eval.methods=['MPC'] names ['MPC']; expected some of"),
     (["algo.rfqi.enabled=false", "eval.methods=[RFQI]", "eval.zero_action=false"], "leaves no method to evaluate"),
-    (["+algo.loss_kwargs.tv_floor=zero"], "algo.loss_kwargs={'tv_floor': 'zero'} is not accepted by the loss of algo.mvr_fqi"),
+    # an RFQI-only keyword the pipeline does not set itself: the FQI losses refuse it
+    (["+algo.loss_kwargs.per_sample_rho=false"],
+     "algo.loss_kwargs={'per_sample_rho': False} is not accepted by the loss of algo.mvr_fqi"),
     (["+algo.loss_kwargs.lmbda=2.0"], "algo.loss_kwargs={'lmbda': 2.0} is not accepted"),
     (["behavior=mpc", "behavior.mpc.top_k=100"], "behavior.mpc.top_k=100 must lie in [1, behavior.mpc.num_candidates=30]"),
     (["model.hyperparameters=fit", "model.fit_points=0"], "model.fit_points=0 must be >= 1"),
