@@ -41,7 +41,7 @@ def test_killed_and_resumed_sac_equals_uninterrupted(tmp_path):
     with pytest.raises(Killed):
         _train(200, checkpoint_path=ck, checkpoint_every=50, progress=kill)
     assert ck.is_file()
-    assert torch.load(ck, weights_only=False)["steps"] == 100
+    assert torch.load(ck, weights_only=True)["steps"] == 100
     env, actor, info = _train(200, checkpoint_path=ck, checkpoint_every=50)
     for key, value in ref_actor.state_dict().items():
         torch.testing.assert_close(actor.state_dict()[key], value, rtol=0, atol=0)
@@ -60,7 +60,7 @@ def test_sac_checkpoint_of_other_settings_or_corrupt_is_rejected(tmp_path):
         train_sac(SimulatorEnv(make_simulator("pendulum"), seed=0), 100, checkpoint_path=ck,
                   checkpoint_every=50, **{**KW, "batch_size": 16})
     ck.write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="could not be read"):
+    with pytest.raises(ValueError, match=r"sac.pt is corrupt \(truncated\)"):
         _train(100, checkpoint_path=ck, checkpoint_every=50)
     with pytest.raises(ValueError, match="checkpoint_every"):
         _train(120, checkpoint_every=0)

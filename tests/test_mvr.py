@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from torchrl_dr.collectors import MVRCollector
@@ -243,6 +244,10 @@ def test_corrupt_checkpoint_raises(tmp_path):
     data = ckpt.read_bytes()
     ckpt.write_bytes(data[: len(data) // 2])
     _, _, c2 = _setup(budget=4, seed=1, checkpoint_path=ckpt, resume=True)
+    with pytest.raises(ValueError, match=r"mvr.pt is corrupt \(truncated\)"):  # its size / sha256 record
+        c2.run()
+    ckpt.with_name("mvr.pt.sha256").unlink()  # without the record, torch.load itself fails
+    _, _, c2 = _setup(budget=4, seed=1, checkpoint_path=ckpt, resume=True)
     with pytest.raises(ValueError, match="could not be read"):
         c2.run()
     torch.save({"version": 1}, ckpt)
@@ -251,8 +256,9 @@ def test_corrupt_checkpoint_raises(tmp_path):
         c3.run()
     # a checkpoint claiming more queries than it holds transitions
     ckpt.write_bytes(data)
-    state = torch.load(ckpt, weights_only=False)
-    state["transitions"] = state["transitions"][:2]
+    state = torch.load(ckpt, weights_only=True)
+    stored = TensorDict(state["transitions"]["data"], batch_size=state["transitions"]["batch_size"])
+    state["transitions"] = {"batch_size": [2], "data": stored[:2].to_dict()}
     torch.save(state, ckpt)
     _, _, c4 = _setup(budget=4, seed=1, checkpoint_path=ckpt, resume=True)
     with pytest.raises(ValueError, match="records 4 queries but holds 2 transitions"):
