@@ -146,8 +146,15 @@ def test_every_perturbation_grid_names_real_knobs(experiment):
 
 @pytest.mark.parametrize("backend", ["csv", "tensorboard", "wandb"])
 def test_logger_group_composes(backend):
+    import importlib.util
+
     cfg = _compose(["experiment=smoke", f"logger={backend}"])
-    validate(cfg)
+    if backend == "wandb" and importlib.util.find_spec("wandb") is None:
+        # not installed here: refused up front, naming the package
+        with pytest.raises(ValueError, match="needs the wandb package"):
+            validate(cfg)
+    else:
+        validate(cfg)
     assert cfg.logger.backend == backend
     assert _compose(["experiment=smoke"]).logger.backend == "csv"
 
@@ -155,4 +162,19 @@ def test_logger_group_composes(backend):
 def test_bad_logger_backend_fails_validation():
     cfg = _compose(["experiment=smoke", "logger.backend=mlflow"])
     with pytest.raises(ValueError, match="logger.backend='mlflow'"):
+        validate(cfg)
+
+
+def test_a_logger_backend_that_is_not_installed_fails_validation(monkeypatch):
+    import importlib.util
+
+    from omegaconf import OmegaConf
+
+    from torchrl_dr.config import Config, validate
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "wandb" else real(name, *a))
+    cfg = OmegaConf.structured(Config)
+    cfg.logger.backend = "wandb"
+    with pytest.raises(ValueError, match="logger.backend='wandb' needs the wandb package"):
         validate(cfg)

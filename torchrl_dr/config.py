@@ -633,6 +633,17 @@ def _validate_choices(cfg: Any) -> None:
     _choice("behavior.dataset.model_mode", cfg.behavior.dataset.model_mode)
     if "logger" in cfg:
         _choice("logger.backend", cfg.logger.backend)
+        _check_logger_installed(cfg.logger.backend)
+
+
+def _check_logger_installed(backend: str) -> None:
+    """The logger backend's package is importable (checked before any work, not at the first log)."""
+    import importlib.util
+
+    package = {"tensorboard": "tensorboard", "wandb": "wandb"}.get(backend)
+    if package is not None and importlib.util.find_spec(package) is None:
+        raise ValueError(f"logger.backend={backend!r} needs the {package} package, which is not installed "
+                         f"(pip install {package}); expected an installed backend or logger=csv")
 
 
 def _validate_budgets(cfg: Any) -> None:
