@@ -36,7 +36,7 @@ from torchrl.record.loggers.csv import CSVLogger
 from torchrl_dr.modules.batched import BatchedMLP, linears_of, stack_linears
 from torchrl_dr.objectives.bcq import ActionVAE, DualNetwork, PerturbationActor, TwinCritic
 from torchrl_dr.objectives.fqi import FQILoss
-from torchrl_dr.objectives.rfqi import RFQILoss
+from torchrl_dr.objectives.rfqi import RFQILoss, tv_sample_target
 from torchrl_dr.trainers.offline import make_adam
 
 __all__ = ["VectorizedOfflineTrainer"]
@@ -117,6 +117,7 @@ class VectorizedOfflineTrainer:
         self.rho = torch.tensor([l.rho for l in losses])[:, None] if self.robust else None
         self.value_scale = torch.tensor([l.dual_network.value_scale for l in losses]) if self.robust else None
         self.tv_floor = first.tv_floor if self.robust else None
+        self.tv_target = first.tv_target if self.robust else None
         self._prepare_data(first, data)
         self.loss_generators = [torch.Generator().manual_seed(0) for _ in losses]
         for g, l in zip(self.loss_generators, losses):
@@ -154,6 +155,11 @@ class VectorizedOfflineTrainer:
                 raise ValueError(f"vectorized training supports sample_mode='single' only, got {l.sample_mode!r}")
             if isinstance(l, RFQILoss) and (l.divergence != "tv" or l.per_sample_rho):
                 raise ValueError(f"vectorized RFQI supports the TV dual with a constant rho, got divergence={l.divergence!r}, per_sample_rho={l.per_sample_rho}")
+            if tuple(getattr(l, "angle_dims", ())):
+                raise ValueError(f"vectorized training feeds the raw state to the networks; got a loss with angle "
+                                 f"features on angle_dims={tuple(l.angle_dims)} (build it with angle_dims=())")
+            if isinstance(l, RFQILoss) and l.tv_floor not in ("batch", "zero"):
+                raise ValueError(f"vectorized RFQI reimplements tv_floor 'batch' / 'zero', got tv_floor={l.tv_floor!r}")
         nets = (("vae_network", ActionVAE), ("actor_network", PerturbationActor), ("qvalue_network", TwinCritic))
         for l in losses:
             for name, cls in nets + ((("dual_network", DualNetwork),) if isinstance(l, RFQILoss) else ()):
@@ -167,7 +173,7 @@ class VectorizedOfflineTrainer:
                                ("latent_dim", l.vae_network.latent_dim, first.vae_network.latent_dim)):
                 if a != b:
                     raise ValueError(f"runs must share {attr}: {b!r} vs {a!r}")
-            for name in _SAME + (("tv_floor",) if isinstance(first, RFQILoss) else ()):
+            for name in _SAME + (("tv_floor", "tv_target") if isinstance(first, RFQILoss) else ()):
                 if getattr(l, name) != getattr(first, name):
                     raise ValueError(f"runs must share {name}: {getattr(first, name)!r} vs {getattr(l, name)!r}")
             for box in ("action_box", "observation_box"):
@@ -280,7 +286,7 @@ class VectorizedOfflineTrainer:
             if self.robust:
                 eta = self._dual(obs, act).detach()
                 floor = y.min(1, keepdim=True).values if self.tv_floor == "batch" else torch.zeros(self.num_runs, 1)
-                target = eta - (eta - y).clamp_min(0.0) - self.rho * (eta - floor).clamp_min(0.0)
+                target = tv_sample_target(y, floor, self.rho, self.tv_target, eta)  # the loss's own TV target
             else:
                 target = y
         q = self._critic(obs, act)
