@@ -78,7 +78,9 @@ OVERRIDES = {
 
 #: an override of the key on the left may make a rule of the keys on the right fail
 RELATED = {
-    "env": ("env", "eval.perturbations"),
+    # stochastic data (env.noise_std > 0, sampled model data) rule out a method's closed-form TV target
+    "env": ("env", "eval.perturbations", "algo."),
+    "behavior.dataset.model_mode": ("behavior.dataset", "algo."),
     "eval.perturbations": ("eval.perturbations",),
     "eval.methods": ("eval.methods",),
     "behavior.kind": ("behavior.mpc", "eval.methods"),
