@@ -25,7 +25,8 @@ from test_duals import PRIMAL  # the scipy primal solvers (tests/ is on sys.path
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.objectives import worst_case_expectation
 
-FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomized: CI runs the same examples every time
+FAST = settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 DIVERGENCE = st.sampled_from(["tv", "kl", "chi2"])
 TOL = 1e-6
 
@@ -98,7 +99,7 @@ def test_dual_is_invariant_to_a_joint_permutation_of_atoms_and_weights(problem, 
     assert permuted == pytest.approx(base, abs=1e-9 * _scale(v))
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(problems(max_k=6))
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_dual_equals_a_brute_force_primal_solve(problem):

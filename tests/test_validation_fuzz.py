@@ -33,7 +33,8 @@ register_configs()
 with initialize_config_dir(config_dir=CONF, version_base="1.3"):
     SMOKE = compose(config_name="config", overrides=["experiment=smoke"])
 
-PROPERTY = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomized: CI runs the same examples every time (a failure reproduces; no flaky landings)
+PROPERTY = settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 METHODS = list(METHOD_LABELS)
 RHOS = st.sampled_from([-1.0, 0.0, 1e-3, 0.3, 1.0, 1.0 + 1e-9, 1.5, 50.0, math.nan, math.inf])
 COUNTS = st.sampled_from([-1, 0, 1, 3, 7])
