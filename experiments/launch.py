@@ -4,14 +4,23 @@ Usage:
     python experiments/launch.py --list
     python experiments/launch.py <preset> [--seeds 0 1 2] [--threads 1] [--dry-run] [-- extra overrides]
 
-In the extra overrides ``{seed}`` stands for the seed of each run, e.g.
-``-- artefact_dir=outputs/planners_pendulum/seed_{seed}/artefacts`` reuses another preset's
-MVR model and planner fits (same settings, same hash) instead of recomputing them.
+One argument convention for every preset: the seeds (``--seeds``, default the preset's own), the
+torch / OpenMP threads of each run (``--threads``, default the preset's own, usually 1) and extra
+hydra overrides after ``--``. In the overrides ``{seed}`` stands for the seed of each run, e.g.
+``-- artefact_dir=outputs/planners_pendulum/seed_{seed}/artefacts`` reuses another preset's MVR
+model and planner fits (same settings, same hash) instead of recomputing them.
 
-A preset names the experiment, the run name (``outputs/<name>/seed_<k>/``) and its overrides. The
-seeds run one after another in this process's shell (resumable: a rerun skips finished stages);
-launch several presets side by side with ``nohup ... &`` and one thread each. The rows of a
-preset are put beside the paper-settings rows with ``python experiments/merge.py <env> <name>``.
+A preset names the experiment, the run name (``outputs/<name>/seed_<k>/``; a multirun preset
+writes ``outputs/<name>/<override dir>/``) and its overrides. Presets that train on another
+preset's artefacts (``needs``) check that ``outputs/<that run>/seed_<k>/artefacts`` exists and
+stop with the command to run first. The seeds run one after another in this process's shell
+(resumable: a rerun skips finished stages); launch several presets side by side with
+``nohup ... &`` and one thread each. ``--dry-run`` prints the commands only (nothing is checked
+or run). The rows of a finished preset are put beside the paper-settings rows with
+``python experiments/merge.py <env> <name>``.
+
+Presets ``<name>`` replace the former ``results/run_*.sh`` scripts (the run names are theirs):
+see :data:`PRESETS`, each entry's ``doc`` says which script and what it measures.
 """
 
 from __future__ import annotations
@@ -20,30 +29,220 @@ import argparse
 import os
 import subprocess
 import sys
+from dataclasses import dataclass
+from pathlib import Path
 
 PLANNERS = "eval.methods=[MVR+RFVI,MVR+FVI]"
+# the budgets of session 1's reduced Pendulum runs (results/archive/pendulum.tar.xz: session1_reduced/)
+PENDULUM_R = ["behavior.sac.model_steps=3000", "behavior.sac.true_steps=3000"]
+PAPER_ARTEFACTS = "artefact_dir=outputs/pendulum_paper/seed_{seed}/artefacts"
+I13_ARTEFACTS = "artefact_dir=outputs/i13/artefacts"
+HARD200 = ["algo.target_update=hard", "algo.target_update_period=200"]
 
-#: preset -> (experiment, run name, overrides)
-PRESETS: dict[str, tuple[str, str, list[str]]] = {
-    # issue 12: robust planning on the learned model, at the paper's MVR budgets (60 / 150 / 2000)
-    "planners_pendulum": ("pendulum", "planners_pendulum", [PLANNERS]),
-    "planners_pendulum_action": ("pendulum_action", "planners_pendulum_action", [PLANNERS]),
-    "planners_cartpole": ("cartpole", "planners_cartpole", [PLANNERS]),
-    "planners_reacher": ("reacher", "planners_reacher", [PLANNERS]),
+
+@dataclass(frozen=True)
+class Preset:
+    """One named experiment: ``python -m torchrl_dr.run experiment=<experiment> name=<name> ...``.
+
+    Attributes:
+        experiment: the hydra experiment (``torchrl_dr/conf/experiment/<experiment>.yaml``).
+        name: the run name, ``outputs/<name>/seed_<k>/``.
+        overrides: hydra overrides; ``{seed}`` is replaced by each run's seed.
+        doc: what the preset measures (and which former script it replaces).
+        seeds: the default seeds.
+        threads: the default threads per run.
+        needs: the run whose ``outputs/<needs>/seed_<k>/artefacts`` this preset trains on (it
+            would silently recompute every upstream stage without them).
+        multirun: a hydra sweep (``-m``; comma-separated values in the overrides).
+    """
+
+    experiment: str
+    name: str
+    overrides: tuple[str, ...] = ()
+    doc: str = ""
+    seeds: tuple[int, ...] = (0, 1, 2)
+    threads: int = 1
+    needs: str | None = None
+    multirun: bool = False
+
+
+def _p(experiment, name, overrides=(), doc="", **kw) -> Preset:
+    return Preset(experiment, name, tuple(overrides), doc, **kw)
+
+
+def _paper_ablation(name: str, methods: str, overrides: list[str], doc: str, **kw) -> Preset:
+    """A rerun of some methods of ``experiment=pendulum`` on the paper runs' artefacts."""
+    return _p("pendulum", name, [PAPER_ARTEFACTS, f"eval.methods=[{methods}]", *overrides], doc,
+              needs="pendulum_paper", **kw)
+
+
+_PRESETS: list[tuple[str, Preset]] = [
+    # ---- the paper's settings (REPORT.md, results/<env>/) ----
+    ("pendulum_paper", _p("pendulum", "pendulum_paper", [], (
+        "Pendulum (length, Figure 1a / Table 3 top) at the paper's settings, nothing reduced "
+        "(was run_pendulum_paper.sh; seed 0 ran alone with 2 threads, seeds 1-2 with 1 each)"), threads=2)),
+    ("cartpole_paper", _p("cartpole", "cartpole_paper", ["artefact_dir=outputs/cartpole_paper/seed_{seed}/artefacts"], (
+        "Cartpole (force, gravity; Figure 1b / Table 4) at the paper's settings: trains what the "
+        "cartpole_paper_part_* presets left, evaluates, writes results (was run_cartpole_paper.sh <seed> <threads>)"))),
+    *[(f"cartpole_paper_part_{m.replace('+', '_')}", _p("cartpole", f"cartpole_paper_part_{m.replace('+', '_')}", [
+        "artefact_dir=outputs/cartpole_paper/seed_{seed}/artefacts", f"eval.methods=[{m}]"], (
+        f"Cartpole paper settings, {m} only, into the shared artefact store of cartpole_paper "
+        f"(the four methods train in parallel processes; was run_cartpole_paper.sh <seed> <threads> {m})")))
+      for m in ("MVR+RFQI", "MVR+FQI", "RFQI", "FQI")],
+    # ---- session 2's 3-seed runs at reduced budgets ----
+    ("cartpole_3s", _p("cartpole", "cartpole_3s", [
+        "algo.mvr_rfqi.steps=1000", "algo.mvr_fqi.steps=3000", "algo.rfqi.steps=3000", "algo.fqi.steps=3000"], (
+        "Cartpole, session 2's reduced offline updates (MVR+RFQI 1000 x 500, the others 3000 x 100; "
+        "results/archive/cartpole.tar.xz: cartpole_reduced_updates/; was run_cartpole_3seeds.sh)"))),
+    ("reacher_3s", _p("reacher", "reacher_3s", [
+        "behavior.sac.model_steps=10000", "behavior.sac.true_steps=10000", "behavior.dataset.num_transitions=100000",
+        "algo.mvr_rfqi.steps=1000", "algo.mvr_fqi.steps=1000", "algo.rfqi.steps=1000", "algo.fqi.steps=1000",
+        "algo.mvr_rfqi.batch_size=100", "algo.mvr_fqi.batch_size=100", "algo.rfqi.batch_size=100",
+        "algo.fqi.batch_size=100"], (
+        "Reacher (stiffness, Figure 1c / Table 5), 3 seeds: SAC 10^4 + 10^4 steps, 10^5 transitions, "
+        "every offline method 1000 x 100 (results/reacher/; was run_reacher_3seeds.sh)"))),
+    # ---- session 1's reduced-budget runs (results/archive/<env>.tar.xz: session1_reduced/) ----
+    ("pendulum_r", _p("pendulum", "pendulum_r", [
+        *PENDULUM_R, "algo.mvr_rfqi.steps=2000", "algo.mvr_fqi.steps=1000", "algo.fqi.steps=1000",
+        "algo.fqi.batch_size=100"], "Pendulum at session 1's reduced budgets (was run_pendulum.sh)")),
+    ("pendulum_r_helper", _p("pendulum", "pendulum_r_helper", [
+        "artefact_dir=outputs/pendulum_r/seed_{seed}/artefacts", *PENDULUM_R, "algo.mvr_rfqi.steps=2000",
+        "algo.fqi.steps=2000", "algo.fqi.batch_size=100", "eval.methods=[RFQI,FQI]"], (
+        "RFQI and FQI of pendulum_r's artefact store, trained beside the main run (its own "
+        "evaluation is not used; was run_pendulum_helper.sh)"))),
+    ("pendulum_random", _p("pendulum", "pendulum_random", [
+        "collector=random", "collector.budget=60", *PENDULUM_R, "algo.mvr_rfqi.steps=2000", "algo.fqi.steps=2000",
+        "algo.fqi.batch_size=100", "eval.methods=[MVR+RFQI]"], (
+        "uniform random queries instead of MVR at budget 60, session 1 budgets, MVR+RFQI only "
+        "(was run_pendulum_random.sh)"))),
+    ("pendulum_tau005", _p("pendulum", "pendulum_tau005", [
+        "artefact_dir=outputs/pendulum_r/seed_{seed}/artefacts", *PENDULUM_R, "algo.mvr_rfqi.steps=2000",
+        "algo.fqi.steps=2000", "algo.fqi.batch_size=100", "algo.tau=0.05", "eval.methods=[MVR+RFQI]"], (
+        "MVR+RFQI with a 10x faster target (tau 0.05) on pendulum_r's data (was run_pendulum_tau.sh)"),
+        seeds=(0,), needs="pendulum_r")),
+    *[(f"pendulum_5000_tau{tau}", _p("pendulum", f"pendulum_5000_tau{tau}", [
+        "artefact_dir=outputs/pendulum_r/seed_{seed}/artefacts", *PENDULUM_R, "algo.mvr_rfqi.steps=5000",
+        f"algo.tau={tau}", "eval.methods=[MVR+RFQI]"], (
+        f"MVR+RFQI 5000 x 100 at tau {tau} on pendulum_r's data (was run_pendulum_5000.sh {tau})"),
+        seeds=(0,), needs="pendulum_r")) for tau in ("0.005", "0.05")],
+    ("cartpole_r", _p("cartpole", "cartpole_r", [
+        "behavior.dataset.num_transitions=5000", "behavior.dataset.num_envs=200", "algo.mvr_rfqi.steps=1000",
+        "algo.mvr_rfqi.batch_size=100", "algo.mvr_fqi.steps=1000", "algo.rfqi.steps=1000", "algo.fqi.steps=1000",
+        "eval.episodes=5"], "Cartpole at session 1's reduced budgets (was run_cartpole.sh)", seeds=(0,))),
+    ("reacher_r", _p("reacher", "reacher_r", [
+        "behavior.sac.model_steps=3000", "behavior.sac.true_steps=3000", "behavior.dataset.num_transitions=100000",
+        "algo.mvr_rfqi.steps=500", "algo.mvr_fqi.steps=500", "algo.rfqi.steps=500", "algo.fqi.steps=500",
+        "algo.mvr_rfqi.batch_size=100", "algo.mvr_fqi.batch_size=100", "algo.rfqi.batch_size=100",
+        "algo.fqi.batch_size=100", "eval.episodes=10"], "Reacher at session 1's reduced budgets (was run_reacher.sh)",
+        seeds=(0,))),
+    # ---- ablations on the Pendulum paper runs' artefacts (REPORT "Additional comparisons") ----
+    ("pendulum_div", _p("pendulum", "pendulum_div", [
+        PAPER_ARTEFACTS, "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.k_samples=8",
+        "+algo.loss_kwargs.num_target_actions_per_sample=3", "algo.mvr_rfqi.steps=2000", "algo.mvr_rfqi.rho=0.3",
+        "algo.mvr_rfqi.divergence=tv,kl,chi2"], (
+        "KL vs chi2 vs TV at rho 0.3, exact K = 8-sample targets, 2000 x 100 (hydra multirun; "
+        "was run_pendulum_divergences.sh)"), seeds=(0, 1), needs="pendulum_paper", multirun=True)),
+    ("pendulum_tv2000", _paper_ablation("pendulum_tv2000", "MVR+RFQI", ["algo.mvr_rfqi.steps=2000"], (
+        "control for pendulum_div: the single-sample TV target at 2000 x 100 (was run_pendulum_tv2000.sh)"),
+        seeds=(0,))),
+    *[(f"pendulum_rho_{m}", _p("pendulum", f"pendulum_rho_{m}", [
+        PAPER_ARTEFACTS, f"eval.methods=[{label}]", f"algo.{m}.rho={rhos}"], (
+        f"radius sweep of {label} at rho {rhos} (hydra multirun; was run_pendulum_rho.sh <seed> {m})"),
+        needs="pendulum_paper", multirun=True))
+      for m, label, rhos in (("rfqi", "RFQI", "0.1,0.3,0.5"), ("mvr_rfqi", "MVR+RFQI", "0.1,0.9"))],
+    # the script passed +algo.loss_kwargs.tv_floor=zero; the floor is now the method key algo.<m>.tv_floor
+    # (the loss refuses it twice), and its default is no longer the batch minimum the main runs used
+    *[(f"pendulum_floor0_{m}", _paper_ablation(f"pendulum_floor0_{m}", label, [f"algo.{m}.tv_floor=zero"], (
+        f"{label} with the TV floor m = 0 (was run_pendulum_tvfloor.sh <seed> {m}, "
+        "as +algo.loss_kwargs.tv_floor=zero)"), seeds=(0,)))
+      for m, label in (("rfqi", "RFQI"), ("mvr_rfqi", "MVR+RFQI"))],
+    ("pendulum_fqi2000", _paper_ablation("pendulum_fqi2000", "FQI", ["algo.fqi.steps=2000", "algo.fqi.batch_size=100"], (
+        "FQI at MVR+FQI's budget 2000 x 100 (was run_pendulum_fqi_matched.sh)"))),
+    ("pendulum_mvrfqi5000", _paper_ablation("pendulum_mvrfqi5000", "MVR+FQI", [
+        "algo.mvr_fqi.steps=5000", "algo.mvr_fqi.batch_size=500"], (
+        "MVR+FQI at FQI's budget 5000 x 500 (was run_pendulum_mvr_fqi_matched.sh)"), seeds=(0,))),
+    ("pendulum_ps100", _paper_ablation("pendulum_ps100", "MVR+RFQI,MVR+FQI,RFQI,FQI", ["eval.policy_samples=100"], (
+        "100 instead of 10 candidate actions in the offline policies, evaluation only "
+        "(was run_pendulum_policy_samples.sh)"), seeds=(0,))),
+    ("pendulum_random_paper", _p("pendulum", "pendulum_random_paper", [
+        "collector=random", "collector.budget=60", "eval.methods=[MVR+RFQI]"], (
+        "uniform random queries instead of MVR at budget 60, paper settings, MVR+RFQI only "
+        "(was run_pendulum_random_paper.sh)"), seeds=(0, 1))),
+    # ---- issue 13's measured study (one seed, on one shared store; was ablations/issue13/run_study.sh) ----
+    *[(f"i13_mvr_fqi_soft{tau}", _p("pendulum", f"i13_mvr_fqi_soft{tau}", [
+        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=soft", f"algo.tau={tau}"],
+        f"issue 13: MVR+FQI 2000 x 100 with a Polyak target, tau {tau}", seeds=(0,)))
+      for tau in ("0.005", "0.02", "0.05")],
+    *[(f"i13_mvr_fqi_hard{m}", _p("pendulum", f"i13_mvr_fqi_hard{m}", [
+        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=hard",
+        f"algo.target_update_period={m}"], f"issue 13: MVR+FQI 2000 x 100, hard target copy every {m} updates",
+        seeds=(0,))) for m in (50, 200)],
+    ("i13_mvr_fqi_5000x100_hard200", _p("pendulum", "i13_mvr_fqi_5000x100_hard200", [
+        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.mvr_fqi.steps=5000", *HARD200],
+        "issue 13: MVR+FQI 5000 x 100, hard target copy every 200 updates", seeds=(0,))),
+    ("i13_fqi_5000x100_algo.target_update-hard_algo.target_update_period-200", _p(
+        "pendulum", "i13_fqi_5000x100_algo.target_update-hard_algo.target_update_period-200", [
+            I13_ARTEFACTS, "eval.plot=false", "eval.methods=[FQI]", "algo.fqi.batch_size=100", *HARD200],
+        "issue 13: FQI 5000 x 100, hard target copy every 200 updates", seeds=(0,))),
+    *[(f"i13_mvr_rfqi_rho{rho}_algo.target_update-hard_algo.target_update_period-200", _p(
+        "pendulum", f"i13_mvr_rfqi_rho{rho}_algo.target_update-hard_algo.target_update_period-200", [
+            I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI]", f"algo.mvr_rfqi.rho={rho}", *HARD200],
+        f"issue 13: MVR+RFQI 5000 x 100 at rho {rho} with the repaired target, hard copy every 200", seeds=(0,)))
+      for rho in ("0.02", "0.05", "0.1")],
+    ("i13_rfqi_rho0.9_algo.target_update-hard_algo.target_update_period-200", _p(
+        "pendulum", "i13_rfqi_rho0.9_algo.target_update-hard_algo.target_update_period-200", [
+            I13_ARTEFACTS, "eval.plot=false", "eval.methods=[RFQI]", *HARD200],
+        "issue 13: RFQI 2000 x 100 at rho 0.9, hard target copy every 200", seeds=(0,))),
+    # ---- issue 12: robust planning on the learned model, at the paper's MVR budgets (60 / 150 / 2000) ----
+    ("planners_pendulum", _p("pendulum", "planners_pendulum", [PLANNERS], "MVR+RFVI / MVR+FVI, Pendulum length")),
+    ("planners_pendulum_action", _p("pendulum_action", "planners_pendulum_action", [PLANNERS],
+                                    "MVR+RFVI / MVR+FVI, Pendulum random action")),
+    ("planners_cartpole", _p("cartpole", "planners_cartpole", [PLANNERS], "MVR+RFVI / MVR+FVI, Cartpole")),
+    ("planners_reacher", _p("reacher", "planners_reacher", [PLANNERS], "MVR+RFVI / MVR+FVI, Reacher")),
     # the three radius rules side by side (no true-environment query chooses rho)
-    "rfvi_calibrated_pendulum": ("pendulum", "rfvi_calibrated_pendulum", [
-        "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.radius_rule=calibrated", "algo.mvr_rfvi.tag=calibrated"]),
-    "rfvi_price_pendulum": ("pendulum", "rfvi_price_pendulum", [
-        "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.radius_rule=price", "algo.mvr_rfvi.tag=price"]),
+    ("rfvi_calibrated_pendulum", _p("pendulum", "rfvi_calibrated_pendulum", [
+        "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.radius_rule=calibrated", "algo.mvr_rfvi.tag=calibrated"],
+        "MVR+RFVI with the calibrated radius rule")),
+    ("rfvi_price_pendulum", _p("pendulum", "rfvi_price_pendulum", [
+        "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.radius_rule=price", "algo.mvr_rfvi.tag=price"],
+        "MVR+RFVI with the price radius rule")),
     # "robust, or just a shorter horizon?": TV over S at rho = 0.3 against the nominal planner at
     # gamma (1 - rho) = 0.98 * 0.7, and the epistemic KL set (beta = 3) against both
-    "horizon_control_pendulum": ("pendulum", "horizon_control_pendulum", [
+    ("horizon_control_pendulum", _p("pendulum", "horizon_control_pendulum", [
         PLANNERS, "algo.mvr_rfvi.target=tv_s", "algo.mvr_rfvi.rho=0.3", "algo.mvr_rfvi.tag=tv_s-0.3",
-        "algo.mvr_fvi.gamma=0.686", "algo.mvr_fvi.tag=gamma-0.686"]),
-    "epistemic_kl_pendulum": ("pendulum", "epistemic_kl_pendulum", [
+        "algo.mvr_fvi.gamma=0.686", "algo.mvr_fvi.tag=gamma-0.686"],
+        "TV over S at rho 0.3 against the nominal planner at gamma (1 - rho)")),
+    ("epistemic_kl_pendulum", _p("pendulum", "epistemic_kl_pendulum", [
         "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3",
-        "algo.mvr_rfvi.tag=epistemic-kl-0.3"]),
-}
+        "algo.mvr_rfvi.tag=epistemic-kl-0.3"], "MVR+RFVI with the epistemic KL set (beta 3, rho 0.3)")),
+]
+#: preset name -> :class:`Preset`
+PRESETS: dict[str, Preset] = dict(_PRESETS)
+assert len(PRESETS) == len(_PRESETS), "duplicate preset names"
+
+
+def run_dir(preset: Preset, seed: int) -> Path:
+    """``outputs/<name>/seed_<seed>`` (the runner's layout; a multirun writes one dir per sweep point)."""
+    return Path("outputs") / preset.name / f"seed_{seed}"
+
+
+def command(preset: Preset, seed: int, threads: int, extra: list[str] = ()) -> list[str]:
+    """The ``python -m torchrl_dr.run`` command line of one seed of ``preset``."""
+    subst = [o.replace("{seed}", str(seed)) for o in (*preset.overrides, *extra)]
+    return [sys.executable, "-m", "torchrl_dr.run", *(["-m"] if preset.multirun else []),
+            f"experiment={preset.experiment}", f"name={preset.name}", f"seed={seed}",
+            f"num_threads={threads}", "progress=false", *subst]
+
+
+def missing_input(preset: Preset, seed: int) -> str | None:
+    """Why ``preset`` cannot run for ``seed`` (its ``needs`` artefacts are absent), or None."""
+    if preset.needs is None:
+        return None
+    store = run_dir(PRESETS[preset.needs] if preset.needs in PRESETS else Preset("", preset.needs), seed) / "artefacts"
+    if store.is_dir():
+        return None
+    return (f"preset {preset.name!r} trains on the artefacts of {preset.needs!r}, and {store} does not exist: "
+            f"run `python experiments/launch.py {preset.needs} --seeds {seed}` first")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -53,24 +252,30 @@ def main(argv: list[str] | None = None) -> None:
         i = argv.index("--")
         argv, extra = argv[:i], argv[i + 1:]
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("preset", nargs="?", choices=sorted(PRESETS))
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("preset", nargs="?", choices=sorted(PRESETS), metavar="preset")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="default: the preset's seeds")
+    p.add_argument("--threads", type=int, default=None, help="default: the preset's threads (usually 1)")
     p.add_argument("--dry-run", action="store_true", help="print the commands only")
     p.add_argument("--list", action="store_true", help="list the presets")
     args = p.parse_args(argv)
     if args.list or args.preset is None:
-        for name, (exp, run, ov) in sorted(PRESETS.items()):
-            print(f"{name}: experiment={exp} name={run} {' '.join(ov)}")
+        for name, pr in sorted(PRESETS.items()):
+            needs = f" [needs {pr.needs}]" if pr.needs else ""
+            print(f"{name}: {pr.doc}{needs}\n    experiment={pr.experiment} name={pr.name} "
+                  f"seeds={list(pr.seeds)}{' -m' if pr.multirun else ''} {' '.join(pr.overrides)}")
         return
-    if args.threads < 1:
-        raise SystemExit(f"--threads must be >= 1, got {args.threads}")
-    exp, run, overrides = PRESETS[args.preset]
-    env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
-    for seed in args.seeds:
-        cmd = [sys.executable, "-m", "torchrl_dr.run", f"experiment={exp}", f"name={run}", f"seed={seed}",
-               f"num_threads={args.threads}", "progress=false", *overrides,
-               *(o.replace("{seed}", str(seed)) for o in extra)]
+    preset = PRESETS[args.preset]
+    threads = preset.threads if args.threads is None else args.threads
+    if threads < 1:
+        raise SystemExit(f"--threads must be >= 1, got {threads}")
+    seeds = list(preset.seeds) if args.seeds is None else args.seeds
+    if not args.dry_run:
+        problems = [m for m in (missing_input(preset, s) for s in seeds) if m]
+        if problems:
+            raise SystemExit("\n".join(problems))
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
+    for seed in seeds:
+        cmd = command(preset, seed, threads, extra)
         print(" ".join(cmd), flush=True)
         if not args.dry_run:
             subprocess.run(cmd, env=env, check=True)

@@ -1,0 +1,121 @@
+"""experiments/launch.py: every preset's dry-run command composes a valid hydra config, without running work."""
+
+from __future__ import annotations
+
+import itertools
+import shlex
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from torchrl_dr.config import register_configs, validate
+
+ROOT = Path(__file__).resolve().parent.parent
+CONF = str(ROOT / "torchrl_dr" / "conf")
+sys.path.insert(0, str(ROOT / "experiments"))
+import launch  # noqa: E402
+
+register_configs()
+
+
+def _split_sweep(value: str) -> list[str]:
+    """hydra's basic sweep syntax ``a,b,c`` (commas outside brackets / braces)."""
+    out, depth, cur = [], 0, ""
+    for ch in value:
+        depth += ch in "[{(" 
+        depth -= ch in "]})"
+        if ch == "," and depth == 0:
+            out.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    return out + [cur]
+
+
+def _jobs(line: str) -> list[list[str]]:
+    """The override lists of the runs one printed command line starts (a multirun: one per point)."""
+    args = shlex.split(line)
+    i = args.index("torchrl_dr.run")
+    overrides = args[i + 1:]
+    multirun = overrides[:1] == ["-m"]
+    overrides = overrides[1:] if multirun else overrides
+    if not multirun:
+        return [overrides]
+    choices = []
+    for o in overrides:
+        key, _, value = o.partition("=")
+        choices.append([f"{key}={v}" for v in _split_sweep(value)])
+    return [list(c) for c in itertools.product(*choices)]
+
+
+def _dry_run(capsys, name: str, *args: str) -> list[str]:
+    launch.main([name, "--dry-run", *args])
+    return [line for line in capsys.readouterr().out.splitlines() if line.strip()]
+
+
+@pytest.mark.parametrize("name", sorted(launch.PRESETS))
+def test_every_preset_dry_run_composes_and_validates(name, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no outputs/ here: a dry run neither checks inputs nor runs anything
+    preset = launch.PRESETS[name]
+    lines = _dry_run(capsys, name)
+    assert len(lines) == len(preset.seeds)
+    assert not (tmp_path / "outputs").exists()
+    n_jobs = 0
+    for seed, line in zip(preset.seeds, lines):
+        jobs = _jobs(line)
+        assert len(jobs) >= (2 if preset.multirun else 1)
+        for overrides in jobs:
+            assert not any("{seed}" in o for o in overrides)
+            with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+                cfg = compose(config_name="config", overrides=overrides)
+            validate(cfg)
+            assert cfg.name == preset.name and cfg.seed == seed
+            if preset.needs:
+                assert cfg.artefact_dir == f"outputs/{preset.needs}/seed_{seed}/artefacts"
+            n_jobs += 1
+    assert n_jobs >= len(preset.seeds)
+
+
+def test_dry_run_substitutes_seed_threads_and_extra_overrides(capsys):
+    lines = _dry_run(capsys, "pendulum_fqi2000", "--seeds", "4", "7", "--threads", "3", "--",
+                     "artefact_dir=elsewhere/seed_{seed}", "eval.episodes=2")
+    assert len(lines) == 2
+    for seed, line in zip((4, 7), lines):
+        args = shlex.split(line)
+        assert f"seed={seed}" in args and "num_threads=3" in args
+        # the extra override comes last, so it wins over the preset's artefact_dir
+        assert args[-2:] == [f"artefact_dir=elsewhere/seed_{seed}", "eval.episodes=2"]
+
+
+def test_presets_replace_the_former_scripts_overrides():
+    # spot checks of the overrides the deleted results/run_*.sh scripts passed
+    assert launch.PRESETS["pendulum_paper"].threads == 2 and launch.PRESETS["pendulum_paper"].overrides == ()
+    div = launch.PRESETS["pendulum_div"]
+    assert div.multirun and "algo.mvr_rfqi.divergence=tv,kl,chi2" in div.overrides and div.seeds == (0, 1)
+    assert "algo.rfqi.rho=0.1,0.3,0.5" in launch.PRESETS["pendulum_rho_rfqi"].overrides
+    assert "algo.mvr_rfqi.rho=0.1,0.9" in launch.PRESETS["pendulum_rho_mvr_rfqi"].overrides
+    assert "eval.methods=[MVR+FQI]" in launch.PRESETS["cartpole_paper_part_MVR_FQI"].overrides
+
+
+@pytest.mark.parametrize("name", sorted(n for n, p in launch.PRESETS.items() if p.needs))
+def test_preset_with_missing_input_fails_clearly(name, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    needs = launch.PRESETS[name].needs
+    with pytest.raises(SystemExit) as err:
+        launch.main([name, "--seeds", "0"])
+    msg = str(err.value)
+    assert f"outputs/{needs}/seed_0/artefacts does not exist" in msg
+    assert f"launch.py {needs} --seeds 0" in msg
+    assert capsys.readouterr().out == ""  # nothing was started
+    (tmp_path / "outputs" / needs / "seed_0" / "artefacts").mkdir(parents=True)
+    assert launch.missing_input(launch.PRESETS[name], 0) is None
+    assert launch.missing_input(launch.PRESETS[name], 1) is not None
+
+
+def test_unknown_preset_and_bad_threads_are_refused():
+    with pytest.raises(SystemExit):
+        launch.main(["no_such_preset", "--dry-run"])
+    with pytest.raises(SystemExit, match="--threads must be >= 1"):
+        launch.main(["planners_pendulum", "--threads", "0", "--dry-run"])
