@@ -2,59 +2,64 @@
 
 Usage: ``python experiments/merge.py <env> <run name> [<run name> ...]``
 
-For every ``outputs/<run name>/seed_<k>/`` that finished, its rows replace the rows of the same
-methods (and seed) in ``results/<env>/results.csv``; the run's own files are copied to
-``results/<env>/seed_<k>/<run name>/`` (results.csv, report.md, config.yaml, timings.json).
-Then report.md, the plots and summary.md of ``results/<env>/`` are rebuilt from the merged CSV
-(``results/collect.py``'s summary), with the stage timings of the original seeds and the new runs.
+For every ``outputs/<run name>/seed_<k>/`` that finished (holds a results.csv):
+
+* its rows replace the rows of the same methods (and seed) in ``results/<env>/results.csv``;
+* its stage timings replace those of the same (run name, seed) in ``results/<env>/timings.csv``
+  (rows of a new run are appended);
+* its own results.csv, report.md, config.yaml and timings.json go into
+  ``results/archive/<env>.tar.xz`` as ``<env>/seed_<k>/<run name>/``.
+
+Then report.md, the plots and summary.md of ``results/<env>/`` are rebuilt from the merged tables
+(``experiments/aggregate.py``). Merging the same finished runs again changes nothing, so a run
+whose remaining seeds finish later is merged by rerunning the same command.
 """
 
 from __future__ import annotations
 
-import csv
-import shutil
 import sys
-from collections import defaultdict
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "results"))
-from collect import read_timings, summarise  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import archive  # noqa: E402
+from aggregate import finished_runs, read_csv, replace_rows, run_files, summarise, timing_rows  # noqa: E402
 
 
-def main(argv: list[str]) -> None:
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
     if len(argv) < 2:
         raise SystemExit(__doc__)
     env, names = argv[0], argv[1:]
     dst = Path("results") / env
-    if not (dst / "results.csv").exists():
-        raise SystemExit(f"{dst / 'results.csv'} does not exist: collect the paper-settings runs first")
-    with open(dst / "results.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    new, timings, seeds = [], defaultdict(list), sorted({r["seed"] for r in rows})
-    for seed_dir in sorted(dst.glob("seed_*")):
-        if (seed_dir / "timings.json").exists():
-            read_timings(seed_dir, timings)
+    for f in ("results.csv", "timings.csv"):
+        if not (dst / f).exists():
+            raise SystemExit(f"{dst / f} does not exist: collect the paper-settings runs first "
+                             f"(python experiments/collect.py <run name> {env})")
+    rows, timing = read_csv(dst / "results.csv"), read_csv(dst / "timings.csv")
+    new, new_timing, files = [], [], {}
     for name in names:
-        runs = [r for r in sorted((Path("outputs") / name).glob("seed_*")) if (r / "results.csv").exists()]
+        runs = finished_runs(name)
         if not runs:
             raise SystemExit(f"no finished run under outputs/{name}")
         for run in runs:
-            with open(run / "results.csv", newline="") as fh:
-                got = list(csv.DictReader(fh))
+            got = read_csv(run / "results.csv")
             if {r["env"] for r in got} != {env}:
                 raise SystemExit(f"{run}: rows of env {sorted({r['env'] for r in got})}, expected {env!r}")
             new += got
-            out = dst / run.name / name
-            out.mkdir(parents=True, exist_ok=True)
-            for f in ("results.csv", "report.md", "config.yaml", "timings.json"):
-                shutil.copyfile(run / f, out / f)
-            read_timings(run, timings)
-    replaced = {(r["method"], r["seed"]) for r in new}
-    merged = [r for r in rows if (r["method"], r["seed"]) not in replaced] + new
-    seeds = sorted({r["seed"] for r in merged})
-    summarise(env, dst, merged, [f"seed_{s}" for s in seeds], timings)
-    print(f"merged {len(new)} rows ({sorted({m for m, _ in replaced})}) into {dst / 'results.csv'}")
+            new_timing += timing_rows(run, name, run.name[len("seed_"):])
+            files.update({f"{env}/{run.name}/{name}/{f}": data for f, data in run_files(run).items()})
+    merged = replace_rows(rows, new, key=lambda r: (r["method"], r["seed"]))
+    # timings of a rerun replace the old ones in place (the summary's stage order stays)
+    fresh = {(t["run"], t["seed"]) for t in new_timing}
+    kept = [t for t in timing if (t["run"], t["seed"]) not in fresh]
+    first = next((i for i, t in enumerate(timing) if (t["run"], t["seed"]) in fresh), len(kept))
+    at = sum(1 for t in timing[:first] if (t["run"], t["seed"]) not in fresh)
+    merged_timing = kept[:at] + new_timing + kept[at:]
+    summarise(env, dst, merged, merged_timing)
+    archive.add(env, files)
+    methods = sorted({r["method"] for r in new})
+    print(f"merged {len(new)} rows ({methods}) of {len({r['seed'] for r in new})} seed(s) into {dst / 'results.csv'}")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main()

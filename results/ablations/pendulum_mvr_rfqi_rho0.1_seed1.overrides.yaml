@@ -1,8 +1,0 @@
-- experiment=pendulum
-- name=pendulum_rho_mvr_rfqi
-- seed=1
-- num_threads=1
-- progress=False
-- artefact_dir=outputs/pendulum_paper/seed_1/artefacts
-- eval.methods=[MVR+RFQI]
-- algo.mvr_rfqi.rho=0.1

@@ -1,8 +1,0 @@
-- experiment=pendulum
-- num_threads=1
-- progress=False
-- name=pendulum_rho_mvr_rfqi
-- seed=2
-- artefact_dir=outputs/pendulum_paper/seed_2/artefacts
-- eval.methods=[MVR+RFQI]
-- algo.mvr_rfqi.rho=0.9

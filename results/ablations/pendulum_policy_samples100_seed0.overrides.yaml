@@ -1,8 +1,0 @@
-- experiment=pendulum
-- name=pendulum_ps100
-- seed=0
-- num_threads=1
-- progress=false
-- artefact_dir=outputs/pendulum_paper/seed_0/artefacts
-- eval.policy_samples=100
-- eval.methods=[MVR+RFQI,MVR+FQI,RFQI,FQI]

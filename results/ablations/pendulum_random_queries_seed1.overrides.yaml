@@ -1,8 +1,0 @@
-- experiment=pendulum
-- name=pendulum_random_paper
-- seed=1
-- num_threads=2
-- progress=false
-- collector=random
-- collector.budget=60
-- eval.methods=[MVR+RFQI]

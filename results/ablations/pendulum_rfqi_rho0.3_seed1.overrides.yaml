@@ -1,8 +1,0 @@
-- experiment=pendulum
-- name=pendulum_rho_rfqi
-- seed=1
-- num_threads=1
-- progress=False
-- artefact_dir=outputs/pendulum_paper/seed_1/artefacts
-- eval.methods=[RFQI]
-- algo.rfqi.rho=0.3

@@ -1,6 +1,0 @@
-- experiment=cartpole
-- name=cartpole_paper
-- seed=2
-- num_threads=1
-- progress=false
-- artefact_dir=outputs/cartpole_paper/seed_2/artefacts

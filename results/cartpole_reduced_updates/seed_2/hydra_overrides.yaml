@@ -1,9 +1,0 @@
-- experiment=cartpole
-- name=cartpole_3s
-- seed=2
-- num_threads=1
-- progress=false
-- algo.mvr_rfqi.steps=1000
-- algo.mvr_fqi.steps=3000
-- algo.rfqi.steps=3000
-- algo.fqi.steps=3000

@@ -1,4 +1,0 @@
-- experiment=pendulum
-- seed=0
-- num_threads=2
-- progress=false

@@ -1,5 +1,0 @@
-- experiment=pendulum
-- name=pendulum_paper
-- seed=1
-- num_threads=1
-- progress=false

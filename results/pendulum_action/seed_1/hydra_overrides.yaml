@@ -1,7 +1,0 @@
-- experiment=pendulum_action
-- name=planners_pendulum_action
-- seed=1
-- num_threads=1
-- progress=false
-- eval.methods=[MVR+RFVI,MVR+FVI]
-- artefact_dir=outputs/planners_pendulum/seed_1/artefacts

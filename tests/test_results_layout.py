@@ -1,0 +1,166 @@
+"""results/ layout: the aggregated tables rebuild the committed summaries, and experiments/merge.py
+puts new runs beside them (tested on a copy)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import shutil
+import subprocess
+import sys
+import tarfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "results"
+sys.path.insert(0, str(ROOT / "experiments"))
+import aggregate  # noqa: E402
+import archive  # noqa: E402
+import merge  # noqa: E402
+
+ENVS = ("pendulum", "pendulum_action", "cartpole", "reacher")
+KEPT = {"results.csv", "timings.csv", "summary.md", "report.md"}
+PENDULUM_EXTRA = {"ablations.csv", "issue13_summary.csv"}
+
+
+def test_results_holds_only_report_tables_plots_and_archives():
+    tracked = subprocess.run(["git", "ls-files", "results"], cwd=ROOT, capture_output=True, text=True,
+                             check=True).stdout.split()
+    if not tracked:
+        pytest.skip("not a git checkout")
+    for path in tracked:
+        parts = Path(path).parts[1:]
+        if parts == ("REPORT.md",):
+            continue
+        if parts[0] == "archive":
+            assert len(parts) == 2 and parts[1] in {f"{e}.tar.xz" for e in ENVS}, path
+            continue
+        assert len(parts) == 2 and parts[0] in ENVS, f"{path}: no per-seed or side directories in results/"
+        name = parts[1]
+        assert name in KEPT or name.startswith("plot_") and name.endswith(".png") or (
+            parts[0] == "pendulum" and name in PENDULUM_EXTRA), path
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_summary_rebuilds_from_the_aggregated_tables(env):
+    rows = aggregate.read_csv(RESULTS / env / "results.csv")
+    timing = aggregate.read_csv(RESULTS / env / "timings.csv")
+    assert {r["run"] for r in timing} and {r["seed"] for r in timing} >= {r["seed"] for r in rows}
+    assert aggregate.summary_text(env, rows, timing) == (RESULTS / env / "summary.md").read_text()
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_archive_is_deterministic_and_holds_the_seed_runs(env, tmp_path):
+    path = RESULTS / "archive" / f"{env}.tar.xz"
+    members = archive.read(path)
+    seeds = {r["seed"] for r in aggregate.read_csv(RESULTS / env / "results.csv")}
+    for s in seeds:
+        assert f"{env}/seed_{s}/config.yaml" in members or any(
+            m.startswith(f"{env}/seed_{s}/") and m.endswith("/config.yaml") for m in members)
+    assert not any(m.endswith(".png") for m in members)
+    archive.write(tmp_path / "again.tar.xz", members)
+    assert (tmp_path / "again.tar.xz").read_bytes() == path.read_bytes()
+    with tarfile.open(path, "r:xz") as tar:
+        names = tar.getnames()
+        assert names == sorted(names)
+        assert all(m.mtime == 0 and m.uid == 0 and m.uname == "" for m in tar.getmembers())
+
+
+def _fake_run(dst: Path, src_members: dict, prefix: str, seed: str) -> None:
+    """A finished outputs/<run>/seed_<seed>/ made from archived files of another seed."""
+    dst.mkdir(parents=True)
+    for f in ("report.md", "config.yaml", "timings.json"):
+        (dst / f).write_bytes(src_members[prefix + f])
+    text = src_members[prefix + "results.csv"].decode()
+    rows = list(csv.DictReader(io.StringIO(text)))
+    for r in rows:
+        r["seed"] = seed
+    aggregate.write_csv(dst / "results.csv", rows)
+
+
+def test_merge_adds_a_new_seed_of_a_run_on_a_copy(tmp_path, monkeypatch):
+    env, run = "reacher", "planners_reacher"
+    (tmp_path / "results" / "archive").mkdir(parents=True)
+    shutil.copytree(RESULTS / env, tmp_path / "results" / env)
+    shutil.copyfile(RESULTS / "archive" / f"{env}.tar.xz", tmp_path / "results" / "archive" / f"{env}.tar.xz")
+    monkeypatch.chdir(tmp_path)
+    before = aggregate.read_csv(Path("results") / env / "results.csv")
+    timing_before = aggregate.read_csv(Path("results") / env / "timings.csv")
+    members = archive.read(Path("results/archive") / f"{env}.tar.xz")
+    src = f"{env}/seed_1/{run}/"
+    assert src + "results.csv" in members
+    have = {r["seed"] for r in before if r["method"] == "MVR+RFVI"}
+    new_seed = str(max(int(s) for s in {r["seed"] for r in before}) + 1)
+    assert new_seed not in have
+    _fake_run(Path("outputs") / run / f"seed_{new_seed}", members, src, new_seed)
+    (Path("outputs") / run / "seed_9").mkdir()  # unfinished: no results.csv, so not merged
+    (Path("outputs") / run / "seed_9" / "timings.json").write_text("{}")
+
+    merge.main([env, run])
+
+    after = aggregate.read_csv(Path("results") / env / "results.csv")
+    added = [r for r in after if r["seed"] == new_seed]
+    n_new = sum(1 for r in members[src + "results.csv"].decode().splitlines()[1:] if r)
+    assert len(added) == n_new and len(after) == len(before) + n_new
+    assert {r["method"] for r in added} == {"MVR+RFVI", "MVR+FVI", "zero-action"}
+    timing = aggregate.read_csv(Path("results") / env / "timings.csv")
+    stages = json.loads(members[src + "timings.json"])["stages"]
+    assert len(timing) == len(timing_before) + len(stages) + 1
+    assert [t for t in timing if (t["run"], t["seed"]) == (run, new_seed)][-1]["stage"] == aggregate.TOTAL
+    summary = (Path("results") / env / "summary.md").read_text()
+    assert f"seed_{new_seed}" in summary.splitlines()[0]
+    assert summary == aggregate.summary_text(env, after, timing)
+    assert "MVR+RFVI" in (Path("results") / env / "report.md").read_text()
+    got = archive.read(Path("results/archive") / f"{env}.tar.xz")
+    assert got[f"{env}/seed_{new_seed}/{run}/results.csv"] == (Path("outputs") / run / f"seed_{new_seed}" / "results.csv").read_bytes()
+    assert not any("seed_9" in m for m in got)
+    assert set(members) < set(got)
+
+    # merging the same runs again changes nothing
+    snapshot = {p: p.read_bytes() for p in Path("results").rglob("*") if p.is_file() and p.suffix != ".png"}
+    merge.main([env, run])
+    assert snapshot == {p: p.read_bytes() for p in Path("results").rglob("*") if p.is_file() and p.suffix != ".png"}
+
+
+def test_merge_refuses_missing_tables_missing_runs_and_other_envs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "results" / "reacher").mkdir(parents=True)
+    with pytest.raises(SystemExit, match="collect the paper-settings runs first"):
+        merge.main(["reacher", "planners_reacher"])
+    shutil.copyfile(RESULTS / "reacher" / "results.csv", tmp_path / "results" / "reacher" / "results.csv")
+    shutil.copyfile(RESULTS / "reacher" / "timings.csv", tmp_path / "results" / "reacher" / "timings.csv")
+    with pytest.raises(SystemExit, match="no finished run under outputs/nothing_here"):
+        merge.main(["reacher", "nothing_here"])
+    members = archive.read(RESULTS / "archive" / "pendulum.tar.xz")
+    _fake_run(tmp_path / "outputs" / "planners_pendulum" / "seed_0", members, "pendulum/seed_0/planners_pendulum/", "0")
+    with pytest.raises(SystemExit, match="expected 'reacher'"):
+        merge.main(["reacher", "planners_pendulum"])
+
+
+def test_collect_builds_a_fresh_env_from_finished_runs(tmp_path, monkeypatch):
+    import collect
+
+    monkeypatch.chdir(tmp_path)
+    members = archive.read(RESULTS / "archive" / "pendulum_action.tar.xz")
+    for seed in ("0", "2"):
+        run = Path("outputs") / "act" / f"seed_{seed}"
+        _fake_run(run, members, f"pendulum_action/seed_{seed}/", seed)
+        (run / ".hydra").mkdir()
+        (run / ".hydra" / "overrides.yaml").write_bytes(members[f"pendulum_action/seed_{seed}/hydra_overrides.yaml"])
+    collect.main(["act", "pendulum_action"])
+    dst = Path("results") / "pendulum_action"
+    rows = aggregate.read_csv(dst / "results.csv")
+    assert {r["seed"] for r in rows} == {"0", "2"}
+    timing = aggregate.read_csv(dst / "timings.csv")
+    assert {(t["run"], t["seed"]) for t in timing} == {("act", "0"), ("act", "2")}
+    assert (dst / "summary.md").read_text() == aggregate.summary_text("pendulum_action", rows, timing)
+    assert (dst / "summary.md").read_text().startswith("# pendulum_action: 2 seed(s) (seed_0, seed_2)")
+    assert list(dst.glob("plot_*.png")) and (dst / "report.md").exists()
+    got = archive.read(Path("results/archive/pendulum_action.tar.xz"))
+    assert set(got) == {f"pendulum_action/seed_{s}/{f}" for s in ("0", "2")
+                        for f in ("results.csv", "report.md", "config.yaml", "timings.json", "hydra_overrides.yaml")}
+    with pytest.raises(SystemExit, match="no finished run under outputs/none"):
+        collect.main(["none", "pendulum_action"])
