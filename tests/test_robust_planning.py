@@ -444,3 +444,123 @@ def test_epistemic_widening_is_rejected_outside_the_k_sample_target():
         RobustFittedValueIteration(lambda s, a: s, 0.1, lambda s, a, s2: s2[..., 0], (0, 1), lambda n, g: nodes,
                                    torch.zeros(2, 1), GridValueFunction([-1.0], [1.0], 3), target="tv_s", rho=0.2,
                                    epistemic_std=lambda s, a, return_mean=False: s, epistemic_beta=1.0)
+
+
+def _ac_settings(**kw):
+    s = _settings(route="actor_critic", **kw)
+    s["actor_critic"].update(updates=24, num_envs=4, updates_per_round=2, batch_size=16, init_random_transitions=16,
+                             log_every=8, hidden=[16, 16], checkpoint_every=8)
+    s["price_episodes"] = 2
+    return s
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(target="tv_s", rho=0.2), dict(robust=False)])
+def test_actor_critic_route_acts_in_the_box_deterministically_and_reloads(tmp_path, kw):
+    from torchrl_dr.planners import fit_planner, load_planner, make_policy, save_planner
+
+    sim, gp = _pendulum_gp()
+    settings = _ac_settings(**kw)
+    planner, info = fit_planner(gp, sim, settings, seed=0)
+    again, _ = fit_planner(gp, sim, settings, seed=0)
+    obs = sim.sample_state_space(16, generator=torch.Generator().manual_seed(3))
+    act = make_policy(planner, settings, 0)(obs)
+    low, high = sim.action_bounds
+    assert act.shape == (16, 1) and ((act >= low) & (act <= high)).all()
+    assert torch.equal(act, make_policy(again, settings, 0)(obs))  # same seed, same networks
+    assert sim.num_queries == 0 and math.isfinite(info["final_mean_target"])
+    save_planner(planner, info, tmp_path)
+    _, loaded = load_planner(gp, sim, settings, 0, tmp_path)
+    assert torch.equal(act, loaded(obs))
+    other, _ = fit_planner(gp, sim, settings, seed=1)
+    assert not torch.equal(act, make_policy(other, settings, 0)(obs))
+
+
+def test_killed_actor_critic_fit_resumes_bit_identically(tmp_path):
+    from torchrl_dr.planners import actor_critic as ac_mod
+    from torchrl_dr.planners import fit_planner, make_policy
+
+    sim, gp = _pendulum_gp()
+    settings = _ac_settings(target="tv_s", rho=0.2)
+    full, _ = fit_planner(gp, sim, settings, seed=1)
+
+    class Killed(Exception):
+        pass
+
+    real = ac_mod.save_atomic
+    calls = []
+
+    def dying_save(state, path):
+        real(state, path)
+        calls.append(path)
+        if len(calls) == 2:  # killed right after the second checkpoint (update 16 of 24)
+            raise Killed
+
+    ac_mod.save_atomic = dying_save
+    try:
+        with pytest.raises(Killed):
+            fit_planner(gp, sim, settings, seed=1, work_dir=tmp_path)
+    finally:
+        ac_mod.save_atomic = real
+    assert (tmp_path / "ac_main.pt").exists()
+    resumed, _ = fit_planner(gp, sim, settings, seed=1, work_dir=tmp_path)
+    s = sim.sample_state_space(32, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(make_policy(full, settings, 1)(s), make_policy(resumed, settings, 1)(s))
+    for key, value in full.actor_critic.loss.state_dict().items():
+        assert torch.equal(value, resumed.actor_critic.loss.state_dict()[key]), key
+
+
+@pytest.mark.parametrize("kw", [dict(divergence="kl", rho=0.3), dict(divergence="chi2", rho=0.5),
+                                dict(divergence="tv", rho=0.25), dict(target="tv_s", rho=0.25), dict(robust=False)])
+def test_actor_critic_critic_target_is_the_planners_exact_robust_target(kw):
+    """The critic target of a batch equals the exact dual over its K atoms (brute force for TV over S)."""
+    from torchrl_dr.objectives import worst_case_expectation
+    from torchrl_dr.planners import make_planner
+    from torchrl_dr.planners.actor_critic import RobustActorCritic
+
+    sim, gp = _pendulum_gp()
+    planner = make_planner(gp, sim, _ac_settings(**kw), seed=0)
+    ac = RobustActorCritic(planner, hidden=[8], num_envs=2, updates=1, batch_size=4, seed=0)
+    g = torch.Generator().manual_seed(0)
+    r = torch.rand(5, 4, generator=g, dtype=torch.float64)
+    v = 10 * torch.rand(5, 4, generator=g, dtype=torch.float64)
+    ac.floor = 0.5
+    from tensordict import TensorDict
+
+    batch = TensorDict({"observation": torch.zeros(5, 2), "action": torch.zeros(5, 1)}, batch_size=[5])
+    y = ac._target(r, v, batch).double()
+    gamma = planner.gamma
+    nominal = (r + gamma * v).mean(-1)
+    if kw.get("robust", True) is False:
+        torch.testing.assert_close(y, nominal, rtol=1e-6, atol=1e-5)
+        return
+    if kw.get("target") == "tv_s":
+        # mass rho leaves the highest atoms onto m: brute force by sorting
+        rho = kw["rho"]
+        w = torch.full((4,), 0.25, dtype=torch.float64)
+        want = []
+        for row in range(5):
+            vals, idx = v[row].sort(descending=True)
+            left, ww = rho, w[idx].clone()
+            for i in range(4):
+                take = min(left, float(ww[i]))
+                ww[i] -= take
+                left -= take
+            want.append(r[row].mean() + gamma * (float((ww * vals).sum()) + rho * ac.floor))
+        torch.testing.assert_close(y, torch.tensor(want, dtype=torch.float64), rtol=1e-6, atol=1e-5)
+        lowest = r.mean(-1) + gamma * v.min(-1).values.clamp_max(ac.floor)
+        assert (y <= nominal + 1e-5).all() and (y >= lowest - 1e-5).all()
+        return
+    else:
+        want = worst_case_expectation(r + gamma * v, kw["rho"], kw["divergence"])
+        torch.testing.assert_close(y, want, rtol=1e-6, atol=1e-5)
+    assert (y <= nominal + 1e-5).all() and (y >= (r + gamma * v).min(-1).values - 1e-5).all()
+
+
+def test_actor_critic_settings_enter_the_key_only_on_their_route():
+    from torchrl_dr.planners import planner_key
+
+    greedy, ac = _settings(route="greedy"), _ac_settings()
+    changed = dict(greedy, actor_critic=dict(greedy["actor_critic"], updates=7))
+    assert planner_key(greedy) == planner_key(changed) and "actor_critic" not in planner_key(greedy)
+    assert planner_key(ac) != planner_key(dict(ac, actor_critic=dict(ac["actor_critic"], updates=7)))
+    assert planner_key(ac) == planner_key(dict(ac, actor_critic=dict(ac["actor_critic"], checkpoint_every=3)))

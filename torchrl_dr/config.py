@@ -284,6 +284,45 @@ class CEMConfig:
 
 
 @dataclass
+class ActorCriticConfig:
+    """Robust soft actor-critic on the learned model (the planner's ``actor_critic`` route).
+
+    SAC (TorchRL's ``SACLoss``: tanh-Gaussian actor, twin critics, learned alpha) on transitions
+    rolled on f_hat, with the critic target replaced by the planner's exact robust target over
+    its K next-state atoms (:mod:`torchrl_dr.planners.actor_critic`).
+
+    Attributes:
+        hidden: hidden widths of actor and critics.
+        num_envs: episodes rolled on f_hat side by side.
+        updates: gradient updates in all.
+        updates_per_round: updates after each model step of the ``num_envs`` episodes.
+        batch_size: minibatch size.
+        buffer_size: replay capacity (transitions).
+        init_random_transitions: transitions with uniform actions before the actor acts.
+        lr: Adam learning rate.
+        tau: Polyak coefficient of the target critics.
+        uniform_start_fraction: probability that an episode starts uniform over S instead of at s_0.
+        floor_every: updates between re-estimates of m = min_S V (``tv_s``).
+        log_every: updates between diagnostics rows (with a return on f_hat).
+        checkpoint_every: updates between resumable checkpoints (0 = none; not part of the key).
+    """
+
+    hidden: List[int] = field(default_factory=lambda: [256, 256])
+    num_envs: int = 16
+    updates: int = 20000
+    updates_per_round: int = 4
+    batch_size: int = 256
+    buffer_size: int = 1000000
+    init_random_transitions: int = 2000
+    lr: float = 3e-4
+    tau: float = 0.005
+    uniform_start_fraction: float = 0.0
+    floor_every: int = 100
+    log_every: int = 1000
+    checkpoint_every: int = 2000
+
+
+@dataclass
 class PlannerConfig:
     """Robust fitted value iteration directly on the learned GP f_hat_n (MVR+RFVI / MVR+FVI).
 
@@ -317,8 +356,11 @@ class PlannerConfig:
         policy_refresh_every: backups between re-rolling the visited states.
         policy_rollouts: episodes (from s_0, horizon H) rolled on f_hat per refresh.
         num_actions: action-grid points per action dim (the backup's max and the greedy route).
-        route: ``greedy`` (robust one-step lookahead over the action grid) or ``cem``.
+        route: ``greedy`` (robust one-step lookahead over the action grid), ``cem`` (CEM on f_hat
+            with the robust V as terminal value) or ``actor_critic`` (robust SAC on f_hat: the
+            value-iteration fields are then unused).
         cem: the CEM route's settings.
+        actor_critic: the actor-critic route's settings (part of the key only on that route).
         floor_states: uniform states of S on which m = min_S V is estimated (``tv_s``).
         checkpoint_every: backups between resumable checkpoints (0 = none; not part of the key).
         tag: optional variant name: the CSV label becomes ``MVR+RFVI [tag]`` (so variants of one
@@ -352,6 +394,7 @@ class PlannerConfig:
     num_actions: int = 11
     route: str = "greedy"
     cem: CEMConfig = field(default_factory=CEMConfig)
+    actor_critic: ActorCriticConfig = field(default_factory=ActorCriticConfig)
     floor_states: int = 4096
     checkpoint_every: int = 10
     tag: str = ""
@@ -543,7 +586,7 @@ VALID_CHOICES: Dict[str, List[str]] = {
     "planner.target": ["ksample", "tv_s"],
     "planner.radius_rule": ["fixed", "calibrated", "price"],
     "planner.value": ["grid", "mlp"],
-    "planner.route": ["greedy", "cem"],
+    "planner.route": ["greedy", "cem", "actor_critic"],
     "logger.backend": ["csv", "tensorboard", "wandb", "none"],
     "method.tv_target": ["closed_form", "dual_clamped", "dual"],
     "method.tv_floor": ["state_sample", "batch", "zero"],
@@ -875,6 +918,20 @@ def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
             positive(f"{k}.cem.{name}", getattr(p.cem, name))
         if any(c in p.tag for c in ",[]\n"):
             raise ValueError(f"{k}.tag={p.tag!r} must not contain commas, brackets or newlines")
+        ac = p.actor_critic
+        for name in ("num_envs", "updates", "updates_per_round", "batch_size", "buffer_size", "floor_every",
+                     "log_every"):
+            positive(f"{k}.actor_critic.{name}", getattr(ac, name))
+        for name in ("init_random_transitions", "checkpoint_every"):
+            positive(f"{k}.actor_critic.{name}", getattr(ac, name), allow_zero=True)
+        if len(ac.hidden) == 0 or min(ac.hidden) < 1:
+            raise ValueError(f"{k}.actor_critic.hidden={list(ac.hidden)} must hold widths >= 1")
+        if not (math.isfinite(ac.lr) and ac.lr > 0):
+            raise ValueError(f"{k}.actor_critic.lr={ac.lr!r} must be > 0")
+        if not 0.0 < ac.tau <= 1.0:
+            raise ValueError(f"{k}.actor_critic.tau={ac.tau!r} must be in (0, 1]")
+        if not 0.0 <= ac.uniform_start_fraction <= 1.0:
+            raise ValueError(f"{k}.actor_critic.uniform_start_fraction={ac.uniform_start_fraction!r} must be in [0, 1]")
         if p.cem.top_k > p.cem.num_candidates:
             raise ValueError(f"{k}.cem.top_k={p.cem.top_k} must be <= cem.num_candidates={p.cem.num_candidates}")
 

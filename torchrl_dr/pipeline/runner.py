@@ -41,6 +41,7 @@ from torchrl_dr.pipeline import offline as offline_mod
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore
 from torchrl_dr.pipeline.timing import StageTimer, process_peak_rss_mb
+from torchrl_dr.planners.build import planner_key
 
 __all__ = ["run_pipeline", "as_config"]
 
@@ -216,9 +217,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     # planning on the learned model (MVR+RFVI / MVR+FVI): no data, no query beyond MVR's
     for name, p in planners.items():
         pcfg = _plain(p)
-        # checkpoint_every decides when checkpoints are written, not what is fitted: not in the key
-        key = {"mvr": mvr.key_hash, "planner": {k: v for k, v in pcfg.items() if k not in ("checkpoint_every", "tag")},
-               "seed": seed}
+        key = {"mvr": mvr.key_hash, "planner": planner_key(pcfg), "seed": seed}
         pseed = stages.stage_seed(seed, "planner", name)
         art = store.run(f"planner_{name}", key,
                         stages.planner_stage(mvr.path, env_cfg, pcfg, pseed, log if progress else None))

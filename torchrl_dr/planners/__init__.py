@@ -4,10 +4,13 @@
 * :mod:`~torchrl_dr.planners.fvi`: robust fitted value iteration with exact K-sample KL / chi2 / TV
   targets (optionally epistemic), the closed-form TV-over-S target, and the nominal target.
 * :mod:`~torchrl_dr.planners.policies`: greedy robust lookahead and CEM with a robust terminal value.
+* :mod:`~torchrl_dr.planners.actor_critic`: a robust soft actor-critic trained on the model with
+  the same exact robust targets over K next-state atoms (multi-dimensional actions).
 * :mod:`~torchrl_dr.planners.build`: planners from plain settings, the radius rules (fixed,
   calibrated, price of robustness on f_hat), save / load.
 """
 
+from torchrl_dr.planners.actor_critic import ActorCriticHistory, RobustActorCritic, RobustSACLoss
 from torchrl_dr.planners.build import (
     RADIUS_RULES,
     ROUTES,
@@ -17,6 +20,7 @@ from torchrl_dr.planners.build import (
     load_planner,
     make_planner,
     make_policy,
+    planner_key,
     save_planner,
 )
 from torchrl_dr.planners.fvi import (
@@ -31,9 +35,9 @@ from torchrl_dr.planners.policies import ModelCEMPolicy, RobustGreedyPolicy, as_
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, ValueFunction
 
 __all__ = [
-    "RADIUS_RULES", "ROUTES", "VALUES", "TARGETS",
+    "RADIUS_RULES", "ROUTES", "VALUES", "TARGETS", "RobustActorCritic", "RobustSACLoss", "ActorCriticHistory",
     "RobustFittedValueIteration", "FitHistory", "action_grid", "uniform_state_sampler", "planner_from_gp",
     "GridValueFunction", "MLPValueFunction", "ValueFunction",
     "RobustGreedyPolicy", "ModelCEMPolicy", "as_tensordict_policy",
-    "make_planner", "make_policy", "fit_planner", "save_planner", "load_planner", "calibrated_rho",
+    "planner_key", "make_planner", "make_policy", "fit_planner", "save_planner", "load_planner", "calibrated_rho",
 ]

@@ -15,8 +15,10 @@ The radius rho is chosen with no true-environment queries, by one of three rules
   (``price_episodes`` episodes from s_0) stays within ``price_fraction`` of the nominal one:
   R(rho) >= R(0) - price_fraction * |R(0)|.
 
-The policy route (``route``) is the greedy robust one-step lookahead (``greedy``) or CEM on the
-model with the robust V as terminal value (``cem``).
+The policy route (``route``) is the greedy robust one-step lookahead (``greedy``), CEM on the
+model with the robust V as terminal value (``cem``), or a robust soft actor-critic trained on the
+model with the same robust target over K atoms (``actor_critic``,
+:class:`~torchrl_dr.planners.actor_critic.RobustActorCritic`; no value iteration is run).
 """
 
 from __future__ import annotations
@@ -34,11 +36,11 @@ from torchrl_dr.planners.fvi import RobustFittedValueIteration, planner_from_gp
 from torchrl_dr.planners.policies import ModelCEMPolicy, RobustGreedyPolicy
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction
 
-__all__ = ["RADIUS_RULES", "ROUTES", "VALUES", "make_planner", "make_policy", "fit_planner", "save_planner",
+__all__ = ["RADIUS_RULES", "ROUTES", "VALUES", "planner_key", "make_planner", "make_policy", "fit_planner", "save_planner",
            "load_planner", "calibrated_rho"]
 
 RADIUS_RULES = ("fixed", "calibrated", "price")
-ROUTES = ("greedy", "cem")
+ROUTES = ("greedy", "cem", "actor_critic")
 VALUES = ("grid", "mlp")
 #: smallest per-(s, a) calibrated radius: where sigma_n underflows to 0 the set is numerically a point
 _MIN_RHO = 1e-9
@@ -76,6 +78,19 @@ def calibrated_rho(model: Any, divergence: str, delta: float) -> Callable[[torch
         return r.clamp_max(1.0) if divergence == "tv" else r
 
     return rho
+
+
+def planner_key(settings: Mapping[str, Any]) -> dict[str, Any]:
+    """The settings that decide what a planner fits (its artefact key).
+
+    ``checkpoint_every`` and ``tag`` decide when checkpoints are written and how the method is
+    labelled, not what is fitted; the ``actor_critic`` settings count only on that route (so the
+    keys of the greedy and CEM routes do not depend on them).
+    """
+    key = {k: v for k, v in settings.items() if k not in ("checkpoint_every", "tag", "actor_critic")}
+    if settings["route"] == "actor_critic":
+        key["actor_critic"] = {k: v for k, v in settings["actor_critic"].items() if k != "checkpoint_every"}
+    return key
 
 
 def make_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int,
@@ -118,9 +133,26 @@ def make_policy(planner: RobustFittedValueIteration, settings: Mapping[str, Any]
     """The acting policy of the fitted planner (``route``: greedy lookahead or CEM with terminal V)."""
     if settings["route"] == "greedy":
         return RobustGreedyPolicy(planner, seed=_seed(seed, "act"))
+    if settings["route"] == "actor_critic":
+        if planner.actor_critic is None:
+            raise ValueError("route=actor_critic needs a planner fitted (or loaded) by fit_planner / load_planner")
+        return planner.actor_critic.policy()
     cem = settings["cem"]
     return ModelCEMPolicy(planner, horizon=int(cem["horizon"]), num_candidates=int(cem["num_candidates"]),
                           top_k=int(cem["top_k"]), iterations=int(cem["iterations"]), seed=_seed(seed, "act"))
+
+
+def _actor_critic(planner: RobustFittedValueIteration, settings: Mapping[str, Any], seed: int, tag: str):
+    from torchrl_dr.planners.actor_critic import RobustActorCritic
+
+    ac = settings["actor_critic"]
+    return RobustActorCritic(
+        planner, hidden=list(ac["hidden"]), num_envs=int(ac["num_envs"]), updates=int(ac["updates"]),
+        updates_per_round=int(ac["updates_per_round"]), batch_size=int(ac["batch_size"]),
+        buffer_size=int(ac["buffer_size"]), init_random_transitions=int(ac["init_random_transitions"]),
+        lr=float(ac["lr"]), tau=float(ac["tau"]), uniform_start_fraction=float(ac["uniform_start_fraction"]),
+        floor_states=int(settings["floor_states"]), floor_every=int(ac["floor_every"]),
+        log_every=int(ac["log_every"]), eval_episodes=int(settings["price_episodes"]), seed=_seed(seed, "ac", tag))
 
 
 def _model_return(planner: RobustFittedValueIteration, sim: Any, settings: Mapping[str, Any], seed: int) -> float:
@@ -154,6 +186,15 @@ def fit_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int, wo
     def fit_one(tag: str, rho: float | None, robust: bool) -> tuple[RobustFittedValueIteration, Any]:
         s = dict(settings, robust=robust)
         planner = make_planner(model, sim, s, seed, rho=rho)
+        if settings["route"] == "actor_critic":
+            ac = _actor_critic(planner, settings, seed, tag)
+            ac_cfg = settings["actor_critic"]
+            hist = ac.fit(checkpoint_path=None if work is None else work / f"ac_{tag}.pt",
+                          checkpoint_every=int(ac_cfg["checkpoint_every"]), log=log)
+            planner.actor_critic = ac
+            if log is not None:
+                log(f"planner {tag} (actor-critic): {hist.seconds:.1f} s, return on f_hat {hist.model_return[-1]:.2f}")
+            return planner, hist
         hist = planner.fit(int(settings["iterations"]), int(settings["states_per_iteration"]),
                            torch.Generator().manual_seed(_seed(seed, "fit", tag)),
                            checkpoint_path=None if work is None else work / f"fit_{tag}.pt",
@@ -189,7 +230,10 @@ def fit_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int, wo
 def save_planner(planner: RobustFittedValueIteration, info: Mapping[str, Any], out_dir: Path | str) -> None:
     """Writes ``planner.pt`` (tensors only) and ``planner.json`` (the chosen radius and diagnostics)."""
     out = Path(out_dir)
-    torch.save(planner.state_dict(), out / "planner.pt")
+    state = planner.state_dict()
+    if getattr(planner, "actor_critic", None) is not None:
+        state["actor_critic"] = planner.actor_critic.state_dict()
+    torch.save(state, out / "planner.pt")
     (out / "planner.json").write_text(json.dumps(dict(info), indent=2, sort_keys=True))
 
 
@@ -201,6 +245,12 @@ def load_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int,
     rho = info.get("rho")
     use_rho = rho if settings["robust"] and settings["radius_rule"] == "price" else None
     planner = make_planner(model, sim, settings, seed, rho=use_rho)
-    planner.load_state_dict(load_tensors(out / "planner.pt", what="planner artefact"))
+    state = load_tensors(out / "planner.pt", what="planner artefact")
+    planner.load_state_dict(state)
+    if settings["route"] == "actor_critic":
+        if "actor_critic" not in state:
+            raise ValueError(f"{out / 'planner.pt'} holds no actor-critic state, but route=actor_critic")
+        planner.actor_critic = _actor_critic(planner, settings, seed, "main")  # its networks are then loaded
+        planner.actor_critic.load_state_dict(state["actor_critic"])
     return planner, make_policy(planner, settings, seed)
 

@@ -268,6 +268,8 @@ class RobustFittedValueIteration:
         self.policy_rollouts = int(policy_rollouts)
         self.chunk = int(chunk)
         self.floor = 0.0
+        #: the robust actor-critic trained on this planner's model (``route=actor_critic``), else None
+        self.actor_critic: Any = None
         self._floor_sample: torch.Tensor | None = None
         self._visited: torch.Tensor | None = None
         self._projected = [0, 0]
