@@ -7,14 +7,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.objectives import SoftUpdate
 
-from torchrl_dr.objectives import (
-    ActionVAE,
-    FQILoss,
-    PerturbationActor,
-    RFQILoss,
-    TwinCritic,
-    worst_case_expectation,
-)
+from torchrl_dr.modules import ActionVAE, PerturbationActor, TwinCritic
+from torchrl_dr.objectives import FQILoss, RFQILoss, worst_case_expectation
 
 # Losses built without a SoftUpdate (contract tests) make TorchRL warn about it; that is intended.
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater")

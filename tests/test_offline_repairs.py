@@ -11,7 +11,8 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.objectives import HardUpdate
 
-from torchrl_dr.objectives import ActionVAE, FQILoss, PerturbationActor, RFQILoss, TwinCritic
+from torchrl_dr.modules import ActionVAE, PerturbationActor, TwinCritic
+from torchrl_dr.objectives import FQILoss, RFQILoss
 from torchrl_dr.objectives.rfqi import tv_sample_target
 from torchrl_dr.trainers import OfflineTrainer
 from torchrl_dr.trainers.offline import memmap_replay_buffer

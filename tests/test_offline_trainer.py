@@ -9,7 +9,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage
 
-from torchrl_dr.objectives import ActionVAE, FQILoss, PerturbationActor, RFQILoss, TwinCritic
+from torchrl_dr.modules import ActionVAE, PerturbationActor, TwinCritic
+from torchrl_dr.objectives import FQILoss, RFQILoss
 from torchrl_dr.trainers import OfflineTrainer, memmap_replay_buffer
 
 

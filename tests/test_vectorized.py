@@ -11,7 +11,8 @@ from tensordict import TensorDict
 from torch import nn
 
 from torchrl_dr.modules import BatchedMLP, stack_linears
-from torchrl_dr.objectives import ActionVAE, DualNetwork, FQILoss, PerturbationActor, RFQILoss, TwinCritic
+from torchrl_dr.modules import ActionVAE, DualNetwork, PerturbationActor, TwinCritic
+from torchrl_dr.objectives import FQILoss, RFQILoss
 from torchrl_dr.trainers import OfflineTrainer, memmap_replay_buffer
 from torchrl_dr.trainers.vectorized import VectorizedOfflineTrainer
 

@@ -1,5 +1,28 @@
-"""Network building blocks beyond the losses' own: stacked networks of S independent runs."""
+"""Networks, policies and exploration: BCQ's networks, stacked networks of S independent runs."""
 
 from torchrl_dr.modules.batched import BatchedLinear, BatchedMLP, linears_of, stack_linears
+from torchrl_dr.modules.bcq import (
+    ActionVAE,
+    BCQPolicy,
+    BoxNormalizer,
+    DualNetwork,
+    PerturbationActor,
+    StateFeatures,
+    TwinCritic,
+    mlp,
+)
 
-__all__ = ["BatchedLinear", "BatchedMLP", "linears_of", "stack_linears"]
+__all__ = [
+    "ActionVAE",
+    "BCQPolicy",
+    "BoxNormalizer",
+    "DualNetwork",
+    "PerturbationActor",
+    "StateFeatures",
+    "TwinCritic",
+    "mlp",
+    "BatchedLinear",
+    "BatchedMLP",
+    "linears_of",
+    "stack_linears",
+]

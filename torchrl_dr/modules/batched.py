@@ -8,8 +8,8 @@ separate runs (benchmarks/bench_vectorized.py measures this against ``torch.vmap
 ``torch.func.functional_call``, the tensordict-functional alternative).
 
 The layers are built from the project's own per-run modules (``nn.Linear``, the
-``nn.Sequential`` MLPs of :func:`torchrl_dr.objectives.bcq.mlp`, torchrl's ``MLP``, the ensemble
-layers of :class:`torchrl_dr.objectives.bcq.TwinCritic`), so a stacked run starts from exactly
+``nn.Sequential`` MLPs of :func:`torchrl_dr.modules.bcq.mlp`, torchrl's ``MLP``, the ensemble
+layers of :class:`torchrl_dr.modules.bcq.TwinCritic`), so a stacked run starts from exactly
 the initial weights a sequential run with the same seed would have.
 """
 
@@ -61,7 +61,7 @@ def stack_linears(layers: Sequence[nn.Module]) -> BatchedLinear:
     """One :class:`BatchedLinear` from per-run layers of equal shape.
 
     An ``nn.Linear`` (or any layer with ``weight`` [out, in] and ``bias`` [out]) contributes one map; an ensemble layer with ``weight`` [n, in, out] and
-    ``bias`` [n, 1, out] (e.g. :class:`~torchrl_dr.objectives.bcq.TwinCritic`'s heads) contributes
+    ``bias`` [n, 1, out] (e.g. :class:`~torchrl_dr.modules.bcq.TwinCritic`'s heads) contributes
     its n maps in order, so runs × heads become S·n stacked maps.
 
     Raises:

@@ -1,6 +1,9 @@
-"""Robust objectives: the worst-case expectation operator and FQI / RFQI losses."""
+"""Robust objectives: the worst-case expectation operator and FQI / RFQI losses.
 
-from torchrl_dr.objectives.bcq import ActionVAE, BCQPolicy, DualNetwork, PerturbationActor, TwinCritic
+The networks the losses train (BCQ's VAE, perturbation actor, twin critic, dual network, policy)
+live in :mod:`torchrl_dr.modules`.
+"""
+
 from torchrl_dr.objectives.fqi import FQILoss
 from torchrl_dr.objectives.functional import worst_case_expectation
 from torchrl_dr.objectives.rfqi import RFQILoss
@@ -9,9 +12,4 @@ __all__ = [
     "worst_case_expectation",
     "FQILoss",
     "RFQILoss",
-    "ActionVAE",
-    "PerturbationActor",
-    "TwinCritic",
-    "DualNetwork",
-    "BCQPolicy",
 ]

@@ -30,7 +30,7 @@ from torch import Tensor, nn
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators
 
-from torchrl_dr.objectives.bcq import ActionVAE, BCQPolicy, BoxNormalizer, PerturbationActor, StateFeatures, TwinCritic
+from torchrl_dr.modules.bcq import ActionVAE, BCQPolicy, BoxNormalizer, PerturbationActor, StateFeatures, TwinCritic
 
 __all__ = ["FQILoss"]
 

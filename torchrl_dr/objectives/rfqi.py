@@ -65,7 +65,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
-from torchrl_dr.objectives.bcq import DualNetwork
+from torchrl_dr.modules.bcq import DualNetwork
 from torchrl_dr.objectives.fqi import FQILoss, SampleMode
 from torchrl_dr.objectives.functional import check_rho, worst_case_expectation
 

@@ -34,7 +34,7 @@ from torch import Tensor, nn
 from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_dr.modules.batched import BatchedMLP, linears_of, stack_linears
-from torchrl_dr.objectives.bcq import ActionVAE, DualNetwork, PerturbationActor, TwinCritic
+from torchrl_dr.modules.bcq import ActionVAE, DualNetwork, PerturbationActor, TwinCritic
 from torchrl_dr.objectives.fqi import FQILoss
 from torchrl_dr.objectives.rfqi import RFQILoss, tv_sample_target
 from torchrl_dr.trainers.offline import make_adam

@@ -201,7 +201,16 @@ class PerturbationActor(nn.Module):
 
 
 class _EnsembleLinear(nn.Module):
-    """n independent linear layers evaluated with one batched matmul: [n, B, i] -> [n, B, o]."""
+    """n independent linear layers evaluated with one batched matmul: [n, B, i] -> [n, B, o].
+
+    Kept hand-written rather than ``tensordict.nn.EnsembleModule`` (what ``torchrl``'s ensembles
+    build on): that module stores its members as ``params_td.module.weight`` [n, o, i] and
+    ``params_td.module.bias`` [n, o], plus an unused ``module.module.*`` copy, and initialises
+    them with other draws of the global generator. Swapping would rename and transpose every
+    critic entry of the saved ``loss.pt`` artefacts (``layers.<k>.weight`` [n, i, o],
+    ``layers.<k>.bias`` [n, 1, o]) and change every trained critic of a given seed;
+    :mod:`torchrl_dr.modules.batched` also stacks these exact tensors.
+    """
 
     def __init__(self, n: int, in_dim: int, out_dim: int) -> None:
         super().__init__()
