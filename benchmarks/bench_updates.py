@@ -20,7 +20,7 @@ from torchrl_dr.loggers import library_logs_to_stderr
 def _sac(batch_size: int, fused: bool, updates: int) -> float:
     from torchrl.objectives import SACLoss, SoftUpdate
 
-    from torchrl_dr.baselines import make_sac_actor, make_sac_qvalue
+    from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 
     torch.manual_seed(0)
     actor = make_sac_actor(2, torch.tensor([-2.0]), torch.tensor([2.0]), (256, 256))

@@ -11,7 +11,7 @@ Per algorithm:
 
 * ``single``: one run through the project's own path (``OfflineTrainer.step`` on the loss of
   ``pipeline.offline.build_loss``; SAC: ``SACLoss`` + fused Adam + ``SoftUpdate`` on replay-buffer
-  samples, as ``baselines.train_sac``);
+  samples, as ``trainers.sac.train_sac``);
 * ``reference``: a plain-PyTorch (cleanrl / BCQ-author style) implementation of the same update,
   written below (separate ``nn.Linear`` layers, two critic modules, global RNG);
 * ``vectorized``: the per-run throughput with S runs stacked (``trainers.vectorized`` /
@@ -49,7 +49,8 @@ from torch import nn
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from torchrl_dr.baselines import fused_adam, make_sac_actor, make_sac_qvalue
+from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
+from torchrl_dr.trainers.offline import make_adam
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.modules import BatchedMLP
 from torchrl_dr.pipeline.offline import build_loss
@@ -142,7 +143,7 @@ def _ref_offline(data: TensorDict, batch: int, robust: bool, rho: float) -> Call
     alive = (~data["next", "terminated"].squeeze(-1)).float()
     torch.manual_seed(0)
     net = _RefBCQ(robust)
-    opt = fused_adam([p for p in net.parameters() if p.requires_grad], 1e-3)
+    opt = make_adam([p for p in net.parameters() if p.requires_grad], 1e-3, "fused")
     gamma, n_t, L = 0.99, 10, 2 * ACT
     live = [*net.actor.parameters(), *net.q1.parameters(), *net.q2.parameters()]
     target = [*net.actor_t.parameters(), *net.q1_t.parameters(), *net.q2_t.parameters()]
@@ -211,7 +212,7 @@ def _ref_sac(data: TensorDict, batch: int) -> Callable[[], None]:
     q = [nn.Sequential(_lin(OBS + ACT, 256), nn.ReLU(), _lin(256, 256), nn.ReLU(), _lin(256, 1)) for _ in range(2)]
     q_t = [copy.deepcopy(m).requires_grad_(False) for m in q]
     log_alpha = nn.Parameter(torch.zeros(()))
-    opt = fused_adam([*actor.parameters(), *q[0].parameters(), *q[1].parameters(), log_alpha], 1e-3)
+    opt = make_adam([*actor.parameters(), *q[0].parameters(), *q[1].parameters(), log_alpha], 1e-3, "fused")
     live, target = [*q[0].parameters(), *q[1].parameters()], [*q_t[0].parameters(), *q_t[1].parameters()]
     obs, act, nxt = data["observation"], data["action"], data["next", "observation"]
     rew, alive = data["next", "reward"].squeeze(-1), (~data["next", "terminated"].squeeze(-1)).float()
@@ -296,7 +297,7 @@ def _stacked_sac_step(sac: StackedSAC, data: TensorDict, batch: int, compiled: C
 
 def _sac_variants(data: TensorDict, batch: int) -> dict[str, Callable[[], None]]:
     loss = _sac_loss(0)
-    opt, upd, rb = fused_adam(loss.parameters(), 1e-3), SoftUpdate(loss, tau=0.005), _buffer(data, batch)
+    opt, upd, rb = make_adam(loss.parameters(), 1e-3, "fused"), SoftUpdate(loss, tau=0.005), _buffer(data, batch)
 
     def single() -> None:
         out = loss(rb.sample())

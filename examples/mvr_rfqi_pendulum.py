@@ -18,14 +18,15 @@ from pathlib import Path
 
 import torch
 
-from torchrl_dr.baselines import EpsilonGreedy, train_sac
+from torchrl_dr.modules import EpsilonGreedy
+from torchrl_dr.trainers import train_sac
 from torchrl_dr.collectors import MVRCollector
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.eval.harness import EvalMethod, Perturbation, evaluate, write_results
 from torchrl_dr.eval.report import make_report
 from torchrl_dr.models import GPDynamicsModel
 from torchrl_dr.objectives import FQILoss, RFQILoss
-from torchrl_dr.pipeline.data import generate_dataset, load_dataset
+from torchrl_dr.data import generate_dataset, load_dataset
 from torchrl_dr.pipeline.stages import make_model_env
 from torchrl_dr.trainers import OfflineTrainer
 

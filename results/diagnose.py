@@ -21,7 +21,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_dr.baselines import EpsilonGreedy
+from torchrl_dr.modules import EpsilonGreedy
 from torchrl_dr.eval.harness import rollout_returns
 from torchrl_dr.eval.stats import mean_se
 from torchrl_dr.pipeline import stages

@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_dr.baselines import train_sac
+from torchrl_dr.trainers.sac import train_sac
 from torchrl_dr.envs import SimulatorEnv, make_simulator
 
 KW = dict(num_envs=2, init_random_steps=40, frames_per_batch=20, batch_size=32, hidden=(32, 32))

@@ -8,7 +8,7 @@ from tensordict.nn import TensorDictModule
 
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
-from torchrl_dr.pipeline.data import generate_dataset, load_dataset
+from torchrl_dr.data import generate_dataset, load_dataset
 
 
 def _zero_policy():

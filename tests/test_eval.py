@@ -10,7 +10,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
-from torchrl_dr.baselines import MPCPolicy
+from torchrl_dr.modules import MPCPolicy
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
 from torchrl_dr.eval.harness import (
@@ -216,7 +216,7 @@ def test_diverging_episode_is_reported_and_earns_the_reward_floor(tmp_path):
 def test_planning_env_survives_diverging_candidates():
     from torchrl.envs.utils import check_env_specs
 
-    from torchrl_dr.baselines import PlanningSimulatorEnv
+    from torchrl_dr.envs import PlanningSimulatorEnv
 
     plan_sim = make_simulator("cartpole").perturbed("force_mag", 3.0)
     env = PlanningSimulatorEnv(plan_sim, seed=0)

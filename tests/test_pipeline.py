@@ -15,7 +15,7 @@ import torch
 
 from torchrl_dr.config import Config
 from torchrl_dr.eval.harness import RESULT_COLUMNS
-from torchrl_dr.pipeline.data import generate_dataset, load_dataset
+from torchrl_dr.data import generate_dataset, load_dataset
 from torchrl_dr.pipeline.runner import as_config, run_pipeline
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -24,7 +24,7 @@ from torchrl_dr.checkpointing import (
 )
 from torchrl_dr.pipeline import offline as offline_mod
 from torchrl_dr.pipeline import stages
-from torchrl_dr.pipeline.data import load_dataset
+from torchrl_dr.data import load_dataset
 from torchrl_dr.objectives import FQILoss
 from torchrl_dr.trainers import OfflineTrainer, memmap_replay_buffer
 
@@ -132,7 +132,7 @@ def test_save_atomic_refuses_objects_that_safe_loading_cannot_read(tmp_path):
 
 def test_checkpoints_of_the_previous_format_still_resume(tmp_path):
     """MVR (version 1) and SAC checkpoints that stored TensorDicts themselves resume as before."""
-    from torchrl_dr.baselines import train_sac
+    from torchrl_dr.trainers.sac import train_sac
     from torchrl_dr.collectors import MVRCollector
     from torchrl_dr.envs import SimulatorEnv, make_simulator
     from torchrl_dr.models import GPDynamicsModel

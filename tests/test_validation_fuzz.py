@@ -121,7 +121,8 @@ def _related_prefixes(key: str) -> tuple[str, ...]:
 
 def _stages_accept(cfg) -> None:
     """Builds every stage object whose constructor checks what the config decides (no query, no training)."""
-    from torchrl_dr.baselines import EpsilonGreedy, PlanningSimulatorEnv
+    from torchrl_dr.envs import PlanningSimulatorEnv
+    from torchrl_dr.modules import EpsilonGreedy
     from torchrl_dr.collectors import MVRCollector
     from torchrl_dr.config import perturbation_configs
     from torchrl_dr.eval.harness import Perturbation, evaluation_sims

@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from torchrl_dr.baselines import make_sac_actor, make_sac_qvalue
+from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
 from torchrl_dr.trainers.vectorized_sac import StackedSAC
 
@@ -18,7 +18,7 @@ OBS, ACT = 8, 2
 
 
 def _sac_loss(seed: int, low: float = -1.0, high: float = 1.0) -> SACLoss:
-    """Built as torchrl_dr.baselines.train_sac builds it (small networks)."""
+    """Built as torchrl_dr.trainers.sac.train_sac builds it (small networks)."""
     torch.manual_seed(seed)
     lo, hi = torch.full((ACT,), low), torch.full((ACT,), high)
     actor = make_sac_actor(OBS, lo, hi, (32, 32))
@@ -122,7 +122,7 @@ def test_bad_construction_raises() -> None:
 def _train_pendulum(steps: int, **kw):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from torchrl_dr.baselines import train_sac
+    from torchrl_dr.trainers.sac import train_sac
     from torchrl_dr.envs import SimulatorEnv, make_simulator
 
     torch.manual_seed(0)

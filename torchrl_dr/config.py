@@ -42,6 +42,7 @@ __all__ = [
     "Config",
     "register_configs",
     "validate",
+    "validate_device",
     "validate_offline_targets",
     "perturbation_configs",
     "METHOD_LABELS",
@@ -489,6 +490,14 @@ class Config:
             runs of a sweep at one shared directory to compute shared stages (MVR, behaviour
             policy, datasets) once.
         num_threads: torch intra-op threads (0 = leave torch's default).
+        device: torch device of the learned parts of every stage (``"cpu"``, ``"cuda"``,
+            ``"cuda:1"``, ``"mps"``): the GP world model behind the learned env, SAC's
+            networks and updates, the offline losses and their trainer, the planner's model and
+            value fits, and the evaluated policies. The true simulators stay on the CPU (their
+            states cross to and from the device at the env boundary). ``validate`` rejects an
+            unavailable or malformed device before any work. ``"cpu"`` adds nothing to the
+            artefact keys (CPU artefacts keep their hashes); another device is part of every
+            stage's key (its artefacts differ numerically).
         progress: show progress bars.
         env, model, collector, behavior, algo, eval, logger: the config groups.
     """
@@ -497,6 +506,7 @@ class Config:
     seed: int = 0
     artefact_dir: str = ""
     num_threads: int = 0
+    device: str = "cpu"
     progress: bool = True
     env: EnvConfig = field(default_factory=EnvConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -576,7 +586,8 @@ def validate(cfg: Any) -> None:
       ``sim.params`` (plus ``random_action``), and every swept value giving a physical
       simulator (e.g. a relative length change p <= -1 is rejected);
     * ``eval.methods`` against the labels of the run, and that something is left to evaluate;
-    * ``algo.loss_kwargs`` against the loss constructors of the enabled methods.
+    * ``algo.loss_kwargs`` against the loss constructors of the enabled methods;
+    * ``device`` names a device torch can use here (:func:`validate_device`).
 
     Args:
         cfg: a composed :class:`Config` (DictConfig or dataclass instance).
@@ -588,6 +599,7 @@ def validate(cfg: Any) -> None:
 
     if not OmegaConf.is_config(cfg):  # a Config dataclass instance
         cfg = OmegaConf.structured(cfg)
+    validate_device(cfg.device if "device" in cfg else "cpu")
     _validate_choices(cfg)
     _validate_budgets(cfg)
     for key in METHOD_LABELS:
@@ -598,6 +610,50 @@ def validate(cfg: Any) -> None:
     _validate_eval_methods(cfg)
     validate_offline_targets(cfg)
     _validate_loss_kwargs(cfg)
+
+
+#: device types the stages can run on (torch's other backends are not supported by the pipeline).
+DEVICE_TYPES: tuple = ("cpu", "cuda", "mps")
+
+
+def validate_device(value: Any, key: str = "device") -> Any:
+    """Parses the ``device`` config value and checks that this machine has that device.
+
+    Args:
+        value: a device string such as ``"cpu"``, ``"cuda"``, ``"cuda:1"`` or ``"mps"``.
+        key: the config key, for the error message.
+
+    Returns:
+        The ``torch.device``.
+
+    Raises:
+        ValueError: naming ``key`` and ``value`` when the string is malformed, names a device type
+            other than :data:`DEVICE_TYPES`, or names a device this machine lacks (e.g.
+            ``device=cuda`` without CUDA, or ``cuda:3`` on a machine with two GPUs).
+    """
+    import torch
+
+    if not isinstance(value, str) or not value.strip():
+        raise ValueError(f"{key}={value!r} is not a device; expected a string such as 'cpu', 'cuda' or 'cuda:0'")
+    try:
+        device = torch.device(value)
+    except (RuntimeError, ValueError, TypeError) as err:
+        raise ValueError(f"{key}={value!r} is not a valid torch device string ({err}); "
+                         "expected e.g. 'cpu', 'cuda' or 'cuda:0'") from None
+    if device.type not in DEVICE_TYPES:
+        raise ValueError(f"{key}={value!r} names device type {device.type!r}; expected one of {list(DEVICE_TYPES)}")
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"{key}={value!r} needs CUDA, which is not available on this machine "
+                             f"(torch {torch.__version__}, CUDA build: {torch.version.cuda}); use {key}=cpu")
+        count = torch.cuda.device_count()
+        if device.index is not None and device.index >= count:
+            raise ValueError(f"{key}={value!r} names CUDA device {device.index}, but this machine has {count} "
+                             f"(indices 0..{count - 1})")
+    if device.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"{key}={value!r} needs Apple's MPS backend, which is not available on this machine; "
+                         f"use {key}=cpu")
+    return device
 
 
 def _choice(key: str, value: Any, kind: Optional[str] = None) -> None:

@@ -3,7 +3,7 @@
 :func:`make_logger` turns the ``logger`` config group (:class:`torchrl_dr.config.LoggerConfig`)
 into a TorchRL :class:`~torchrl.record.loggers.Logger` (``CSVLogger``, ``TensorboardLogger``,
 ``WandbLogger`` in offline mode) for one training stage; the trainers
-(:class:`torchrl_dr.trainers.OfflineTrainer`, :func:`torchrl_dr.baselines.train_sac`) take any such
+(:class:`torchrl_dr.trainers.OfflineTrainer`, :func:`torchrl_dr.trainers.train_sac`) take any such
 logger as their ``logger`` argument. :func:`library_logs_to_stderr` keeps library INFO lines (TorchRL
 writes its own to stdout) off the stdout of tools whose stdout is one JSON object.
 """

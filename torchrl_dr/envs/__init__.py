@@ -5,6 +5,7 @@ from torchrl_dr.envs.cartpole import CartpoleSimulator
 from torchrl_dr.envs.gp_env import GPModelEnv
 from torchrl_dr.envs.gym_envs import GYM_IDS, SimulatorGymEnv, register_gym_envs
 from torchrl_dr.envs.pendulum import PendulumSimulator
+from torchrl_dr.envs.planning_env import PlanningSimulatorEnv
 from torchrl_dr.envs.reacher import ReacherSimulator
 from torchrl_dr.envs.simulator import Simulator, wrap_angle
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
@@ -15,6 +16,7 @@ __all__ = [
     "CartpoleSimulator",
     "ReacherSimulator",
     "SimulatorEnv",
+    "PlanningSimulatorEnv",
     "GPModelEnv",
     "SimulatorGymEnv",
     "make_simulator",

@@ -1,4 +1,4 @@
-"""Networks, policies and exploration: BCQ's networks, stacked networks of S independent runs."""
+"""Networks, policies and exploration: BCQ's and SAC's networks, CEM MPC, epsilon-greedy, stacked networks."""
 
 from torchrl_dr.modules.batched import BatchedLinear, BatchedMLP, linears_of, stack_linears
 from torchrl_dr.modules.bcq import (
@@ -11,6 +11,9 @@ from torchrl_dr.modules.bcq import (
     TwinCritic,
     mlp,
 )
+from torchrl_dr.modules.exploration import EpsilonGreedy
+from torchrl_dr.modules.mpc import MPCPolicy
+from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 
 __all__ = [
     "ActionVAE",
@@ -21,6 +24,10 @@ __all__ = [
     "StateFeatures",
     "TwinCritic",
     "mlp",
+    "make_sac_actor",
+    "make_sac_qvalue",
+    "MPCPolicy",
+    "EpsilonGreedy",
     "BatchedLinear",
     "BatchedMLP",
     "linears_of",

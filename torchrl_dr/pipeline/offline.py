@@ -26,7 +26,7 @@ from torch import nn
 from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import load_tensors, save_atomic
-from torchrl_dr.pipeline.data import load_dataset
+from torchrl_dr.data import load_dataset
 
 __all__ = ["build_loss", "offline_stage", "load_offline_policy"]
 

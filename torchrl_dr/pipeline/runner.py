@@ -30,7 +30,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_dr.baselines import PlanningSimulatorEnv
+from torchrl_dr.envs import PlanningSimulatorEnv
 from torchrl_dr import registry
 from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, perturbation_configs, validate
 from torchrl_dr.envs.torchrl_env import SimulatorEnv

@@ -26,11 +26,12 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
-from torchrl_dr.baselines import EpsilonGreedy, MPCPolicy, make_sac_actor, train_sac
+from torchrl_dr.modules import EpsilonGreedy, MPCPolicy, make_sac_actor
+from torchrl_dr.trainers.sac import train_sac
 from torchrl_dr.checkpointing import load_tensors, save_atomic
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.envs.simulator import Simulator
-from torchrl_dr.pipeline.data import generate_dataset
+from torchrl_dr.data import generate_dataset
 
 __all__ = [
     "stage_seed",

@@ -1,7 +1,8 @@
 """Training loops."""
 
 from torchrl_dr.trainers.offline import OfflineTrainer, make_adam, memmap_replay_buffer
+from torchrl_dr.trainers.sac import train_sac
 from torchrl_dr.trainers.vectorized import VectorizedOfflineTrainer
 from torchrl_dr.trainers.vectorized_sac import StackedSAC
 
-__all__ = ["OfflineTrainer", "memmap_replay_buffer", "make_adam", "VectorizedOfflineTrainer", "StackedSAC"]
+__all__ = ["OfflineTrainer", "memmap_replay_buffer", "make_adam", "VectorizedOfflineTrainer", "StackedSAC", "train_sac"]

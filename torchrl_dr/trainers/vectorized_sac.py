@@ -4,7 +4,7 @@
 Polyak targets Q_θ̄1, Q_θ̄2, temperature α = exp(log α)) with their parameters stacked along a run
 dimension (:mod:`torchrl_dr.modules.batched`), and does one gradient update of all of them per
 call with one batched matmul per layer. It is also the *lean* single-run path (S = 1): the same
-maths as the update :func:`torchrl_dr.baselines.train_sac` does through ``SACLoss`` (v2, twin
+maths as the update :func:`torchrl_dr.trainers.sac.train_sac` does through ``SACLoss`` (v2, twin
 critics, learned α, ``loss_function="l2"``, TD(0) target, target entropy -d_a), without the
 tensordict / functional-parameter machinery (benchmarks/bench_vectorized.py measures both).
 
@@ -57,7 +57,7 @@ _LEAVES = {"Linear", "ReLU", "NormalParamExtractor", "biased_softplus", "SafePro
 
 
 def _check_sac_loss(loss: SACLoss) -> None:
-    """Raises ``ValueError`` unless ``loss`` is the SAC of ``baselines.train_sac`` that StackedSAC reimplements."""
+    """Raises ``ValueError`` unless ``loss`` is the SAC of ``trainers.sac.train_sac`` that StackedSAC reimplements."""
     if not isinstance(loss, SACLoss):
         raise ValueError(f"expected a torchrl SACLoss, got {type(loss).__name__}")
     settings = {"num_qvalue_nets": (loss.num_qvalue_nets, 2), "loss_function": (loss.loss_function, "l2"),
@@ -77,7 +77,7 @@ def _check_sac_loss(loss: SACLoss) -> None:
         dist_ok = False
     if bad or not leaves <= _LEAVES or not dist_ok:
         raise ValueError(
-            "StackedSAC reimplements the SACLoss of torchrl_dr.baselines.train_sac (2 critics, l2, v2, "
+            "StackedSAC reimplements the SACLoss of torchrl_dr.trainers.sac.train_sac (2 critics, l2, v2, "
             "ReLU MLPs, TanhNormal actor with a biased-softplus scale); got "
             f"settings {bad or 'ok'}, layers {sorted(leaves)}, distribution {'ok' if dist_ok else 'other'}"
         )
@@ -87,7 +87,7 @@ class StackedSAC(nn.Module):
     """S SAC learners updated together (see the module docstring for the maths).
 
     Build it with :meth:`from_losses` from S ``SACLoss`` modules (one per run, e.g. built as
-    :func:`torchrl_dr.baselines.train_sac` builds them after ``torch.manual_seed(seed)``).
+    :func:`torchrl_dr.trainers.sac.train_sac` builds them after ``torch.manual_seed(seed)``).
 
     Args:
         actor: stacked actor MLPs, [S, B, d_s] -> [S, B, 2 d_a] (loc, raw scale).

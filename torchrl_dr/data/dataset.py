@@ -25,12 +25,9 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer, TensorStorage
 from torchrl.envs import EnvBase
 
-from torchrl_dr.baselines import TRANSITION_KEYS
+from torchrl_dr.data.keys import K_SAMPLE_KEYS, TRANSITION_KEYS
 
 __all__ = ["generate_dataset", "load_dataset", "K_SAMPLE_KEYS"]
-
-#: keys of the K next-state samples a ``GPModelEnv(num_samples=K)`` writes every step.
-K_SAMPLE_KEYS: tuple[tuple[str, str], ...] = (("next", "observation_samples"), ("next", "reward_samples"))
 
 
 @torch.no_grad()
@@ -50,7 +47,7 @@ def generate_dataset(
 
     Args:
         env: batch-unlocked TorchRL env (``SimulatorEnv`` on P^o or ``GPModelEnv`` on f_hat_n).
-        policy: the data policy (e.g. :class:`torchrl_dr.baselines.EpsilonGreedy`).
+        policy: the data policy (e.g. :class:`torchrl_dr.modules.EpsilonGreedy`).
         num_transitions: |D|.
         out_dir: artefact directory; the buffer goes to ``out_dir/storage``.
         num_envs: parallel episodes.

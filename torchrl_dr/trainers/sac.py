@@ -1,21 +1,20 @@
-"""Non-robust policies from TorchRL parts: SAC (``SACLoss``) and CEM MPC (``CEMPlanner``).
+"""The SAC training loop (TorchRL ``SACLoss``), resumable through the project's one checkpoint format.
 
-They serve twice in the paper's pipeline: trained or planning **on the learned model** f_hat_n
-they are the behaviour policies that generate the offline data of MVR+RFQI / MVR+FQI; trained or
-planning **on the true simulator** P^o they are the SAC / MPC baselines and generate the data of
-RFQI / FQI. This module only wires TorchRL's implementations to our environments (any batch-
-unlocked TorchRL env with ``observation`` / ``action`` / ``reward`` keys: ``SimulatorEnv`` or
-``GPModelEnv``); it does not re-implement SAC or CEM.
+SAC serves twice in the paper's pipeline: trained **on the learned model** f_hat_n it is the
+behaviour policy that generates the offline data of MVR+RFQI / MVR+FQI; trained **on the true
+simulator** P^o it is the SAC baseline and generates the data of RFQI / FQI. This module only
+wires TorchRL's implementation to our environments (any batch-unlocked TorchRL env with
+``observation`` / ``action`` / ``reward`` keys: ``SimulatorEnv`` or ``GPModelEnv``); it does
+not re-implement SAC. The networks are :mod:`torchrl_dr.modules.sac`'s.
 
-Glossary (code name -> paper symbol):
-    epsilon: random-action probability of the epsilon-greedy data rule.
-    CEMPlanner(num_candidates, planning_horizon, top_k, optim_steps): iCEM's samples, horizon,
-        elites and iterations (model queries per step = samples * iterations * horizon).
+Checkpoints are written with :func:`torchrl_dr.checkpointing.save_atomic` and read with
+:func:`torchrl_dr.checkpointing.load_checkpoint_dict` (``weights_only`` loading, a sha256
+integrity record beside the file), the format every trainer and stage of the project uses.
 
-Random numbers: SAC exploration, replay sampling and CEM's action noise use torch's global
-generator (TorchRL's ``SACLoss``, ``RandomSampler`` and ``CEMPlanner`` take no generator), so
-the callers seed it (``torch.manual_seed``) at the start of each stage; the epsilon-greedy rule
-takes an explicit ``torch.Generator``.
+Random numbers: SAC exploration and replay sampling use torch's global generator (TorchRL's
+``SACLoss`` and ``RandomSampler`` take no generator), so the callers seed it
+(``torch.manual_seed``) at the start of each stage. On a CUDA ``device`` the actor samples from
+the CUDA generator, whose state is checkpointed too.
 """
 
 from __future__ import annotations
@@ -28,87 +27,20 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import InteractionType, TensorDictModule
-from torch import nn
+from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, CEMPlanner, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic, tensordict_from_plain, tensordict_to_plain
-from torchrl_dr.envs.torchrl_env import SimulatorEnv
+from torchrl_dr.data.keys import TRANSITION_KEYS
+from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
+from torchrl_dr.trainers.offline import make_adam
 
-__all__ = [
-    "PlanningSimulatorEnv",
-    "make_sac_actor",
-    "make_sac_qvalue",
-    "train_sac",
-    "MPCPolicy",
-    "EpsilonGreedy",
-    "fused_adam",
-]
-
-TRANSITION_KEYS: tuple[Any, ...] = (
-    "observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
-    ("next", "terminated"), ("next", "truncated"),
-)
-
-
-def fused_adam(params: Sequence[torch.Tensor] | Any, lr: float) -> torch.optim.Adam:
-    """Adam with torch's fused kernel (one kernel per step, not per tensor).
-
-    The project's one Adam factory is :func:`torchrl_dr.trainers.offline.make_adam`; this name
-    is kept for existing callers.
-
-    Args:
-        params: parameters (or parameter groups).
-        lr: learning rate.
-
-    Returns:
-        ``make_adam(params, lr, "fused")``.
-    """
-    from torchrl_dr.trainers.offline import make_adam
-
-    return make_adam(params, lr, "fused")
-
-
-def make_sac_actor(obs_dim: int, action_low: torch.Tensor, action_high: torch.Tensor,
-                   hidden: Sequence[int] = (256, 256)) -> ProbabilisticActor:
-    """SAC's tanh-Gaussian actor pi(a | s) on the action box, as TorchRL's SAC example builds it.
-
-    Args:
-        obs_dim: state dimension d_s.
-        action_low, action_high: the action box [d_a] (the tanh is rescaled to it).
-        hidden: hidden layer widths.
-
-    Returns:
-        A ``ProbabilisticActor`` reading ``observation`` and writing ``action`` (the mode under
-        ``ExplorationType.DETERMINISTIC``, a sample under ``RANDOM``).
-    """
-    action_dim = int(action_low.numel())
-    net = nn.Sequential(
-        MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=list(hidden), activation_class=nn.ReLU),
-        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
-    )
-    module = TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"])
-    return ProbabilisticActor(
-        module=module,
-        in_keys=["loc", "scale"],
-        out_keys=["action"],
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_low.float(), "high": action_high.float(), "tanh_loc": False},
-        default_interaction_type=InteractionType.RANDOM,
-        return_log_prob=False,
-    )
-
-
-def make_sac_qvalue(obs_dim: int, action_dim: int, hidden: Sequence[int] = (256, 256)) -> ValueOperator:
-    """SAC's critic Q(s, a): an MLP on [observation, action] writing ``state_action_value``."""
-    net = MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=list(hidden), activation_class=nn.ReLU)
-    return ValueOperator(module=net, in_keys=["observation", "action"])
+__all__ = ["train_sac"]
 
 
 def _env_dims(env: EnvBase) -> tuple[int, torch.Tensor, torch.Tensor]:
@@ -138,6 +70,7 @@ def train_sac(
     checkpoint_every: int = 10_000,
     logger: Logger | None = None,
     update_impl: str = "sacloss",
+    device: str | torch.device = "cpu",
 ) -> tuple[ProbabilisticActor, dict[str, Any]]:
     """Trains SAC (TorchRL ``SACLoss``, twin critics, learned temperature) on ``env``.
 
@@ -171,33 +104,42 @@ def train_sac(
             and the same draws of the global RNG as plain tensor code, ~1.8x the updates/s at
             Reacher sizes, benchmarks/bench_vectorized.py; the weights are copied back into the
             actor after every update block).
+        device: device of the networks, the loss, the optimiser and the update batches. The env
+            stays where it is: observations go to ``device`` for acting and actions come back.
+            The random warm-up actions are drawn on the CPU either way. ``"cpu"`` keeps every
+            checkpoint entry of earlier versions (a CPU run resumes their checkpoints); another
+            device adds ``device`` to the checkpoint's settings and the CUDA generator's state.
 
     Returns:
         ``(actor, info)``: the trained actor and ``{"updates", "update_s", "env_steps",
         "final_return"}`` (update_s: seconds spent in gradient updates).
 
     Raises:
-        ValueError: on a non-positive step count or batch size, or a checkpoint that is corrupt
-            or was written by a run with other settings.
+        ValueError: on a non-positive step count or batch size, ``update_impl="lean"`` off the
+            CPU, or a checkpoint that is corrupt or was written by a run with other settings.
     """
     if update_impl not in ("sacloss", "lean"):
         raise ValueError(f"update_impl must be 'sacloss' or 'lean', got {update_impl!r}")
+    device = torch.device(device)
+    if update_impl == "lean" and device.type != "cpu":
+        raise ValueError(f"update_impl='lean' runs on the CPU only, got device={str(device)!r}; use update_impl='sacloss'")
     for name, v in (("total_steps", total_steps), ("num_envs", num_envs), ("batch_size", batch_size),
                     ("frames_per_batch", frames_per_batch), ("checkpoint_every", checkpoint_every)):
         if v <= 0:
             raise ValueError(f"{name} must be > 0, got {v}")
     obs_dim, low, high = _env_dims(env)
-    actor = make_sac_actor(obs_dim, low, high, hidden)
-    qvalue = make_sac_qvalue(obs_dim, low.numel(), hidden)
+    actor = make_sac_actor(obs_dim, low.to(device), high.to(device), hidden).to(device)
+    qvalue = make_sac_qvalue(obs_dim, low.numel(), hidden).to(device)
     with torch.no_grad():
-        probe = TensorDict({"observation": torch.zeros(1, obs_dim)}, [1])
+        probe = TensorDict({"observation": torch.zeros(1, obs_dim, device=device)}, [1], device=device)
         actor(probe)
         qvalue(probe)
     loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0,
                    action_spec=env.action_spec_unbatched if hasattr(env, "action_spec_unbatched") else env.action_spec)
     loss.make_value_estimator(gamma=gamma)
+    loss.to(device)
     updater = SoftUpdate(loss, tau=tau)
-    optim = fused_adam(loss.parameters(), lr)
+    optim = make_adam(loss.parameters(), lr, "fused")
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(min(buffer_size, total_steps)), batch_size=batch_size)
     lean = None
     if update_impl == "lean":
@@ -220,6 +162,9 @@ def train_sac(
                 "gamma": float(gamma), "tau": float(tau)}
     if lean is not None:  # absent for SACLoss, so older checkpoints still resume
         settings["update_impl"] = update_impl
+    on_cuda = device.type == "cuda"
+    if device.type != "cpu":  # absent on the CPU, so older checkpoints still resume
+        settings["device"] = str(device)
     if checkpoint_path is not None and Path(checkpoint_path).is_file():
         ck = load_checkpoint_dict(checkpoint_path, ("settings", "steps", "updates", "update_s", "ep_return", "finished",
                                                     "next_report", "td", "loss", "optim", "replay_buffer",
@@ -236,6 +181,8 @@ def train_sac(
         steps, updates, update_s = int(ck["steps"]), int(ck["updates"]), float(ck["update_s"])
         ep_return, finished, next_report = ck["ep_return"], list(ck["finished"]), float(ck["next_report"])
         torch.set_rng_state(ck["torch_rng"])
+        if on_cuda:
+            torch.cuda.set_rng_state(ck["cuda_rng"], device)
         if ck["env_rng"] is not None:
             env.rng.set_state(ck["env_rng"])
         if sim is not None:
@@ -252,6 +199,7 @@ def train_sac(
                 "env_rng": env.rng.get_state() if isinstance(getattr(env, "rng", None), torch.Generator) else None,
                 "queries": getattr(sim, "num_queries", 0) - queries_at_start,
                 **({"lean": lean.full_state()} if lean is not None else {}),
+                **({"cuda_rng": torch.cuda.get_rng_state(device)} if on_cuda else {}),
             }, checkpoint_path)
             next_checkpoint += checkpoint_every
         for _ in range(steps_per_block):
@@ -260,9 +208,13 @@ def train_sac(
             with torch.no_grad():
                 if steps < init_random_steps:
                     td.set("action", low + (high - low) * torch.rand(num_envs, low.numel()))
-                else:
+                elif (td.device or torch.device("cpu")) == device:
                     with set_exploration_type(ExplorationType.RANDOM):
                         actor(td)
+                else:  # act on the device, step the env where it lives
+                    with set_exploration_type(ExplorationType.RANDOM):
+                        acted = actor(td.select("observation").to(device))
+                    td.set("action", acted.get("action").to(td.device))
             td, next_td = env.step_and_maybe_reset(td)
             rb.extend(td.select(*TRANSITION_KEYS).to_tensordict())
             ep_return += td.get(("next", "reward")).reshape(num_envs).float()
@@ -277,6 +229,8 @@ def train_sac(
             t0 = time.perf_counter()
             for _ in range(n_up):
                 batch = rb.sample()
+                if device.type != "cpu":
+                    batch = batch.to(device)
                 if lean is not None:
                     lean.update(batch["observation"][None], batch["action"][None],
                                 batch["next", "reward"].reshape(1, -1), batch["next", "observation"][None],
@@ -312,111 +266,3 @@ def train_sac(
     info = {"updates": updates, "update_s": update_s, "env_steps": steps,
             "final_return": (sum(recent) / len(recent)) if recent else None}
     return actor, info
-
-
-class PlanningSimulatorEnv(SimulatorEnv):
-    """``SimulatorEnv`` for MPC rollouts that survive numerical divergence of the dynamics.
-
-    CEM samples aggressive action sequences; from fast states an explicit-Euler system can
-    leave floating-point range within the planning horizon. A candidate whose next state is
-    non-finite is frozen at its last finite state and earns the reward lower bound
-    ``sim.reward_bounds[0]`` (so CEM ranks it last) instead of aborting the whole plan.
-    Every query still counts; :attr:`num_diverged` counts the frozen transitions.
-    """
-
-    num_diverged = 0
-
-    def _step(self, tensordict):
-        sim = self.simulator
-        state = tensordict.get("observation")
-        action = tensordict.get("action")
-        nxt = sim.query(state, action, generator=self.rng)
-        finite = torch.isfinite(nxt).all(-1)
-        if not bool(finite.all()):
-            self.num_diverged += int((~finite).sum())
-            nxt = torch.where(finite.unsqueeze(-1), nxt, state.to(nxt.dtype))
-        reward = sim.reward(state, action, nxt)
-        reward = torch.where(finite, reward, torch.full_like(reward, float(sim.reward_bounds[0])))
-        step_count = tensordict.get("step_count", None)
-        if step_count is None:
-            step_count = torch.zeros(*tensordict.batch_size, 1, dtype=torch.int64, device=self.device)
-        step_count = step_count + 1
-        return TensorDict(
-            {"observation": nxt, "reward": reward.unsqueeze(-1), "step_count": step_count,
-             **self._flags(step_count)},
-            batch_size=tensordict.batch_size, device=self.device,
-        )
-
-
-class MPCPolicy(nn.Module):
-    """CEM model-predictive control with TorchRL's ``CEMPlanner``, replanning every step.
-
-    The planner rolls candidate action sequences out in ``env`` (the learned model for the
-    behaviour policy, the true ``SimulatorEnv`` for the MPC baseline, whose queries are then
-    counted by its simulator) and returns the first action of the elite mean.
-
-    Args:
-        env: batch-unlocked TorchRL env with ``batch_size=[]`` used for planning.
-        num_candidates, planning_horizon, top_k, optim_steps: CEM's samples, horizon, elites
-            and iterations.
-    """
-
-    def __init__(self, env: EnvBase, num_candidates: int = 30, planning_horizon: int = 15, top_k: int = 6,
-                 optim_steps: int = 5) -> None:
-        super().__init__()
-        if not 0 < top_k <= num_candidates:
-            raise ValueError(f"top_k must be in [1, num_candidates={num_candidates}], got {top_k}")
-        if planning_horizon <= 0 or optim_steps <= 0:
-            raise ValueError(
-                f"planning_horizon and optim_steps must be > 0, got {planning_horizon} and {optim_steps}"
-            )
-        self.env = env
-        self.planner = CEMPlanner(env, planning_horizon=planning_horizon, optim_steps=optim_steps,
-                                  num_candidates=num_candidates, top_k=top_k)
-        self.queries_per_step = num_candidates * optim_steps * planning_horizon
-
-    @torch.no_grad()
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Writes ``action`` [B, d_a] planned from ``observation`` [B, d_s]."""
-        obs = tensordict.get("observation")
-        batch = tensordict.batch_size
-        start = TensorDict(
-            {"observation": obs, "step_count": torch.zeros(*batch, 1, dtype=torch.int64)}, batch_size=batch
-        )
-        action = self.planner.planning(start)
-        tensordict.set("action", action.to(obs.dtype))
-        return tensordict
-
-
-class EpsilonGreedy(nn.Module):
-    """The data rule of the paper: with probability epsilon a uniform action, else the policy's.
-
-    Args:
-        policy: TensorDict callable (``observation`` -> ``action``), run deterministically.
-        action_low, action_high: the action box [d_a].
-        epsilon: random-action probability in [0, 1].
-        generator: generator of the coin flips and the uniform actions.
-    """
-
-    def __init__(self, policy: Callable[[TensorDictBase], TensorDictBase], action_low: torch.Tensor,
-                 action_high: torch.Tensor, epsilon: float, generator: torch.Generator) -> None:
-        super().__init__()
-        if not 0.0 <= epsilon <= 1.0:
-            raise ValueError(f"epsilon must be a probability in [0, 1], got {epsilon}")
-        self.policy = policy
-        self.low, self.high, self.epsilon, self.generator = action_low, action_high, float(epsilon), generator
-
-    @torch.no_grad()
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Writes ``action`` (epsilon-greedy) into ``tensordict``."""
-        shape = (*tensordict.batch_size, self.low.numel())
-        coin = torch.rand(tensordict.batch_size, generator=self.generator)
-        uniform = self.low + (self.high - self.low) * torch.rand(shape, generator=self.generator)
-        if self.epsilon < 1.0:
-            with set_exploration_type(ExplorationType.DETERMINISTIC):
-                greedy = self.policy(tensordict.select("observation")).get("action")
-        else:
-            greedy = uniform
-        action = torch.where((coin < self.epsilon).unsqueeze(-1), uniform.to(greedy.dtype), greedy)
-        tensordict.set("action", action)
-        return tensordict

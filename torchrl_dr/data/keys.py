@@ -1,0 +1,21 @@
+"""The keys of offline transition data (docs/CONTRACTS.md, "Offline transition data").
+
+Glossary (key -> paper symbol): ``observation`` s, ``action`` a, ``("next", "observation")``
+s', ``("next", "reward")`` r(s, a, s'); with K-sample data ``("next", "observation_samples")``
+the K next states s'_1..s'_K ~ P_f_hat(s, a) and ``("next", "reward_samples")`` their rewards.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["TRANSITION_KEYS", "K_SAMPLE_KEYS"]
+
+#: the entries of one transition every dataset and replay buffer of the project holds.
+TRANSITION_KEYS: tuple[Any, ...] = (
+    "observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
+    ("next", "terminated"), ("next", "truncated"),
+)
+
+#: keys of the K next-state samples a ``GPModelEnv(num_samples=K)`` writes every step.
+K_SAMPLE_KEYS: tuple[tuple[str, str], ...] = (("next", "observation_samples"), ("next", "reward_samples"))
