@@ -61,7 +61,7 @@ def _offline(robust: bool, batch_size: int, fused: bool, updates: int) -> float:
     from torchrl.objectives import SoftUpdate
 
     from torchrl_dr.envs import make_simulator
-    from torchrl_dr.pipeline.offline import build_loss
+    from torchrl_dr.pipeline.stages.offline import build_loss
 
     sim = make_simulator("pendulum")
     method = {"robust": robust, "rho": 0.5, "divergence": "tv", "k_samples": 0}

@@ -10,7 +10,7 @@ batch 256 (conf/behavior/sac.yaml).
 Per algorithm:
 
 * ``single``: one run through the project's own path (``OfflineTrainer.step`` on the loss of
-  ``pipeline.offline.build_loss``; SAC: ``SACLoss`` + fused Adam + ``SoftUpdate`` on replay-buffer
+  ``pipeline.stages.offline.build_loss``; SAC: ``SACLoss`` + fused Adam + ``SoftUpdate`` on replay-buffer
   samples, as ``trainers.sac.train_sac``);
 * ``reference``: a plain-PyTorch (cleanrl / BCQ-author style) implementation of the same update,
   written below (separate ``nn.Linear`` layers, two critic modules, global RNG);
@@ -53,7 +53,7 @@ from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.modules import BatchedMLP
-from torchrl_dr.pipeline.offline import build_loss
+from torchrl_dr.pipeline.stages.offline import build_loss
 from torchrl_dr.trainers import OfflineTrainer
 from torchrl_dr.trainers.vectorized import VectorizedOfflineTrainer
 from torchrl_dr.trainers.vectorized_sac import StackedSAC

@@ -310,7 +310,7 @@ def test_build_loss_passes_the_new_settings_and_rebuilds_old_artefacts() -> None
     from omegaconf import OmegaConf
 
     from torchrl_dr.config import MethodConfig
-    from torchrl_dr.pipeline.offline import build_loss
+    from torchrl_dr.pipeline.stages.offline import build_loss
 
     env = {"name": "pendulum"}
     algo = {"gamma": 0.99, "angle_features": True}

@@ -230,7 +230,7 @@ def test_offline_policy_decodes_eval_policy_samples_candidates(smoke):
     from omegaconf import OmegaConf
     from tensordict import TensorDict
 
-    from torchrl_dr.pipeline.offline import load_offline_policy
+    from torchrl_dr.pipeline.stages.offline import load_offline_policy
 
     run_dir, _ = smoke
     env_cfg = OmegaConf.to_container(OmegaConf.load(run_dir / "config.yaml").env, resolve=True)

@@ -22,7 +22,7 @@ from torchrl_dr.checkpointing import (
     tensordict_from_plain,
     tensordict_to_plain,
 )
-from torchrl_dr.pipeline import offline as offline_mod
+from torchrl_dr.pipeline.stages import offline as offline_mod
 from torchrl_dr.pipeline import stages
 from torchrl_dr.data import load_dataset
 from torchrl_dr.objectives import FQILoss

@@ -128,7 +128,7 @@ def _stages_accept(cfg) -> None:
     from torchrl_dr.eval.harness import Perturbation, evaluation_sims
     from torchrl_dr.models import GPDynamicsModel
     from torchrl_dr.pipeline import stages
-    from torchrl_dr.pipeline.offline import build_loss
+    from torchrl_dr.pipeline.stages.offline import build_loss
     from torchrl_dr.trainers import OfflineTrainer
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 

@@ -857,7 +857,7 @@ def _validate_loss_kwargs(cfg: Any) -> None:
     """Builds the loss of every method the run trains (cheap: small networks, no data)."""
     from omegaconf import OmegaConf
 
-    from torchrl_dr.pipeline.offline import build_loss
+    from torchrl_dr.pipeline.stages.offline import build_loss
 
     def plain(node: Any) -> Any:
         return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node

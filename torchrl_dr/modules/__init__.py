@@ -11,6 +11,7 @@ from torchrl_dr.modules.bcq import (
     TwinCritic,
     mlp,
 )
+from torchrl_dr.modules.device import OnDevice, on_device
 from torchrl_dr.modules.exploration import EpsilonGreedy
 from torchrl_dr.modules.mpc import MPCPolicy
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
@@ -28,6 +29,8 @@ __all__ = [
     "make_sac_qvalue",
     "MPCPolicy",
     "EpsilonGreedy",
+    "OnDevice",
+    "on_device",
     "BatchedLinear",
     "BatchedMLP",
     "linears_of",

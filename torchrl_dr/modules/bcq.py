@@ -165,13 +165,23 @@ class ActionVAE(nn.Module):
         return torch.tanh(self.decoder(torch.cat([obs, z], -1)))
 
     def sample_latent(self, shape: Sequence[int], generator: torch.Generator | None, like: Tensor) -> Tensor:
-        """Clipped standard normal latents of shape [*shape, latent_dim]."""
-        z = torch.randn(*shape, self.latent_dim, generator=generator, dtype=like.dtype, device=like.device)
-        return z.clamp(-self.latent_clip, self.latent_clip)
+        """Clipped standard normal latents of shape [*shape, latent_dim], on ``like``'s device and dtype.
+
+        A generator on another device than ``like`` (a loss's CPU generator driving networks on
+        CUDA) draws on its own device, and the latents are copied: the stream of draws is the
+        generator's whatever device the networks are on.
+        """
+        where = generator.device if generator is not None else like.device
+        z = torch.randn(*shape, self.latent_dim, generator=generator, dtype=like.dtype, device=where)
+        return z.to(like.device).clamp(-self.latent_clip, self.latent_clip)
 
     def forward(self, obs: Tensor, action: Tensor, noise: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Reconstruction with the reparameterised latent mean + std * noise; returns (recon, mean, std)."""
+        """Reconstruction with the reparameterised latent mean + std * noise; returns (recon, mean, std).
+
+        ``noise`` drawn on another device (a loss's CPU generator) is copied to the networks' device.
+        """
         mean, std = self.encode(obs, action)
+        noise = noise.to(mean.device)
         return self.decode(obs, mean + std * noise), mean, std
 
 

@@ -16,6 +16,11 @@
 Each stage's artefact is content-addressed by its settings and upstream artefacts
 (:class:`~torchrl_dr.pipeline.artefacts.ArtefactStore`), so a rerun skips finished stages.
 The ``queries`` of a method are the sum of the true-simulator counters of the stages it consumed.
+
+This module is wiring only: it decides which stages run, builds each stage's typed config from
+the root config (``<StageConfig>.from_config``), its artefact key (exactly the entries of the
+earlier versions, plus ``device`` off the CPU for the stages that compute on it) and its
+inputs; the work is in :mod:`torchrl_dr.pipeline.stages`.
 """
 
 from __future__ import annotations
@@ -30,14 +35,13 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_dr.envs import PlanningSimulatorEnv
 from torchrl_dr import registry
 from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, perturbation_configs, validate
-from torchrl_dr.envs.torchrl_env import SimulatorEnv
-from torchrl_dr.eval.harness import EvalMethod, Perturbation, evaluate, write_results
+from torchrl_dr.envs import PlanningSimulatorEnv, SimulatorEnv
+from torchrl_dr.eval.harness import EvalMethod, Perturbation
 from torchrl_dr.eval.report import make_report
 from torchrl_dr.loggers import make_logger
-from torchrl_dr.pipeline import offline as offline_mod
+from torchrl_dr.modules import on_device
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore
 from torchrl_dr.pipeline.timing import StageTimer, process_peak_rss_mb
@@ -101,6 +105,8 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     env_cfg = _plain(cfg.env)
     seed = int(cfg.seed)
     progress = bool(cfg.progress)
+    device = str(cfg.device) if "device" in cfg else "cpu"
+    on_dev = stages.device_key(device)  # {} on the CPU: the keys (and hashes) of earlier versions
     nominal = stages.build_simulator(env_cfg)
     kind = cfg.behavior.kind
     online_label = registry.online_label(kind)
@@ -119,10 +125,11 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
                 if getattr(cfg.algo, k).enabled and PLANNER_LABELS[k] in wanted}
     need_true_policy = online_label in wanted or any(m.data == "simulator" for m in enabled.values())
     need_model_policy = any(m.data == "model" for m in enabled.values())
+    stage_log = log if progress else None
 
     # ---------------------------------------------------------------- 1. MVR model
     mvr_key = {**common_key, "model": _plain(cfg.model), "collector": _plain(cfg.collector)}
-    mvr = store.run("mvr", mvr_key, stages.mvr_stage(env_cfg, _plain(cfg.model), _plain(cfg.collector), seed, progress))
+    mvr = store.run("mvr", mvr_key, stages.mvr_stage(stages.MVRStageConfig.from_config(cfg)))
 
     logger_cfg = _plain(cfg.logger) if "logger" in cfg else None
 
@@ -143,32 +150,39 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         return SimulatorEnv(sim, seed=stages.stage_seed(seed, "true_env", tag)), sim
 
     # ---------------------------------------------------------------- 2./3. behaviour policies
-    behavior_arts: dict[str, Artefact | None] = {}
+    behavior_arts: dict[str, Artefact | None] = {"model": None, "true": None}  # MPC: no training
     if kind == "sac":
         sac_cfg = _plain(cfg.behavior.sac)
         # checkpoint_every decides when checkpoints are written, not what is trained: not in the key
         sac_common = {k: v for k, v in sac_cfg.items() if k not in ("model_steps", "true_steps", "checkpoint_every")}
-        behavior_arts["model"] = None if not need_model_policy else store.run(
-            "behavior_model", {"mvr": mvr.key_hash, "sac": sac_common, "steps": sac_cfg["model_steps"], "seed": seed},
-            stages.sac_stage(lambda: model_env("mean", "sac"), sac_cfg, sac_cfg["model_steps"],
-                             stages.stage_seed(seed, "sac", "model"), log if progress else None,
-                             logger_for("behavior_model")))
-        behavior_arts["true"] = None if not need_true_policy else store.run(
-            "baseline_true", {**common_key, "sac": sac_common, "steps": sac_cfg["true_steps"]},
-            stages.sac_stage(lambda: true_env("sac"), sac_cfg, sac_cfg["true_steps"],
-                             stages.stage_seed(seed, "sac", "true"), log if progress else None,
-                             logger_for("baseline_true")))
-    else:
-        behavior_arts["model"] = None  # MPC needs no training: it plans in the env it is given
-        behavior_arts["true"] = None
+        if need_model_policy:
+            behavior_arts["model"] = store.run(
+                "behavior_model",
+                {"mvr": mvr.key_hash, "sac": sac_common, "steps": sac_cfg["model_steps"], "seed": seed, **on_dev},
+                stages.sac_stage(lambda: model_env("mean", "sac"),
+                                 stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.model_steps,
+                                                                   stages.stage_seed(seed, "sac", "model")),
+                                 log, logger_for("behavior_model")))
+        if need_true_policy:
+            behavior_arts["true"] = store.run(
+                "baseline_true", {**common_key, "sac": sac_common, "steps": sac_cfg["true_steps"], **on_dev},
+                stages.sac_stage(lambda: true_env("sac"),
+                                 stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.true_steps,
+                                                                   stages.stage_seed(seed, "sac", "true")),
+                                 log, logger_for("baseline_true")))
     mpc_cfg = _plain(cfg.behavior.mpc)
+    mpc_typed = OmegaConf.to_object(cfg.behavior.mpc)
+
+    def sac_policy(source: str):
+        """The trained SAC actor of ``source``, acting on ``device`` for CPU envs."""
+        return on_device(stages.load_sac_actor(behavior_arts[source].path, nominal, device), device)
 
     def behaviour_policy(source: str) -> Callable[[Any, Any], Any]:
         def factory(env, sim):
             if kind == "sac":
-                return stages.load_sac_actor(behavior_arts[source].path, sim)
+                return sac_policy(source)
             planner_env = env if source == "model" else PlanningSimulatorEnv(sim, seed=stages.stage_seed(seed, "mpc"))
-            return stages.make_mpc_policy(planner_env, mpc_cfg)
+            return stages.make_mpc_policy(planner_env, mpc_typed)
         return factory
 
     def behaviour_hash(source: str) -> str:
@@ -188,30 +202,27 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     datasets: dict[tuple[str, float], Artefact] = {}
     for (source, eps), k in sorted(needs.items()):
         key = {"source": source, "epsilon": eps, "k_samples": k, "dataset": dataset_cfg,
-               "behavior": behaviour_hash("model" if source == "model" else "true"), "upstream": mvr.key_hash if source == "model" else None,
-               **common_key}
-        env_factory = (lambda k=k: model_env(dataset_cfg["model_mode"], "data", k)) if source == "model" else (
+               "behavior": behaviour_hash("model" if source == "model" else "true"),
+               "upstream": mvr.key_hash if source == "model" else None, **common_key}
+        env_factory = (lambda k=k: model_env(cfg.behavior.dataset.model_mode, "data", k)) if source == "model" else (
             lambda: true_env("data"))
         policy_source = "model" if source == "model" else "true"
+        ds_config = stages.DatasetStageConfig.from_config(cfg, eps, k, stages.stage_seed(seed, "dataset", source, eps))
         datasets[(source, eps)] = store.run(
-            f"dataset_{source}", key,
-            stages.dataset_stage(env_factory, behaviour_policy(policy_source), dataset_cfg, eps, k,
-                                 stages.stage_seed(seed, "dataset", source, eps), log if progress else None))
+            f"dataset_{source}", key, stages.dataset_stage(env_factory, behaviour_policy(policy_source), ds_config, log))
 
     # ---------------------------------------------------------------- 5. offline methods
     algo_common = {k: v for k, v in _plain(cfg.algo).items() if k not in METHOD_LABELS and k not in PLANNER_LABELS}
     methods: list[EvalMethod] = []
     for name, m in enabled.items():
         ds = datasets[(m.data, float(m.epsilon))]
-        mcfg = _plain(m)
         art = store.run(
-            f"offline_{name}", {"dataset": ds.key_hash, "method": mcfg, "algo": algo_common, "seed": seed},
-            offline_mod.offline_stage(ds.path, mcfg, algo_common, env_cfg,
-                                      stages.stage_seed(seed, "offline", name), progress,
-                                      logger_for(f"offline_{name}")))
+            f"offline_{name}", {"dataset": ds.key_hash, "method": _plain(m), "algo": algo_common, "seed": seed, **on_dev},
+            stages.offline_stage(ds.path, stages.OfflineStageConfig.from_config(cfg, name, stages.stage_seed(
+                seed, "offline", name)), logger_for(f"offline_{name}")))
         upstream = mvr.queries if m.data == "model" else behaviour_queries("true") + ds.queries
-        policy = offline_mod.load_offline_policy(art.path, env_cfg, int(cfg.eval.policy_samples))
-        methods.append(EvalMethod(METHOD_LABELS[name], policy, queries=upstream))
+        policy = stages.load_offline_policy(art.path, env_cfg, int(cfg.eval.policy_samples), device)
+        methods.append(EvalMethod(METHOD_LABELS[name], on_device(policy, device), queries=upstream))
 
     # planning on the learned model (MVR+RFVI / MVR+FVI): no data, no query beyond MVR's
     for name, p in planners.items():
@@ -219,22 +230,21 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         # checkpoint_every decides when checkpoints are written, not what is fitted: not in the key
         key = {"mvr": mvr.key_hash, "planner": {k: v for k, v in pcfg.items() if k not in ("checkpoint_every", "tag")},
                "seed": seed}
-        pseed = stages.stage_seed(seed, "planner", name)
-        art = store.run(f"planner_{name}", key,
-                        stages.planner_stage(mvr.path, env_cfg, pcfg, pseed, log if progress else None))
+        p_config = stages.PlannerStageConfig.from_config(cfg, name, stages.stage_seed(seed, "planner", name))
+        art = store.run(f"planner_{name}", key, stages.planner_stage(mvr.path, p_config, log))
         label = PLANNER_LABELS[name] + (f" [{p.tag}]" if p.tag else "")
-        methods.append(EvalMethod(label, stages.load_planner_policy(art.path, mvr.path, env_cfg, pcfg, pseed),
+        methods.append(EvalMethod(label, stages.load_planner_policy(art.path, mvr.path, env_cfg, p_config.planner,
+                                                                    p_config.seed),
                                   queries=mvr.queries + art.queries))
     if bool(cfg.eval.zero_action):
         methods.append(EvalMethod(ZERO_ACTION_LABEL, stages.zero_action_policy(nominal), queries=0))
 
     # the online baseline (SAC on P^o, or MPC planning in P^o)
     if online_label in wanted and kind == "sac":
-        methods.append(EvalMethod(online_label, stages.load_sac_actor(behavior_arts["true"].path, nominal),
-                                  queries=behaviour_queries("true")))
+        methods.append(EvalMethod(online_label, sac_policy("true"), queries=behaviour_queries("true")))
     elif online_label in wanted:
         plan_sim = stages.build_simulator(env_cfg)
-        mpc = stages.make_mpc_policy(PlanningSimulatorEnv(plan_sim, seed=stages.stage_seed(seed, "mpc_eval")), mpc_cfg)
+        mpc = stages.make_mpc_policy(PlanningSimulatorEnv(plan_sim, seed=stages.stage_seed(seed, "mpc_eval")), mpc_typed)
         methods.append(EvalMethod(online_label, mpc, queries=0, planning_counter=lambda: plan_sim.num_queries))
     methods.sort(key=lambda e: registry.method_sort_key(e.label))
     if not methods:
@@ -244,16 +254,10 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     perts = [Perturbation(name=k, knob=p.knob, values=list(p["values"]), mode=p.mode, fixed=dict(p.fixed))
              for k, p in perturbation_configs(cfg).items()]
     eval_key = {"methods": [[e.label, e.queries] for e in methods],
-                "upstream": sorted(a["artefact"] for a in store.entries), "eval": _plain(cfg.eval), **common_key}
-
-    def eval_run(out: Path, work: Path) -> dict[str, Any]:
-        torch.manual_seed(stages.stage_seed(seed, "eval"))
-        rows = evaluate(nominal, methods, perts, episodes=int(cfg.eval.episodes), seed=seed,
-                        progress=log if progress else None)
-        write_results(rows, out / "results.csv")
-        return {"rows": len(rows)}
-
-    ev = store.run("evaluation", eval_key, eval_run)
+                "upstream": sorted(a["artefact"] for a in store.entries), "eval": _plain(cfg.eval), **common_key,
+                **on_dev}
+    ev = store.run("evaluation", eval_key, stages.evaluation_stage(
+        nominal, methods, perts, stages.EvaluationStageConfig.from_config(cfg), log))
     results = run_dir / "results.csv"
     shutil.copyfile(ev.path / "results.csv", results)
     report = make_report(results, run_dir, plots=bool(cfg.eval.plot), echo=True)

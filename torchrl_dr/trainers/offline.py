@@ -127,6 +127,9 @@ class OfflineTrainer:
         resume: load ``checkpoint_dir/checkpoint.pt`` if it exists when :meth:`train` starts.
         progress_bar: show a tqdm progress bar.
         seed: seed of the minibatch sampler's generator.
+        device: device of the loss module (the trainer moves it there) and of its minibatches
+            (sampled from the replay buffer where it lives, then copied); ``None``: neither is
+            moved (the CPU default, every earlier result unchanged).
     """
 
     def __init__(
@@ -151,6 +154,7 @@ class OfflineTrainer:
         resume: bool = True,
         progress_bar: bool = True,
         seed: int = 0,
+        device: str | torch.device | None = None,
     ) -> None:
         if not isinstance(loss_module, LossModule):
             raise ValueError(f"loss_module must be a torchrl LossModule, got {type(loss_module).__name__}")
@@ -177,6 +181,9 @@ class OfflineTrainer:
             raise ValueError("replay_buffer is empty: nothing to train on")
         if logger is not None and not isinstance(logger, Logger):
             raise ValueError(f"logger must be a torchrl Logger, got {type(logger).__name__}")
+        self.device = torch.device(device) if device is not None else None
+        if self.device is not None:
+            loss_module.to(self.device)
         self.loss_module = loss_module
         self.replay_buffer = replay_buffer
         self.total_updates = total_updates
@@ -204,6 +211,8 @@ class OfflineTrainer:
     def step(self) -> TensorDictBase:
         """One gradient update on a fresh minibatch; returns the loss outputs (detached)."""
         batch = self.replay_buffer.sample(self.batch_size)
+        if self.device is not None:
+            batch = batch.to(self.device)
         out = self.loss_module(batch)
         losses = [value for key, value in out.items() if key.startswith("loss_")]
         if not losses:

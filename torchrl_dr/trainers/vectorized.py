@@ -3,7 +3,7 @@
 :class:`VectorizedOfflineTrainer` takes S project loss modules (:class:`~torchrl_dr.objectives.FQILoss`
 or :class:`~torchrl_dr.objectives.RFQILoss` with ``sample_mode="single"``, ``divergence="tv"``),
 one per run, built as the sequential pipeline builds them (``torch.manual_seed(seed)`` then
-:func:`torchrl_dr.pipeline.offline.build_loss`). It stacks their networks along a run dimension
+:func:`torchrl_dr.pipeline.stages.offline.build_loss`). It stacks their networks along a run dimension
 (:mod:`torchrl_dr.modules.batched`) and does, for every run at once, exactly the update of
 :class:`~torchrl_dr.trainers.OfflineTrainer` on that loss:
 

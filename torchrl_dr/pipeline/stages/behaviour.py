@@ -1,0 +1,138 @@
+"""The behaviour policies and the online baselines: the SAC stage and CEM MPC.
+
+SAC (TorchRL ``SACLoss``, :func:`torchrl_dr.trainers.sac.train_sac`) is trained on an env: the
+learned model for the behaviour policy of MVR+RFQI / MVR+FQI, P^o for the SAC baseline (and the
+data of RFQI / FQI). CEM MPC needs no training: :func:`make_mpc_policy` plans in the env it is
+given.
+
+Device: SAC's networks, loss and updates run on ``device``; the env stays on the CPU and
+observations / actions cross at the boundary (:func:`torchrl_dr.modules.on_device`). CEM plans
+in its (CPU) env and runs on the CPU.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Union
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.envs import EnvBase
+from torchrl.record.loggers import Logger
+
+from torchrl_dr.checkpointing import load_tensors, save_atomic
+from torchrl_dr.config import MPCConfig, SACConfig
+from torchrl_dr.envs.simulator import Simulator
+from torchrl_dr.modules import MPCPolicy, make_sac_actor
+from torchrl_dr.pipeline.stages.common import StageFn, projected_fraction
+from torchrl_dr.trainers.sac import train_sac
+
+__all__ = ["SACStageConfig", "sac_stage", "load_sac_actor", "make_mpc_policy"]
+
+
+@dataclass(frozen=True)
+class SACStageConfig:
+    """Settings of one SAC stage.
+
+    Attributes:
+        sac: SAC's hyperparameters (``behavior.sac``).
+        steps: environment steps to train for (``model_steps`` or ``true_steps``).
+        seed: seed of torch's global generator (SAC's exploration and replay sampling).
+        device: where the networks and updates run.
+        progress: send progress lines to the stage's ``log``.
+    """
+
+    sac: SACConfig
+    steps: int
+    seed: int
+    device: str = "cpu"
+    progress: bool = False
+
+    @classmethod
+    def from_config(cls, cfg: DictConfig, steps: int, seed: int) -> "SACStageConfig":
+        """The stage's settings from the root config, for ``steps`` steps and the stage's ``seed``."""
+        return cls(sac=OmegaConf.to_object(cfg.behavior.sac), steps=int(steps), seed=int(seed),
+                   device=str(cfg.device), progress=bool(cfg.progress))
+
+
+def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], config: SACStageConfig,
+              log: Callable[[str], None] | None = None,
+              logger_factory: Callable[[Path], Logger | None] | None = None) -> StageFn:
+    """Stage: SAC (TorchRL ``SACLoss``) for ``config.steps`` environment steps; writes ``actor.pt``.
+
+    Args:
+        env_factory: returns ``(env, true_sim)``; the stage's ``queries`` are
+            ``true_sim.num_queries`` afterwards (0 for the learned model, ``steps`` on P^o).
+        config: the stage's settings.
+        log: progress callable (used when ``config.progress``).
+        logger_factory: ``artefact_dir -> Logger`` receiving SAC's scalars (see
+            :func:`torchrl_dr.loggers.make_logger`); None: no scalar logs.
+
+    Returns:
+        The stage function; ``meta`` holds ``queries``, ``projected_fraction`` and
+        :func:`~torchrl_dr.trainers.sac.train_sac`'s info (updates, update_s, env_steps,
+        final_return).
+    """
+    sac = config.sac
+
+    def run(out: Path, work: Path) -> dict[str, Any]:
+        torch.manual_seed(config.seed)
+        env, true_sim = env_factory()
+        logger = logger_factory(out) if logger_factory is not None else None
+        before = true_sim.num_queries
+        actor, info = train_sac(
+            env, config.steps, num_envs=sac.num_envs, init_random_steps=sac.init_random_steps,
+            frames_per_batch=sac.frames_per_batch, utd_ratio=sac.utd_ratio, batch_size=sac.batch_size,
+            buffer_size=sac.buffer_size, lr=sac.lr, hidden=list(sac.hidden), gamma=sac.gamma, tau=sac.tau,
+            progress=log if config.progress else None, checkpoint_path=work / "sac_checkpoint.pt",
+            checkpoint_every=sac.checkpoint_every, logger=logger, device=config.device,
+        )
+        save_atomic({"state_dict": actor.state_dict(), "hidden": [int(h) for h in sac.hidden]}, out / "actor.pt")
+        return {"queries": true_sim.num_queries - before, "projected_fraction": projected_fraction(env), **info}
+
+    return run
+
+
+def load_sac_actor(path: Path | str, sim: Simulator, device: str | torch.device = "cpu"):
+    """Rebuilds the SAC actor saved by :func:`sac_stage` for the action box of ``sim``.
+
+    Args:
+        path: the SAC stage's artefact directory.
+        sim: supplies the state dimension and the action box.
+        device: where the actor's parameters go.
+
+    Returns:
+        The ``ProbabilisticActor`` (``observation`` -> ``action``).
+
+    Raises:
+        ValueError: ``actor.pt`` is missing, corrupt, unsafe, or not a SAC actor record.
+    """
+    blob = load_tensors(Path(path) / "actor.pt", "SAC actor artefact")
+    if not (isinstance(blob, dict) and {"state_dict", "hidden"} <= set(blob)):
+        got = sorted(blob) if isinstance(blob, dict) else type(blob).__name__
+        raise ValueError(f"SAC actor artefact {Path(path) / 'actor.pt'} holds {got}; expected 'state_dict' and 'hidden'")
+    low, high = sim.action_bounds
+    actor = make_sac_actor(sim.state_dim, low.to(device), high.to(device), blob["hidden"]).to(device)
+    actor.load_state_dict(blob["state_dict"])
+    return actor
+
+
+def make_mpc_policy(env: EnvBase, mpc_cfg: Union[MPCConfig, Mapping[str, Any]]) -> MPCPolicy:
+    """CEM MPC (TorchRL ``CEMPlanner``) planning in ``env`` with the ``behavior.mpc`` settings.
+
+    Args:
+        env: the planning env (the learned model, or ``PlanningSimulatorEnv`` on P^o).
+        mpc_cfg: ``MPCConfig``, or a mapping of its fields (checked by building one).
+
+    Returns:
+        The ``MPCPolicy``.
+
+    Raises:
+        TypeError: a mapping with keys ``MPCConfig`` does not have.
+        ValueError: settings ``MPCPolicy`` refuses.
+    """
+    mpc = mpc_cfg if isinstance(mpc_cfg, MPCConfig) else MPCConfig(**dict(mpc_cfg))
+    return MPCPolicy(env, num_candidates=int(mpc.num_candidates), planning_horizon=int(mpc.planning_horizon),
+                     top_k=int(mpc.top_k), optim_steps=int(mpc.optim_steps))

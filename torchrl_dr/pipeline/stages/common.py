@@ -1,0 +1,86 @@
+"""What every stage shares: per-stage seeds, the nominal simulator, the device's share of a key.
+
+A stage is a function ``(out_dir, work_dir) -> meta`` built from a typed stage config (a frozen
+dataclass of each stage module, made from the hydra config at the runner's edge); ``meta``
+holds ``queries``: the true-simulator queries the stage itself made, read from the simulator's
+counter (``sim.num_queries``), never computed from the config.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, Union
+
+import torch
+from torchrl.envs import EnvBase
+
+from torchrl_dr.config import EnvConfig
+from torchrl_dr.envs import make_simulator
+from torchrl_dr.envs.simulator import Simulator
+
+__all__ = ["StageFn", "stage_seed", "device_key", "build_simulator", "as_record", "projected_fraction"]
+
+#: a stage: ``(artefact_dir, work_dir) -> meta``.
+StageFn = Callable[[Path, Path], dict[str, Any]]
+#: the ``env`` config, typed (``EnvConfig``) or as the plain mapping recorded in an artefact.
+EnvLike = Union[EnvConfig, Mapping[str, Any]]
+
+
+def stage_seed(seed: int, *parts: Any) -> int:
+    """A seed for one stage derived from the run's master seed and the stage's identity.
+
+    Args:
+        seed: master seed of the run.
+        *parts: names that identify the stage (e.g. ``"sac", "true"``).
+
+    Returns:
+        A non-negative int below 2**31.
+    """
+    blob = json.dumps([int(seed), *[str(p) for p in parts]]).encode()
+    return int.from_bytes(hashlib.sha256(blob).digest()[:4], "little") & 0x7FFFFFFF
+
+
+def device_key(device: str | torch.device) -> dict[str, str]:
+    """The device's entry in the artefact key of a stage that computes on it.
+
+    Args:
+        device: the ``device`` config value.
+
+    Returns:
+        ``{}`` for the CPU (CPU artefacts keep the keys, and so the hashes, they had before the
+        ``device`` setting existed), else ``{"device": str(torch.device(device))}``.
+    """
+    dev = torch.device(device)
+    return {} if dev.type == "cpu" else {"device": str(dev)}
+
+
+def as_record(cfg: Any) -> dict[str, Any]:
+    """A typed config dataclass (or a mapping) as the plain dict artefacts record and hash."""
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        return dataclasses.asdict(cfg)
+    if isinstance(cfg, Mapping):
+        return dict(cfg)
+    raise TypeError(f"expected a config dataclass or a mapping, got {type(cfg).__name__}")
+
+
+def build_simulator(env_cfg: EnvLike) -> Simulator:
+    """The nominal true simulator P^o from the ``env`` config (typed, or the mapping an artefact recorded).
+
+    Args:
+        env_cfg: ``EnvConfig`` or a mapping with ``name`` and optional ``noise_std`` and ``params``.
+
+    Returns:
+        The simulator, its query counter at 0.
+    """
+    env = as_record(env_cfg)
+    return make_simulator(env["name"], noise_std=float(env.get("noise_std", 0.0)),
+                          **{k: float(v) for k, v in dict(env.get("params", {})).items()})
+
+
+def projected_fraction(env: EnvBase) -> float | None:
+    """Fraction of predicted next states a ``GPModelEnv(project_to_state_box=True)`` moved onto S."""
+    return getattr(env, "projected_fraction", None)

@@ -1,0 +1,151 @@
+"""Module 1 of the paper (learn the model): the MVR stage, and the learned env built on its GP.
+
+:func:`mvr_stage` queries the true simulator P^o ``collector.budget`` times by Maximum Variance
+Reduction (Algorithm 1) and saves the GP world model f_hat_n; :func:`load_gp_model` rebuilds it
+and :func:`make_model_env` wraps it as the learned TorchRL env.
+
+Device: MVR runs on the CPU whatever ``device`` says. Its queries go to the CPU simulators, and
+the collector (:mod:`torchrl_dr.collectors`) draws its candidate pools from CPU generators, so the
+GP stays beside them; its artefact is device-free (a state dict, read back with
+``map_location="cpu"``), and the device is not in the MVR key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.envs import EnvBase
+
+from torchrl_dr.checkpointing import load_tensors, save_atomic
+from torchrl_dr.config import CollectorConfig, EnvConfig, ModelConfig
+from torchrl_dr.envs.simulator import Simulator
+from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, build_simulator, stage_seed
+
+__all__ = ["MVRStageConfig", "mvr_stage", "load_gp_model", "make_model_env"]
+
+
+@dataclass(frozen=True)
+class MVRStageConfig:
+    """Settings of the MVR stage.
+
+    Attributes:
+        env: the true system P^o (``env`` group).
+        model: the GP's settings (``model`` group).
+        collector: MVR's settings, its budget n among them (``collector`` group).
+        seed: master seed of the run (the stage derives ``stage_seed(seed, "mvr")``).
+        progress: show MVR's progress bar.
+    """
+
+    env: EnvConfig
+    model: ModelConfig
+    collector: CollectorConfig
+    seed: int
+    progress: bool = False
+
+    @classmethod
+    def from_config(cls, cfg: DictConfig) -> "MVRStageConfig":
+        """The stage's settings from the root config (a typed ``DictConfig`` of ``Config``)."""
+        return cls(env=OmegaConf.to_object(cfg.env), model=OmegaConf.to_object(cfg.model),
+                   collector=OmegaConf.to_object(cfg.collector), seed=int(cfg.seed), progress=bool(cfg.progress))
+
+
+def mvr_stage(config: MVRStageConfig) -> StageFn:
+    """Stage: learn f_hat_n with ``collector.budget`` MVR queries of P^o (Algorithm 1).
+
+    Writes ``model.pt`` (the GP's state dict) and ``transitions.pt`` (the queried (s, a, s')).
+    With ``model.hyperparameters = fit`` the GP hyperparameters are first fitted by ML-II on
+    ``fit_points`` uniform random transitions, which count as queries too.
+
+    Args:
+        config: the stage's settings.
+
+    Returns:
+        The stage function; its ``meta`` holds ``queries`` (fit + MVR), ``fit_queries``,
+        ``mvr_queries``, the first and last max posterior std and the hyperparameter source.
+    """
+    model_cfg, col, seed = config.model, config.collector, config.seed
+
+    def run(out: Path, work: Path) -> dict[str, Any]:
+        from torchrl_dr.collectors import MVRCollector
+        from torchrl_dr.models import GPDynamicsModel
+
+        sim = build_simulator(config.env)
+        overrides = {} if model_cfg.noise_std is None else {"noise_std": float(model_cfg.noise_std)}
+        model = GPDynamicsModel.from_simulator(sim, hyperparams=sim.name, **overrides)
+        hp_info: dict[str, Any] = {"hyperparameters": model_cfg.hyperparameters}
+        if model_cfg.hyperparameters == "fit":
+            gen = torch.Generator().manual_seed(stage_seed(seed, "gp_fit"))
+            n = model_cfg.fit_points
+            s_low, s_high = sim.state_bounds
+            a_low, a_high = sim.action_bounds
+            s = s_low + (s_high - s_low) * torch.rand(n, sim.state_dim, generator=gen)
+            a = a_low + (a_high - a_low) * torch.rand(n, sim.action_dim, generator=gen)
+            s_next = sim.query(s, a, generator=gen)
+            x = model.normalize_input(s, a)
+            y = model.normalize_delta(s, s_next)
+            fit = model.fit_hyperparameters(x, y, iterations=model_cfg.fit_iterations)
+            hp_info["mll"] = float(fit["mll"]) if "mll" in fit else None
+        fit_queries = sim.num_queries
+        collector = MVRCollector(
+            sim, model, col.budget, strategy=col.strategy, queries_per_batch=col.queries_per_batch,
+            num_candidates=col.num_candidates, pool_refresh_every=col.pool_refresh_every,
+            refine_top=col.refine_top, refine_steps=col.refine_steps,
+            seed=stage_seed(seed, "mvr"), checkpoint_path=work / "mvr_checkpoint.pt", resume=True,
+            progress=config.progress,
+        )
+        model = collector.run()
+        save_atomic(model.state_dict(), out / "model.pt")
+        save_atomic(collector.transitions.to_dict(), out / "transitions.pt")
+        trace = [float(v) for v in collector.max_sigma_trace]
+        return {"queries": sim.num_queries, "fit_queries": fit_queries, "mvr_queries": sim.num_queries - fit_queries,
+                "max_sigma_first": trace[0], "max_sigma_last": trace[-1], **hp_info}
+
+    return run
+
+
+def load_gp_model(path: Path | str, env_cfg: EnvLike):
+    """Rebuilds the GP world model f_hat_n saved by :func:`mvr_stage` (identical predictions).
+
+    Args:
+        path: the ``mvr`` artefact directory.
+        env_cfg: the ``env`` config of the run.
+
+    Returns:
+        The ``GPDynamicsModel`` (on the CPU).
+
+    Raises:
+        ValueError: ``model.pt`` is missing, corrupt, unsafe or of another system.
+    """
+    from torchrl_dr.models import GPDynamicsModel
+
+    sim = build_simulator(env_cfg)
+    model = GPDynamicsModel.from_simulator(sim, hyperparams=sim.name)
+    model.load_state_dict(load_tensors(Path(path) / "model.pt", "GP model artefact"))
+    return model
+
+
+def make_model_env(model: Any, sim: Simulator, mode: str, seed: int, num_samples: int = 0,
+                   include_model_std: bool = False, project_to_state_box: bool = True) -> EnvBase:
+    """The learned environment (``GPModelEnv``) on f_hat_n with P^o's reward, horizon, s_0 law.
+
+    Args:
+        model: the GP world model.
+        sim: supplies reward, horizon, initial states and action box (never queried).
+        mode: ``mean`` (s' = mu_n) or ``sample`` (s' ~ P_f_hat(s, a)).
+        seed: seed of the env's generator.
+        num_samples: K next-state samples per step from P_f_hat(s, a) (0 = none).
+        include_model_std: add sigma_n^2 to the sampling variance of P_f_hat.
+        project_to_state_box: project predicted next states onto the state space S (the box
+            ``sim.state_bounds``), see :class:`~torchrl_dr.envs.GPModelEnv`.
+
+    Returns:
+        The ``GPModelEnv`` (on the CPU, beside the simulator whose reward it uses).
+    """
+    from torchrl_dr.envs import GPModelEnv
+
+    return GPModelEnv(model, sim, mode=mode, seed=seed, num_samples=int(num_samples),
+                      include_model_std=include_model_std, project_to_state_box=project_to_state_box)
