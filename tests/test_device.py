@@ -18,6 +18,7 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 from torchrl_dr.config import register_configs, validate, validate_device
+from torchrl_dr.envs import SimulatorEnv
 from torchrl_dr.modules import OnDevice, on_device
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.runner import run_pipeline
@@ -110,3 +111,14 @@ def test_reduced_smoke_pipeline_runs_on_cuda(tmp_path):
         {"name": "pendulum"}), "cuda")
     assert next(actor.parameters()).is_cuda
     assert len(cpu["stages"]) == len(gpu["stages"])
+
+
+def test_lean_sac_off_the_cpu_is_refused_before_any_work():
+    from torchrl_dr.envs import make_simulator
+    from torchrl_dr.trainers.sac import train_sac
+
+    sim = make_simulator("pendulum")
+    env = SimulatorEnv(sim, seed=0)
+    with pytest.raises(ValueError, match=r"update_impl='lean' runs on the CPU only, got device='cuda'"):
+        train_sac(env, 10, update_impl="lean", device="cuda")
+    assert sim.num_queries == 0

@@ -1,0 +1,83 @@
+"""The typed stage configs: built from the hydra config at the runner's edge, recording what the keys hash.
+
+The artefact keys are built by the runner from the plain config slices; the stages read typed,
+frozen dataclasses and record (``method.json``) plain dicts made from them. These tests pin that
+the two agree, so splitting the stages changed no key, no record and no hash.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from torchrl_dr import config as schema
+from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, register_configs
+from torchrl_dr.envs import SimulatorEnv
+from torchrl_dr.pipeline import stages
+
+ROOT = Path(__file__).resolve().parent.parent
+register_configs()
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    with initialize_config_dir(config_dir=str(ROOT / "torchrl_dr" / "conf"), version_base="1.3"):
+        return compose(config_name="config", overrides=["experiment=smoke"])
+
+
+def _plain(node):
+    return OmegaConf.to_container(node, resolve=True)
+
+
+def test_stage_configs_are_typed_and_frozen(cfg):
+    built = [
+        stages.MVRStageConfig.from_config(cfg),
+        stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.model_steps, 7),
+        stages.DatasetStageConfig.from_config(cfg, 0.5, 4, 7),
+        stages.OfflineStageConfig.from_config(cfg, "rfqi", 7),
+        stages.PlannerStageConfig.from_config(cfg, "mvr_rfvi", 7),
+        stages.EvaluationStageConfig.from_config(cfg),
+    ]
+    mvr, sac, ds, off, plan, ev = built
+    assert isinstance(mvr.env, schema.EnvConfig) and isinstance(mvr.collector, schema.CollectorConfig)
+    assert isinstance(mvr.collector.budget, int) and mvr.collector.budget == cfg.collector.budget
+    assert isinstance(sac.sac, schema.SACConfig) and sac.steps == cfg.behavior.sac.model_steps and sac.device == "cpu"
+    assert isinstance(ds.dataset, schema.DatasetConfig) and (ds.epsilon, ds.k_samples) == (0.5, 4)
+    assert isinstance(off.method, schema.MethodConfig) and isinstance(off.algo, schema.AlgoConfig)
+    assert off.method.divergence == cfg.algo.rfqi.divergence and isinstance(off.algo.lr, float)
+    assert isinstance(plan.planner, schema.PlannerConfig) and isinstance(plan.planner.cem, schema.CEMConfig)
+    assert ev.episodes == cfg.eval.episodes
+    for c in built:
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            c.seed = 1
+
+
+def test_records_of_the_typed_configs_equal_the_slices_the_keys_hash(cfg):
+    off = stages.OfflineStageConfig.from_config(cfg, "mvr_rfqi", 0)
+    assert stages.as_record(off.method) == _plain(cfg.algo.mvr_rfqi)
+    runner_algo = {k: v for k, v in _plain(cfg.algo).items() if k not in METHOD_LABELS and k not in PLANNER_LABELS}
+    assert stages.algo_record(off.algo) == runner_algo
+    assert list(stages.algo_record(off.algo)) == list(runner_algo)  # the same JSON in method.json
+    assert stages.as_record(off.env) == _plain(cfg.env)
+    plan = stages.PlannerStageConfig.from_config(cfg, "mvr_fvi", 0)
+    assert stages.as_record(plan.planner) == _plain(cfg.algo.mvr_fvi)
+    # build_loss reads the typed config and the plain record alike
+    a = stages.build_loss(off.method, off.algo, off.env, 0)
+    b = stages.build_loss(_plain(cfg.algo.mvr_rfqi), runner_algo, _plain(cfg.env), 0)
+    assert type(a) is type(b) and a.rho == b.rho and a.divergence == b.divergence
+
+
+def test_mpc_settings_are_checked_against_the_schema(cfg):
+    sim = stages.build_simulator(OmegaConf.to_object(cfg.env))
+    env = SimulatorEnv(sim, seed=0)
+    typed = stages.make_mpc_policy(env, OmegaConf.to_object(cfg.behavior.mpc))
+    plain = stages.make_mpc_policy(env, _plain(cfg.behavior.mpc))
+    assert typed.queries_per_step == plain.queries_per_step
+    with pytest.raises(TypeError, match="horizon"):
+        stages.make_mpc_policy(env, {"horizon": 3})
+    with pytest.raises(TypeError, match="expected a config dataclass or a mapping"):
+        stages.build_simulator("pendulum")
