@@ -11,7 +11,8 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.objectives import HardUpdate
 
-from torchrl_dr.objectives import ActionVAE, FQILoss, PerturbationActor, RFQILoss, TwinCritic
+from torchrl_dr.modules import ActionVAE, PerturbationActor, TwinCritic
+from torchrl_dr.objectives import FQILoss, RFQILoss
 from torchrl_dr.objectives.rfqi import tv_sample_target
 from torchrl_dr.trainers import OfflineTrainer
 from torchrl_dr.trainers.offline import memmap_replay_buffer
@@ -309,7 +310,7 @@ def test_build_loss_passes_the_new_settings_and_rebuilds_old_artefacts() -> None
     from omegaconf import OmegaConf
 
     from torchrl_dr.config import MethodConfig
-    from torchrl_dr.pipeline.offline import build_loss
+    from torchrl_dr.pipeline.stages.offline import build_loss
 
     env = {"name": "pendulum"}
     algo = {"gamma": 0.99, "angle_features": True}

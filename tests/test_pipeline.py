@@ -15,7 +15,7 @@ import torch
 
 from torchrl_dr.config import Config
 from torchrl_dr.eval.harness import RESULT_COLUMNS
-from torchrl_dr.pipeline.data import generate_dataset, load_dataset
+from torchrl_dr.data import generate_dataset, load_dataset
 from torchrl_dr.pipeline.runner import as_config, run_pipeline
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -230,7 +230,7 @@ def test_offline_policy_decodes_eval_policy_samples_candidates(smoke):
     from omegaconf import OmegaConf
     from tensordict import TensorDict
 
-    from torchrl_dr.pipeline.offline import load_offline_policy
+    from torchrl_dr.pipeline.stages.offline import load_offline_policy
 
     run_dir, _ = smoke
     env_cfg = OmegaConf.to_container(OmegaConf.load(run_dir / "config.yaml").env, resolve=True)

@@ -121,13 +121,14 @@ def _related_prefixes(key: str) -> tuple[str, ...]:
 
 def _stages_accept(cfg) -> None:
     """Builds every stage object whose constructor checks what the config decides (no query, no training)."""
-    from torchrl_dr.baselines import EpsilonGreedy, PlanningSimulatorEnv
+    from torchrl_dr.envs import PlanningSimulatorEnv
+    from torchrl_dr.modules import EpsilonGreedy
     from torchrl_dr.collectors import MVRCollector
     from torchrl_dr.config import perturbation_configs
     from torchrl_dr.eval.harness import Perturbation, evaluation_sims
     from torchrl_dr.models import GPDynamicsModel
     from torchrl_dr.pipeline import stages
-    from torchrl_dr.pipeline.offline import build_loss
+    from torchrl_dr.pipeline.stages.offline import build_loss
     from torchrl_dr.trainers import OfflineTrainer
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 

@@ -1,5 +1,38 @@
-"""Network building blocks beyond the losses' own: stacked networks of S independent runs."""
+"""Networks, policies and exploration: BCQ's and SAC's networks, CEM MPC, epsilon-greedy, stacked networks."""
 
 from torchrl_dr.modules.batched import BatchedLinear, BatchedMLP, linears_of, stack_linears
+from torchrl_dr.modules.bcq import (
+    ActionVAE,
+    BCQPolicy,
+    BoxNormalizer,
+    DualNetwork,
+    PerturbationActor,
+    StateFeatures,
+    TwinCritic,
+    mlp,
+)
+from torchrl_dr.modules.device import OnDevice, on_device
+from torchrl_dr.modules.exploration import EpsilonGreedy
+from torchrl_dr.modules.mpc import MPCPolicy
+from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 
-__all__ = ["BatchedLinear", "BatchedMLP", "linears_of", "stack_linears"]
+__all__ = [
+    "ActionVAE",
+    "BCQPolicy",
+    "BoxNormalizer",
+    "DualNetwork",
+    "PerturbationActor",
+    "StateFeatures",
+    "TwinCritic",
+    "mlp",
+    "make_sac_actor",
+    "make_sac_qvalue",
+    "MPCPolicy",
+    "EpsilonGreedy",
+    "OnDevice",
+    "on_device",
+    "BatchedLinear",
+    "BatchedMLP",
+    "linears_of",
+    "stack_linears",
+]

@@ -47,7 +47,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.objectives.sac import compute_rsample_log_prob
 
 from torchrl_dr.checkpointing import load_tensors, save_atomic
-from torchrl_dr.objectives.bcq import BoxNormalizer, StateFeatures
+from torchrl_dr.modules.bcq import BoxNormalizer, StateFeatures
 from torchrl_dr.objectives.functional import worst_case_expectation
 from torchrl_dr.planners.fvi import RobustFittedValueIteration
 

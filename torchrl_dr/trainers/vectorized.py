@@ -3,7 +3,7 @@
 :class:`VectorizedOfflineTrainer` takes S project loss modules (:class:`~torchrl_dr.objectives.FQILoss`
 or :class:`~torchrl_dr.objectives.RFQILoss` with ``sample_mode="single"``, ``divergence="tv"``),
 one per run, built as the sequential pipeline builds them (``torch.manual_seed(seed)`` then
-:func:`torchrl_dr.pipeline.offline.build_loss`). It stacks their networks along a run dimension
+:func:`torchrl_dr.pipeline.stages.offline.build_loss`). It stacks their networks along a run dimension
 (:mod:`torchrl_dr.modules.batched`) and does, for every run at once, exactly the update of
 :class:`~torchrl_dr.trainers.OfflineTrainer` on that loss:
 
@@ -34,7 +34,7 @@ from torch import Tensor, nn
 from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_dr.modules.batched import BatchedMLP, linears_of, stack_linears
-from torchrl_dr.objectives.bcq import ActionVAE, DualNetwork, PerturbationActor, TwinCritic
+from torchrl_dr.modules.bcq import ActionVAE, DualNetwork, PerturbationActor, TwinCritic
 from torchrl_dr.objectives.fqi import FQILoss
 from torchrl_dr.objectives.rfqi import RFQILoss, tv_sample_target
 from torchrl_dr.trainers.offline import make_adam

@@ -165,13 +165,23 @@ class ActionVAE(nn.Module):
         return torch.tanh(self.decoder(torch.cat([obs, z], -1)))
 
     def sample_latent(self, shape: Sequence[int], generator: torch.Generator | None, like: Tensor) -> Tensor:
-        """Clipped standard normal latents of shape [*shape, latent_dim]."""
-        z = torch.randn(*shape, self.latent_dim, generator=generator, dtype=like.dtype, device=like.device)
-        return z.clamp(-self.latent_clip, self.latent_clip)
+        """Clipped standard normal latents of shape [*shape, latent_dim], on ``like``'s device and dtype.
+
+        A generator on another device than ``like`` (a loss's CPU generator driving networks on
+        CUDA) draws on its own device, and the latents are copied: the stream of draws is the
+        generator's whatever device the networks are on.
+        """
+        where = generator.device if generator is not None else like.device
+        z = torch.randn(*shape, self.latent_dim, generator=generator, dtype=like.dtype, device=where)
+        return z.to(like.device).clamp(-self.latent_clip, self.latent_clip)
 
     def forward(self, obs: Tensor, action: Tensor, noise: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Reconstruction with the reparameterised latent mean + std * noise; returns (recon, mean, std)."""
+        """Reconstruction with the reparameterised latent mean + std * noise; returns (recon, mean, std).
+
+        ``noise`` drawn on another device (a loss's CPU generator) is copied to the networks' device.
+        """
         mean, std = self.encode(obs, action)
+        noise = noise.to(mean.device)
         return self.decode(obs, mean + std * noise), mean, std
 
 
@@ -201,7 +211,16 @@ class PerturbationActor(nn.Module):
 
 
 class _EnsembleLinear(nn.Module):
-    """n independent linear layers evaluated with one batched matmul: [n, B, i] -> [n, B, o]."""
+    """n independent linear layers evaluated with one batched matmul: [n, B, i] -> [n, B, o].
+
+    Kept hand-written rather than ``tensordict.nn.EnsembleModule`` (what ``torchrl``'s ensembles
+    build on): that module stores its members as ``params_td.module.weight`` [n, o, i] and
+    ``params_td.module.bias`` [n, o], plus an unused ``module.module.*`` copy, and initialises
+    them with other draws of the global generator. Swapping would rename and transpose every
+    critic entry of the saved ``loss.pt`` artefacts (``layers.<k>.weight`` [n, i, o],
+    ``layers.<k>.bias`` [n, 1, o]) and change every trained critic of a given seed;
+    :mod:`torchrl_dr.modules.batched` also stacks these exact tensors.
+    """
 
     def __init__(self, n: int, in_dim: int, out_dim: int) -> None:
         super().__init__()
