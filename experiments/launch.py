@@ -199,6 +199,13 @@ _PRESETS: list[tuple[str, Preset]] = [
                                     "MVR+RFVI / MVR+FVI, Pendulum random action")),
     ("planners_cartpole", _p("cartpole", "planners_cartpole", [PLANNERS], "MVR+RFVI / MVR+FVI, Cartpole")),
     ("planners_reacher", _p("reacher", "planners_reacher", [PLANNERS], "MVR+RFVI / MVR+FVI, Reacher")),
+    # the actor-critic route on Reacher (robust SAC on f_hat), on the MVR model of planners_reacher
+    ("planners_reacher_ac", _p("reacher", "planners_reacher_ac", [
+        PLANNERS, "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
+        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_fvi.route=actor_critic",
+        "algo.mvr_rfvi.tag=actor-critic", "algo.mvr_fvi.tag=actor-critic"],
+        "MVR+RFVI / MVR+FVI on Reacher by the actor-critic route (robust SAC on f_hat), tagged [actor-critic]",
+        needs="planners_reacher")),
     # the three radius rules side by side (no true-environment query chooses rho)
     ("rfvi_calibrated_pendulum", _p("pendulum", "rfvi_calibrated_pendulum", [
         "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.radius_rule=calibrated", "algo.mvr_rfvi.tag=calibrated"],
