@@ -35,7 +35,7 @@ from torchrl_dr.checkpointing import (
     tensordict_from_plain,
     tensordict_to_plain,
 )
-from torchrl_dr.models.gp import GPDynamicsModel, solve_lower
+from torchrl_dr.models.gp import GPDynamicsModel
 
 if TYPE_CHECKING:
     from torchrl_dr.envs.simulator import Simulator
@@ -292,8 +292,7 @@ class MVRCollector:
             self._sigma2 = prior.clone()
             return
         act = self._act
-        k = self.model.kernel_scaled(self.model.scale_inputs(self.model.train_inputs), self._pool_scaled)
-        V = solve_lower(self.model.cholesky[act], k[act])
+        V = self.model.whitened_cross_covariance(scaled=self._pool_scaled, outputs=act)
         self._V[:, :n] = V.to(self.pool_dtype)
         self._sigma2 = prior.clone()
         self._sigma2[act] -= (V * V).sum(1)
@@ -355,8 +354,7 @@ class MVRCollector:
             # model gets the point later by one float64 block update (see ``model_sync_every``).
             x = self.pool[j]
             l = self._V[:, :n, j]
-            p2 = self._sigma2[act, j].clamp_min(0) + model.noise_var[act]
-            p = p2.clamp_min(1e-12 * model.signal_std[act] ** 2).sqrt()
+            p = model.cholesky_pivot(self._sigma2[act, j], outputs=act)
             self._deferred.append((x, None))
         else:
             self._flush()
@@ -374,14 +372,8 @@ class MVRCollector:
             else:
                 x = self._uniform_points(1)[0]
             model.add_data(x[None], None, cross_rows=cross, cross_outputs=act)
-            row = model.cholesky[act, n, : n + 1]  # [l, p] per tracked output, float64
-            l, p = row[:, :n], row[:, n]
-        k_new = model.kernel_scaled(model.scale_inputs(x[None]), self._pool_scaled)[act, 0]  # [do_act, m]
-        if n > 0:
-            proj = (l.to(self.pool_dtype).unsqueeze(1) @ self._V[:, :n]).squeeze(1)
-            v = (k_new - proj.to(torch.float64)) / p[:, None]
-        else:
-            v = k_new / p[:, None]
+            l, p = model.cholesky_row(n, outputs=act)  # the row [l, p] x added, float64
+        v = model.whitened_row_update(x, (l, p), self._V[:, :n], self._pool_scaled, outputs=act)  # [do_act, m]
         self._V[:, n] = v.to(self.pool_dtype)
         self._sigma2[act] -= v * v
         self._since_refresh += 1

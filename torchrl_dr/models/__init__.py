@@ -1,8 +1,10 @@
-"""World models: the multi-output GP dynamics model f̂_n = μ_n, its hyperparameters and its
-composition as a TorchRL ``WorldModel``."""
+"""World models: the multi-output GP dynamics model f̂_n = μ_n (``gp.py``), its linear algebra
+(``linalg.py``), the box / delta / angle transition layer and TensorDict face (``transition.py``),
+its hyperparameters and its composition as a TorchRL ``WorldModel``."""
 
 from torchrl_dr.models.gp import GPDynamicsModel, wrap_angle
 from torchrl_dr.models.hyperparams import HYPERPARAMS
+from torchrl_dr.models.transition import DeltaTransitionModel
 from torchrl_dr.models.world_model import KnownReward, gp_world_model, identity_encoder
 
-__all__ = ["GPDynamicsModel", "HYPERPARAMS", "wrap_angle", "KnownReward", "gp_world_model", "identity_encoder"]
+__all__ = ["GPDynamicsModel", "DeltaTransitionModel", "HYPERPARAMS", "wrap_angle", "KnownReward", "gp_world_model", "identity_encoder"]

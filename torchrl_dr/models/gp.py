@@ -21,152 +21,42 @@ All linear algebra is float64. The mean-only path (``posterior(x, return_var=Fal
 w = (K + λI)^{-1} y and scaled training inputs; it is float64 too (same numbers up to rounding).
 Adding data is an incremental (block) Cholesky update, never a
 refit, and data may be added as *pending inputs* (targets still unknown): the posterior variance
-does not depend on the targets, which is what MVR's batch mode uses.
+does not depend on the targets, which is what MVR's batch mode uses. The incremental-variance
+methods (:meth:`GPDynamicsModel.whitened_cross_covariance`, :meth:`~GPDynamicsModel.cholesky_row`,
+:meth:`~GPDynamicsModel.cholesky_pivot`, :meth:`~GPDynamicsModel.whitened_row_update`) are the
+public face MVR uses instead of the factor itself.
+
+Layout: the triangular solves and the jittered Cholesky live in :mod:`torchrl_dr.models.linalg`,
+the box / delta / angle mapping and the TensorDict forward in :mod:`torchrl_dr.models.transition`
+(:class:`~torchrl_dr.models.transition.DeltaTransitionModel`, the base class); this module holds
+the exact GP itself.
 """
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torch import nn
 
 from torchrl_dr.angles import wrap_angle
+from torchrl_dr.models.linalg import cholesky_with_jitter, solve_lower, solve_upper_t
+from torchrl_dr.models.transition import DTYPE as _DTYPE
+from torchrl_dr.models.transition import DeltaTransitionModel
+from torchrl_dr.models.transition import as_vector as _as_vector
+from torchrl_dr.models.transition import check_finite as _check_finite
 
 if TYPE_CHECKING:
     from torchrl_dr.envs.simulator import Simulator
 
-__all__ = ["GPDynamicsModel", "wrap_angle"]
-
-_DTYPE = torch.float64
-_BLOCK = 512
-
-
-def _as_vector(value, dim: int, name: str) -> torch.Tensor:
-    t = torch.as_tensor(value, dtype=_DTYPE).flatten().clone()
-    if t.numel() == 1 and dim != 1:
-        t = t.expand(dim).clone()
-    if t.shape != (dim,):
-        raise ValueError(f"{name} must have {dim} entries, got shape {tuple(t.shape)}")
-    if not torch.isfinite(t).all():
-        raise ValueError(f"{name} must be finite, got {t.tolist()}")
-    return t
+# solve_lower / solve_upper_t / cholesky_with_jitter live in torchrl_dr.models.linalg; they stay
+# importable from here for existing callers.
+__all__ = ["GPDynamicsModel", "wrap_angle", "solve_lower", "solve_upper_t", "cholesky_with_jitter"]
 
 
-def _check_finite(t: torch.Tensor, name: str) -> None:
-    if not torch.isfinite(t).all():
-        bad = (~torch.isfinite(t)).sum().item()
-        raise ValueError(f"{name} contains {bad} non-finite value(s) (NaN or inf); expected finite data")
-
-
-def solve_lower(L: torch.Tensor, B: torch.Tensor, block: int | None = None) -> torch.Tensor:
-    """Blocked forward substitution ``L^{-1} B`` that works on strided views of ``L``.
-
-    ``torch.linalg.solve_triangular`` copies non-contiguous factors (an O(n²) copy per call); the
-    blocked form only copies the diagonal blocks and does the rest with strided matrix products.
-
-    Args:
-        L: lower-triangular factors [b, n, n] (may be a view into a larger buffer).
-        B: right-hand sides [b, n, r].
-        block: block size (default 128 for a few right-hand sides, else 512).
-
-    Returns:
-        ``L^{-1} B`` [b, n, r].
-    """
-    n = L.shape[-1]
-    block = block or (128 if B.shape[-1] <= 8 else _BLOCK)
-    X = torch.empty_like(B)
-    for s in range(0, n, block):
-        e = min(n, s + block)
-        rhs = B[:, s:e]
-        if s > 0:
-            rhs = rhs - L[:, s:e, :s] @ X[:, :s]
-        X[:, s:e] = torch.linalg.solve_triangular(L[:, s:e, s:e].contiguous(), rhs, upper=False)
-    return X
-
-
-def solve_upper_t(L: torch.Tensor, B: torch.Tensor, block: int = _BLOCK) -> torch.Tensor:
-    """Blocked backward substitution ``L^{-T} B`` (see :func:`solve_lower`).
-
-    Args:
-        L: lower-triangular factors [b, n, n].
-        B: right-hand sides [b, n, r].
-        block: block size.
-
-    Returns:
-        ``L^{-T} B`` [b, n, r].
-    """
-    n = L.shape[-1]
-    X = torch.empty_like(B)
-    starts = list(range(0, n, block))
-    for s in reversed(starts):
-        e = min(n, s + block)
-        rhs = B[:, s:e]
-        if e < n:
-            rhs = rhs - L[:, e:n, s:e].mT @ X[:, e:n]
-        X[:, s:e] = torch.linalg.solve_triangular(
-            L[:, s:e, s:e].mT.contiguous(), rhs, upper=True
-        )
-    return X
-
-
-def cholesky_with_jitter(
-    A: torch.Tensor, max_rel_jitter: float = 1e-2, what: str = "kernel matrix", scale: torch.Tensor | None = None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Cholesky factors of a batch of SPD matrices, escalating diagonal jitter on failure.
-
-    Jitter starts at 1e-10 × mean(diag) and grows ×10 per try up to ``max_rel_jitter`` × mean(diag)
-    for the batch members whose factorisation fails or has a pivot below 1e-7 × √max(diag); each
-    escalation emits a ``RuntimeWarning``.
-
-    Args:
-        A: matrices [b, q, q].
-        max_rel_jitter: largest jitter relative to the mean diagonal before giving up.
-        what: name used in messages.
-        scale: [b] reference magnitude of the jitter and pivots (default: mean / max of diag(A));
-            a Schur complement passes the diagonal of the unreduced kernel block.
-
-    Returns:
-        ``(L, jitter)``: factors [b, q, q] of ``A + diag(jitter_b)`` and the jitter added [b].
-
-    Raises:
-        ValueError: if even the largest jitter does not make a matrix positive definite.
-    """
-    b, q, _ = A.shape
-    jitter = torch.zeros(b, dtype=A.dtype, device=A.device)
-    diag = A.diagonal(dim1=-2, dim2=-1)
-    ref_max = diag.max(-1).values if scale is None else scale
-    scale = (diag.mean(-1) if scale is None else scale).clamp_min(torch.finfo(A.dtype).tiny)
-    rel = 0.0
-    eye = torch.eye(q, dtype=A.dtype, device=A.device)
-    while True:
-        L, info = torch.linalg.cholesky_ex(A + jitter[:, None, None] * eye)
-        piv = L.diagonal(dim1=-2, dim2=-1)
-        ok = (info == 0) & (piv.min(-1).values > 1e-7 * ref_max.clamp_min(0).sqrt())
-        if bool(ok.all()):
-            return L, jitter
-        rel = 1e-10 if rel == 0.0 else rel * 10.0
-        if rel > max_rel_jitter:
-            raise ValueError(
-                f"{what} is not positive definite even with jitter {max_rel_jitter:g} x mean diagonal "
-                f"(outputs {(~ok).nonzero().flatten().tolist()}); check for duplicated inputs with "
-                "zero noise or non-finite hyperparameters"
-            )
-        jitter = torch.where(ok, jitter, rel * scale)
-        warnings.warn(
-            f"{what} is near-singular for outputs {(~ok).nonzero().flatten().tolist()}: "
-            f"adding jitter {rel:g} x mean diagonal",
-            RuntimeWarning,
-            stacklevel=3,
-        )
-
-
-class GPDynamicsModel(TensorDictModuleBase):
+class GPDynamicsModel(DeltaTransitionModel):
     """Independent exact GPs per state dimension on the normalised state delta (f̂_n = μ_n).
 
     A :class:`tensordict.nn.TensorDictModuleBase`: reads ``in_keys`` (``observation`` [..., ds],
@@ -217,40 +107,9 @@ class GPDynamicsModel(TensorDictModuleBase):
         compute_std: bool = True,
         max_rel_jitter: float = 1e-2,
     ) -> None:
-        super().__init__()
-        s_low = torch.as_tensor(state_low, dtype=_DTYPE).flatten()
-        ds = s_low.numel()
-        a_low = torch.as_tensor(action_low, dtype=_DTYPE).flatten()
-        da = a_low.numel()
-        if ds == 0 or da == 0:
-            raise ValueError(f"state and action bounds must be non-empty, got ds={ds}, da={da}")
-        s_low = _as_vector(s_low, ds, "state_low")
-        s_high = _as_vector(state_high, ds, "state_high")
-        a_low = _as_vector(a_low, da, "action_low")
-        a_high = _as_vector(action_high, da, "action_high")
-        for name, lo, hi in (("state", s_low, s_high), ("action", a_low, a_high)):
-            if not bool((hi > lo).all()):
-                raise ValueError(f"{name}_high must exceed {name}_low everywhere, got {lo.tolist()} / {hi.tolist()}")
-        angle_dims = tuple(int(i) for i in angle_dims)
-        for i in angle_dims:
-            if not 0 <= i < ds:
-                raise ValueError(f"angle_dims entry {i} out of range for state_dim {ds}")
-        if len(in_keys) != 2 or len(out_keys) != 2:
-            raise ValueError(f"in_keys and out_keys need two entries each, got {in_keys}, {out_keys}")
-        self.state_dim, self.action_dim = ds, da
-        self.input_dim, self.output_dim = ds + da, ds
-        self.angle_dims = angle_dims
-        self.in_keys = list(in_keys)
-        self.out_keys = list(out_keys)
-        self.compute_std = compute_std
+        super().__init__(state_low, state_high, action_low, action_high, angle_dims, in_keys, out_keys, compute_std)
+        ds, da = self.state_dim, self.action_dim
         self.max_rel_jitter = max_rel_jitter
-        self.register_buffer("state_low", s_low)
-        self.register_buffer("state_high", s_high)
-        self.register_buffer("action_low", a_low)
-        self.register_buffer("action_high", a_high)
-        mask = torch.zeros(ds, dtype=torch.bool)
-        mask[list(angle_dims)] = True
-        self.register_buffer("angle_mask", mask)
         self.register_buffer("lengthscales", torch.ones(ds, ds + da, dtype=_DTYPE))
         self.register_buffer("signal_std", torch.ones(ds, dtype=_DTYPE))
         self.register_buffer("noise_std", torch.full((ds,), 0.01, dtype=_DTYPE))
@@ -336,78 +195,8 @@ class GPDynamicsModel(TensorDictModuleBase):
             self._refactor(self._x[: self._n].clone(), self._y[: self._n].clone(), self._n_pending)
 
     # ------------------------------------------------------------------ normalisation
-    def normalize_input(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Maps (s, a) from their boxes to normalised inputs x (box -> [-1, 1], no clipping).
-
-        Args:
-            state: [..., ds].
-            action: [..., da].
-
-        Returns:
-            x = [s̃, ã] [..., ds + da] float64.
-
-        Raises:
-            ValueError: a wrong trailing dimension, or NaN/inf in ``state`` or ``action``.
-        """
-        self._check_dim(state, self.state_dim, "state")
-        self._check_dim(action, self.action_dim, "action")
-        _check_finite(state, "state")
-        _check_finite(action, "action")
-        s = 2 * (state.to(_DTYPE) - self.state_low) / (self.state_high - self.state_low) - 1
-        a = 2 * (action.to(_DTYPE) - self.action_low) / (self.action_high - self.action_low) - 1
-        lead = torch.broadcast_shapes(s.shape[:-1], a.shape[:-1])
-        return torch.cat([s.expand(*lead, self.state_dim), a.expand(*lead, self.action_dim)], -1)
-
-    def denormalize_input(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Inverse of :meth:`normalize_input`.
-
-        Args:
-            x: normalised inputs [..., ds + da].
-
-        Returns:
-            ``(state, action)`` in float64.
-        """
-        self._check_dim(x, self.input_dim, "x")
-        x = x.to(_DTYPE)
-        s = (x[..., : self.state_dim] + 1) / 2 * (self.state_high - self.state_low) + self.state_low
-        a = (x[..., self.state_dim :] + 1) / 2 * (self.action_high - self.action_low) + self.action_low
-        return s, a
-
-    def normalize_delta(self, state: torch.Tensor, next_state: torch.Tensor) -> torch.Tensor:
-        """Normalised state change y = 2·(s' - s) / (high - low), angle deltas unwrapped first.
-
-        Args:
-            state: [..., ds].
-            next_state: [..., ds].
-
-        Returns:
-            y [..., ds] float64.
-        """
-        self._check_dim(state, self.state_dim, "state")
-        self._check_dim(next_state, self.state_dim, "next_state")
-        delta = next_state.to(_DTYPE) - state.to(_DTYPE)
-        delta = torch.where(self.angle_mask, wrap_angle(delta), delta)
-        return 2 * delta / (self.state_high - self.state_low)
-
-    def denormalize_delta(self, state: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        """Next state s + y·(high - low)/2, angles wrapped back to [-π, π).
-
-        Args:
-            state: [..., ds].
-            y: normalised deltas [..., ds].
-
-        Returns:
-            next state [..., ds] float64.
-        """
-        nxt = state.to(_DTYPE) + y.to(_DTYPE) * (self.state_high - self.state_low) / 2
-        return torch.where(self.angle_mask, wrap_angle(nxt), nxt)
-
-    @staticmethod
-    def _check_dim(t: torch.Tensor, dim: int, name: str) -> None:
-        if not isinstance(t, torch.Tensor):
-            raise ValueError(f"{name} must be a tensor, got {type(t).__name__}")
-        if t.ndim == 0 or t.shape[-1] != dim:
-            raise ValueError(f"{name} must have trailing dim {dim}, got shape {tuple(t.shape)}")
+    # normalize_input / denormalize_input / normalize_delta / denormalize_delta, predict and the
+    # TensorDict forward are inherited from DeltaTransitionModel (torchrl_dr.models.transition).
 
     # ------------------------------------------------------------------ kernel
     @property
@@ -810,45 +599,146 @@ class GPDynamicsModel(TensorDictModuleBase):
         v = solve_lower(self._L[:, :n, :n], self.kernel(self._x[:n], x))
         return prior - (v * v).sum(-2).mT
 
-    def predict(
-        self, state: torch.Tensor, action: torch.Tensor, return_std: bool = True
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Predicted next state μ_n mapped to state units, and the posterior std σ_n in state units.
+    # ------------------------------------------------------------------ incremental variance (MVR)
+    # The posterior variance does not depend on the targets, and adding a point x_new changes the
+    # Cholesky factor L of K + λI only by one new row [l, p]: l = L^{-1} k(X, x_new) and
+    # p = √(k(x_new, x_new) + λ - ‖l‖²) = √(σ²_n(x_new) + λ). With V = L^{-1} k(X, C) kept for a
+    # fixed candidate set C, σ²_n(c) = α² - ‖V[:, c]‖², and x_new adds the row
+    # v = (k(x_new, C) - lᵀ V) / p to V, so every candidate's variance drops by v². These methods
+    # are that arithmetic; :class:`torchrl_dr.collectors.MVRCollector` keeps V and σ².
+
+    def _output_index(self, outputs: torch.Tensor | Sequence[int] | None) -> torch.Tensor | None:
+        if outputs is None:
+            return None
+        idx = torch.as_tensor(outputs, dtype=torch.long, device=self._L.device).flatten()
+        if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= self.output_dim):
+            raise ValueError(f"outputs must be indices in [0, {self.output_dim}), got {idx.tolist()}")
+        return idx
+
+    @property
+    def prior_variance(self) -> torch.Tensor:
+        """α² per output [do]: the prior variance σ²_0, and the posterior variance far from the data."""
+        return self.signal_std**2
+
+    def whitened_cross_covariance(
+        self,
+        x: torch.Tensor | None = None,
+        *,
+        scaled: tuple[torch.Tensor, torch.Tensor] | None = None,
+        outputs: torch.Tensor | Sequence[int] | None = None,
+    ) -> torch.Tensor:
+        """V = L^{-1} k(X, C) of candidates C: σ²_n(c, l) = α_l² - Σ_i V[l, i, c]².
+
+        Valid with pending inputs (it ignores the targets).
 
         Args:
-            state: [..., ds].
-            action: [..., da] (broadcast against ``state``'s leading dims).
-            return_std: whether to compute σ_n.
+            x: normalised candidates C [m, di] (or pass ``scaled``).
+            scaled: :meth:`scale_inputs` of the candidates, cached by the caller (instead of ``x``).
+            outputs: indices of the outputs to compute (default: all).
 
         Returns:
-            ``(next_state, std)`` in ``state``'s dtype, each [..., ds] (std None if not requested).
-        """
-        x = self.normalize_input(state, action)
-        mean, var = self.posterior(x, return_var=return_std)
-        lead = x.shape[:-1]
-        s = state.to(_DTYPE).expand(*lead, self.state_dim)
-        nxt = self.denormalize_delta(s, mean).to(state.dtype)
-        std = None
-        if return_std:
-            std = (var.sqrt() * (self.state_high - self.state_low) / 2).to(state.dtype)
-        return nxt, std
+            V [k, n, m] float64, k = ``len(outputs)`` (or do); [k, 0, m] with no data.
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Writes μ_n(s, a) (next state) and σ_n(s, a) (if ``compute_std``) into ``tensordict``.
+        Raises:
+            ValueError: neither or both of ``x`` / ``scaled``, a wrong trailing dimension, or an
+                output index out of range.
+        """
+        if (x is None) == (scaled is None):
+            raise ValueError("pass exactly one of x (normalised candidates) or scaled (their scale_inputs)")
+        if scaled is None:
+            self._check_dim(x, self.input_dim, "x")
+            scaled = self.scale_inputs(x)
+        idx = self._output_index(outputs)
+        k = self.kernel_scaled(self.scale_inputs(self.train_inputs), scaled)
+        if idx is None:
+            return solve_lower(self.cholesky, k)
+        return solve_lower(self.cholesky[idx], k[idx])
+
+    def cholesky_row(
+        self, index: int, outputs: torch.Tensor | Sequence[int] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Row ``index`` of the factor L, split as (l, p): l = (L^{-1} k(X_{<i}, x_i))ᵀ and the pivot p.
+
+        After :meth:`add_data` of one point at position i = n, this is the row [l, p] the point
+        added: l [k, i], p = √(σ²(x_i) + λ (+ jitter)) [k].
 
         Args:
-            tensordict: holds ``in_keys`` (observation [..., ds], action [..., da]).
+            index: the row i, 0 <= i < n.
+            outputs: indices of the outputs (default: all).
 
         Returns:
-            the same TensorDict with ``out_keys`` written.
+            ``(l [k, index], p [k])`` float64 (views into the factor: do not modify).
+
+        Raises:
+            ValueError: ``index`` out of range or a bad output index.
         """
-        obs = tensordict.get(self.in_keys[0])
-        act = tensordict.get(self.in_keys[1])
-        nxt, std = self.predict(obs, act, return_std=self.compute_std)
-        tensordict.set(self.out_keys[0], nxt)
-        if std is not None:
-            tensordict.set(self.out_keys[1], std)
-        return tensordict
+        if not isinstance(index, int) or not 0 <= index < self._n:
+            raise ValueError(f"index must be an int in [0, {self._n}), got {index!r}")
+        idx = self._output_index(outputs)
+        row = self.cholesky[:, index, : index + 1] if idx is None else self.cholesky[idx, index, : index + 1]
+        return row[:, :index], row[:, index]
+
+    def cholesky_pivot(
+        self, variance: torch.Tensor, outputs: torch.Tensor | Sequence[int] | None = None
+    ) -> torch.Tensor:
+        """The pivot p = √(σ² + λ) that a new point of posterior variance σ² adds to the factor.
+
+        σ² is clamped at 0 and p² at 1e-12 α² (a point on top of the data in a noise-free GP).
+
+        Args:
+            variance: σ²_n(x_new, l) [k] of the outputs ``outputs``.
+            outputs: indices of the outputs (default: all).
+
+        Returns:
+            p [k] float64.
+        """
+        idx = self._output_index(outputs)
+        lam = self.noise_var if idx is None else self.noise_var[idx]
+        alpha = self.signal_std if idx is None else self.signal_std[idx]
+        p2 = variance.clamp_min(0) + lam
+        return p2.clamp_min(1e-12 * alpha**2).sqrt()
+
+    def whitened_row_update(
+        self,
+        x_new: torch.Tensor,
+        row: tuple[torch.Tensor, torch.Tensor],
+        whitened: torch.Tensor,
+        scaled: tuple[torch.Tensor, torch.Tensor],
+        outputs: torch.Tensor | Sequence[int] | None = None,
+    ) -> torch.Tensor:
+        """The row v = (k(x_new, C) - lᵀ V) / p that adding x_new appends to V = L^{-1} k(X, C).
+
+        Every candidate's posterior variance then drops by v²: σ²_{n+1}(c) = σ²_n(c) - v_c².
+
+        Args:
+            x_new: the normalised point added [di].
+            row: its factor row (l [k, n], p [k]) (:meth:`cholesky_row`, or column c of V with
+                :meth:`cholesky_pivot` when x_new is the candidate c).
+            whitened: V [k, n, m] (any float dtype: l is cast to it for the product, which is then
+                taken back to float64).
+            scaled: :meth:`scale_inputs` of the candidates C.
+            outputs: indices of the outputs V holds (default: all).
+
+        Returns:
+            v [k, m] float64.
+
+        Raises:
+            ValueError: shapes of ``row`` and ``whitened`` that do not match.
+        """
+        l, p = row
+        n = whitened.shape[1]
+        if l.shape != (whitened.shape[0], n) or p.shape != (whitened.shape[0],):
+            raise ValueError(
+                f"row (l, p) must have shapes {(whitened.shape[0], n)} and {(whitened.shape[0],)} to match V "
+                f"{tuple(whitened.shape)}, got {tuple(l.shape)} and {tuple(p.shape)}"
+            )
+        idx = self._output_index(outputs)
+        k_new = self.kernel_scaled(self.scale_inputs(x_new[None]), scaled)
+        k_new = k_new[:, 0] if idx is None else k_new[idx, 0]  # [k, m]
+        if n > 0:
+            proj = (l.to(whitened.dtype).unsqueeze(1) @ whitened).squeeze(1)
+            return (k_new - proj.to(_DTYPE)) / p[:, None]
+        return k_new / p[:, None]
 
     def _apply(self, fn, recurse: bool = True):
         """``nn.Module._apply`` (``.to``, ``.cuda``, ``.cpu``) that also drops the cached weights."""
