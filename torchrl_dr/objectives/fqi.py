@@ -24,13 +24,15 @@ from typing import Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
+from torchrl.data import TensorSpec
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators
 
 from torchrl_dr.objectives.bcq import ActionVAE, BCQPolicy, BoxNormalizer, PerturbationActor, StateFeatures, TwinCritic
+from torchrl_dr.objectives.construction import BackupEstimator, as_network, resolve_spaces
 
 __all__ = ["FQILoss"]
 
@@ -54,12 +56,20 @@ class FQILoss(LossModule):
     reaches its own networks, so their sum can be minimised by one optimiser.
 
     Args:
-        observation_dim: d_s, the raw state dimension.
-        action_dim: d_a (used for the default networks).
+        observation_dim: d_s, the raw state dimension (or None: read from ``observation_spec``).
+        action_dim: d_a (used for the default networks; or None: read from ``action_spec``).
 
     Keyword Args:
         action_bounds: (low, high) of the simulator's action box; actions are normalised to [-1, 1].
+            Not needed with a bounded ``action_spec``.
         observation_bounds: optional (low, high) box to normalise observations to [-1, 1].
+        action_spec: the TorchRL spec of the action (``Bounded``, e.g. ``env.action_spec``, or a
+            ``Composite`` holding ``"action"``): gives ``action_dim`` and ``action_bounds``.
+        observation_spec: the TorchRL spec of the observation (or ``env.observation_spec``, a
+            ``Composite`` holding the observation key): gives ``observation_dim``, and
+            ``observation_bounds`` when it is bounded. Explicit dims or bounds given beside a spec
+            must agree with it (``ValueError`` otherwise); built from specs or from the equivalent
+            dims and bounds, the loss is the same (same parameters, same losses).
         angle_dims: state coordinates that are angles (``sim.angle_dims``): every network sees them
             as (cos theta, sin theta) (:class:`StateFeatures`), so Q has no seam at +-pi. ``()``
             (default): the networks see the normalised state. The networks' observation input has
@@ -74,7 +84,11 @@ class FQILoss(LossModule):
         vae_network, actor_network, qvalue_network: replacements for the default
             :class:`ActionVAE`, :class:`PerturbationActor`, :class:`TwinCritic` with the same call
             signatures (state features [..., feature_dim], normalised actions; the critic returns
-            [..., n_heads]).
+            [..., n_heads]). The actor and the critic may also be the user's own TensorDict modules
+            (e.g. ``TensorDictModule(MLP(...), in_keys=["features", "action"], out_keys=[...])``,
+            or an ``EnsembleModule`` critic): they receive the state features at their first in key
+            and the normalised action at their second (:class:`~torchrl_dr.objectives.construction.TensorDictCall`),
+            and their first out key is read. The VAE must be an ``ActionVAE``-like module.
         phi: perturbation bound of the default actor (normalised units).
         lmbda: mixing weight of min / max over critic heads in the target (0.75).
         num_target_actions: decoded candidate actions per next state in the target (10).
@@ -127,11 +141,13 @@ class FQILoss(LossModule):
 
     def __init__(
         self,
-        observation_dim: int,
-        action_dim: int,
+        observation_dim: int | None = None,
+        action_dim: int | None = None,
         *,
-        action_bounds: tuple,
+        action_bounds: tuple | None = None,
         observation_bounds: tuple | None = None,
+        action_spec: TensorSpec | None = None,
+        observation_spec: TensorSpec | None = None,
         angle_dims: Sequence[int] = (),
         reward_bounds: tuple[float, float] | None = None,
         gamma: float = 0.99,
@@ -147,6 +163,10 @@ class FQILoss(LossModule):
         seed: int = 0,
     ) -> None:
         super().__init__()
+        observation_dim, action_dim, action_bounds, observation_bounds = resolve_spaces(
+            observation_dim, action_dim, action_bounds, observation_bounds, action_spec, observation_spec,
+            self.tensor_keys.observation,
+        )
         if observation_dim < 1 or action_dim < 1:
             raise ValueError(f"observation_dim and action_dim must be >= 1, got {observation_dim}, {action_dim}")
         if sample_mode not in ("single", "k_samples"):
@@ -193,9 +213,12 @@ class FQILoss(LossModule):
 
         self.generator = torch.Generator().manual_seed(int(seed))
         fd = self.feature_dim
+        if isinstance(vae_network, TensorDictModuleBase):
+            raise ValueError("vae_network must be an ActionVAE-like nn.Module (forward, decode, sample_latent, "
+                             "latent_dim), not a TensorDict module")
         self.vae_network = vae_network if vae_network is not None else ActionVAE(fd, action_dim)
-        actor = actor_network if actor_network is not None else PerturbationActor(fd, action_dim, phi)
-        critic = qvalue_network if qvalue_network is not None else TwinCritic(fd, action_dim)
+        actor = as_network(actor_network) if actor_network is not None else PerturbationActor(fd, action_dim, phi)
+        critic = as_network(qvalue_network) if qvalue_network is not None else TwinCritic(fd, action_dim)
         self.convert_to_functional(actor, "actor_network", create_target_params=True)
         self.convert_to_functional(critic, "qvalue_network", create_target_params=True)
 
@@ -218,13 +241,26 @@ class FQILoss(LossModule):
         """
         if value_type not in (None, ValueEstimators.TD0):
             raise NotImplementedError(f"{type(self).__name__} only supports a TD0 backup, got {value_type}")
-        unknown = set(hyperparams) - {"gamma"}
+        unknown = set(hyperparams) - {"gamma", "device"}
         if unknown:
             raise ValueError(f"unsupported value-estimator hyperparameters {sorted(unknown)}; only gamma")
         if "gamma" in hyperparams:
             self._set_gamma(hyperparams["gamma"])
         self.value_type = ValueEstimators.TD0
         return self
+
+    @property
+    def value_estimator(self) -> BackupEstimator:
+        """The loss's own (robust) TD0 backup as a TorchRL value estimator (:class:`BackupEstimator`).
+
+        ``loss.value_estimator.value_estimate(td)`` is the target the critic regresses on; its
+        discount is ``loss.gamma`` (set it with :meth:`make_value_estimator`).
+        """
+        est = self.__dict__.get("_backup_estimator")
+        if est is None or est.loss is not self:
+            est = BackupEstimator(self)
+            self.__dict__["_backup_estimator"] = est  # not a submodule: the state dict is unchanged
+        return est
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -370,11 +406,50 @@ class FQILoss(LossModule):
         return {}
 
     # ------------------------------------------------------------------ loss
+    @staticmethod
+    def _flat(tensordict: TensorDictBase) -> TensorDictBase:
+        """The batch as a flat [B] TensorDict (leading dims such as [B, T] flattened; [] becomes [1])."""
+        if not isinstance(tensordict, TensorDictBase):
+            raise ValueError(f"expected a TensorDict of transitions, got {type(tensordict).__name__}")
+        return tensordict if tensordict.batch_dims == 1 else tensordict.reshape(-1)
+
+    def _inputs(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
+        """State features φ(s) [B, feature_dim] and normalised actions [B, d_a] of a flat batch."""
+        k = self.tensor_keys
+        raw_obs = self._get_finite(tensordict, k.observation, "observations")
+        action = self.action_box.normalize(self._get_finite(tensordict, k.action, "actions"))
+        if raw_obs.shape[-1] != self.observation_dim or action.shape[-1] != self.action_dim:
+            raise ValueError(
+                f"expected observation [B, {self.observation_dim}] and action [B, {self.action_dim}], "
+                f"got {tuple(raw_obs.shape)} and {tuple(action.shape)}"
+            )
+        return self._obs(raw_obs), action
+
+    @torch.no_grad()
+    def backup_target(self, tensordict: TensorDictBase) -> Tensor:
+        """The critic's regression target of every transition (what ``target_value`` averages).
+
+        FQI: the mean one-step backup; RFQI: the robust target. Draws decoder latents from the
+        loss's generator, as :meth:`forward` does.
+
+        Args:
+            tensordict: transitions, any batch shape (keys in the module docstring).
+
+        Returns:
+            The targets, shaped like the batch.
+        """
+        flat = self._flat(tensordict)
+        obs, action = self._inputs(flat)
+        target, _ = self._target(flat, obs, action)
+        return target.reshape(tensordict.batch_size)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Losses and diagnostics of one minibatch.
 
         Args:
-            tensordict: transitions with batch [B] (keys in the module docstring).
+            tensordict: transitions with any batch shape, e.g. [B] or [B, T] (keys in the module
+                docstring); leading dims are flattened, so a [4, 25] batch gives the losses of the
+                same 100 transitions as a flat [100] batch.
 
         Returns:
             TensorDict (batch []) of ``loss_vae``, ``loss_qvalue``, ``loss_actor``, ``pred_value``,
@@ -385,17 +460,8 @@ class FQILoss(LossModule):
             ValueError: wrong shapes, NaN/inf observations, actions or rewards, or rewards outside
                 ``reward_bounds``.
         """
-        k = self.tensor_keys
-        if tensordict.batch_dims != 1:
-            raise ValueError(f"expected a flat batch [B], got batch_size {tuple(tensordict.batch_size)}")
-        raw_obs = self._get_finite(tensordict, k.observation, "observations")
-        action = self.action_box.normalize(self._get_finite(tensordict, k.action, "actions"))
-        if raw_obs.shape[-1] != self.observation_dim or action.shape[-1] != self.action_dim:
-            raise ValueError(
-                f"expected observation [B, {self.observation_dim}] and action [B, {self.action_dim}], "
-                f"got {tuple(raw_obs.shape)} and {tuple(action.shape)}"
-            )
-        obs = self._obs(raw_obs)
+        tensordict = self._flat(tensordict)
+        obs, action = self._inputs(tensordict)
 
         # Action VAE: reconstruction + 0.5 KL(N(mean, std) || N(0, I)) as in BCQ.
         noise = torch.randn(

@@ -66,6 +66,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
 from torchrl_dr.objectives.bcq import DualNetwork
+from torchrl_dr.objectives.construction import as_network
 from torchrl_dr.objectives.fqi import FQILoss, SampleMode
 from torchrl_dr.objectives.functional import check_rho, worst_case_expectation
 
@@ -112,8 +113,8 @@ class RFQILoss(FQILoss):
     """RFQI loss: FQI with the robust target (see the module docstring for the two modes).
 
     Args:
-        observation_dim: d_s.
-        action_dim: d_a.
+        observation_dim: d_s (or None: from ``observation_spec``).
+        action_dim: d_a (or None: from ``action_spec``).
 
     Keyword Args:
         divergence: ``"tv"``, ``"kl"`` or ``"chi2"`` (conventions of
@@ -123,7 +124,8 @@ class RFQILoss(FQILoss):
         sample_mode: ``"k_samples"`` (any divergence) or ``"single"`` (``tv`` only).
         dual_network: replacement for the default :class:`DualNetwork` eta(s, a) (64-64), called as
             ``dual_network(features, action) -> [B]`` in value units (single-sample mode with a dual
-            target only).
+            target only); or a TensorDict module reading (features, action) at its two in keys
+            (a [B, 1] output is read as [B]).
         tv_target: ``"closed_form"``, ``"dual_clamped"`` (default) or ``"dual"`` (the released
             RFQI's): the per-sample TV target of single-sample mode (see the module docstring).
         tv_floor: ``"state_sample"``, ``"batch"`` (default, kept for comparison) or ``"zero"``: the
@@ -154,8 +156,8 @@ class RFQILoss(FQILoss):
 
     def __init__(
         self,
-        observation_dim: int,
-        action_dim: int,
+        observation_dim: int | None = None,
+        action_dim: int | None = None,
         *,
         divergence: Literal["tv", "kl", "chi2"] = "tv",
         rho: float = 0.5,
@@ -190,9 +192,10 @@ class RFQILoss(FQILoss):
             raise ValueError(f"floor_quantile must lie in [0, 1), got {floor_quantile}")
         if int(floor_states) < 1 or int(floor_every) < 1:
             raise ValueError(f"floor_states and floor_every must be >= 1, got {floor_states} and {floor_every}")
-        if tv_floor == "state_sample" and kwargs.get("observation_bounds") is None:
-            raise ValueError("tv_floor='state_sample' needs observation_bounds (the state box S to sample)")
         super().__init__(observation_dim, action_dim, reward_bounds=reward_bounds, sample_mode=sample_mode, **kwargs)
+        if tv_floor == "state_sample" and self.observation_box is None:
+            raise ValueError("tv_floor='state_sample' needs observation_bounds or a bounded observation_spec "
+                             "(the state box S to sample)")
         self.divergence = divergence
         self.rho = rho
         self.tv_target = tv_target
@@ -203,9 +206,9 @@ class RFQILoss(FQILoss):
         uses_dual = sample_mode == "single" and tv_target != "closed_form"
         if uses_dual:
             self.dual_network = (
-                dual_network
+                as_network(dual_network, squeeze=True)
                 if dual_network is not None
-                else DualNetwork(self.feature_dim, action_dim, value_scale=self.value_scale)
+                else DualNetwork(self.feature_dim, self.action_dim, value_scale=self.value_scale)
             )
         elif dual_network is not None:
             raise ValueError(
@@ -221,7 +224,7 @@ class RFQILoss(FQILoss):
         if sample_mode == "single" and tv_floor == "state_sample":
             g = torch.Generator().manual_seed(int(kwargs.get("seed", 0)) + 0x5EED)
             box = self.observation_box
-            u = torch.rand(int(floor_states), observation_dim, generator=g) * 2.0 - 1.0
+            u = torch.rand(int(floor_states), self.observation_dim, generator=g) * 2.0 - 1.0
             states = box.unnormalize(u)
             self._floor_features = self.features(states)
             n_lat = int(floor_states) * self.num_target_actions
