@@ -6,6 +6,15 @@ models P, 20 episodes per perturbation value; a perturbed constant is nominal * 
 whose nominal value is 0); the random-action perturbation replaces the policy's action with a
 uniform one with probability ``e``.
 
+Two kinds of environment are evaluated:
+
+* the project's :class:`~torchrl_dr.envs.simulator.Simulator` (:func:`evaluate`,
+  :func:`rollout_returns`), batched as below;
+* any TorchRL env built by a *knob factory*, a callable knob value -> ``EnvBase`` (e.g.
+  ``lambda g: GymEnv("Pendulum-v1", g=g)``): :class:`EnvSweep`, :func:`evaluate_env_sweeps`,
+  :func:`env_rollout_returns`. Episode returns and lengths come from TorchRL's ``RewardSum`` and
+  ``StepCounter`` transforms (the return accumulated in float64); the rows have the same columns.
+
 All episodes of one (method, perturbation, value) point run as one batch of tensors on the
 simulator (``sim.with_params`` builds the perturbed model): no gymnasium env per episode. The
 initial states and the random-action draws of a point depend only on the seed, the perturbation
@@ -32,6 +41,8 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded
+from torchrl.envs import Compose, DTypeCastTransform, EnvBase, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_dr.envs.simulator import Simulator
@@ -43,6 +54,9 @@ __all__ = [
     "evaluation_sims",
     "rollout_returns",
     "evaluate",
+    "EnvSweep",
+    "env_rollout_returns",
+    "evaluate_env_sweeps",
     "write_results",
     "read_results",
 ]
@@ -258,6 +272,218 @@ def evaluate(
                     })
                 if progress is not None:
                     progress(f"{method.label:>9s} {pert.name}={value:g}: mean return {returns.mean().item():.2f}")
+    return rows
+
+
+# ---------------------------------------------------------------------- any TorchRL env
+#: keys the harness adds to a factory's env (chosen not to collide with the env's own).
+EVAL_RETURN_KEY = "eval_episode_return"
+EVAL_STEP_KEY = "eval_step_count"
+
+
+@dataclass
+class EnvSweep:
+    """A perturbation sweep over any TorchRL env built by a knob factory.
+
+    Attributes:
+        name: label (CSV ``perturbation`` column).
+        factory: knob value -> a fresh ``torchrl.envs.EnvBase`` (unbatched, or batched with as many
+            elements as episodes), e.g. ``lambda g: GymEnv("Pendulum-v1", g=g)``.
+        values: swept knob values.
+        random_action: the values are probabilities e of the random-action perturbation (the action
+            is replaced by a uniform one from the env's ``Bounded`` action spec with probability e);
+            the env is then ``factory(nominal)``.
+        nominal: the knob value of the env used by a random-action sweep.
+    """
+
+    name: str
+    factory: Callable[[float], EnvBase]
+    values: Sequence[float]
+    random_action: bool = False
+    nominal: float | None = None
+
+    def __post_init__(self) -> None:
+        if not callable(self.factory):
+            raise ValueError(f"sweep {self.name!r}: factory must be a callable knob value -> EnvBase")
+        if len(self.values) == 0:
+            raise ValueError(f"sweep {self.name!r}: values is empty, expected at least one value")
+        for v in self.values:
+            if not math.isfinite(float(v)):
+                raise ValueError(f"sweep {self.name!r}: value {v!r} is not finite")
+        if self.random_action:
+            if self.nominal is None:
+                raise ValueError(f"sweep {self.name!r}: a random-action sweep needs the nominal knob value")
+            if not all(0.0 <= float(v) <= 1.0 for v in self.values):
+                raise ValueError(f"sweep {self.name!r}: random-action probabilities must be in [0, 1], "
+                                 f"got {list(self.values)}")
+
+    def make_env(self, value: float) -> tuple[EnvBase, float]:
+        """The env of one value and its random-action probability.
+
+        Raises:
+            ValueError: the factory did not return a TorchRL env.
+        """
+        v = float(value)
+        env = self.factory(float(self.nominal) if self.random_action else v)
+        if not isinstance(env, EnvBase):
+            raise ValueError(f"sweep {self.name!r}: factory({v!r}) returned {type(env).__name__}, expected a TorchRL EnvBase")
+        return env, (v if self.random_action else 0.0)
+
+
+class _RandomActions:
+    """Wraps a policy: with probability e its action is replaced by a uniform one in the box.
+
+    Both draws happen every step, so the random stream does not depend on e (as in
+    :func:`rollout_returns`).
+    """
+
+    def __init__(self, policy: Callable[[TensorDictBase], TensorDictBase], spec: Bounded, prob: float,
+                 generator: torch.Generator, action_key: Any = "action") -> None:
+        self.policy, self.prob, self.generator, self.action_key = policy, float(prob), generator, action_key
+        self.low, self.high = spec.space.low, spec.space.high
+
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        td = self.policy(td)
+        action = td.get(self.action_key)
+        lead = action.shape[: action.ndim - self.low.ndim]
+        coin = torch.rand(lead, generator=self.generator, dtype=torch.float64)
+        u = torch.rand(action.shape, generator=self.generator, dtype=torch.float64)
+        uniform = (self.low.double() + (self.high.double() - self.low.double()) * u).to(action.dtype)
+        if self.prob > 0:
+            mask = (coin < self.prob).reshape(*lead, *([1] * self.low.ndim))
+            td.set(self.action_key, torch.where(mask, uniform, action))
+        return td
+
+
+@torch.no_grad()
+def env_rollout_returns(
+    env: EnvBase,
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    episodes: int,
+    max_steps: int,
+    seed: int,
+    random_action_prob: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Runs ``episodes`` episodes of ``policy`` on a TorchRL env; returns their returns and lengths.
+
+    The env is wrapped in ``StepCounter(max_steps)`` (episodes end at the env's own done or after
+    ``max_steps`` steps) and ``RewardSum`` (the reward cast to float64 first), and seeded with
+    ``env.set_seed(seed)``. An unbatched env runs its episodes one after the other
+    (``rollout(..., break_when_any_done=True)``, each from a fresh reset); a batched env with
+    ``episodes`` elements runs them at once and each element's first episode counts. The policy
+    runs in deterministic exploration mode.
+
+    Args:
+        env: the env (not modified: it is wrapped).
+        policy: TensorDict callable writing the env's action key.
+        episodes: number of episodes.
+        max_steps: episode length cap (the horizon H).
+        seed: seed of the env and of the random-action draws.
+        random_action_prob: e of the random-action perturbation (needs a ``Bounded`` action spec).
+
+    Returns:
+        ``(returns, lengths)``: float64 [episodes] undiscounted returns and int64 [episodes] lengths.
+
+    Raises:
+        ValueError: non-positive ``episodes`` / ``max_steps``, a batched env whose size is not
+            ``episodes``, or a random-action perturbation on an env without a bounded action spec.
+    """
+    if episodes <= 0 or max_steps <= 0:
+        raise ValueError(f"episodes and max_steps must be > 0, got {episodes} and {max_steps}")
+    if not isinstance(env, EnvBase):
+        raise ValueError(f"env must be a TorchRL EnvBase, got {type(env).__name__}")
+    batch = env.batch_size.numel() if env.batch_dims else 0
+    if batch and batch != episodes:
+        raise ValueError(f"a batched env of {batch} elements runs {batch} episodes at once, asked for {episodes}")
+    reward_key = env.reward_key
+    reward_dtype = env.output_spec["full_reward_spec"][reward_key].dtype
+    transforms = [StepCounter(max_steps=max_steps, step_count_key=EVAL_STEP_KEY),
+                  RewardSum(in_keys=[reward_key], out_keys=[EVAL_RETURN_KEY])]
+    if reward_dtype != torch.float64:
+        transforms.insert(0, DTypeCastTransform(reward_dtype, torch.float64, in_keys=[reward_key]))
+    wrapped = TransformedEnv(env, Compose(*transforms), auto_unwrap=False)
+    wrapped.set_seed(int(seed))
+    if not 0.0 <= random_action_prob <= 1.0:
+        raise ValueError(f"random_action_prob must be in [0, 1], got {random_action_prob}")
+    spec = env.action_spec
+    if random_action_prob > 0 and not isinstance(spec, Bounded):
+        raise ValueError(f"the random-action perturbation needs a Bounded action spec, got {type(spec).__name__}")
+    if isinstance(spec, Bounded):
+        gen = torch.Generator().manual_seed(int(seed) + 1)
+        policy = _RandomActions(policy, spec, random_action_prob, gen, env.action_key)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        if not batch:
+            returns, lengths = [], []
+            for _ in range(episodes):
+                td = wrapped.rollout(max_steps, policy, break_when_any_done=True)
+                returns.append(td["next", EVAL_RETURN_KEY][-1].reshape(()))
+                lengths.append(td["next", EVAL_STEP_KEY][-1].reshape(()))
+            return torch.stack(returns).double(), torch.stack(lengths).long()
+        td = wrapped.rollout(max_steps, policy, break_when_any_done=False).reshape(episodes, -1)
+        done = td["next", "done"].reshape(episodes, -1)
+        first = torch.where(done.any(-1), done.long().argmax(-1), done.shape[-1] - 1)
+        rows = torch.arange(episodes)
+        returns = td["next", EVAL_RETURN_KEY].reshape(episodes, done.shape[-1])[rows, first]
+        lengths = td["next", EVAL_STEP_KEY].reshape(episodes, done.shape[-1])[rows, first]
+        return returns.double(), lengths.long()
+
+
+def evaluate_env_sweeps(
+    env_name: str,
+    methods: Iterable[EvalMethod],
+    sweeps: Iterable[EnvSweep],
+    max_steps: int,
+    episodes: int = 20,
+    seed: int = 0,
+    progress: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """:func:`evaluate` for TorchRL envs built by knob factories; one row per episode.
+
+    Every (method, value) point gets a fresh ``sweep.factory(value)`` seeded from (seed, sweep,
+    value) only, so all methods see the same episodes (common random numbers). A return that is
+    not finite marks the episode ``diverged``.
+
+    Args:
+        env_name: CSV ``env`` column.
+        methods: the policies and their query costs.
+        sweeps: the knob sweeps.
+        max_steps: episode length cap H.
+        episodes: episodes per point.
+        seed: seed of the evaluation streams (CSV ``seed`` column).
+        progress: optional callable receiving one line per point.
+
+    Returns:
+        Rows with the keys :data:`RESULT_COLUMNS` (``queries_per_step`` per the cap H).
+    """
+    methods = list(methods)
+    rows: list[dict[str, Any]] = []
+    for sweep in sweeps:
+        for value in sweep.values:
+            value = float(value)
+            for method in methods:
+                env, e = sweep.make_env(value)
+                point_seed = _seed_for(seed, sweep.name, repr(value)) & 0x7FFFFFFF
+                before = method.planning_counter() if method.planning_counter is not None else 0
+                try:
+                    returns, _ = env_rollout_returns(env, method.policy, episodes, max_steps, point_seed,
+                                                     random_action_prob=e)
+                finally:
+                    env.close()
+                planning = (method.planning_counter() - before) if method.planning_counter is not None else 0
+                if planning % episodes:
+                    raise ValueError(
+                        f"{method.label}: {planning} planning queries do not split evenly over {episodes} episodes"
+                    )
+                per_episode = planning // episodes
+                for i, ret in enumerate(returns.tolist()):
+                    rows.append({
+                        "method": method.label, "env": env_name, "perturbation": sweep.name,
+                        "value": value, "episode": i, "return": ret, "seed": seed,
+                        "queries": method.queries + per_episode,
+                        "queries_per_step": per_episode / max_steps, "diverged": int(not math.isfinite(ret)),
+                    })
+                if progress is not None:
+                    progress(f"{method.label:>9s} {sweep.name}={value:g}: mean return {returns.mean().item():.2f}")
     return rows
 
 
