@@ -12,6 +12,9 @@ Incremental variance update: when x_new joins the data, the Cholesky factor gain
 [l, p] with l = L^{-1} k(X, x_new) and p = √(k(x_new, x_new) + λ - ‖l‖²); for a pool point j,
 l is column j of V and p = √(σ²_j + λ). V gains the row v = (k(x_new, C) - lᵀ V) / p and every
 candidate's variance drops by v²: O(n·m) per query and output, no triangular solve and no refit.
+That arithmetic is the GP's public variance API (``whitened_cross_covariance``, ``cholesky_row``,
+``cholesky_pivot``, ``whitened_row_update``); the collector keeps V and σ² and never reads the
+factor itself.
 """
 
 from __future__ import annotations
