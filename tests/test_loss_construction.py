@@ -171,6 +171,9 @@ def test_tensordict_module_actor_and_critic() -> None:
     wrapped = FQILoss(3, 1, action_bounds=A_BOUNDS, reward_bounds=R_BOUNDS, seed=2, **td_nets)
     td = _batch(16)
     _assert_same_outputs(plain(td.clone()), wrapped(td.clone()))
+    # the BCQ evaluation policy runs through the wrapped modules too
+    obs = TensorDict({"observation": td["observation"]}, [16])
+    assert torch.equal(plain.policy(seed=1)(obs.clone())["action"], wrapped.policy(seed=1)(obs.clone())["action"])
     # a TorchRL MLP critic with two heads (MLP concatenates its inputs)
     torch.manual_seed(3)
     critic = TensorDictModule(MLP(in_features=4, out_features=2, num_cells=[16, 16]),

@@ -85,8 +85,8 @@ class FQILoss(LossModule):
             :class:`ActionVAE`, :class:`PerturbationActor`, :class:`TwinCritic` with the same call
             signatures (state features [..., feature_dim], normalised actions; the critic returns
             [..., n_heads]). The actor and the critic may also be the user's own TensorDict modules
-            (e.g. ``TensorDictModule(MLP(...), in_keys=["features", "action"], out_keys=[...])``,
-            or an ``EnsembleModule`` critic): they receive the state features at their first in key
+            (e.g. ``TensorDictModule(MLP(...), in_keys=["features", "action"], out_keys=[...])``; a
+            critic's output is [..., n_heads]): they receive the state features at their first in key
             and the normalised action at their second (:class:`~torchrl_dr.objectives.construction.TensorDictCall`),
             and their first out key is read. The VAE must be an ``ActionVAE``-like module.
         phi: perturbation bound of the default actor (normalised units).
