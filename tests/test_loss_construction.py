@@ -156,6 +156,8 @@ def test_value_estimator_is_readable_and_is_the_critic_target() -> None:
     assert torch.equal(target.mean(), out["target_value"])
     written = loss.value_estimator(td.clone())
     assert written["value_target"].shape == (20, 1)
+    with pytest.raises(AttributeError, match="read-only"):
+        loss.value_estimator = est
     clone = copy.deepcopy(loss)
     assert clone.value_estimator.loss is clone
 

@@ -262,6 +262,12 @@ class FQILoss(LossModule):
             self.__dict__["_backup_estimator"] = est  # not a submodule: the state dict is unchanged
         return est
 
+    def __setattr__(self, name: str, value) -> None:
+        if name == "value_estimator":
+            raise AttributeError(f"{type(self).__name__} computes its own TD0 backup (loss.value_estimator is "
+                                 "read-only); set its discount with make_value_estimator(gamma=...)")
+        super().__setattr__(name, value)
+
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
