@@ -203,7 +203,8 @@ _PRESETS: list[tuple[str, Preset]] = [
     ("planners_reacher_ac", _p("reacher", "planners_reacher_ac", [
         PLANNERS, "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
         "algo.mvr_rfvi.route=actor_critic", "algo.mvr_fvi.route=actor_critic",
-        "algo.mvr_rfvi.tag=actor-critic", "algo.mvr_fvi.tag=actor-critic"],
+        "algo.mvr_rfvi.tag=actor-critic", "algo.mvr_fvi.tag=actor-critic",
+        "algo.mvr_rfvi.actor_critic.updates=10000", "algo.mvr_fvi.actor_critic.updates=10000"],
         "MVR+RFVI / MVR+FVI on Reacher by the actor-critic route (robust SAC on f_hat), tagged [actor-critic]",
         needs="planners_reacher")),
     # the three radius rules side by side (no true-environment query chooses rho)
