@@ -93,8 +93,9 @@ def test_on_device_is_the_identity_on_the_cpu_and_moves_keys_otherwise():
 
 @pytest.mark.skipif(NO_CUDA, reason="needs CUDA")
 def test_reduced_smoke_pipeline_runs_on_cuda(tmp_path):
-    """MVR (CPU), SAC on the model and on P^o, both datasets, FQI and MVR+FQI, evaluation, on CUDA."""
-    methods = "eval.methods=[FQI,MVR+FQI,SAC,zero-action]"
+    """MVR (CPU), SAC on the model and on P^o, both datasets, FQI / RFQI (the state-sample floor's
+    buffers follow the loss) and their MVR forms, evaluation, on CUDA."""
+    methods = "eval.methods=[FQI,RFQI,MVR+FQI,MVR+RFQI,SAC,zero-action]"
     cpu = run_pipeline(_compose([methods, f"artefact_dir={tmp_path / 'cpu'}"]), tmp_path / "cpu_run", log=lambda m: None)
     gpu = run_pipeline(_compose([methods, "device=cuda", f"artefact_dir={tmp_path / 'gpu'}"]), tmp_path / "gpu_run",
                        log=lambda m: None)

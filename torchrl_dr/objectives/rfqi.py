@@ -226,9 +226,11 @@ class RFQILoss(FQILoss):
             box = self.observation_box
             u = torch.rand(int(floor_states), self.observation_dim, generator=g) * 2.0 - 1.0
             states = box.unnormalize(u)
-            self._floor_features = self.features(states)
+            # non-persistent buffers: they follow loss.to(device) and stay out of the state dict
+            self.register_buffer("_floor_features", self.features(states), persistent=False)
             n_lat = int(floor_states) * self.num_target_actions
-            self._floor_latents = self.vae_network.sample_latent((n_lat,), g, self._floor_features)
+            self.register_buffer("_floor_latents", self.vae_network.sample_latent((n_lat,), g, self._floor_features),
+                                 persistent=False)
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -261,11 +263,11 @@ class RFQILoss(FQILoss):
         if self.tv_floor == "batch":
             return y.min()
         if self.tv_floor == "zero":
-            return torch.zeros((), dtype=y.dtype)
+            return torch.zeros((), dtype=y.dtype, device=y.device)
         if self._floor_value is None or self._floor_age >= self.floor_every:
             self.refresh_floor()
         self._floor_age += 1
-        return torch.tensor(self._floor_value, dtype=y.dtype)
+        return torch.tensor(self._floor_value, dtype=y.dtype, device=y.device)
 
     @torch.no_grad()
     def state_sample_floor(self) -> float:
