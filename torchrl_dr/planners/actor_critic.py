@@ -414,11 +414,11 @@ class RobustActorCritic:
                         hist.seconds += time.perf_counter() - t0
                         t0 = time.perf_counter()
                         hist.updates = done_updates
-                        n = len(rb)
+                        n = len(rb)  # the filled part only (a clone: a saved view would carry the whole storage)
                         save_atomic({
                             "loss": dict(self.loss.state_dict()),
                             "optim": {k: o.state_dict() for k, o in self.optimizers.items()},
-                            "buffer": rb.storage._storage[:n].to_dict(), "buffer_len": n,
+                            "buffer": rb.storage._storage[:n].clone().to_dict(), "buffer_len": n,
                             "cursor": int(rb.writer._cursor), "generator": gen.get_state(),
                             "torch_rng": torch.get_rng_state(), "env_state": state, "env_t": t,
                             "history": asdict(hist), "updates": done_updates, "transitions": transitions,
