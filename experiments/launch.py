@@ -199,6 +199,14 @@ _PRESETS: list[tuple[str, Preset]] = [
                                     "MVR+RFVI / MVR+FVI, Pendulum random action")),
     ("planners_cartpole", _p("cartpole", "planners_cartpole", [PLANNERS], "MVR+RFVI / MVR+FVI, Cartpole")),
     ("planners_reacher", _p("reacher", "planners_reacher", [PLANNERS], "MVR+RFVI / MVR+FVI, Reacher")),
+    # the actor-critic route on Cartpole, on the MVR model of planners_cartpole
+    ("planners_cartpole_ac", _p("cartpole", "planners_cartpole_ac", [
+        PLANNERS, "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
+        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_fvi.route=actor_critic",
+        "algo.mvr_rfvi.tag=actor-critic", "algo.mvr_fvi.tag=actor-critic",
+        "algo.mvr_rfvi.actor_critic.updates=10000", "algo.mvr_fvi.actor_critic.updates=10000"],
+        "MVR+RFVI / MVR+FVI on Cartpole by the actor-critic route (robust SAC on f_hat), tagged [actor-critic]",
+        needs="planners_cartpole")),
     # the actor-critic route on Reacher (robust SAC on f_hat), on the MVR model of planners_reacher
     ("planners_reacher_ac", _p("reacher", "planners_reacher_ac", [
         PLANNERS, "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",

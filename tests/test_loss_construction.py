@@ -13,7 +13,8 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.modules import MLP
 from torchrl.objectives.value.advantages import ValueEstimatorBase
 
-from torchrl_dr.objectives import ActionVAE, FQILoss, PerturbationActor, RFQILoss, TwinCritic
+from torchrl_dr.modules import ActionVAE, PerturbationActor, TwinCritic
+from torchrl_dr.objectives import FQILoss, RFQILoss
 
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater")
 
