@@ -76,6 +76,16 @@ def _paper_ablation(name: str, methods: str, overrides: list[str], doc: str, **k
               needs="pendulum_paper", **kw)
 
 
+def _actor_critic_preset(env: str, label: str) -> tuple[str, Preset]:
+    """Both planners by the actor-critic route (10^4 updates), tagged [actor-critic], on planners_<env>'s MVR model."""
+    route = [f"algo.{k}.{o}" for k in ("mvr_rfvi", "mvr_fvi")
+             for o in ("route=actor_critic", "tag=actor-critic", "actor_critic.updates=10000")]
+    return (f"planners_{env}_ac", _p(env, f"planners_{env}_ac", [
+        PLANNERS, f"artefact_dir=outputs/planners_{env}/seed_{{seed}}/artefacts", *route],
+        f"MVR+RFVI / MVR+FVI on {label} by the actor-critic route (robust SAC on f_hat), tagged [actor-critic]",
+        needs=f"planners_{env}"))
+
+
 _PRESETS: list[tuple[str, Preset]] = [
     # ---- the paper's settings (REPORT.md, results/<env>/) ----
     ("pendulum_paper", _p("pendulum", "pendulum_paper", [], (
@@ -203,22 +213,9 @@ _PRESETS: list[tuple[str, Preset]] = [
                                     "MVR+RFVI / MVR+FVI, Pendulum random action")),
     ("planners_cartpole", _p("cartpole", "planners_cartpole", [PLANNERS], "MVR+RFVI / MVR+FVI, Cartpole")),
     ("planners_reacher", _p("reacher", "planners_reacher", [PLANNERS], "MVR+RFVI / MVR+FVI, Reacher")),
-    # the actor-critic route on Cartpole, on the MVR model of planners_cartpole
-    ("planners_cartpole_ac", _p("cartpole", "planners_cartpole_ac", [
-        PLANNERS, "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
-        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_fvi.route=actor_critic",
-        "algo.mvr_rfvi.tag=actor-critic", "algo.mvr_fvi.tag=actor-critic",
-        "algo.mvr_rfvi.actor_critic.updates=10000", "algo.mvr_fvi.actor_critic.updates=10000"],
-        "MVR+RFVI / MVR+FVI on Cartpole by the actor-critic route (robust SAC on f_hat), tagged [actor-critic]",
-        needs="planners_cartpole")),
-    # the actor-critic route on Reacher (robust SAC on f_hat), on the MVR model of planners_reacher
-    ("planners_reacher_ac", _p("reacher", "planners_reacher_ac", [
-        PLANNERS, "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
-        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_fvi.route=actor_critic",
-        "algo.mvr_rfvi.tag=actor-critic", "algo.mvr_fvi.tag=actor-critic",
-        "algo.mvr_rfvi.actor_critic.updates=10000", "algo.mvr_fvi.actor_critic.updates=10000"],
-        "MVR+RFVI / MVR+FVI on Reacher by the actor-critic route (robust SAC on f_hat), tagged [actor-critic]",
-        needs="planners_reacher")),
+    # the actor-critic route (robust SAC on f_hat), on the MVR models of planners_<env>
+    _actor_critic_preset("cartpole", "Cartpole"),
+    _actor_critic_preset("reacher", "Reacher"),
     # the three radius rules side by side (no true-environment query chooses rho)
     ("rfvi_calibrated_pendulum", _p("pendulum", "rfvi_calibrated_pendulum", [
         "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.radius_rule=calibrated", "algo.mvr_rfvi.tag=calibrated"],
