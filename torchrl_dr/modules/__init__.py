@@ -14,7 +14,7 @@ from torchrl_dr.modules.bcq import (
 from torchrl_dr.modules.device import OnDevice, on_device
 from torchrl_dr.modules.exploration import EpsilonGreedy
 from torchrl_dr.modules.mpc import MPCPolicy
-from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
+from torchrl_dr.modules.sac import FeatureMLP, make_sac_actor, make_sac_qvalue
 
 __all__ = [
     "ActionVAE",
@@ -25,6 +25,7 @@ __all__ = [
     "StateFeatures",
     "TwinCritic",
     "mlp",
+    "FeatureMLP",
     "make_sac_actor",
     "make_sac_qvalue",
     "MPCPolicy",

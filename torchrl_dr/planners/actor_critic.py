@@ -37,62 +37,23 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict
-from tensordict.nn import InteractionType, TensorDictModule
+from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.objectives.sac import compute_rsample_log_prob
 
 from torchrl_dr.checkpointing import load_tensors, save_atomic
-from torchrl_dr.modules.bcq import BoxNormalizer, StateFeatures
+from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.objectives.functional import worst_case_expectation
 from torchrl_dr.planners.fvi import RobustFittedValueIteration
 
-__all__ = ["FeatureMLP", "RobustSACLoss", "RobustActorCritic", "ActorCriticHistory"]
+__all__ = ["RobustSACLoss", "RobustActorCritic", "ActorCriticHistory"]
 
 _DTYPE = torch.float64
-
-
-class FeatureMLP(nn.Module):
-    """An MLP on (phi(s), extra inputs): box-normalised state, each angle as (cos, sin).
-
-    Args:
-        state_low, state_high: the state box [ds] (non-angle coordinates are mapped to [-1, 1]).
-        angle_dims: indices of the angle coordinates.
-        extra_dim: width of the extra inputs concatenated after phi(s) (the action for a critic).
-        out_features: output width.
-        hidden: hidden layer widths.
-    """
-
-    def __init__(self, state_low: torch.Tensor, state_high: torch.Tensor, angle_dims: Sequence[int],
-                 extra_dim: int, out_features: int, hidden: Sequence[int]) -> None:
-        super().__init__()
-        self.box = BoxNormalizer(torch.as_tensor(state_low), torch.as_tensor(state_high))
-        self._features = StateFeatures(self.box, angle_dims, self.box.dim)
-        self.mlp = MLP(in_features=self._features.dim + int(extra_dim), out_features=int(out_features),
-                       num_cells=[int(h) for h in hidden], activation_class=nn.ReLU)
-
-    def forward(self, observation: torch.Tensor, *extra: torch.Tensor) -> torch.Tensor:
-        x = self._features(observation)
-        return self.mlp(torch.cat([x, *extra], -1) if extra else x)
-
-
-def _actor(low_s, high_s, angle_dims, a_low, a_high, hidden) -> ProbabilisticActor:
-    da = int(a_low.numel())
-    net = nn.Sequential(FeatureMLP(low_s, high_s, angle_dims, 0, 2 * da, hidden),
-                        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4))
-    return ProbabilisticActor(
-        TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
-        in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
-        distribution_kwargs={"low": a_low.float(), "high": a_high.float(), "tanh_loc": False},
-        default_interaction_type=InteractionType.RANDOM)
-
-
-def _critic(low_s, high_s, angle_dims, da, hidden) -> ValueOperator:
-    return ValueOperator(FeatureMLP(low_s, high_s, angle_dims, da, 1, hidden), in_keys=["observation", "action"])
 
 
 class RobustSACLoss(SACLoss):
@@ -236,8 +197,9 @@ class RobustActorCritic:
         self._a_low, self._a_high = a_low, a_high
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.seed)
-            actor = _actor(low_s, high_s, planner.angle_dims, a_low, a_high, hidden)
-            critic = _critic(low_s, high_s, planner.angle_dims, int(a_low.numel()), hidden)
+            box, ds, da = (low_s, high_s), low_s.numel(), int(a_low.numel())
+            actor = make_sac_actor(ds, a_low, a_high, hidden, state_box=box, angle_dims=planner.angle_dims)
+            critic = make_sac_qvalue(ds, da, hidden, state_box=box, angle_dims=planner.angle_dims)
             spec = Bounded(low=a_low.float(), high=a_high.float(), shape=a_low.shape, dtype=torch.float32)
             self.loss = RobustSACLoss(actor, critic, self._target, action_spec=spec)
         self.loss.make_value_estimator(gamma=planner.gamma)
