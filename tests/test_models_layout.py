@@ -12,14 +12,7 @@ from torchrl_dr.models.linalg import cholesky_with_jitter, solve_lower, solve_up
 from torchrl_dr.models.transition import DeltaTransitionModel, box_to_unit, unit_to_box
 
 
-def _model(ds=2, da=1, seed=0, noise=0.01):
-    g = torch.Generator().manual_seed(seed)
-    ls = 0.3 + 2 * torch.rand(ds, ds + da, generator=g, dtype=torch.float64)
-    alpha = 0.2 + torch.rand(ds, generator=g, dtype=torch.float64)
-    return GPDynamicsModel(
-        -torch.ones(ds) * 2, torch.ones(ds) * 2, -torch.ones(da), torch.ones(da),
-        lengthscales=ls, signal_std=alpha, noise_std=noise,
-    )
+from test_gp import _model  # noqa: E402  (the random GP of test_gp; tests/ is on sys.path under pytest)
 
 
 def _x(n, di, seed=1):
