@@ -7,7 +7,6 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_dr.models import GPDynamicsModel
 from torchrl_dr.models.linalg import cholesky_with_jitter, solve_lower, solve_upper_t
 from torchrl_dr.models.transition import DeltaTransitionModel, box_to_unit, unit_to_box
 
