@@ -333,8 +333,10 @@ class PlannerConfig:
         enabled: fit and evaluate this method.
         robust: the robust target (MVR+RFVI) or the nominal one (MVR+FVI).
         target: robust target: ``ksample`` (exact K-sample dual of ``divergence`` over
-            N(mu_n, sigma^2 (+ beta^2 sigma_n^2))) or ``tv_s`` (the TV set over S in closed form,
-            (1 - rho) E[V] + rho min_S V).
+            N(mu_n, sigma^2 (+ beta^2 sigma_n^2))), ``tv_s`` (the TV set over S in closed form,
+            (1 - rho) E[V] + rho min_S V), ``action`` (with probability rho the worst action of the
+            set is taken) or ``delta`` (the predicted change mu_n - s rescaled per dimension by the
+            worst factor in [1 - rho, 1 + rho]); see :mod:`torchrl_dr.planners.fvi`.
         divergence: ``kl``, ``chi2`` or ``tv`` (``ksample`` target).
         rho: the radius rho (``radius_rule=fixed``).
         radius_rule: ``fixed``, ``calibrated`` (rho(s, a) from the GP posterior) or ``price``
@@ -593,7 +595,7 @@ VALID_CHOICES: Dict[str, List[str]] = {
     "method.data": ["model", "simulator"],
     "method.divergence": list(registry.DIVERGENCES),
     "perturbation.mode": ["relative", "absolute"],
-    "planner.target": ["ksample", "tv_s"],
+    "planner.target": ["ksample", "tv_s", "action", "delta"],
     "planner.radius_rule": ["fixed", "calibrated", "price"],
     "planner.value": ["grid", "mlp"],
     "planner.route": ["greedy", "cem", "actor_critic"],
@@ -939,12 +941,18 @@ def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
         choice(f"{k}.route", p.route, "planner.route")
         if not 0.0 < p.gamma < 1.0:
             raise ValueError(f"{k}.gamma={p.gamma!r} must be in (0, 1)")
-        tv = p.target == "tv_s" or p.divergence == "tv"
+        tv = p.target in ("tv_s", "action", "delta") or p.divergence == "tv"
         radii = [("rho", p.rho)] + [(f"radius_grid[{i}]", r) for i, r in enumerate(p.radius_grid)]
         for name, r in radii:
             if not (math.isfinite(r) and r > 0 and (r <= 1.0 or not tv)):
                 raise ValueError(f"{k}.{name}={r!r} must be in {'(0, 1]' if tv else '(0, inf)'} "
                                  f"for target={p.target!r}, divergence={p.divergence!r}")
+        if p.robust and p.target == "delta" and p.radius_rule == "calibrated":
+            raise ValueError(f"{k}.radius_rule='calibrated' gives a divergence radius; target='delta' scales the "
+                             "model's predicted change and needs radius_rule='fixed' or 'price'")
+        if p.robust and p.target == "action" and p.route == "actor_critic":
+            raise ValueError(f"{k}.target='action' needs the Q of every action of the set; route='actor_critic' "
+                             "supports targets ksample, tv_s and delta (use route='greedy' or 'cem')")
         if p.radius_rule == "price" and len(p.radius_grid) == 0:
             raise ValueError(f"{k}.radius_grid is empty; the price rule needs at least one radius")
         if not 0.0 <= p.price_fraction:

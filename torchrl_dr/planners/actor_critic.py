@@ -13,6 +13,7 @@ replaced by the exact robust target over K next-state atoms:
     y(s, a) = robust target of the atoms (r~(s, a, s'_k), V(s'_k)):
         ksample:  inf_{p : D(p || p_hat) <= rho} E_p[r~ + gamma V]        (KL / chi2 / TV, exact)
         tv_s:     E[r~] + gamma inf_{TV(p, p_hat) <= rho} E_p[V] on the atoms and m = min_S V
+        delta:    min over the 2 ds + 3 rescalings d of the predicted change of r~ + gamma V(s'_d)
         nominal:  E[r~ + gamma V]                                        (the non-robust control)
 
 Rewards are mapped to [0, 1] (the planner's ``reward01``) before any dual, as everywhere in the
@@ -177,6 +178,9 @@ class RobustActorCritic:
             raise ValueError(f"need lr > 0 and tau in (0, 1], got lr={lr}, tau={tau}")
         if not 0.0 <= uniform_start_fraction <= 1.0:
             raise ValueError(f"uniform_start_fraction must lie in [0, 1], got {uniform_start_fraction}")
+        if planner.target == "action":
+            raise ValueError("target='action' needs the Q of every action of the set; the actor-critic route "
+                             "supports targets ksample, tv_s, delta and nominal")
         if planner.noise_atoms is not None:
             raise ValueError("the actor-critic route draws Gaussian atoms; a planner with fixed noise_atoms is not supported")
         if planner.initial_state_sampler is None or planner.horizon is None:
@@ -222,6 +226,8 @@ class RobustActorCritic:
             if callable(p.rho) else p.rho
         if p.target == "ksample":
             return worst_case_expectation(r + p.gamma * v, rho, p.divergence).float()
+        if p.target == "delta":  # the atoms are the adversary's rescalings of the predicted change
+            return (r + p.gamma * v).min(-1).values.float()
         k = v.shape[-1]  # tv_s: mass rho moves onto the minimiser of V over S (an atom of nominal weight 0)
         w = torch.cat([torch.full((k,), 1.0 / k, dtype=_DTYPE), torch.zeros(1, dtype=_DTYPE)])
         atoms = torch.cat([v, torch.full((*v.shape[:-1], 1), self.floor, dtype=_DTYPE)], -1)
@@ -235,7 +241,10 @@ class RobustActorCritic:
 
     # ------------------------------------------------------------------ model
     def _atoms(self, s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """K next-state atoms [E, K, ds] of the nominal (or epistemic) model and their rewards [E, K]."""
+        """Next-state atoms [E, K, ds] of the nominal (or epistemic) model and their rewards [E, K].
+
+        K = ``num_samples`` Gaussian atoms, or the 2 ds + 3 rescalings of the predicted change (``delta``).
+        """
         p = self.planner
         ds = s.shape[-1]
         std = p.noise_std.expand(ds)
@@ -245,8 +254,12 @@ class RobustActorCritic:
             std = torch.sqrt(std**2 + p.epistemic_beta**2 * sig_n.to(_DTYPE) ** 2)[:, None, :]
         else:
             mean = p.dynamics(s, a).to(_DTYPE)
-        z = torch.randn(s.shape[0], p.num_samples, ds, dtype=_DTYPE)
-        nxt = p.project(mean[:, None, :] + std * z)
+        if p.target == "delta":
+            rho = p.rho(s, a).to(_DTYPE) if callable(p.rho) else p.rho
+            nxt = p.delta_atoms(s, mean, rho)  # [E, 2 ds + 3, ds], no noise
+        else:
+            z = torch.randn(s.shape[0], p.num_samples, ds, dtype=_DTYPE)
+            nxt = p.project(mean[:, None, :] + std * z)
         k = nxt.shape[1]
         r = p.reward01(s[:, None].expand(-1, k, -1), a[:, None].expand(-1, k, -1), nxt)
         return nxt, r

@@ -25,6 +25,22 @@ Robust targets (``target``), exact for the set they name over the K nominal atom
   discount gamma (1 - rho). m is the exact minimum of a grid value (its nodes), or the minimum of V
   on a fixed large uniform sample of S (``floor_states``, never a minibatch), re-evaluated every
   iteration. The reward is that of the nominal transition, as in RFQI.
+* ``"action"``: the action-robust set (the probabilistic action-robust MDP of Tessler et al., 2019):
+  with probability rho an adversary replaces the action by the worst one of the action set,
+  Q(s, a) = (1 - rho) E[y(s, a)] + rho min_b E[y(s, b)]. The set {(1 - rho) P(.|s, a) + rho P(.|s, b)}
+  lies inside the TV ball of radius rho, but the adversary may only move mass to states reachable
+  from s in one step: on deterministic dynamics it is not R-contamination (the penalty depends on
+  how much harm one bad action does from s), and it contains "a random action with probability
+  rho" (the random-action perturbation). The min runs over the action set being scored (the
+  planner's action grid unless ``q_values`` gets ``actions``).
+* ``"delta"``: an adversarial model error: the adversary rescales the predicted state change
+  mu_n(s, a) - s per dimension by a factor in [1 - rho, 1 + rho] (rho in (0, 1]), choosing the worst
+  of the 2 ds + 3 vertices {1, 1 +- rho e_i, 1 +- rho 1} (:func:`delta_factors`):
+  Q(s, a) = min_d r~(s, a, s'_d) + gamma V(s'_d), s'_d = proj_S(s + d * (mu_n(s, a) - s)). Exact for
+  that finite set (an inner approximation of the box of factors). Scale-free: it perturbs the
+  physics' effect sizes (a longer pendulum turns the same torque into a smaller change of speed),
+  not the noise, which is what the K-sample sets on sigma = 0.01 atoms cannot reach. The atoms
+  carry no transition noise.
 * ``"nominal"``: E[y] (non-robust fitted value iteration; the MVR+FVI control).
 
 Rewards are computed on next states projected onto the state box (angles wrapped), as the
@@ -68,6 +84,7 @@ __all__ = [
     "RobustFittedValueIteration",
     "FitHistory",
     "action_grid",
+    "delta_factors",
     "uniform_state_sampler",
     "planner_from_gp",
     "GridValueFunction",
@@ -77,7 +94,7 @@ __all__ = [
 _DTYPE = torch.float64
 
 #: robust targets of :class:`RobustFittedValueIteration`.
-TARGETS = ("ksample", "tv_s", "nominal")
+TARGETS = ("ksample", "tv_s", "action", "delta", "nominal")
 
 Rho = float | Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -99,6 +116,29 @@ def action_grid(low: Sequence[float] | torch.Tensor, high: Sequence[float] | tor
         raise ValueError(f"num must be >= 2, got {num}")
     axes = [torch.linspace(float(lo), float(hi), num, dtype=_DTYPE) for lo, hi in zip(low, high)]
     return torch.cartesian_prod(*axes).reshape(-1, low.numel())
+
+
+def delta_factors(ds: int, rho: float | torch.Tensor) -> torch.Tensor:
+    """The adversary's per-dimension factors of the ``"delta"`` target, [..., 2 ds + 3, ds].
+
+    The vertices {1, 1 + rho e_i, 1 - rho e_i (i < ds), 1 + rho 1, 1 - rho 1} of the box
+    [1 - rho, 1 + rho]^ds: the nominal change, each dimension alone scaled up / down, and all of
+    them together.
+
+    Args:
+        ds: state dimension (>= 1).
+        rho: the radius, a float or a tensor [...] of per-(s, a) radii, in (0, 1].
+
+    Returns:
+        The factors (float64); row 0 is the nominal (all ones).
+    """
+    if ds < 1:
+        raise ValueError(f"ds must be >= 1, got {ds}")
+    eye = torch.eye(ds, dtype=_DTYPE)
+    ones = torch.ones(1, ds, dtype=_DTYPE)
+    dirs = torch.cat([torch.zeros(1, ds, dtype=_DTYPE), eye, -eye, ones, -ones])  # [2 ds + 3, ds]
+    rho_t = torch.as_tensor(rho, dtype=_DTYPE)
+    return 1.0 + rho_t[..., None, None] * dirs
 
 
 def uniform_state_sampler(
@@ -148,7 +188,8 @@ class RobustFittedValueIteration:
         gamma: discount gamma in (0, 1).
         divergence: ``"kl"``, ``"chi2"`` or ``"tv"`` (``target="ksample"``).
         rho: radius, a float or a callable (state [M, J, ds], action [M, J, da]) -> [M, J].
-        target: ``"ksample"``, ``"tv_s"`` or ``"nominal"`` (see the module docstring).
+        target: ``"ksample"``, ``"tv_s"``, ``"action"``, ``"delta"`` or ``"nominal"`` (see the module
+            docstring).
         num_samples: K next-state samples per (s, a) (ignored when ``noise_atoms`` is given).
         angle_dims: state indices wrapped to [-pi, pi) after adding noise.
         state_bounds: (low, high) of S; when given, next states are projected onto it (non-angle
@@ -213,8 +254,8 @@ class RobustFittedValueIteration:
         if divergence not in DIVERGENCES:
             raise ValueError(f"divergence must be one of {DIVERGENCES}, got {divergence!r}")
         if target != "nominal" and not callable(rho):
-            # tv_s moves a mass rho: the TV range (0, 1]
-            rho = float(check_rho(rho, "tv" if target == "tv_s" else divergence))
+            # tv_s moves a mass rho, action mixes with probability rho, delta scales by 1 +- rho: (0, 1]
+            rho = float(check_rho(rho, "tv" if target in ("tv_s", "action", "delta") else divergence))
         if noise_atoms is None and num_samples < 1:
             raise ValueError(f"num_samples must be >= 1, got {num_samples}")
         if not (math.isfinite(epistemic_beta) and epistemic_beta >= 0):
@@ -291,6 +332,25 @@ class RobustFittedValueIteration:
             out = clamped
         return out
 
+    def delta_atoms(self, state: torch.Tensor, mean: torch.Tensor, rho: float | torch.Tensor) -> torch.Tensor:
+        """Next-state atoms of the ``"delta"`` target: proj_S(s + d * (mu_n(s, a) - s)) per factor row d.
+
+        Args:
+            state: s [..., ds].
+            mean: the nominal next state mu_n(s, a) [..., ds] (angle dims may be wrapped: the change
+                is taken modulo 2 pi on them).
+            rho: the radius, a float or a tensor [...] (per (s, a)).
+
+        Returns:
+            The atoms [..., 2 ds + 3, ds] (row 0: the projected nominal mean).
+        """
+        change = mean.to(_DTYPE) - state.to(_DTYPE)
+        if self.angle_dims:
+            idx = list(self.angle_dims)
+            change[..., idx] = wrap_angle(change[..., idx])
+        factors = delta_factors(state.shape[-1], rho)  # [(...,) D, ds]
+        return self.project(state.to(_DTYPE)[..., None, :] + factors * change[..., None, :])
+
     def reward01(self, state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor) -> torch.Tensor:
         """The known reward mapped to [0, 1] by ``reward_bounds``."""
         return (self.reward_fn(state, action, next_state).to(_DTYPE) - self.r_min) / self.r_span
@@ -357,6 +417,13 @@ class RobustFittedValueIteration:
                 std = torch.sqrt(std**2 + self.epistemic_beta**2 * sig_n**2)[:, :, None, :]  # [b, J, 1, ds]
             else:
                 mean = self.dynamics(s_rep, a_rep).to(_DTYPE)  # [b, J, ds]
+            if self.target == "delta":  # the worst rescaling of the predicted change (no noise atoms)
+                rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
+                nxt = self.delta_atoms(s_rep, mean, rho)  # [b, J, 2 ds + 3, ds]
+                k = nxt.shape[2]
+                r01 = self.reward01(s_rep[:, :, None].expand(b, j, k, ds), a_rep[:, :, None].expand(b, j, k, -1), nxt)
+                out.append((r01 + self.gamma * self.value(nxt)).min(-1).values)
+                continue
             z = self._noise(b, j, ds, generator) if noise is None else noise[start : start + b].to(_DTYPE)
             nxt = self.project(mean[:, :, None, :] + std * z)  # [b, J, K, ds]
             k = nxt.shape[2]
@@ -370,6 +437,10 @@ class RobustFittedValueIteration:
             mean_r, mean_v = (r01 * w).sum(-1), (v * w).sum(-1)
             if self.target == "nominal":
                 out.append(mean_r + self.gamma * mean_v)
+            elif self.target == "action":  # with probability rho the adversary takes the worst action of the set
+                rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
+                y = mean_r + self.gamma * mean_v  # [b, J]
+                out.append((1.0 - rho) * y + rho * y.min(-1, keepdim=True).values)
             else:  # tv_s: the TV ball over S on the continuation, reward of the nominal transition
                 rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
                 floor = torch.full((*v.shape[:-1], 1), self.floor, dtype=_DTYPE)
