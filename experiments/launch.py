@@ -86,6 +86,16 @@ def _actor_critic_preset(env: str, label: str) -> tuple[str, Preset]:
         needs=f"planners_{env}"))
 
 
+def _robust_set_preset(experiment: str, target: str, rule: str) -> tuple[str, Preset]:
+    """MVR+RFVI with the ``action`` / ``delta`` target, at rho = 0.1 or by the price rule, tagged ``<target>-<rho|price>``."""
+    tag = f"{target}-{'0.1' if rule == 'fixed' else 'price'}"
+    name = f"rfvi_{target}{'' if rule == 'fixed' else '_price'}_{experiment}"
+    return name, _p(experiment, name, [
+        "eval.methods=[MVR+RFVI]", f"algo.mvr_rfvi.target={target}", f"algo.mvr_rfvi.radius_rule={rule}",
+        "algo.mvr_rfvi.rho=0.1", f"algo.mvr_rfvi.tag={tag}"],
+        f"MVR+RFVI with the {target} target ({'rho 0.1' if rule == 'fixed' else 'price rule on f_hat'})")
+
+
 _PRESETS: list[tuple[str, Preset]] = [
     # ---- the paper's settings (REPORT.md, results/<env>/) ----
     ("pendulum_paper", _p("pendulum", "pendulum_paper", [], (
@@ -229,6 +239,10 @@ _PRESETS: list[tuple[str, Preset]] = [
         PLANNERS, "algo.mvr_rfvi.target=tv_s", "algo.mvr_rfvi.rho=0.3", "algo.mvr_rfvi.tag=tv_s-0.3",
         "algo.mvr_fvi.gamma=0.686", "algo.mvr_fvi.tag=gamma-0.686"],
         "TV over S at rho 0.3 against the nominal planner at gamma (1 - rho)")),
+    # sets that are not a shorter horizon: action-robust (PR-MDP) and model-error (delta) targets,
+    # at the fixed rho = 0.1 of the other fixed rows and by the price rule on f_hat
+    *[_robust_set_preset(exp, target, rule) for exp in ("pendulum", "pendulum_action")
+      for target in ("action", "delta") for rule in ("fixed", "price")],
     ("epistemic_kl_pendulum", _p("pendulum", "epistemic_kl_pendulum", [
         "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3",
         "algo.mvr_rfvi.tag=epistemic-kl-0.3"], "MVR+RFVI with the epistemic KL set (beta 3, rho 0.3)")),
