@@ -243,6 +243,7 @@ _PRESETS: list[tuple[str, Preset]] = [
     # at the fixed rho = 0.1 of the other fixed rows and by the price rule on f_hat
     *[_robust_set_preset(exp, target, rule) for exp in ("pendulum", "pendulum_action")
       for target in ("action", "delta") for rule in ("fixed", "price")],
+    *[_robust_set_preset("cartpole", target, "fixed") for target in ("action", "delta")],
     ("epistemic_kl_pendulum", _p("pendulum", "epistemic_kl_pendulum", [
         "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3",
         "algo.mvr_rfvi.tag=epistemic-kl-0.3"], "MVR+RFVI with the epistemic KL set (beta 3, rho 0.3)")),
