@@ -86,14 +86,16 @@ def _actor_critic_preset(env: str, label: str) -> tuple[str, Preset]:
         needs=f"planners_{env}"))
 
 
-def _robust_set_preset(experiment: str, target: str, rule: str) -> tuple[str, Preset]:
-    """MVR+RFVI with the ``action`` / ``delta`` target, at rho = 0.1 or by the price rule, tagged ``<target>-<rho|price>``."""
-    tag = f"{target}-{'0.1' if rule == 'fixed' else 'price'}"
-    name = f"rfvi_{target}{'' if rule == 'fixed' else '_price'}_{experiment}"
+def _robust_set_preset(experiment: str, target: str, rule: str, rho: float = 0.1, name: str | None = None,
+                       methods: str = "MVR+RFVI", **kw) -> tuple[str, Preset]:
+    """MVR+RFVI with the ``action`` / ``delta`` target, at a fixed rho or by the price rule, tagged ``<target>-<rho|price>``."""
+    tag = f"{target}-{rho if rule == 'fixed' else 'price'}"
+    if name is None:
+        name = f"rfvi_{target}{'' if rule == 'fixed' else '_price'}{'' if rho == 0.1 else str(rho).replace('.', '')}_{experiment}"
     return name, _p(experiment, name, [
-        "eval.methods=[MVR+RFVI]", f"algo.mvr_rfvi.target={target}", f"algo.mvr_rfvi.radius_rule={rule}",
-        "algo.mvr_rfvi.rho=0.1", f"algo.mvr_rfvi.tag={tag}"],
-        f"MVR+RFVI with the {target} target ({'rho 0.1' if rule == 'fixed' else 'price rule on f_hat'})")
+        f"eval.methods=[{methods}]", f"algo.mvr_rfvi.target={target}", f"algo.mvr_rfvi.radius_rule={rule}",
+        f"algo.mvr_rfvi.rho={rho}", f"algo.mvr_rfvi.tag={tag}"],
+        f"{methods} with the {target} target ({f'rho {rho}' if rule == 'fixed' else 'price rule on f_hat'})", **kw)
 
 
 _PRESETS: list[tuple[str, Preset]] = [
@@ -244,6 +246,11 @@ _PRESETS: list[tuple[str, Preset]] = [
     *[_robust_set_preset(exp, target, rule) for exp in ("pendulum", "pendulum_action")
       for target in ("action", "delta") for rule in ("fixed", "price")],
     *[_robust_set_preset("cartpole", target, "fixed") for target in ("action", "delta")],
+    # the delta set at rho = 0.5 (the price rule's choice on 2 of seeds 0-2), then on held-out seeds 3-9
+    # beside the nominal planner
+    _robust_set_preset("pendulum", "delta", "fixed", 0.5),
+    _robust_set_preset("pendulum", "delta", "fixed", 0.5, name="delta05_heldout_pendulum",
+                       methods="MVR+FVI,MVR+RFVI", seeds=(3, 4, 5, 6, 7, 8, 9)),
     ("epistemic_kl_pendulum", _p("pendulum", "epistemic_kl_pendulum", [
         "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3",
         "algo.mvr_rfvi.tag=epistemic-kl-0.3"], "MVR+RFVI with the epistemic KL set (beta 3, rho 0.3)")),
