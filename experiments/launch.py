@@ -251,6 +251,7 @@ _PRESETS: list[tuple[str, Preset]] = [
     _robust_set_preset("pendulum", "delta", "fixed", 0.5),
     _robust_set_preset("pendulum", "delta", "fixed", 0.5, name="delta05_heldout_pendulum",
                        methods="MVR+FVI,MVR+RFVI", seeds=(3, 4, 5, 6, 7, 8, 9)),
+    _robust_set_preset("cartpole", "delta", "fixed", 0.5),  # Pendulum's radius carried over, not re-chosen
     ("epistemic_kl_pendulum", _p("pendulum", "epistemic_kl_pendulum", [
         "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3",
         "algo.mvr_rfvi.tag=epistemic-kl-0.3"], "MVR+RFVI with the epistemic KL set (beta 3, rho 0.3)")),
