@@ -23,7 +23,8 @@ import merge  # noqa: E402
 
 ENVS = ("pendulum", "pendulum_action", "cartpole", "reacher")
 KEPT = {"results.csv", "timings.csv", "summary.md", "report.md"}
-PENDULUM_EXTRA = {"ablations.csv", "issue13_summary.csv"}
+# issue 13's study tables, and the held-out seeds 3-9 of the delta set beside MVR+FVI (issue 12)
+PENDULUM_EXTRA = {"ablations.csv", "issue13_summary.csv", "heldout.csv"}
 
 
 def test_results_holds_only_report_tables_plots_and_archives():
