@@ -21,6 +21,7 @@ restoring state.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import os
@@ -38,6 +39,7 @@ __all__ = [
     "load_checkpoint_dict",
     "load_tensors",
     "save_atomic",
+    "tensors_to",
     "tensordict_from_plain",
     "tensordict_to_plain",
 ]
@@ -225,6 +227,38 @@ def load_tensors(path: str | os.PathLike, what: str = "file") -> Any:
             f"{what} {path} could not be read ({type(err).__name__}: {err}); expected a file written by torch.save "
             "(truncated or corrupt?)"
         ) from err
+
+
+def tensors_to(obj: Any, device: str | torch.device) -> Any:
+    """``obj`` with every tensor inside its dicts, lists and tuples moved to ``device``.
+
+    What a device-free checkpoint or artefact is saved from (``tensors_to(state, "cpu")``) and
+    what a loaded one is moved back with. Containers whose tensors are already on ``device`` are
+    returned as they are (the same objects), so on the CPU nothing changes, not even the bytes
+    ``torch.save`` writes; a changed mapping is a shallow copy of the original (an
+    ``OrderedDict`` keeps its ``_metadata``).
+
+    Args:
+        obj: a tensor, or dicts / lists / tuples of tensors and plain values.
+        device: the target device.
+
+    Returns:
+        The moved object (other values unchanged).
+    """
+    if isinstance(obj, torch.Tensor):
+        return obj.to(device)
+    if isinstance(obj, Mapping):
+        moved = {k: tensors_to(v, device) for k, v in obj.items()}
+        if all(moved[k] is v for k, v in obj.items()):
+            return obj
+        out = copy.copy(obj)
+        for k, v in moved.items():
+            out[k] = v
+        return out
+    if type(obj) in (list, tuple):
+        items = [tensors_to(v, device) for v in obj]
+        return obj if all(a is b for a, b in zip(items, obj)) else type(obj)(items)
+    return obj
 
 
 def tensordict_to_plain(td: Any) -> dict:

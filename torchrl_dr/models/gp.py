@@ -69,6 +69,8 @@ class GPDynamicsModel(DeltaTransitionModel):
     state dict) and the data X, Y, the Cholesky factor L and its jitter (saved through
     :meth:`get_extra_state`, trimmed to the n points held), so ``model.to(device)`` moves the whole
     posterior. The linear algebra is float64: move it between devices, do not cast its dtype.
+    Inputs (states, actions, normalised points, targets) must be on the model's :attr:`device`;
+    save a model moved back with ``.cpu()`` so its state dict loads on any machine.
 
     Args:
         state_low: lower bounds of the state box [ds] (used to normalise to [-1, 1]).
@@ -409,7 +411,7 @@ class GPDynamicsModel(DeltaTransitionModel):
             y: normalised delta targets [num_pending, do].
         """
         self._check_dim(y, self.output_dim, "y")
-        y = y.to(_DTYPE).reshape(-1, self.output_dim)
+        y = y.to(self._y.device, _DTYPE).reshape(-1, self.output_dim)
         if y.shape[0] != self._n_pending:
             raise ValueError(f"expected targets for {self._n_pending} pending inputs, got {y.shape[0]}")
         _check_finite(y, "training targets")
@@ -517,8 +519,8 @@ class GPDynamicsModel(DeltaTransitionModel):
         b, b2 = scaled
         n, bsz = self._n, b.shape[1]
         tile = tile or max(16, min(512, (1 << 17) // max(n, 1)))
-        out = torch.empty(self.output_dim, bsz, dtype=_DTYPE)
-        buf = torch.empty(min(tile, bsz), n, dtype=_DTYPE)
+        out = torch.empty(self.output_dim, bsz, dtype=_DTYPE, device=b.device)
+        buf = torch.empty(min(tile, bsz), n, dtype=_DTYPE, device=b.device)
         for group in groups:
             l = group[0]
             for s in range(0, bsz, tile):
@@ -796,7 +798,8 @@ class GPDynamicsModel(DeltaTransitionModel):
             raise ValueError("GP state L must be a Cholesky factor with a positive diagonal")
         self._n, self._n_pending = 0, 0
         self.reserve(n)
-        self._x[:n], self._y[:n], self._L[:, :n, :n], self._jitter[:, :n] = x, y, L, jit
+        dev = self._x.device  # a state read with map_location="cpu" into a model on another device
+        self._x[:n], self._y[:n], self._L[:, :n, :n], self._jitter[:, :n] = (t.to(dev) for t in (x, y, L, jit))
         self._n, self._n_pending = n, n_pending
         self._weights = None
 

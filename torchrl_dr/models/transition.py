@@ -146,6 +146,11 @@ class DeltaTransitionModel(TensorDictModuleBase):
         mask[list(angle_dims)] = True
         self.register_buffer("angle_mask", mask)
 
+    @property
+    def device(self) -> torch.device:
+        """Where the model's buffers live (and its inputs must be): moved by ``.to(device)``."""
+        return self.state_low.device
+
     # ------------------------------------------------------------------ the model's own part
     def posterior(
         self, x: torch.Tensor, return_var: bool = True
