@@ -15,6 +15,12 @@ candidate's variance drops by v²: O(n·m) per query and output, no triangular s
 That arithmetic is the GP's public variance API (``whitened_cross_covariance``, ``cholesky_row``,
 ``cholesky_pivot``, ``whitened_row_update``); the collector keeps V and σ² and never reads the
 factor itself.
+
+Device: the collector computes where its model lives (``model.to(device)`` before building it):
+V, σ², the pool and the weights are kept on ``model.device``. The random draws (pools, random
+queries) come from CPU generators and are moved there afterwards, so every device draws the
+same numbers; the simulator stays on the CPU (queried points cross to it and the next states
+come back), and the transitions, the trace and the checkpoints are CPU tensors.
 """
 
 from __future__ import annotations
@@ -76,6 +82,11 @@ class MVRCollector:
     **Batch mode.** With ``queries_per_batch = q > 1`` a round picks q points greedily before
     querying: the posterior variance does not depend on the observed values, so each pick is added
     to the model as a *pending* input (targets unknown) and the next pick sees the reduced variance.
+
+    **Device.** Everything the selection computes (V, σ², the pool, the output weights) lives on
+    ``model.device``; the selection and noise generators are CPU generators (the draws are moved
+    to the device), the simulator is queried with CPU tensors, and the transitions and
+    checkpoints hold CPU tensors (the fingerprint of the initial model is device-free too).
 
     **Checkpoint / resume.** Every ``checkpoint_every`` rounds the queried transitions and the state
     of the noise generator are saved (atomically) to ``checkpoint_path``. With ``resume=True`` a new
@@ -174,6 +185,8 @@ class MVRCollector:
             )
         self.simulator = simulator
         self.model = model
+        #: where V, σ² and the pool live: the model's device
+        self.device = model.device
         self.budget = budget
         self.strategy = strategy
         self.queries_per_batch = queries_per_batch
@@ -224,7 +237,7 @@ class MVRCollector:
     def _make_weights(self, output_weights) -> torch.Tensor:
         do = self.model.output_dim
         if output_weights is None:
-            return torch.ones(do, dtype=torch.float64)
+            return torch.ones(do, dtype=torch.float64, device=self.device)
         if isinstance(output_weights, str):
             if output_weights != "prior":
                 raise ValueError(f"output_weights must be None, 'prior' or a tensor, got {output_weights!r}")
@@ -232,13 +245,13 @@ class MVRCollector:
         w = torch.as_tensor(output_weights, dtype=torch.float64).flatten()
         if w.shape != (do,) or not torch.isfinite(w).all() or bool((w < 0).any()) or not bool((w > 0).any()):
             raise ValueError(f"output_weights must be {do} finite non-negative weights (not all 0), got {w.tolist()}")
-        return w
+        return w.to(self.device)
 
     def _fingerprint(self) -> dict:
         m = self.model
         h = hashlib.sha256()
         for t in (m.train_inputs, m.train_targets, m.lengthscales, m.signal_std, m.noise_std, self.weights):
-            h.update(t.detach().contiguous().numpy().tobytes())
+            h.update(t.detach().cpu().contiguous().numpy().tobytes())
         return {
             "strategy": self.strategy,
             "queries_per_batch": self.queries_per_batch,
@@ -264,7 +277,7 @@ class MVRCollector:
         # α = 1e-6) are not tracked: their σ² <= α_l² moves any score by < 1e-10 of the largest term
         prior_w = self.weights * self.model.signal_std.detach() ** 2
         self._act = torch.nonzero(prior_w > 1e-10 * prior_w.max()).flatten()
-        self._V = torch.zeros(len(self._act), cap, self.num_candidates, dtype=self.pool_dtype)
+        self._V = torch.zeros(len(self._act), cap, self.num_candidates, dtype=self.pool_dtype, device=self.device)
         self._deferred: list[tuple[torch.Tensor, torch.Tensor | None]] = []
         self._new_pool()
         self._since_refresh = 0
@@ -273,7 +286,8 @@ class MVRCollector:
         """Maps normalised points to (state, action) representable in the simulator's dtype.
 
         Returns the states, actions (in the box, in the simulator's dtype) and the exact normalised
-        inputs of those, so that the model's inputs are exactly the points queried.
+        inputs of those, so that the model's inputs are exactly the points queried (all on the
+        model's device; :meth:`_round` takes the states and actions to the CPU simulator).
         """
         s, a = self.model.denormalize_input(x)
         m = self.model
@@ -283,7 +297,7 @@ class MVRCollector:
 
     def _uniform_points(self, k: int) -> torch.Tensor:
         u = torch.rand(k, self.model.input_dim, generator=self.select_generator, dtype=torch.float64) * 2 - 1
-        return self._round_to_sim(u)[2]
+        return self._round_to_sim(u.to(self.device))[2]
 
     def _new_pool(self) -> None:
         """Draws C and rebuilds V = L^{-1}k(X, C) and σ² for the data held (pending included)."""
@@ -386,7 +400,7 @@ class MVRCollector:
     def _transition_td(self, s, a, s_next, trace) -> TensorDict:
         q = s.shape[0]
         r = self.simulator.reward(s, a, s_next).reshape(q, 1)
-        flags = torch.zeros(q, 1, dtype=torch.bool)
+        flags = torch.zeros(q, 1, dtype=torch.bool, device=s.device)
         return TensorDict(
             {
                 "observation": s,
@@ -406,7 +420,8 @@ class MVRCollector:
     def _round(self, q: int, replay: TensorDictBase | None = None) -> TensorDict:
         t0 = len(self.max_sigma_trace)
         xs = torch.stack([self._select_one() for _ in range(q)])
-        s, a, _ = self._round_to_sim(xs)
+        s_dev, a_dev, _ = self._round_to_sim(xs)
+        s, a = s_dev.cpu(), a_dev.cpu()  # the simulator, the transitions and checkpoints live on the CPU
         if replay is None:
             s_next = self.simulator.query(s, a, generator=self.noise_generator)
         else:
@@ -416,7 +431,7 @@ class MVRCollector:
                     "checkpointed queries (different seed, configuration, simulator or initial model?)"
                 )
             s_next = replay["next", "observation"]
-        y = self.model.normalize_delta(s, s_next)
+        y = self.model.normalize_delta(s_dev, s_next.to(self.device))
         n_pending = self.model.num_pending  # the round's earliest picks (in the model as pending inputs)
         if n_pending:
             self.model.set_pending_targets(y[:n_pending])

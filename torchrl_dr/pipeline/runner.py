@@ -130,7 +130,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     stage_log = log if progress else None
 
     # ---------------------------------------------------------------- 1. MVR model
-    mvr_key = {**common_key, "model": _plain(cfg.model), "collector": _plain(cfg.collector)}
+    mvr_key = {**common_key, "model": _plain(cfg.model), "collector": _plain(cfg.collector), **on_dev}
     mvr = store.run("mvr", mvr_key, stages.mvr_stage(stages.MVRStageConfig.from_config(cfg)))
 
     logger_cfg = _plain(cfg.logger) if "logger" in cfg else None

@@ -4,10 +4,16 @@
 Reduction (Algorithm 1) and saves the GP world model f_hat_n; :func:`load_gp_model` rebuilds it
 and :func:`make_model_env` wraps it as the learned TorchRL env.
 
-Device: MVR runs on the CPU whatever ``device`` says. Its queries go to the CPU simulators, and
-the collector (:mod:`torchrl_dr.collectors`) draws its candidate pools from CPU generators, so the
-GP stays beside them; its artefact is device-free (a state dict, read back with
-``map_location="cpu"``), and the device is not in the MVR key.
+Device: the GP f_hat_n and the collector's variance bookkeeping (V, sigma^2 of the candidate
+pool, :mod:`torchrl_dr.collectors`) live on ``device``. The candidate pools come from a CPU
+generator and are moved to the device, so every device draws the same pools; the simulator stays
+on the CPU and the queried (s, a) cross to it, s' back. The optional ML-II hyperparameter fit
+(``model.hyperparameters = fit``, on ``fit_points`` transitions) runs on the CPU before the GP
+moves, so it gives the same hyperparameters on every device. The artefact is device-free: the GP is moved back to the CPU before its state
+dict is saved, and :func:`load_gp_model` reads it with ``map_location="cpu"``, so an artefact
+computed on CUDA loads on a CPU-only machine. The runner adds the device to the MVR key off the
+CPU only (:func:`~torchrl_dr.pipeline.stages.common.device_key`), so CPU keys and results are
+those of the versions before the setting existed.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ class MVRStageConfig:
         collector: MVR's settings, its budget n among them (``collector`` group).
         seed: master seed of the run (the stage derives ``stage_seed(seed, "mvr")``).
         progress: show MVR's progress bar.
+        device: where the GP and the collector's variance bookkeeping live.
     """
 
     env: EnvConfig
@@ -45,20 +52,23 @@ class MVRStageConfig:
     collector: CollectorConfig
     seed: int
     progress: bool = False
+    device: str = "cpu"
 
     @classmethod
     def from_config(cls, cfg: DictConfig) -> "MVRStageConfig":
         """The stage's settings from the root config (a typed ``DictConfig`` of ``Config``)."""
         return cls(env=OmegaConf.to_object(cfg.env), model=OmegaConf.to_object(cfg.model),
-                   collector=OmegaConf.to_object(cfg.collector), seed=int(cfg.seed), progress=bool(cfg.progress))
+                   collector=OmegaConf.to_object(cfg.collector), seed=int(cfg.seed), progress=bool(cfg.progress),
+                   device=str(cfg.device) if "device" in cfg else "cpu")
 
 
 def mvr_stage(config: MVRStageConfig) -> StageFn:
     """Stage: learn f_hat_n with ``collector.budget`` MVR queries of P^o (Algorithm 1).
 
-    Writes ``model.pt`` (the GP's state dict) and ``transitions.pt`` (the queried (s, a, s')).
-    With ``model.hyperparameters = fit`` the GP hyperparameters are first fitted by ML-II on
-    ``fit_points`` uniform random transitions, which count as queries too.
+    Writes ``model.pt`` (the GP's state dict, CPU tensors) and ``transitions.pt`` (the queried
+    (s, a, s')). With ``model.hyperparameters = fit`` the GP hyperparameters are first fitted by
+    ML-II (on the CPU) on ``fit_points`` uniform random transitions, which count as queries too.
+    MVR itself runs on ``config.device`` (see the module docstring).
 
     Args:
         config: the stage's settings.
@@ -68,6 +78,7 @@ def mvr_stage(config: MVRStageConfig) -> StageFn:
         ``mvr_queries``, the first and last max posterior std and the hyperparameter source.
     """
     model_cfg, col, seed = config.model, config.collector, config.seed
+    device = torch.device(config.device)
 
     def run(out: Path, work: Path) -> dict[str, Any]:
         from torchrl_dr.collectors import MVRCollector
@@ -90,6 +101,8 @@ def mvr_stage(config: MVRStageConfig) -> StageFn:
             fit = model.fit_hyperparameters(x, y, iterations=model_cfg.fit_iterations)
             hp_info["mll"] = float(fit["mll"]) if "mll" in fit else None
         fit_queries = sim.num_queries
+        if device.type != "cpu":
+            model = model.to(device)  # the collector computes where its model lives
         collector = MVRCollector(
             sim, model, col.budget, strategy=col.strategy, queries_per_batch=col.queries_per_batch,
             num_candidates=col.num_candidates, pool_refresh_every=col.pool_refresh_every,
@@ -98,6 +111,8 @@ def mvr_stage(config: MVRStageConfig) -> StageFn:
             progress=config.progress,
         )
         model = collector.run()
+        if device.type != "cpu":
+            model = model.cpu()  # a device-free artefact: loads on any machine
         save_atomic(model.state_dict(), out / "model.pt")
         save_atomic(collector.transitions.to_dict(), out / "transitions.pt")
         trace = [float(v) for v in collector.max_sigma_trace]
@@ -107,15 +122,18 @@ def mvr_stage(config: MVRStageConfig) -> StageFn:
     return run
 
 
-def load_gp_model(path: Path | str, env_cfg: EnvLike):
+def load_gp_model(path: Path | str, env_cfg: EnvLike, device: str | torch.device = "cpu"):
     """Rebuilds the GP world model f_hat_n saved by :func:`mvr_stage` (identical predictions).
+
+    The artefact is read with ``map_location="cpu"`` whatever device computed it.
 
     Args:
         path: the ``mvr`` artefact directory.
         env_cfg: the ``env`` config of the run.
+        device: where the rebuilt model goes (its inputs must then live there too).
 
     Returns:
-        The ``GPDynamicsModel`` (on the CPU).
+        The ``GPDynamicsModel`` (on ``device``).
 
     Raises:
         ValueError: ``model.pt`` is missing, corrupt, unsafe or of another system.
@@ -125,7 +143,7 @@ def load_gp_model(path: Path | str, env_cfg: EnvLike):
     sim = build_simulator(env_cfg)
     model = GPDynamicsModel.from_simulator(sim, hyperparams=sim.name)
     model.load_state_dict(load_tensors(Path(path) / "model.pt", "GP model artefact"))
-    return model
+    return model if torch.device(device).type == "cpu" else model.to(device)
 
 
 def make_model_env(model: Any, sim: Simulator, mode: str, seed: int, num_samples: int = 0,
