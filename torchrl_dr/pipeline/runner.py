@@ -46,7 +46,6 @@ from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore
 from torchrl_dr.pipeline.timing import StageTimer, process_peak_rss_mb
 from torchrl_dr.planners.build import planner_key
-from torchrl_dr.planners.build import planner_key
 
 __all__ = ["run_pipeline", "as_config"]
 
@@ -229,13 +228,12 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     # planning on the learned model (MVR+RFVI / MVR+FVI): no data, no query beyond MVR's
     for name, p in planners.items():
         pcfg = _plain(p)
-        key = {"mvr": mvr.key_hash, "planner": planner_key(pcfg), "seed": seed}
+        key = {"mvr": mvr.key_hash, "planner": planner_key(pcfg), "seed": seed, **on_dev}
         p_config = stages.PlannerStageConfig.from_config(cfg, name, stages.stage_seed(seed, "planner", name))
         art = store.run(f"planner_{name}", key, stages.planner_stage(mvr.path, p_config, log))
         label = PLANNER_LABELS[name] + (f" [{p.tag}]" if p.tag else "")
-        methods.append(EvalMethod(label, stages.load_planner_policy(art.path, mvr.path, env_cfg, p_config.planner,
-                                                                    p_config.seed),
-                                  queries=mvr.queries + art.queries))
+        policy = stages.load_planner_policy(art.path, mvr.path, env_cfg, p_config.planner, p_config.seed, device)
+        methods.append(EvalMethod(label, on_device(policy, device), queries=mvr.queries + art.queries))
     if bool(cfg.eval.zero_action):
         methods.append(EvalMethod(ZERO_ACTION_LABEL, stages.zero_action_policy(nominal), queries=0))
 

@@ -23,6 +23,14 @@ nominal model). The data never touch the true simulator.
 Everything random runs on a private copy of torch's global generator seeded with ``seed``
 (the SAC loss samples with it), saved in the checkpoints: a killed fit resumes bit-identically.
 
+Device: the networks, the SAC loss, the replay buffer and the model rollouts live on the
+planner's ``device`` (:meth:`RobustFittedValueIteration.to`, before the actor-critic is built).
+The networks are initialised on the CPU and moved, and the model's draws (s_0, states over S,
+random actions, next-state noise) come from CPU generators and are moved too; on CUDA the SAC
+loss's own action samples come from the CUDA generator, which is forked, seeded and
+checkpointed beside the CPU one. :meth:`RobustActorCritic.state_dict` and the checkpoints are
+device-free (CPU tensors).
+
 Glossary (code name -> symbol): ``num_samples``: K; ``gamma``: gamma; ``rho``: rho; ``floor``: m.
 """
 
@@ -46,7 +54,7 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.objectives.sac import compute_rsample_log_prob
 
-from torchrl_dr.checkpointing import load_tensors, save_atomic
+from torchrl_dr.checkpointing import load_tensors, save_atomic, tensors_to
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.objectives.functional import worst_case_expectation
 from torchrl_dr.planners.fvi import RobustFittedValueIteration
@@ -54,6 +62,13 @@ from torchrl_dr.planners.fvi import RobustFittedValueIteration
 __all__ = ["RobustSACLoss", "RobustActorCritic", "ActorCriticHistory"]
 
 _DTYPE = torch.float64
+
+
+def _fork_rng(device: torch.device):
+    """``torch.random.fork_rng`` of the CPU generator and, on CUDA, of ``device``'s generator."""
+    if device.type == "cuda":
+        return torch.random.fork_rng(devices=[device])
+    return torch.random.fork_rng(devices=[])
 
 
 class RobustSACLoss(SACLoss):
@@ -131,9 +146,11 @@ class _DeterministicActor(nn.Module):
 
     @torch.no_grad()
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        td = TensorDict({"observation": observation.float()}, batch_size=observation.shape[:-1])
+        """Actions [..., da] (the observation's dtype and device), computed on the actor's device."""
+        dev = next(self.actor.parameters()).device
+        td = TensorDict({"observation": observation.to(dev, torch.float32)}, batch_size=observation.shape[:-1])
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            return self.actor(td).get("action").to(observation.dtype)
+            return self.actor(td).get("action").to(observation.device, observation.dtype)
 
 
 class RobustActorCritic:
@@ -190,19 +207,25 @@ class RobustActorCritic:
         self.floor_states, self.floor_every = int(floor_states), int(floor_every)
         self.log_every, self.eval_episodes = int(log_every), int(eval_episodes)
         self.seed = int(seed)
+        #: where the networks, the loss and the replay buffer live: the planner's device
+        self.device = planner.device
         low_s, high_s = (b.to(torch.float32) for b in planner._box[:2]) if planner._box is not None else (None, None)
         if low_s is None:
             raise ValueError("the actor-critic route needs the planner's state_bounds (the networks' box)")
         a_low, a_high = planner.actions.min(0).values, planner.actions.max(0).values
         self._a_low, self._a_high = a_low, a_high
-        with torch.random.fork_rng(devices=[]):
+        with _fork_rng(self.device):
             torch.manual_seed(self.seed)
             box, ds, da = (low_s, high_s), low_s.numel(), int(a_low.numel())
             actor = make_sac_actor(ds, a_low, a_high, hidden, state_box=box, angle_dims=planner.angle_dims)
             critic = make_sac_qvalue(ds, da, hidden, state_box=box, angle_dims=planner.angle_dims)
+            if self.device.type != "cpu":  # initialised on the CPU (the same weights everywhere), then moved
+                actor, critic = actor.to(self.device), critic.to(self.device)
             spec = Bounded(low=a_low.float(), high=a_high.float(), shape=a_low.shape, dtype=torch.float32)
             self.loss = RobustSACLoss(actor, critic, self._target, action_spec=spec)
         self.loss.make_value_estimator(gamma=planner.gamma)
+        if self.device.type != "cpu":
+            self.loss.to(self.device)  # the loss's own buffers (alpha, target entropy, gamma) beside its networks
         self.target_updater = SoftUpdate(self.loss, tau=self.tau)
         self.optimizers = {
             "actor": torch.optim.Adam(list(self.loss.actor_network_params.flatten_keys().values()), lr=self.lr),
@@ -222,15 +245,15 @@ class RobustActorCritic:
             if callable(p.rho) else p.rho
         if p.target == "ksample":
             return worst_case_expectation(r + p.gamma * v, rho, p.divergence).float()
-        k = v.shape[-1]  # tv_s: mass rho moves onto the minimiser of V over S (an atom of nominal weight 0)
-        w = torch.cat([torch.full((k,), 1.0 / k, dtype=_DTYPE), torch.zeros(1, dtype=_DTYPE)])
-        atoms = torch.cat([v, torch.full((*v.shape[:-1], 1), self.floor, dtype=_DTYPE)], -1)
+        k, dev = v.shape[-1], v.device  # tv_s: mass rho moves onto the minimiser of V over S (nominal weight 0)
+        w = torch.cat([torch.full((k,), 1.0 / k, dtype=_DTYPE, device=dev), torch.zeros(1, dtype=_DTYPE, device=dev)])
+        atoms = torch.cat([v, torch.full((*v.shape[:-1], 1), self.floor, dtype=_DTYPE, device=dev)], -1)
         return (r.mean(-1) + p.gamma * worst_case_expectation(atoms, rho, "tv", weights=w)).float()
 
     def _update_floor(self) -> None:
         if self._floor_sample is None:
             gen = torch.Generator().manual_seed(self.seed + 1)
-            self._floor_sample = self.planner.state_sampler(self.floor_states, gen).float()
+            self._floor_sample = self.planner.state_sampler(self.floor_states, gen).to(self.device, torch.float32)
         self.floor = float(self.loss.soft_value(self._floor_sample).min())
 
     # ------------------------------------------------------------------ model
@@ -245,17 +268,17 @@ class RobustActorCritic:
             std = torch.sqrt(std**2 + p.epistemic_beta**2 * sig_n.to(_DTYPE) ** 2)[:, None, :]
         else:
             mean = p.dynamics(s, a).to(_DTYPE)
-        z = torch.randn(s.shape[0], p.num_samples, ds, dtype=_DTYPE)
+        z = torch.randn(s.shape[0], p.num_samples, ds, dtype=_DTYPE).to(self.device)  # the CPU generator
         nxt = p.project(mean[:, None, :] + std * z)
         k = nxt.shape[1]
         r = p.reward01(s[:, None].expand(-1, k, -1), a[:, None].expand(-1, k, -1), nxt)
         return nxt, r
 
     def _starts(self, n: int, gen: torch.Generator) -> torch.Tensor:
-        s0 = self.planner.initial_state_sampler(n, gen).to(_DTYPE)
+        s0 = self.planner.initial_state_sampler(n, gen).to(self.device, _DTYPE)
         if self.uniform_start_fraction > 0:
-            coin = torch.rand(n, generator=gen, dtype=_DTYPE) < self.uniform_start_fraction
-            s0 = torch.where(coin[:, None], self.planner.state_sampler(n, gen).to(_DTYPE), s0)
+            coin = (torch.rand(n, generator=gen, dtype=_DTYPE) < self.uniform_start_fraction).to(self.device)
+            s0 = torch.where(coin[:, None], self.planner.state_sampler(n, gen).to(self.device, _DTYPE), s0)
         return s0
 
     def policy(self) -> nn.Module:
@@ -266,18 +289,18 @@ class RobustActorCritic:
         """Mean return on f_hat (nominal mean model, simulator reward units) of the deterministic policy."""
         n = self.eval_episodes if episodes is None else int(episodes)
         gen = torch.Generator().manual_seed(self.seed + 2 if seed is None else int(seed))
-        init = self.planner.initial_state_sampler(n, gen).to(_DTYPE)
+        init = self.planner.initial_state_sampler(n, gen).to(self.device, _DTYPE)
         pol = self.policy()
         _, ret = self.planner.rollout(lambda s: pol(s.float()).to(_DTYPE), init, int(self.planner.horizon))
         return float(ret.mean())
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
-        """The learned networks and alpha (tensors only): what acting and a rebuild need."""
-        return {"loss": dict(self.loss.state_dict()), "floor": self.floor}
+        """The learned networks and alpha (tensors only, on the CPU): what acting and a rebuild need."""
+        return tensors_to({"loss": dict(self.loss.state_dict()), "floor": self.floor}, "cpu")
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restores :meth:`state_dict`."""
+        """Restores :meth:`state_dict` (saved on any device) into the networks where they live."""
         self.loss.load_state_dict(state["loss"])
         self.floor = float(state["floor"])
 
@@ -296,15 +319,19 @@ class RobustActorCritic:
             An :class:`ActorCriticHistory`.
         """
         p = self.planner
+        # the buffer stays on the CPU (its sample indices come from the CPU generator on every
+        # device); transitions go to it from the device and minibatches come back
         rb = ReplayBuffer(storage=LazyTensorStorage(self.buffer_size), sampler=RandomSampler(),
                           batch_size=self.batch_size)
+        off_cpu = self.device.type != "cpu"
         gen = torch.Generator().manual_seed(self.seed)
         hist, done_updates, transitions = ActorCriticHistory(), 0, 0
         path = Path(checkpoint_path) if checkpoint_path is not None else None
-        with torch.random.fork_rng(devices=[]):
+        on_cuda = self.device.type == "cuda"
+        with _fork_rng(self.device):
             torch.manual_seed(self.seed)
             state = self._starts(self.num_envs, gen)
-            t = torch.zeros(self.num_envs, dtype=torch.long)
+            t = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
             if path is not None and path.exists():
                 ck = load_tensors(path, what="actor-critic checkpoint")
                 self.loss.load_state_dict(ck["loss"])
@@ -315,7 +342,9 @@ class RobustActorCritic:
                 rb.storage._len, rb.writer._cursor = int(ck["buffer_len"]), int(ck["cursor"])
                 gen.set_state(ck["generator"])
                 torch.set_rng_state(ck["torch_rng"])
-                state, t = ck["env_state"], ck["env_t"]
+                if on_cuda and "cuda_rng" in ck:
+                    torch.cuda.set_rng_state(ck["cuda_rng"], self.device)
+                state, t = ck["env_state"].to(self.device), ck["env_t"].to(self.device)
                 hist = ActorCriticHistory(**ck["history"])
                 done_updates, transitions, self.floor = int(ck["updates"]), int(ck["transitions"]), float(ck["floor"])
                 self._floor_sample = None
@@ -325,17 +354,18 @@ class RobustActorCritic:
             while done_updates < self.updates:
                 # one model step of every episode
                 if transitions < self.init_random_transitions:
-                    u = torch.rand(self.num_envs, self._a_low.numel(), dtype=_DTYPE)
+                    u = torch.rand(self.num_envs, self._a_low.numel(), dtype=_DTYPE).to(self.device)
                     action = self._a_low + (self._a_high - self._a_low) * u
                 else:
                     td = TensorDict({"observation": state.float()}, batch_size=[self.num_envs])
                     with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
                         action = self.loss.actor_network(td).get("action").to(_DTYPE)
                 nxt, r01 = self._atoms(state, action)
-                rb.extend(TensorDict({"observation": state.float(), "action": action.float(),
-                                      "next": TensorDict({"observation": nxt.float(), "reward": r01.float()},
-                                                         batch_size=[self.num_envs])},
-                                     batch_size=[self.num_envs]))
+                step = TensorDict({"observation": state.float(), "action": action.float(),
+                                   "next": TensorDict({"observation": nxt.float(), "reward": r01.float()},
+                                                      batch_size=[self.num_envs])},
+                                  batch_size=[self.num_envs])
+                rb.extend(step.cpu() if off_cpu else step)
                 transitions += self.num_envs
                 state, t = nxt[:, 0], t + 1
                 over = t >= int(p.horizon)
@@ -348,6 +378,8 @@ class RobustActorCritic:
                     if p.target == "tv_s" and done_updates % self.floor_every == 0:
                         self._update_floor()
                     batch = rb.sample()
+                    if off_cpu:
+                        batch = batch.to(self.device)
                     out = self.loss(batch)
                     for opt in self.optimizers.values():
                         opt.zero_grad(set_to_none=True)
@@ -365,7 +397,7 @@ class RobustActorCritic:
                         moved = (p._projected[0] - moved0[0], p._projected[1] - moved0[1])
                         hist.projected_fraction.append(moved[0] / moved[1] if moved[1] else 0.0)
                         hist.alpha.append(float(self.loss.log_alpha.detach().exp()))
-                        with torch.random.fork_rng(devices=[]):
+                        with _fork_rng(self.device):
                             hist.model_return.append(self.model_return())
                         moved0 = list(p._projected)
                         if log is not None:
@@ -377,7 +409,7 @@ class RobustActorCritic:
                         t0 = time.perf_counter()
                         hist.updates = done_updates
                         n = len(rb)  # the filled part only (a clone: a saved view would carry the whole storage)
-                        save_atomic({
+                        save_atomic(tensors_to({
                             "loss": dict(self.loss.state_dict()),
                             "optim": {k: o.state_dict() for k, o in self.optimizers.items()},
                             "buffer": rb.storage._storage[:n].clone().to_dict(), "buffer_len": n,
@@ -385,7 +417,8 @@ class RobustActorCritic:
                             "torch_rng": torch.get_rng_state(), "env_state": state, "env_t": t,
                             "history": asdict(hist), "updates": done_updates, "transitions": transitions,
                             "floor": self.floor,
-                        }, path)
+                            **({"cuda_rng": torch.cuda.get_rng_state(self.device)} if on_cuda else {}),
+                        }, "cpu"), path)
                     if done_updates >= self.updates:
                         break
             if p.target == "tv_s":

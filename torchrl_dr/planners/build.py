@@ -19,6 +19,12 @@ The policy route (``route``) is the greedy robust one-step lookahead (``greedy``
 model with the robust V as terminal value (``cem``), or a robust soft actor-critic trained on the
 model with the same robust target over K atoms (``actor_critic``,
 :class:`~torchrl_dr.planners.actor_critic.RobustActorCritic`; no value iteration is run).
+
+Device: a planner runs where its GP lives (``model.to(device)`` first): :func:`make_planner`,
+:func:`fit_planner` and :func:`load_planner` build the value function, the targets, the
+actor-critic and the acting policy on ``model.device``, while every random draw comes from a CPU
+generator (the same numbers on every device). :func:`save_planner` writes CPU tensors only, so a
+planner fitted on CUDA reloads on a CPU-only machine (with a CPU GP), and vice versa.
 """
 
 from __future__ import annotations
@@ -105,7 +111,7 @@ def make_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int,
         rho: the radius to use (default: per ``radius_rule``: ``rho`` or the calibrated rho(s, a)).
 
     Returns:
-        The planner.
+        The planner, on the model's device.
     """
     robust = bool(settings["robust"])
     target = settings["target"] if robust else "nominal"
@@ -168,11 +174,11 @@ def fit_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int, wo
     """Fits the planner of ``settings`` (choosing the radius by its rule); resumable.
 
     Args:
-        model: the GP world model.
+        model: the GP world model; the fit runs on its device.
         sim: the simulator (never queried).
         settings: the planner's settings.
         seed: seed of every random draw of the fit.
-        work_dir: directory for per-fit checkpoints (None: no checkpoints).
+        work_dir: directory for per-fit checkpoints (None: no checkpoints; they hold CPU tensors).
         log: optional line logger.
 
     Returns:
@@ -228,7 +234,7 @@ def fit_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int, wo
 
 
 def save_planner(planner: RobustFittedValueIteration, info: Mapping[str, Any], out_dir: Path | str) -> None:
-    """Writes ``planner.pt`` (tensors only) and ``planner.json`` (the chosen radius and diagnostics)."""
+    """Writes ``planner.pt`` (CPU tensors only: device-free) and ``planner.json`` (the chosen radius and diagnostics)."""
     out = Path(out_dir)
     state = planner.state_dict()
     if getattr(planner, "actor_critic", None) is not None:
@@ -239,7 +245,10 @@ def save_planner(planner: RobustFittedValueIteration, info: Mapping[str, Any], o
 
 def load_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int,
                  out_dir: Path | str) -> tuple[RobustFittedValueIteration, nn.Module]:
-    """Rebuilds a planner saved by :func:`save_planner` and its acting policy (identical actions)."""
+    """Rebuilds a planner saved by :func:`save_planner` and its acting policy (identical actions).
+
+    The planner and the policy are rebuilt on the model's device, whatever device fitted them.
+    """
     out = Path(out_dir)
     info = json.loads((out / "planner.json").read_text())
     rho = info.get("rho")

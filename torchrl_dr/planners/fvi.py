@@ -33,6 +33,12 @@ pipeline's learned env does, and mapped to [0, 1] with ``reward_bounds`` so valu
 greedy robust one-step lookahead over the action set, or CEM over action sequences on the model
 with the robust V as terminal value.
 
+Device: a planner is built with its tensors on the CPU and moved with
+:meth:`RobustFittedValueIteration.to` (``planner_from_gp`` moves it to the GP's device); its value
+function, dynamics calls, rewards and targets then compute there. Its random draws (fit states,
+next-state noise, floor sample) come from CPU generators and are moved to the device, so every
+device draws the same numbers; its ``state_dict`` is device-free (CPU tensors).
+
 Glossary (code name -> paper symbol):
     dynamics(s, a): mu_n(s, a), the learned nominal mean (state units).
     noise_std: Sigma^{1/2}, std of the nominal transition noise (state units), [ds].
@@ -54,7 +60,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import torch
 
 from torchrl_dr.angles import wrap_angle
-from torchrl_dr.checkpointing import load_tensors, save_atomic
+from torchrl_dr.checkpointing import load_tensors, save_atomic, tensors_to
 from torchrl_dr.objectives.functional import DIVERGENCES, check_rho, worst_case_expectation
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, ValueFunction
 
@@ -135,6 +141,10 @@ class FitHistory:
 
 class RobustFittedValueIteration:
     """Robust fitted value iteration on a learned nominal model (see the module docstring).
+
+    The tensors given are kept on the CPU (:attr:`device`); :meth:`to` moves the planner and its
+    value function to another device, where ``dynamics``, ``epistemic_std``, ``reward_fn`` and
+    ``rho`` are then called with tensors of that device (the samplers keep drawing on the CPU).
 
     Args:
         dynamics: (state [..., ds], action [..., da]) -> mu(s, a) [..., ds], the nominal mean.
@@ -273,6 +283,33 @@ class RobustFittedValueIteration:
         self._floor_sample: torch.Tensor | None = None
         self._visited: torch.Tensor | None = None
         self._projected = [0, 0]
+        #: where the planner's tensors live and its backups run (:meth:`to`)
+        self.device = torch.device("cpu")
+        self.to(self.device)
+
+    def to(self, device: str | torch.device) -> RobustFittedValueIteration:
+        """Moves every tensor the planner holds, and its value function, to ``device``; returns self.
+
+        The callables it was given (``dynamics``, ``reward_fn``, ``epistemic_std``, a callable
+        ``rho``) must accept tensors of ``device`` (e.g. a GP moved there); the samplers may draw
+        on the CPU (their draws are moved). Build an actor-critic on the planner after moving it.
+
+        Args:
+            device: the target device.
+
+        Returns:
+            self.
+        """
+        dev = torch.device(device)
+        for name, value in list(vars(self).items()):
+            if isinstance(value, torch.Tensor):
+                setattr(self, name, value.to(dev))
+            elif isinstance(value, tuple) and value and all(isinstance(v, torch.Tensor) for v in value):
+                setattr(self, name, tuple(v.to(dev) for v in value))
+        if callable(getattr(self.value, "to", None)):
+            self.value = self.value.to(dev)
+        self.device = dev
+        return self
 
     # ------------------------------------------------------------------ model step
     def project(self, states: torch.Tensor) -> torch.Tensor:
@@ -304,7 +341,7 @@ class RobustFittedValueIteration:
     def _noise(self, m: int, j: int, ds: int, generator: torch.Generator | None) -> torch.Tensor:
         if self.noise_atoms is not None:
             return self.noise_atoms.expand(m, j, *self.noise_atoms.shape)
-        return torch.randn(m, j, self.num_samples, ds, generator=generator, dtype=_DTYPE)
+        return torch.randn(m, j, self.num_samples, ds, generator=generator, dtype=_DTYPE).to(self.device)
 
     def update_floor(self) -> float:
         """Re-estimates m = min_S V (``tv_s``): exact for a grid value, else on the fixed floor sample."""
@@ -313,7 +350,7 @@ class RobustFittedValueIteration:
             return self.floor
         if self._floor_sample is None:
             gen = torch.Generator().manual_seed(self.floor_seed)
-            self._floor_sample = self.state_sampler(self.floor_states, gen).to(_DTYPE)
+            self._floor_sample = self.state_sampler(self.floor_states, gen).to(self.device, _DTYPE)
         self.floor = float(self.value(self._floor_sample).min())
         return self.floor
 
@@ -338,8 +375,8 @@ class RobustFittedValueIteration:
             raise ValueError(f"states must be a tensor [M, ds], got {getattr(states, 'shape', type(states).__name__)}")
         if not torch.isfinite(states).all():
             raise ValueError("states contain NaN or inf; expected finite states")
-        acts = self.actions if actions is None else actions.to(_DTYPE)
-        states = states.to(_DTYPE)
+        acts = self.actions if actions is None else actions.to(self.device, _DTYPE)
+        states = states.to(self.device, _DTYPE)
         m, ds = states.shape
         j = acts.shape[0]
         if noise is not None and (noise.ndim != 4 or noise.shape[:2] != (m, j) or noise.shape[-1] != ds):
@@ -357,7 +394,8 @@ class RobustFittedValueIteration:
                 std = torch.sqrt(std**2 + self.epistemic_beta**2 * sig_n**2)[:, :, None, :]  # [b, J, 1, ds]
             else:
                 mean = self.dynamics(s_rep, a_rep).to(_DTYPE)  # [b, J, ds]
-            z = self._noise(b, j, ds, generator) if noise is None else noise[start : start + b].to(_DTYPE)
+            z = self._noise(b, j, ds, generator) if noise is None else noise[start : start + b]
+            z = z.to(self.device, _DTYPE)
             nxt = self.project(mean[:, :, None, :] + std * z)  # [b, J, K, ds]
             k = nxt.shape[2]
             r01 = self.reward01(s_rep[:, :, None].expand(b, j, k, ds), a_rep[:, :, None].expand(b, j, k, -1), nxt)
@@ -366,14 +404,14 @@ class RobustFittedValueIteration:
                 rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
                 out.append(worst_case_expectation(r01 + self.gamma * v, rho, self.divergence, weights=self.atom_weights))
                 continue
-            w = self.atom_weights if self.atom_weights is not None else torch.full((k,), 1.0 / k, dtype=_DTYPE)
+            w = self.atom_weights if self.atom_weights is not None else torch.full((k,), 1.0 / k, dtype=_DTYPE, device=self.device)
             mean_r, mean_v = (r01 * w).sum(-1), (v * w).sum(-1)
             if self.target == "nominal":
                 out.append(mean_r + self.gamma * mean_v)
             else:  # tv_s: the TV ball over S on the continuation, reward of the nominal transition
                 rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
-                floor = torch.full((*v.shape[:-1], 1), self.floor, dtype=_DTYPE)
-                w_s = torch.cat([w, torch.zeros(1, dtype=_DTYPE)])  # the minimiser of V over S: weight 0 under p_hat
+                floor = torch.full((*v.shape[:-1], 1), self.floor, dtype=_DTYPE, device=self.device)
+                w_s = torch.cat([w, torch.zeros(1, dtype=_DTYPE, device=self.device)])  # the minimiser of V over S: weight 0 under p_hat
                 out.append(mean_r + self.gamma * worst_case_expectation(torch.cat([v, floor], -1), rho, "tv", weights=w_s))
         return torch.cat(out)
 
@@ -384,19 +422,19 @@ class RobustFittedValueIteration:
         """Rolls ``policy`` (states -> actions) on the nominal mean model.
 
         Args:
-            policy: maps states [B, ds] to actions [B, da].
-            initial: s_0 [B, ds].
+            policy: maps states [B, ds] to actions [B, da] (given states on :attr:`device`).
+            initial: s_0 [B, ds] (any device: moved to the planner's).
             horizon: steps.
 
         Returns:
             ``(visited [horizon, B, ds], returns [B])``: the states the policy acted in and the
-            undiscounted return in simulator reward units.
+            undiscounted return in simulator reward units (on :attr:`device`).
         """
-        s = initial.to(_DTYPE)
-        visited, ret = [], torch.zeros(s.shape[0], dtype=_DTYPE)
+        s = initial.to(self.device, _DTYPE)
+        visited, ret = [], torch.zeros(s.shape[0], dtype=_DTYPE, device=self.device)
         for _ in range(horizon):
             visited.append(s)
-            a = policy(s).to(_DTYPE)
+            a = policy(s).to(self.device, _DTYPE)
             nxt, r01 = self.step_mean(s, a)
             ret += r01 * self.r_span + self.r_min
             s = nxt
@@ -404,30 +442,30 @@ class RobustFittedValueIteration:
 
     def _fit_states(self, n: int, generator: torch.Generator, iteration: int) -> torch.Tensor:
         n_pol = int(round(self.policy_state_fraction * n))
-        uniform = self.state_sampler(n - n_pol, generator).to(_DTYPE) if n_pol < n else None
+        uniform = self.state_sampler(n - n_pol, generator).to(self.device, _DTYPE) if n_pol < n else None
         if n_pol == 0:
             return uniform
         if self._visited is None or iteration % self.policy_refresh_every == 0:
             from torchrl_dr.planners.policies import RobustGreedyPolicy
 
             greedy = RobustGreedyPolicy(self, seed=int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
-            init = self.initial_state_sampler(self.policy_rollouts, generator).to(_DTYPE)
+            init = self.initial_state_sampler(self.policy_rollouts, generator).to(self.device, _DTYPE)
             self._visited = self.rollout(greedy, init, self.horizon)[0].reshape(-1, init.shape[-1])
         idx = torch.randint(0, self._visited.shape[0], (n_pol,), generator=generator)
-        visited = self._visited[idx]
+        visited = self._visited[idx.to(self.device)]
         return visited if uniform is None else torch.cat([uniform, visited])
 
     # ------------------------------------------------------------------ fitting
     def state_dict(self) -> dict[str, Any]:
-        """The planner's learned state (tensors and plain containers only)."""
-        return {"value": self.value.state_dict(), "floor": self.floor,
-                "visited": self._visited, "projected": list(self._projected)}
+        """The planner's learned state (tensors and plain containers only, on the CPU: device-free)."""
+        return tensors_to({"value": self.value.state_dict(), "floor": self.floor,
+                           "visited": self._visited, "projected": list(self._projected)}, "cpu")
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restores :meth:`state_dict`."""
+        """Restores :meth:`state_dict` (saved on any device) onto the planner's :attr:`device`."""
         self.value.load_state_dict(state["value"])
         self.floor = float(state["floor"])
-        self._visited = state["visited"]
+        self._visited = None if state["visited"] is None else state["visited"].to(self.device)
         self._projected = [int(x) for x in state["projected"]]
 
     def fit(self, iterations: int, states_per_iteration: int, generator: torch.Generator,
@@ -494,6 +532,7 @@ def planner_from_gp(
     sim: Simulator,
     value_fn: ValueFunction,
     num_actions: int = 11,
+    device: str | torch.device | None = None,
     **kwargs: Any,
 ) -> RobustFittedValueIteration:
     """Robust FVI on a :class:`torchrl_dr.models.GPDynamicsModel` for a simulator's task.
@@ -504,20 +543,32 @@ def planner_from_gp(
     ``sim.sample_state_space`` (uniform over the box, physically consistent for Reacher); the
     action set is a regular grid. The simulator is never queried.
 
+    The planner (and ``value_fn``) is moved to ``device``, by default the GP's: the GP is called
+    with tensors of its own device, and the simulator's reward with tensors of that device too.
+
     Args:
         model: the learned GP (mu_n, sigma_n).
         sim: the simulator (known reward, bounds, angle dims).
         value_fn: the value function V.
         num_actions: grid points per action dimension.
+        device: where the planner runs (None: ``model.device``; it must be the model's device).
         **kwargs: further :class:`RobustFittedValueIteration` arguments (gamma, divergence, rho, ...).
 
     Returns:
-        The planner.
+        The planner, on ``device``.
+
+    Raises:
+        ValueError: ``device`` is not the model's device.
     """
+    model_device = model.noise_std.device
+    dev = model_device if device is None else torch.empty(0, device=device).device  # "cuda" -> "cuda:0"
+    if dev != model_device:
+        raise ValueError(f"device={str(dev)!r} is not the GP's device {str(model_device)!r}; move the model there "
+                         "first (model.to(device)): the planner calls it with tensors of its own device")
     s_low, s_high = sim.state_bounds
     a_low, a_high = sim.action_bounds
     half = (torch.as_tensor(s_high, dtype=_DTYPE) - torch.as_tensor(s_low, dtype=_DTYPE)) / 2
-    noise = model.noise_std.to(_DTYPE) * half
+    noise = model.noise_std.detach().to("cpu", _DTYPE) * half
 
     def dynamics(s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         return model.predict(s, a, return_std=False)[0]
@@ -540,4 +591,4 @@ def planner_from_gp(
     return RobustFittedValueIteration(
         dynamics, noise, sim.reward, tuple(sim.reward_bounds), states_over_s,
         action_grid(a_low, a_high, num_actions), value_fn, **kwargs,
-    )
+    ).to(dev)

@@ -12,6 +12,11 @@ gives the same action).
   model's nominal mean, scored by sum_t gamma^t r~_t + gamma^H V(s_H) with the robust V as terminal
   value; acts with the first action of the final mean. Suits long horizons the one-step lookahead
   cannot see through (Cartpole swing-up) and continuous multi-dimensional actions.
+
+Device: both compute on the planner's ``device`` (observations are moved there) and return the
+actions on the device of the observations they were given; their random draws come from CPU
+generators (moved to the device), so every device uses the same numbers. For CPU envs and a
+planner elsewhere, :func:`torchrl_dr.modules.on_device` moves the TensorDict entries once.
 """
 
 from __future__ import annotations
@@ -46,19 +51,19 @@ class RobustGreedyPolicy(nn.Module):
 
     @torch.no_grad()
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        """Actions [..., da] for observations [..., ds] (in the observation's dtype)."""
+        """Actions [..., da] for observations [..., ds] (in the observation's dtype and device)."""
         lead = observation.shape[:-1]
-        s = observation.reshape(-1, observation.shape[-1]).to(_DTYPE)
         p = self.planner
+        s = observation.reshape(-1, observation.shape[-1]).to(p.device, _DTYPE)
         if p.noise_atoms is None:
             g = torch.Generator().manual_seed(self._gen_seed)
-            z = torch.randn(1, p.actions.shape[0], self._k, s.shape[-1], generator=g, dtype=_DTYPE)
+            z = torch.randn(1, p.actions.shape[0], self._k, s.shape[-1], generator=g, dtype=_DTYPE).to(p.device)
             z = z.expand(s.shape[0], *z.shape[1:])
         else:
             z = None
         q = p.q_values(s, noise=z)
         act = p.actions[q.argmax(-1)]
-        return act.reshape(*lead, -1).to(observation.dtype)
+        return act.reshape(*lead, -1).to(observation.device, observation.dtype)
 
 
 class ModelCEMPolicy(nn.Module):
@@ -100,15 +105,16 @@ class ModelCEMPolicy(nn.Module):
         self.register_buffer("low", acts.min(0).values)
         self.register_buffer("high", acts.max(0).values)
         self.min_std = float(min_std)
-        self._discounts = planner.gamma ** torch.arange(self.horizon, dtype=_DTYPE)
+        self._discounts = planner.gamma ** torch.arange(self.horizon, dtype=_DTYPE, device=planner.device)
 
     @torch.no_grad()
     def scores(self, states: torch.Tensor, sequences: torch.Tensor) -> torch.Tensor:
         """Scores [B, N] of action sequences [B, N, H, da] from states [B, ds]."""
         p = self.planner
         b, n = sequences.shape[:2]
-        s = states.to(_DTYPE)[:, None, :].expand(b, n, -1)
-        total = torch.zeros(b, n, dtype=_DTYPE)
+        s = states.to(p.device, _DTYPE)[:, None, :].expand(b, n, -1)
+        sequences = sequences.to(p.device)
+        total = torch.zeros(b, n, dtype=_DTYPE, device=p.device)
         for t in range(self.horizon):
             s, r01 = p.step_mean(s, sequences[:, :, t])
             total += self._discounts[t] * r01
@@ -116,22 +122,23 @@ class ModelCEMPolicy(nn.Module):
 
     @torch.no_grad()
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        """Actions [..., da] for observations [..., ds] (in the observation's dtype)."""
+        """Actions [..., da] for observations [..., ds] (in the observation's dtype and device)."""
         lead = observation.shape[:-1]
-        s = observation.reshape(-1, observation.shape[-1]).to(_DTYPE)
+        dev = self.low.device
+        s = observation.reshape(-1, observation.shape[-1]).to(dev, _DTYPE)
         b, da = s.shape[0], self.low.numel()
         g = torch.Generator().manual_seed(self._gen_seed)
         half = (self.high - self.low) / 2
         mean = ((self.high + self.low) / 2).expand(b, self.horizon, da).clone()
         std = half.expand(b, self.horizon, da).clone()
         for _ in range(self.iterations):
-            z = torch.randn(b, self.num_candidates, self.horizon, da, generator=g, dtype=_DTYPE)
+            z = torch.randn(b, self.num_candidates, self.horizon, da, generator=g, dtype=_DTYPE).to(dev)
             seq = torch.maximum(torch.minimum(mean[:, None] + std[:, None] * z, self.high), self.low)
             score = self.scores(s, seq)
             elite = seq.gather(1, score.topk(self.top_k, dim=1).indices[:, :, None, None].expand(-1, -1, self.horizon, da))
             mean = elite.mean(1)
             std = torch.maximum(elite.std(1, unbiased=False), self.min_std * half)
-        return mean[:, 0].reshape(*lead, da).to(observation.dtype)
+        return mean[:, 0].reshape(*lead, da).to(observation.device, observation.dtype)
 
 
 def as_tensordict_policy(policy: nn.Module) -> TensorDictModule:

@@ -12,6 +12,12 @@ Each value function has ``__call__(states [..., ds]) -> [...]`` (float64), ``fit
   angles fed as (cos, sin), fitted by Adam, warm-started from the previous iterate (the previous
   iterate is the target of the backup: a hard target swap per iteration). For high-dimensional
   states (Reacher).
+
+Device: both move with ``.to(device)`` (the MLP is an ``nn.Module``; the grid moves its tensors)
+and then read states on that device and return values there. Their ``state_dict()`` holds CPU
+tensors whatever the device (a device-free checkpoint), and ``load_state_dict`` moves a state
+onto the value function's device. The MLP's initial weights are drawn on the CPU and its
+minibatch order from a CPU generator, so a fit on any device sees the same numbers.
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ from typing import Any, Protocol
 import torch
 from torch import nn
 from torchrl.modules import MLP
+
+from torchrl_dr.checkpointing import tensors_to
 
 __all__ = ["ValueFunction", "GridValueFunction", "MLPValueFunction"]
 
@@ -36,6 +44,10 @@ class ValueFunction(Protocol):
 
     def fit(self, states: torch.Tensor, targets: torch.Tensor) -> None:
         """Regresses V on (states [M, ds], targets [M])."""
+        ...
+
+    def to(self, device: str | torch.device) -> Any:
+        """Moves the value function (and returns it)."""
         ...
 
     def state_dict(self) -> dict[str, Any]: ...
@@ -70,6 +82,7 @@ class GridValueFunction:
         periodic_dims: state indices that are angles (periodic with period high - low).
         ridge: weight of a node's previous value against new targets (> 0 keeps nodes no
             target reaches at their previous value).
+        device: where the grid lives (see :meth:`to`).
     """
 
     def __init__(
@@ -79,6 +92,7 @@ class GridValueFunction:
         num_points: int | Sequence[int],
         periodic_dims: Sequence[int] = (),
         ridge: float = 1e-6,
+        device: str | torch.device = "cpu",
     ) -> None:
         self.low = torch.as_tensor(low, dtype=_DTYPE).reshape(-1)
         self.high = torch.as_tensor(high, dtype=_DTYPE).reshape(-1)
@@ -106,13 +120,26 @@ class GridValueFunction:
         self.values = torch.zeros(self.size, dtype=_DTYPE)
         self.ridge = float(ridge)
         self._corners = torch.cartesian_prod(*[torch.tensor([0, 1])] * ds).reshape(-1, ds)  # [2^ds, ds]
+        self.device = torch.device("cpu")
+        self.to(device)
+
+    def to(self, device: str | torch.device) -> "GridValueFunction":
+        """Moves the grid's tensors (node values, box, index arithmetic) to ``device``; returns self.
+
+        States passed to :meth:`__call__` / :meth:`fit` must then live on ``device``.
+        """
+        dev = torch.device(device)
+        for name in ("low", "high", "periodic", "num_points", "cells", "strides", "values", "_corners"):
+            setattr(self, name, getattr(self, name).to(dev))
+        self.device = dev
+        return self
 
     def nodes(self) -> torch.Tensor:
-        """Coordinates of every node [size, ds] (the order of :attr:`values`)."""
+        """Coordinates of every node [size, ds] (the order of :attr:`values`, on the grid's device)."""
         axes = []
         for i in range(self.low.numel()):
             span = (self.high[i] - self.low[i]) / self.cells[i]
-            axes.append(self.low[i] + span * torch.arange(int(self.num_points[i]), dtype=_DTYPE))
+            axes.append(self.low[i] + span * torch.arange(int(self.num_points[i]), dtype=_DTYPE, device=self.device))
         return torch.cartesian_prod(*axes).reshape(self.size, -1)
 
     def _weights(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -143,8 +170,8 @@ class GridValueFunction:
         self.values = (num + self.ridge * self.values) / (den + self.ridge)
 
     def state_dict(self) -> dict[str, torch.Tensor]:
-        """The node values (the only state)."""
-        return {"values": self.values.clone()}
+        """The node values (the only state), on the CPU."""
+        return {"values": self.values.to("cpu", copy=True)}
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         """Restores :meth:`state_dict`.
@@ -155,7 +182,7 @@ class GridValueFunction:
         values = state["values"]
         if values.shape != self.values.shape or not torch.isfinite(values).all():
             raise ValueError(f"grid values must be finite of shape {tuple(self.values.shape)}, got {tuple(values.shape)}")
-        self.values = values.to(_DTYPE).clone()
+        self.values = values.to(self.device, _DTYPE).clone()
 
 
 class MLPValueFunction(nn.Module):
@@ -173,6 +200,9 @@ class MLPValueFunction(nn.Module):
         batch_size: minibatch size.
         lr: Adam learning rate.
         seed: seed of the initial weights and of the minibatch order.
+
+    Move it with ``.to(device)`` before the first :meth:`fit` (Adam's state then follows the
+    parameters it was built on).
     """
 
     def __init__(
@@ -228,7 +258,7 @@ class MLPValueFunction(nn.Module):
         y = _check_targets(targets, x.shape[0]).to(torch.float32)
         n = x.shape[0]
         for _ in range(self.epochs):
-            perm = torch.randperm(n, generator=self._gen)
+            perm = torch.randperm(n, generator=self._gen).to(x.device)
             for i in range(0, n, self.batch_size):
                 b = perm[i : i + self.batch_size]
                 loss = (self.net(x[b])[..., 0] - y[b]).pow(2).mean()
@@ -237,11 +267,16 @@ class MLPValueFunction(nn.Module):
                 self.optim.step()
 
     def state_dict(self, *args: Any, **kwargs: Any) -> dict[str, Any]:  # type: ignore[override]
-        """Weights, Adam state and the minibatch generator (all tensors / plain containers)."""
-        return {"net": self.net.state_dict(), "optim": self.optim.state_dict(), "generator": self._gen.get_state()}
+        """Weights, Adam state and the minibatch generator (all tensors / plain containers, on the CPU)."""
+        return tensors_to({"net": self.net.state_dict(), "optim": self.optim.state_dict(),
+                           "generator": self._gen.get_state()}, "cpu")
 
     def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:  # type: ignore[override]
-        """Restores :meth:`state_dict` (bit-identical continuation of :meth:`fit`)."""
+        """Restores :meth:`state_dict` (bit-identical continuation of :meth:`fit`) onto the module's device.
+
+        The weights are copied into the parameters where they live and Adam casts its moments to
+        them, so a CPU state loads into a module on any device.
+        """
         self.net.load_state_dict(state["net"], strict=strict)
         self.optim.load_state_dict(state["optim"])
         self._gen.set_state(state["generator"])

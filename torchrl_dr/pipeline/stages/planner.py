@@ -1,8 +1,15 @@
 """The planner stage: robust fitted value iteration on the learned model (MVR+RFVI / MVR+FVI).
 
-Device: the planner runs on the CPU whatever ``device`` says: its Bellman targets query the GP
-f_hat_n beside the CPU simulator's reward, boxes and s_0 sampler (:mod:`torchrl_dr.planners`),
-and its key holds no device.
+Device: the planner runs on ``device``: the GP f_hat_n is loaded there, and the planner's value
+function, its dynamics calls (the GP's mean / std), its Bellman targets and its policies compute
+there (:mod:`torchrl_dr.planners`), with the simulator's reward evaluated on device tensors. Its
+random draws (states over S, s_0, next-state noise, CEM candidates) come from CPU generators and
+are moved to the device, so every device draws the same numbers; the simulator itself stays on
+the CPU and is never queried. The saved planner is device-free (CPU tensors, read back with
+``map_location="cpu"``); :func:`load_planner_policy` rebuilds it on a given device, and the
+runner wraps that policy with :func:`torchrl_dr.modules.on_device` for the CPU evaluation envs.
+The runner adds the device to the planner key off the CPU only
+(:func:`~torchrl_dr.pipeline.stages.common.device_key`).
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_dr.config import EnvConfig, PlannerConfig
@@ -30,18 +38,20 @@ class PlannerStageConfig:
         env: the ``env`` config (reward, boxes, s_0, horizon of the task).
         seed: seed of the fit.
         progress: send progress lines to the stage's ``log``.
+        device: where the GP, the value function and the backups live.
     """
 
     planner: PlannerConfig
     env: EnvConfig
     seed: int
     progress: bool = False
+    device: str = "cpu"
 
     @classmethod
     def from_config(cls, cfg: DictConfig, name: str, seed: int) -> "PlannerStageConfig":
         """The settings of planner ``name`` (``algo.<name>``) from the root config, with the fit's ``seed``."""
         return cls(planner=OmegaConf.to_object(cfg.algo[name]), env=OmegaConf.to_object(cfg.env), seed=int(seed),
-                   progress=bool(cfg.progress))
+                   progress=bool(cfg.progress), device=str(cfg.device) if "device" in cfg else "cpu")
 
 
 def planner_stage(mvr_path: Path, config: PlannerStageConfig, log: Callable[[str], None] | None = None) -> StageFn:
@@ -67,7 +77,7 @@ def planner_stage(mvr_path: Path, config: PlannerStageConfig, log: Callable[[str
     def run(out: Path, work: Path) -> dict[str, Any]:
         from torchrl_dr.planners import fit_planner, save_planner
 
-        model = load_gp_model(mvr_path, config.env)
+        model = load_gp_model(mvr_path, config.env, config.device)  # the planner runs on the model's device
         sim = build_simulator(config.env)
         planner, info = fit_planner(model, sim, settings, config.seed, work_dir=work,
                                     log=log if config.progress else None)
@@ -79,7 +89,8 @@ def planner_stage(mvr_path: Path, config: PlannerStageConfig, log: Callable[[str
     return run
 
 
-def load_planner_policy(path: Path, mvr_path: Path, env_cfg: EnvLike, settings: Any, seed: int):
+def load_planner_policy(path: Path, mvr_path: Path, env_cfg: EnvLike, settings: Any, seed: int,
+                        device: str | torch.device = "cpu"):
     """The TorchRL policy (``observation`` -> ``action``) of a planner saved by :func:`planner_stage`.
 
     Args:
@@ -88,12 +99,16 @@ def load_planner_policy(path: Path, mvr_path: Path, env_cfg: EnvLike, settings: 
         env_cfg: the ``env`` config.
         settings: the planner's settings (``PlannerConfig`` or a mapping of its fields).
         seed: the fit's seed.
+        device: where the GP, the planner and its policy live and compute (any device, whatever
+            device fitted it: the artefacts are device-free). The policy returns its actions on
+            the device of the observations it is given; wrap it with
+            :func:`torchrl_dr.modules.on_device` to move CPU observations to ``device`` first.
 
     Returns:
-        A ``TensorDictModule`` (on the CPU).
+        A ``TensorDictModule`` (on ``device``).
     """
     from torchrl_dr.planners import as_tensordict_policy, load_planner
 
-    model = load_gp_model(mvr_path, env_cfg)
+    model = load_gp_model(mvr_path, env_cfg, device)
     _, policy = load_planner(model, build_simulator(env_cfg), as_record(settings), seed, path)
     return as_tensordict_policy(policy)
