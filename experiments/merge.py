@@ -4,7 +4,9 @@ Usage: ``python experiments/merge.py <env> <run name> [<run name> ...]``
 
 For every ``outputs/<run name>/seed_<k>/`` that finished (holds a results.csv):
 
-* its rows replace the rows of the same methods (and seed) in ``results/<env>/results.csv``;
+* its rows replace the rows of the same methods (and seed) in ``results/<env>/results.csv``; a
+  (method, seed) that several of the named runs hold (the zero-action reference) is taken once,
+  after checking the copies agree;
 * its stage timings replace those of the same (run name, seed) in ``results/<env>/timings.csv``
   (rows of a new run are appended);
 * its own results.csv, report.md, config.yaml and timings.json go into
@@ -25,6 +27,31 @@ import archive  # noqa: E402
 from aggregate import finished_runs, read_csv, replace_rows, run_files, summarise, timing_rows  # noqa: E402
 
 
+def _episodes(rows: list[dict]) -> list[tuple]:
+    return sorted((r["perturbation"], r["value"], r["episode"], r["return"]) for r in rows)
+
+
+def _unseen(got: list[dict], seen: dict, run: Path) -> list[dict]:
+    """The rows of ``got`` whose (method, seed) no earlier run of this merge brought.
+
+    Runs that share a seed also share its reference rows (zero-action): they are taken once. The
+    copies must agree episode by episode; a disagreement stops the merge.
+    """
+    by_key: dict[tuple[str, str], list[dict]] = {}
+    for r in got:
+        by_key.setdefault((r["method"], r["seed"]), []).append(r)
+    keep = []
+    for key, group in by_key.items():
+        if key in seen:
+            if _episodes(group) != _episodes(seen[key][1]):
+                raise SystemExit(f"{run} and {seen[key][0]} both hold {key[0]!r} for seed {key[1]} with different "
+                                 "episodes; merge them separately")
+            continue
+        seen[key] = (run, group)
+        keep += group
+    return keep
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) < 2:
@@ -37,15 +64,19 @@ def main(argv: list[str] | None = None) -> None:
                              f"(python experiments/collect.py <run name> {env})")
     rows, timing = read_csv(dst / "results.csv"), read_csv(dst / "timings.csv")
     new, new_timing, files = [], [], {}
+    seen: dict[tuple[str, str], tuple[Path, list]] = {}
     for name in names:
         runs = finished_runs(name)
         if not runs:
             raise SystemExit(f"no finished run under outputs/{name}")
         for run in runs:
             got = read_csv(run / "results.csv")
-            if {r["env"] for r in got} != {env}:
-                raise SystemExit(f"{run}: rows of env {sorted({r['env'] for r in got})}, expected {env!r}")
-            new += got
+            # results/pendulum_action holds env "pendulum" rows (the system; the directory names the protocol)
+            expected = {r["env"] for r in rows} or {env}
+            if not {r["env"] for r in got} <= expected:
+                raise SystemExit(f"{run}: rows of env {sorted({r['env'] for r in got})}, expected "
+                                 + " or ".join(repr(e) for e in sorted(expected)))
+            new += _unseen(got, seen, run)
             new_timing += timing_rows(run, name, run.name[len("seed_"):])
             files.update({f"{env}/{run.name}/{name}/{f}": data for f, data in run_files(run).items()})
     merged = replace_rows(rows, new, key=lambda r: (r["method"], r["seed"]))

@@ -165,3 +165,29 @@ def test_collect_builds_a_fresh_env_from_finished_runs(tmp_path, monkeypatch):
                         for f in ("results.csv", "report.md", "config.yaml", "timings.json", "hydra_overrides.yaml")}
     with pytest.raises(SystemExit, match="no finished run under outputs/none"):
         collect.main(["none", "pendulum_action"])
+
+
+def test_merge_takes_a_reference_method_shared_by_several_runs_once(tmp_path, monkeypatch):
+    """Two runs on one seed both evaluate zero-action: merged once; copies that disagree stop the merge."""
+    env, run = "reacher", "planners_reacher"
+    (tmp_path / "results" / "archive").mkdir(parents=True)
+    shutil.copytree(RESULTS / env, tmp_path / "results" / env)
+    shutil.copyfile(RESULTS / "archive" / f"{env}.tar.xz", tmp_path / "results" / "archive" / f"{env}.tar.xz")
+    monkeypatch.chdir(tmp_path)
+    members = archive.read(Path("results/archive") / f"{env}.tar.xz")
+    src = f"{env}/seed_1/{run}/"
+    for name in ("run_a", "run_b"):
+        _fake_run(Path("outputs") / name / "seed_7", members, src, "7")
+    merge.main([env, "run_a", "run_b"])
+    after = aggregate.read_csv(Path("results") / env / "results.csv")
+    one = [r for r in aggregate.read_csv(Path("outputs") / "run_a" / "seed_7" / "results.csv") if r["method"] == "zero-action"]
+    assert len([r for r in after if r["seed"] == "7" and r["method"] == "zero-action"]) == len(one) > 0
+
+    rows = aggregate.read_csv(Path("outputs") / "run_b" / "seed_7" / "results.csv")
+    for r in rows:
+        if r["method"] == "zero-action":
+            r["return"] = str(float(r["return"]) - 1.0)
+            break
+    aggregate.write_csv(Path("outputs") / "run_b" / "seed_7" / "results.csv", rows)
+    with pytest.raises(SystemExit, match="both hold 'zero-action' for seed 7 with different episodes"):
+        merge.main([env, "run_a", "run_b"])
