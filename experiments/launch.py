@@ -252,6 +252,12 @@ _PRESETS: list[tuple[str, Preset]] = [
     _robust_set_preset("pendulum", "delta", "fixed", 0.5, name="delta05_heldout_pendulum",
                        methods="MVR+FVI,MVR+RFVI", seeds=(3, 4, 5, 6, 7, 8, 9)),
     _robust_set_preset("cartpole", "delta", "fixed", 0.5),  # Pendulum's radius carried over, not re-chosen
+    ("rfvi_delta05_reacher_ac", _p("reacher", "rfvi_delta05_reacher_ac", [
+        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
+        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=10000", "algo.mvr_rfvi.target=delta",
+        "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.tag=actor-critic-delta-0.5"],
+        "MVR+RFVI by the actor-critic route with the delta set at Pendulum's rho 0.5, on planners_reacher's MVR model",
+        needs="planners_reacher")),
     ("epistemic_kl_pendulum", _p("pendulum", "epistemic_kl_pendulum", [
         "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3",
         "algo.mvr_rfvi.tag=epistemic-kl-0.3"], "MVR+RFVI with the epistemic KL set (beta 3, rho 0.3)")),
