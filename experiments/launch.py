@@ -249,6 +249,7 @@ _PRESETS: list[tuple[str, Preset]] = [
     # the delta set at rho = 0.5 (the price rule's choice on 2 of seeds 0-2), then on held-out seeds 3-9
     # beside the nominal planner
     _robust_set_preset("pendulum", "delta", "fixed", 0.5),
+    _robust_set_preset("pendulum_action", "delta", "fixed", 0.5),
     _robust_set_preset("pendulum", "delta", "fixed", 0.5, name="delta05_heldout_pendulum",
                        methods="MVR+FVI,MVR+RFVI", seeds=(3, 4, 5, 6, 7, 8, 9)),
     _robust_set_preset("cartpole", "delta", "fixed", 0.5),  # Pendulum's radius carried over, not re-chosen
