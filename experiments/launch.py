@@ -98,6 +98,16 @@ def _robust_set_preset(experiment: str, target: str, rule: str, rho: float = 0.1
         f"{methods} with the {target} target ({f'rho {rho}' if rule == 'fixed' else 'price rule on f_hat'})", **kw)
 
 
+def _delta_actor_critic_preset(env: str) -> tuple[str, Preset]:
+    """MVR+RFVI by the actor-critic route with the delta set at Pendulum's rho 0.5, on planners_<env>'s MVR model."""
+    name = f"rfvi_delta05_{env}_ac"
+    return name, _p(env, name, [
+        "eval.methods=[MVR+RFVI]", f"artefact_dir=outputs/planners_{env}/seed_{{seed}}/artefacts",
+        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=10000", "algo.mvr_rfvi.target=delta",
+        "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.tag=actor-critic-delta-0.5"], _delta_actor_critic_preset.__doc__.replace(
+            "<env>", env), needs=f"planners_{env}")
+
+
 _PRESETS: list[tuple[str, Preset]] = [
     # ---- the paper's settings (REPORT.md, results/<env>/) ----
     ("pendulum_paper", _p("pendulum", "pendulum_paper", [], (
@@ -253,12 +263,7 @@ _PRESETS: list[tuple[str, Preset]] = [
     _robust_set_preset("pendulum", "delta", "fixed", 0.5, name="delta05_heldout_pendulum",
                        methods="MVR+FVI,MVR+RFVI", seeds=(3, 4, 5, 6, 7, 8, 9)),
     _robust_set_preset("cartpole", "delta", "fixed", 0.5),  # Pendulum's radius carried over, not re-chosen
-    ("rfvi_delta05_reacher_ac", _p("reacher", "rfvi_delta05_reacher_ac", [
-        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
-        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=10000", "algo.mvr_rfvi.target=delta",
-        "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.tag=actor-critic-delta-0.5"],
-        "MVR+RFVI by the actor-critic route with the delta set at Pendulum's rho 0.5, on planners_reacher's MVR model",
-        needs="planners_reacher")),
+    *[_delta_actor_critic_preset(env) for env in ("reacher", "cartpole")],
     ("epistemic_kl_pendulum", _p("pendulum", "epistemic_kl_pendulum", [
         "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3",
         "algo.mvr_rfvi.tag=epistemic-kl-0.3"], "MVR+RFVI with the epistemic KL set (beta 3, rho 0.3)")),
