@@ -260,6 +260,9 @@ _PRESETS: list[tuple[str, Preset]] = [
     # beside the nominal planner
     _robust_set_preset("pendulum", "delta", "fixed", 0.5),
     _robust_set_preset("pendulum_action", "delta", "fixed", 0.5),
+    # sensitivity of the delta set's gain to rho (seeds 0-9, against MVR+FVI of planners_pendulum and
+    # delta05_heldout_pendulum)
+    _robust_set_preset("pendulum", "delta", "fixed", 0.3, seeds=tuple(range(10))),
     _robust_set_preset("pendulum", "delta", "fixed", 0.5, name="delta05_heldout_pendulum",
                        methods="MVR+FVI,MVR+RFVI", seeds=(3, 4, 5, 6, 7, 8, 9)),
     _robust_set_preset("cartpole", "delta", "fixed", 0.5),  # Pendulum's radius carried over, not re-chosen
