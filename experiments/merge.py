@@ -1,6 +1,7 @@
 """Puts the rows of extra runs beside the paper-settings rows in ``results/<env>/``.
 
-Usage: ``python experiments/merge.py <env> <run name> [<run name> ...]``
+Usage: ``python experiments/merge.py <env> <run name> [<run name> ...] [--seeds <k> ...]``
+(``--seeds``: merge only those seeds of the runs).
 
 For every ``outputs/<run name>/seed_<k>/`` that finished (holds a results.csv):
 
@@ -56,6 +57,13 @@ def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) < 2:
         raise SystemExit(__doc__)
+    only: set[str] | None = None
+    if "--seeds" in argv:  # merge only these seeds (e.g. the ones the env's table holds)
+        at = argv.index("--seeds")
+        only = set(argv[at + 1:])
+        argv = argv[:at]
+        if not only or not all(x.isdigit() for x in only):
+            raise SystemExit(f"--seeds needs seed numbers, got {sorted(only)}")
     env, names = argv[0], argv[1:]
     dst = Path("results") / env
     for f in ("results.csv", "timings.csv"):
@@ -66,7 +74,7 @@ def main(argv: list[str] | None = None) -> None:
     new, new_timing, files = [], [], {}
     seen: dict[tuple[str, str], tuple[Path, list]] = {}
     for name in names:
-        runs = finished_runs(name)
+        runs = [r for r in finished_runs(name) if only is None or r.name[len("seed_"):] in only]
         if not runs:
             raise SystemExit(f"no finished run under outputs/{name}")
         for run in runs:

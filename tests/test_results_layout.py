@@ -191,3 +191,21 @@ def test_merge_takes_a_reference_method_shared_by_several_runs_once(tmp_path, mo
     aggregate.write_csv(Path("outputs") / "run_b" / "seed_7" / "results.csv", rows)
     with pytest.raises(SystemExit, match="both hold 'zero-action' for seed 7 with different episodes"):
         merge.main([env, "run_a", "run_b"])
+
+
+def test_merge_seeds_option_keeps_the_other_seeds_out(tmp_path, monkeypatch):
+    env, run = "reacher", "planners_reacher"
+    (tmp_path / "results" / "archive").mkdir(parents=True)
+    shutil.copytree(RESULTS / env, tmp_path / "results" / env)
+    shutil.copyfile(RESULTS / "archive" / f"{env}.tar.xz", tmp_path / "results" / "archive" / f"{env}.tar.xz")
+    monkeypatch.chdir(tmp_path)
+    members = archive.read(Path("results/archive") / f"{env}.tar.xz")
+    for seed in ("7", "8"):
+        _fake_run(Path("outputs") / "run_s" / f"seed_{seed}", members, f"{env}/seed_1/{run}/", seed)
+    merge.main([env, "run_s", "--seeds", "8"])
+    seeds = {r["seed"] for r in aggregate.read_csv(Path("results") / env / "results.csv")}
+    assert "8" in seeds and "7" not in seeds
+    with pytest.raises(SystemExit, match="no finished run under outputs/run_s"):
+        merge.main([env, "run_s", "--seeds", "5"])
+    with pytest.raises(SystemExit, match="--seeds needs seed numbers"):
+        merge.main([env, "run_s", "--seeds", "x"])
