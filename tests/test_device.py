@@ -40,6 +40,8 @@ from torchrl_dr.pipeline.artefacts import config_hash
 from torchrl_dr.pipeline.runner import run_pipeline
 from torchrl_dr.planners import planner_key
 
+from tests.test_robust_planning import _pendulum_gp, _settings
+
 ROOT = Path(__file__).resolve().parent.parent
 CONF = str(ROOT / "torchrl_dr" / "conf")
 register_configs()
@@ -150,26 +152,9 @@ def _plain(node):
     return OmegaConf.to_container(node, resolve=True)
 
 
-def _pendulum_gp(n: int = 30):
-    """A pendulum GP on n uniform random transitions (the simulator's counter back at 0)."""
-    from torchrl_dr.models import GPDynamicsModel
-
-    sim = make_simulator("pendulum")
-    gp = GPDynamicsModel.from_simulator(sim)
-    g = torch.Generator().manual_seed(0)
-    lo, hi = sim.state_bounds
-    s = lo + (hi - lo) * torch.rand(n, 2, generator=g, dtype=lo.dtype)
-    a = torch.rand(n, 1, generator=g, dtype=lo.dtype) * 4 - 2
-    gp.add_transitions(s, a, sim.query(s, a))
-    sim.reset_num_queries()
-    return sim, gp
-
-
 def _planner_settings(**kw):
-    base = _plain(OmegaConf.structured(PlannerConfig(
-        grid_points=[7], iterations=4, states_per_iteration=48, num_samples=4, num_actions=3, floor_states=64,
-        price_episodes=2, checkpoint_every=2)))
-    base["cem"].update(horizon=3, num_candidates=8, top_k=2, iterations=2)
+    """test_robust_planning's small planner settings, with small actor-critic ones and checkpoints every 2 backups."""
+    base = _settings(checkpoint_every=2)
     base["actor_critic"].update(updates=24, num_envs=4, updates_per_round=2, batch_size=16,
                                 init_random_transitions=16, log_every=8, hidden=[16, 16], checkpoint_every=8)
     base.update(kw)

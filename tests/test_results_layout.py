@@ -82,15 +82,20 @@ def _fake_run(dst: Path, src_members: dict, prefix: str, seed: str) -> None:
     aggregate.write_csv(dst / "results.csv", rows)
 
 
-def test_merge_adds_a_new_seed_of_a_run_on_a_copy(tmp_path, monkeypatch):
-    env, run = "reacher", "planners_reacher"
+def _results_copy(tmp_path: Path, monkeypatch, env: str) -> dict:
+    """A copy of results/<env>/ and its archive under tmp_path (the cwd from then on); the archive's members."""
     (tmp_path / "results" / "archive").mkdir(parents=True)
     shutil.copytree(RESULTS / env, tmp_path / "results" / env)
     shutil.copyfile(RESULTS / "archive" / f"{env}.tar.xz", tmp_path / "results" / "archive" / f"{env}.tar.xz")
     monkeypatch.chdir(tmp_path)
+    return archive.read(Path("results/archive") / f"{env}.tar.xz")
+
+
+def test_merge_adds_a_new_seed_of_a_run_on_a_copy(tmp_path, monkeypatch):
+    env, run = "reacher", "planners_reacher"
+    members = _results_copy(tmp_path, monkeypatch, env)
     before = aggregate.read_csv(Path("results") / env / "results.csv")
     timing_before = aggregate.read_csv(Path("results") / env / "timings.csv")
-    members = archive.read(Path("results/archive") / f"{env}.tar.xz")
     src = f"{env}/seed_1/{run}/"
     assert src + "results.csv" in members
     have = {r["seed"] for r in before if r["method"] == "MVR+RFVI"}
@@ -170,11 +175,7 @@ def test_collect_builds_a_fresh_env_from_finished_runs(tmp_path, monkeypatch):
 def test_merge_takes_a_reference_method_shared_by_several_runs_once(tmp_path, monkeypatch):
     """Two runs on one seed both evaluate zero-action: merged once; copies that disagree stop the merge."""
     env, run = "reacher", "planners_reacher"
-    (tmp_path / "results" / "archive").mkdir(parents=True)
-    shutil.copytree(RESULTS / env, tmp_path / "results" / env)
-    shutil.copyfile(RESULTS / "archive" / f"{env}.tar.xz", tmp_path / "results" / "archive" / f"{env}.tar.xz")
-    monkeypatch.chdir(tmp_path)
-    members = archive.read(Path("results/archive") / f"{env}.tar.xz")
+    members = _results_copy(tmp_path, monkeypatch, env)
     src = f"{env}/seed_1/{run}/"
     for name in ("run_a", "run_b"):
         _fake_run(Path("outputs") / name / "seed_7", members, src, "7")
@@ -195,11 +196,7 @@ def test_merge_takes_a_reference_method_shared_by_several_runs_once(tmp_path, mo
 
 def test_merge_seeds_option_keeps_the_other_seeds_out(tmp_path, monkeypatch):
     env, run = "reacher", "planners_reacher"
-    (tmp_path / "results" / "archive").mkdir(parents=True)
-    shutil.copytree(RESULTS / env, tmp_path / "results" / env)
-    shutil.copyfile(RESULTS / "archive" / f"{env}.tar.xz", tmp_path / "results" / "archive" / f"{env}.tar.xz")
-    monkeypatch.chdir(tmp_path)
-    members = archive.read(Path("results/archive") / f"{env}.tar.xz")
+    members = _results_copy(tmp_path, monkeypatch, env)
     for seed in ("7", "8"):
         _fake_run(Path("outputs") / "run_s" / f"seed_{seed}", members, f"{env}/seed_1/{run}/", seed)
     merge.main([env, "run_s", "--seeds", "8"])
