@@ -245,12 +245,11 @@ class RobustActorCritic:
         r, v = reward.to(_DTYPE), value.to(_DTYPE)
         if p.target == "nominal":
             return (r + p.gamma * v).mean(-1).float()
-        rho = p.rho(batch.get("observation").to(_DTYPE), batch.get("action").to(_DTYPE)).to(_DTYPE) \
-            if callable(p.rho) else p.rho
-        if p.target == "ksample":
-            return worst_case_expectation(r + p.gamma * v, rho, p.divergence).float()
         if p.target == "delta":  # the atoms are the adversary's rescalings of the predicted change
             return (r + p.gamma * v).min(-1).values.float()
+        rho = p.radius(batch.get("observation").to(_DTYPE), batch.get("action").to(_DTYPE))
+        if p.target == "ksample":
+            return worst_case_expectation(r + p.gamma * v, rho, p.divergence).float()
         k, dev = v.shape[-1], v.device  # tv_s: mass rho moves onto the minimiser of V over S (nominal weight 0)
         w = torch.cat([torch.full((k,), 1.0 / k, dtype=_DTYPE, device=dev), torch.zeros(1, dtype=_DTYPE, device=dev)])
         atoms = torch.cat([v, torch.full((*v.shape[:-1], 1), self.floor, dtype=_DTYPE, device=dev)], -1)
@@ -278,8 +277,7 @@ class RobustActorCritic:
         else:
             mean = p.dynamics(s, a).to(_DTYPE)
         if p.target == "delta":
-            rho = p.rho(s, a).to(_DTYPE) if callable(p.rho) else p.rho
-            nxt = p.delta_atoms(s, mean, rho)  # [E, 2 ds + 3, ds], no noise
+            nxt = p.delta_atoms(s, mean, p.radius(s, a))  # [E, 2 ds + 3, ds], no noise
         else:
             z = torch.randn(s.shape[0], p.num_samples, ds, dtype=_DTYPE).to(self.device)  # the CPU generator
             nxt = p.project(mean[:, None, :] + std * z)

@@ -369,6 +369,10 @@ class RobustFittedValueIteration:
             out = clamped
         return out
 
+    def radius(self, state: torch.Tensor, action: torch.Tensor) -> float | torch.Tensor:
+        """rho at (s, a): the fixed radius, or the callable's per-pair radii [...] (float64)."""
+        return self.rho(state, action).to(_DTYPE) if callable(self.rho) else self.rho
+
     def delta_atoms(self, state: torch.Tensor, mean: torch.Tensor, rho: float | torch.Tensor) -> torch.Tensor:
         """Next-state atoms of the ``"delta"`` target: proj_S(s + d * (mu_n(s, a) - s)) per factor row d.
 
@@ -454,8 +458,8 @@ class RobustFittedValueIteration:
                 std = torch.sqrt(std**2 + self.epistemic_beta**2 * sig_n**2)[:, :, None, :]  # [b, J, 1, ds]
             else:
                 mean = self.dynamics(s_rep, a_rep).to(_DTYPE)  # [b, J, ds]
+            rho = self.radius(s_rep, a_rep) if self.target != "nominal" else None
             if self.target == "delta":  # the worst rescaling of the predicted change (no noise atoms)
-                rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
                 nxt = self.delta_atoms(s_rep, mean, rho)  # [b, J, 2 ds + 3, ds]
                 k = nxt.shape[2]
                 r01 = self.reward01(s_rep[:, :, None].expand(b, j, k, ds), a_rep[:, :, None].expand(b, j, k, -1), nxt)
@@ -468,7 +472,6 @@ class RobustFittedValueIteration:
             r01 = self.reward01(s_rep[:, :, None].expand(b, j, k, ds), a_rep[:, :, None].expand(b, j, k, -1), nxt)
             v = self.value(nxt)
             if self.target == "ksample":
-                rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
                 out.append(worst_case_expectation(r01 + self.gamma * v, rho, self.divergence, weights=self.atom_weights))
                 continue
             w = self.atom_weights if self.atom_weights is not None else torch.full((k,), 1.0 / k, dtype=_DTYPE, device=self.device)
@@ -476,11 +479,9 @@ class RobustFittedValueIteration:
             if self.target == "nominal":
                 out.append(mean_r + self.gamma * mean_v)
             elif self.target == "action":  # with probability rho the adversary takes the worst action of the set
-                rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
                 y = mean_r + self.gamma * mean_v  # [b, J]
                 out.append((1.0 - rho) * y + rho * y.min(-1, keepdim=True).values)
             else:  # tv_s: the TV ball over S on the continuation, reward of the nominal transition
-                rho = self.rho(s_rep, a_rep).to(_DTYPE) if callable(self.rho) else self.rho
                 floor = torch.full((*v.shape[:-1], 1), self.floor, dtype=_DTYPE, device=self.device)
                 w_s = torch.cat([w, torch.zeros(1, dtype=_DTYPE, device=self.device)])  # the minimiser of V over S: weight 0 under p_hat
                 out.append(mean_r + self.gamma * worst_case_expectation(torch.cat([v, floor], -1), rho, "tv", weights=w_s))
