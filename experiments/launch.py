@@ -267,6 +267,12 @@ _PRESETS: list[tuple[str, Preset]] = [
                        methods="MVR+FVI,MVR+RFVI", seeds=(3, 4, 5, 6, 7, 8, 9)),
     _robust_set_preset("cartpole", "delta", "fixed", 0.5),  # Pendulum's radius carried over, not re-chosen
     *[_delta_actor_critic_preset(env) for env in ("reacher", "cartpole")],
+    # robust (scenario) CEM: the delta-0.5 planner's V as terminal value, and every candidate sequence
+    # scored by its worst rollout over the delta set at the same rho (the rollouts, not only V, are robust)
+    ("rfvi_delta05_scenario_cartpole", _p("cartpole", "rfvi_delta05_scenario_cartpole", [
+        "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.target=delta", "algo.mvr_rfvi.radius_rule=fixed",
+        "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.cem.scenario_rho=0.5", "algo.mvr_rfvi.tag=delta-0.5-scenario"],
+        "MVR+RFVI by scenario CEM: worst rollout over the delta set at rho 0.5 (Pendulum's radius, carried over)")),
     ("epistemic_kl_pendulum", _p("pendulum", "epistemic_kl_pendulum", [
         "eval.methods=[MVR+RFVI]", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3",
         "algo.mvr_rfvi.tag=epistemic-kl-0.3"], "MVR+RFVI with the epistemic KL set (beta 3, rho 0.3)")),

@@ -240,3 +240,58 @@ def test_actor_critic_delta_target_is_the_min_over_the_rescaled_atoms():
     batch = TensorDict({"observation": s.float(), "action": a.float()}, batch_size=[3])
     y = ac._target(r, v, batch).double()
     torch.testing.assert_close(y, (r + planner.gamma * v).min(-1).values, rtol=1e-6, atol=1e-6)
+
+
+# ---------------------------------------------------------------- scenario CEM (worst rollout over the delta set)
+def test_scenario_cem_scores_are_the_worst_member_rollout():
+    """Each sequence's score is the min over the 2 ds + 3 members of an explicit rollout (d held fixed)."""
+    from torchrl_dr.planners import ModelCEMPolicy
+
+    planner = _planner("delta", 0.5)
+    planner.fit(40, 21, torch.Generator().manual_seed(0))
+    horizon, rho = 3, 0.5
+    cem = ModelCEMPolicy(planner, horizon=horizon, num_candidates=7, top_k=2, iterations=2, scenario_rho=rho)
+    g = torch.Generator().manual_seed(3)
+    states = torch.rand(4, 1, generator=g, dtype=torch.float64) * 2 - 1
+    seqs = torch.rand(4, 7, horizon, 1, generator=g, dtype=torch.float64) * 2 - 1
+    got = cem.scores(states, seqs)
+    factors = [1.0, 1.0 + rho, 1.0 - rho, 1.0 + rho, 1.0 - rho]  # ds = 1: e_0 and the all-ones direction coincide
+    s0, a = states.numpy()[:, None, 0], seqs.numpy()[..., 0]
+    member = []
+    for f in factors:
+        s, ret = np.broadcast_to(s0, a.shape[:2]).copy(), np.zeros(a.shape[:2])
+        for t in range(horizon):
+            s = np.clip(s + f * 0.2 * a[:, :, t], -1.0, 1.0)
+            ret += GAMMA**t * _reward(s)
+        v = planner.value(torch.tensor(s.reshape(-1, 1))).numpy().reshape(s.shape)
+        member.append(ret + GAMMA**horizon * v)
+    np.testing.assert_allclose(got.numpy(), np.min(member, axis=0), rtol=0, atol=1e-12)
+    nominal = ModelCEMPolicy(planner, horizon=horizon, num_candidates=7, top_k=2, iterations=2).scores(states, seqs)
+    np.testing.assert_allclose(nominal.numpy(), member[0], rtol=0, atol=1e-12)
+    assert (got <= nominal + 1e-12).all() and (got < nominal - 1e-6).any()
+
+
+def test_scenario_cem_acts_in_the_box_deterministically_and_leaves_the_fit_key_alone():
+    from torchrl_dr.planners import fit_planner, make_policy, planner_key
+    from torchrl_dr.planners.build import acting_key
+
+    from tests.test_robust_planning import _pendulum_gp, _settings
+
+    sim, gp = _pendulum_gp()
+    settings = _settings(target="delta", rho=0.3, route="cem")
+    scen = {**settings, "cem": {**settings["cem"], "scenario_rho": 0.3}}
+    assert planner_key(scen) == planner_key(settings)
+    assert acting_key(settings) == {} and acting_key(scen) == {"cem.scenario_rho": 0.3}  # reruns the evaluation
+    assert acting_key({**scen, "route": "greedy"}) == {}
+    planner, _ = fit_planner(gp, sim, settings, seed=0)
+    obs = sim.sample_state_space(4, generator=torch.Generator().manual_seed(1))
+    act = make_policy(planner, scen, seed=0)(obs)
+    low, high = sim.action_bounds
+    assert ((act >= low) & (act <= high)).all() and torch.equal(act, make_policy(planner, scen, 0)(obs))
+    assert not torch.equal(act, make_policy(planner, settings, 0)(obs)) and sim.num_queries == 0
+    with pytest.raises(ValueError, match=r"scenario_rho must be None or lie in \(0, 1\], got 1.5"):
+        make_policy(planner, {**settings, "cem": {**settings["cem"], "scenario_rho": 1.5}}, 0)
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["experiment=smoke", "algo.mvr_rfvi.cem.scenario_rho=1.5"])
+    with pytest.raises(ValueError, match=r"algo.mvr_rfvi.cem.scenario_rho=1.5 must be null or lie in \(0, 1\]"):
+        validate(cfg)

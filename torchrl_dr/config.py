@@ -276,12 +276,17 @@ class CEMConfig:
         num_candidates: action sequences per CEM round.
         top_k: elites per round.
         iterations: CEM rounds per step.
+        scenario_rho: ``None`` (rollouts on the nominal mean), or the radius in (0, 1] of a scenario
+            MPC: each sequence is scored by its worst return over the ``"delta"`` model set (the
+            predicted change rescaled by one of the 2 ds + 3 vertices of [1 - rho, 1 + rho]^ds,
+            held along the rollout). An acting setting: it does not change what the planner fits.
     """
 
     horizon: int = 15
     num_candidates: int = 30
     top_k: int = 6
     iterations: int = 5
+    scenario_rho: Optional[float] = None
 
 
 @dataclass
@@ -996,6 +1001,8 @@ def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
             raise ValueError(f"{k}.actor_critic.tau={ac.tau!r} must be in (0, 1]")
         if not 0.0 <= ac.uniform_start_fraction <= 1.0:
             raise ValueError(f"{k}.actor_critic.uniform_start_fraction={ac.uniform_start_fraction!r} must be in [0, 1]")
+        if p.cem.scenario_rho is not None and not 0.0 < p.cem.scenario_rho <= 1.0:
+            raise ValueError(f"{k}.cem.scenario_rho={p.cem.scenario_rho} must be null or lie in (0, 1]")
         if p.cem.top_k > p.cem.num_candidates:
             raise ValueError(f"{k}.cem.top_k={p.cem.top_k} must be <= cem.num_candidates={p.cem.num_candidates}")
 

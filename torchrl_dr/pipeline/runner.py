@@ -45,7 +45,7 @@ from torchrl_dr.modules import on_device
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore
 from torchrl_dr.pipeline.timing import StageTimer, process_peak_rss_mb
-from torchrl_dr.planners.build import planner_key
+from torchrl_dr.planners.build import acting_key, planner_key
 
 __all__ = ["run_pipeline", "as_config"]
 
@@ -226,12 +226,15 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         methods.append(EvalMethod(METHOD_LABELS[name], on_device(policy, device), queries=upstream))
 
     # planning on the learned model (MVR+RFVI / MVR+FVI): no data, no query beyond MVR's
+    acting: dict[str, Any] = {}  # acting settings outside the planner key (they decide the evaluation)
     for name, p in planners.items():
         pcfg = _plain(p)
         key = {"mvr": mvr.key_hash, "planner": planner_key(pcfg), "seed": seed, **on_dev}
         p_config = stages.PlannerStageConfig.from_config(cfg, name, stages.stage_seed(seed, "planner", name))
         art = store.run(f"planner_{name}", key, stages.planner_stage(mvr.path, p_config, log))
         label = PLANNER_LABELS[name] + (f" [{p.tag}]" if p.tag else "")
+        if acting_key(pcfg):
+            acting[label] = acting_key(pcfg)
         policy = stages.load_planner_policy(art.path, mvr.path, env_cfg, p_config.planner, p_config.seed, device)
         methods.append(EvalMethod(label, on_device(policy, device), queries=mvr.queries + art.queries))
     if bool(cfg.eval.zero_action):
@@ -253,7 +256,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
              for k, p in perturbation_configs(cfg).items()]
     eval_key = {"methods": [[e.label, e.queries] for e in methods],
                 "upstream": sorted(a["artefact"] for a in store.entries), "eval": _plain(cfg.eval), **common_key,
-                **on_dev}
+                **on_dev, **({"acting": acting} if acting else {})}
     ev = store.run("evaluation", eval_key, stages.evaluation_stage(
         nominal, methods, perts, stages.EvaluationStageConfig.from_config(cfg), log))
     results = run_dir / "results.csv"

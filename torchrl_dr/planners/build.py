@@ -90,13 +90,27 @@ def planner_key(settings: Mapping[str, Any]) -> dict[str, Any]:
     """The settings that decide what a planner fits (its artefact key).
 
     ``checkpoint_every`` and ``tag`` decide when checkpoints are written and how the method is
-    labelled, not what is fitted; the ``actor_critic`` settings count only on that route (so the
+    labelled, and ``cem.scenario_rho`` how the CEM route acts, not what is fitted; the ``actor_critic`` settings count only on that route (so the
     keys of the greedy and CEM routes do not depend on them).
     """
     key = {k: v for k, v in settings.items() if k not in ("checkpoint_every", "tag", "actor_critic")}
+    if "cem" in key and "scenario_rho" in key["cem"]:  # how the CEM acts, not what is fitted
+        key["cem"] = {k: v for k, v in key["cem"].items() if k != "scenario_rho"}
     if settings["route"] == "actor_critic":
         key["actor_critic"] = {k: v for k, v in settings["actor_critic"].items() if k != "checkpoint_every"}
     return key
+
+
+def acting_key(settings: Mapping[str, Any]) -> dict[str, Any]:
+    """The acting settings that :func:`planner_key` leaves out but that change the policy.
+
+    Empty unless set (so the evaluation keys of earlier runs do not change); the pipeline adds it
+    to the evaluation stage's key, so changing only how the planner acts reruns the evaluation.
+    """
+    cem = settings.get("cem") or {}
+    if settings.get("route") == "cem" and cem.get("scenario_rho") is not None:
+        return {"cem.scenario_rho": float(cem["scenario_rho"])}
+    return {}
 
 
 def make_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int,
@@ -148,7 +162,8 @@ def make_policy(planner: RobustFittedValueIteration, settings: Mapping[str, Any]
         return planner.actor_critic.policy()
     cem = settings["cem"]
     return ModelCEMPolicy(planner, horizon=int(cem["horizon"]), num_candidates=int(cem["num_candidates"]),
-                          top_k=int(cem["top_k"]), iterations=int(cem["iterations"]), seed=_seed(seed, "act"))
+                          top_k=int(cem["top_k"]), iterations=int(cem["iterations"]), seed=_seed(seed, "act"),
+                          scenario_rho=None if cem.get("scenario_rho") is None else float(cem["scenario_rho"]))
 
 
 def _actor_critic(planner: RobustFittedValueIteration, settings: Mapping[str, Any], seed: int, tag: str):

@@ -385,12 +385,28 @@ class RobustFittedValueIteration:
         Returns:
             The atoms [..., 2 ds + 3, ds] (row 0: the projected nominal mean).
         """
+        factors = delta_factors(state.shape[-1], rho).to(self.device)  # [(...,) D, ds]
+        return self.scaled_step(state[..., None, :], mean[..., None, :], factors)
+
+    def scaled_step(self, state: torch.Tensor, mean: torch.Tensor, factors: torch.Tensor) -> torch.Tensor:
+        """proj_S(s + d * (mu - s)): the predicted change rescaled per dimension by the factors d.
+
+        The change is taken modulo 2 pi on angle dims. Shared by the ``"delta"`` target and the
+        scenario CEM (:class:`~torchrl_dr.planners.policies.ModelCEMPolicy` with ``scenario_rho``).
+
+        Args:
+            state: s [..., ds].
+            mean: mu_n(s, a) [..., ds] (broadcast against ``state``).
+            factors: d, broadcast against both (e.g. [D, ds] rows of :func:`delta_factors`).
+
+        Returns:
+            The projected next states (float64), of the broadcast shape.
+        """
         change = mean.to(_DTYPE) - state.to(_DTYPE)
         if self.angle_dims:
             idx = list(self.angle_dims)
             change[..., idx] = wrap_angle(change[..., idx])
-        factors = delta_factors(state.shape[-1], rho).to(change.device)  # [(...,) D, ds]
-        return self.project(state.to(_DTYPE)[..., None, :] + factors * change[..., None, :])
+        return self.project(state.to(_DTYPE) + factors.to(change.device, _DTYPE) * change)
 
     def reward01(self, state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor) -> torch.Tensor:
         """The known reward mapped to [0, 1] by ``reward_bounds``."""

@@ -11,7 +11,10 @@ gives the same action).
 * :class:`ModelCEMPolicy`: the cross-entropy method over action sequences of length H on the
   model's nominal mean, scored by sum_t gamma^t r~_t + gamma^H V(s_H) with the robust V as terminal
   value; acts with the first action of the final mean. Suits long horizons the one-step lookahead
-  cannot see through (Cartpole swing-up) and continuous multi-dimensional actions.
+  cannot see through (Cartpole swing-up) and continuous multi-dimensional actions. With
+  ``scenario_rho`` it is a robust (scenario) MPC: every sequence is rolled under each member of the
+  ``"delta"`` model set (the predicted change rescaled per dimension by one of the 2 ds + 3
+  vertices of [1 - rho, 1 + rho]^ds, held over the horizon) and scored by its worst member.
 
 Device: both compute on the planner's ``device`` (observations are moved there) and return the
 actions on the device of the observations they were given; their random draws come from CPU
@@ -25,7 +28,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from torchrl_dr.planners.fvi import RobustFittedValueIteration
+from torchrl_dr.planners.fvi import RobustFittedValueIteration, delta_factors
 
 __all__ = ["RobustGreedyPolicy", "ModelCEMPolicy", "as_tensordict_policy"]
 
@@ -85,11 +88,20 @@ class ModelCEMPolicy(nn.Module):
         iterations: CEM rounds.
         seed: seed of the candidate draws (re-seeded every call).
         min_std: floor of the sampling std, as a fraction of the half box width.
+        scenario_rho: ``None`` (rollouts on the nominal mean), or the radius rho in (0, 1] of the
+            scenario set: each sequence is rolled under every factor row d of
+            :func:`~torchrl_dr.planners.fvi.delta_factors` (s_{t+1} = proj_S(s_t + d * (mu_n(s_t, a_t) - s_t)),
+            the same d at every step) and scored by the minimum over the 2 ds + 3 members. This is
+            min over a finite model set of the return, the set of the ``"delta"`` target held fixed
+            along the rollout; it costs 2 ds + 3 times the nominal rollouts.
     """
 
     def __init__(self, planner: RobustFittedValueIteration, horizon: int = 15, num_candidates: int = 30,
-                 top_k: int = 6, iterations: int = 5, seed: int = 0, min_std: float = 0.05) -> None:
+                 top_k: int = 6, iterations: int = 5, seed: int = 0, min_std: float = 0.05,
+                 scenario_rho: float | None = None) -> None:
         super().__init__()
+        if scenario_rho is not None and not 0.0 < float(scenario_rho) <= 1.0:
+            raise ValueError(f"scenario_rho must be None or lie in (0, 1], got {scenario_rho}")
         if horizon < 1 or num_candidates < 1 or iterations < 1 or not 1 <= top_k <= num_candidates:
             raise ValueError(
                 "need horizon >= 1, num_candidates >= 1, iterations >= 1 and 1 <= top_k <= num_candidates, got "
@@ -106,6 +118,7 @@ class ModelCEMPolicy(nn.Module):
         self.register_buffer("high", acts.max(0).values)
         self.min_std = float(min_std)
         self._discounts = planner.gamma ** torch.arange(self.horizon, dtype=_DTYPE, device=planner.device)
+        self.scenario_rho = None if scenario_rho is None else float(scenario_rho)
 
     @torch.no_grad()
     def scores(self, states: torch.Tensor, sequences: torch.Tensor) -> torch.Tensor:
@@ -114,11 +127,22 @@ class ModelCEMPolicy(nn.Module):
         b, n = sequences.shape[:2]
         s = states.to(p.device, _DTYPE)[:, None, :].expand(b, n, -1)
         sequences = sequences.to(p.device)
-        total = torch.zeros(b, n, dtype=_DTYPE, device=p.device)
+        if self.scenario_rho is None:
+            total = torch.zeros(b, n, dtype=_DTYPE, device=p.device)
+            for t in range(self.horizon):
+                s, r01 = p.step_mean(s, sequences[:, :, t])
+                total += self._discounts[t] * r01
+            return total + p.gamma**self.horizon * p.value(s)
+        factors = delta_factors(s.shape[-1], self.scenario_rho).to(p.device)  # [D, ds]
+        d = factors.shape[0]
+        s = s[:, :, None, :].expand(b, n, d, -1)
+        total = torch.zeros(b, n, d, dtype=_DTYPE, device=p.device)
         for t in range(self.horizon):
-            s, r01 = p.step_mean(s, sequences[:, :, t])
-            total += self._discounts[t] * r01
-        return total + p.gamma**self.horizon * p.value(s)
+            a = sequences[:, :, None, t].expand(b, n, d, -1)
+            nxt = p.scaled_step(s, p.dynamics(s, a).to(_DTYPE), factors)
+            total += self._discounts[t] * p.reward01(s, a, nxt)
+            s = nxt
+        return (total + p.gamma**self.horizon * p.value(s)).min(-1).values
 
     @torch.no_grad()
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
