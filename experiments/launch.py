@@ -267,6 +267,21 @@ _PRESETS: list[tuple[str, Preset]] = [
                        methods="MVR+FVI,MVR+RFVI", seeds=(3, 4, 5, 6, 7, 8, 9)),
     _robust_set_preset("cartpole", "delta", "fixed", 0.5),  # Pendulum's radius carried over, not re-chosen
     *[_delta_actor_critic_preset(env) for env in ("reacher", "cartpole")],
+    # the CEM route at a larger budget (20 steps x 200 candidates x 6 rounds, 20 elites: 24000 model
+    # queries a step), chosen on seed 0's f_hat model returns (experiments/probes/cartpole_cem_budget.py)
+    ("planners_cartpole_cem200", _p("cartpole", "planners_cartpole_cem200", [
+        PLANNERS, "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
+        *[f"algo.{k}.{o}" for k in ("mvr_rfvi", "mvr_fvi") for o in (
+            "cem.horizon=20", "cem.num_candidates=200", "cem.top_k=20", "cem.iterations=6", "tag=cem-200")]],
+        "MVR+RFVI / MVR+FVI on Cartpole by CEM at 24000 model queries a step (the budget chosen on f_hat), tagged [cem-200]",
+        needs="planners_cartpole")),
+    # the nominal actor-critic on Reacher with 4x the updates (does the route's -6.1 at nominal move
+    # with training on f_hat alone?), seed 0 first
+    ("planners_reacher_ac40k", _p("reacher", "planners_reacher_ac40k", [
+        "eval.methods=[MVR+FVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
+        "algo.mvr_fvi.route=actor_critic", "algo.mvr_fvi.actor_critic.updates=40000", "algo.mvr_fvi.tag=actor-critic-40k"],
+        "MVR+FVI on Reacher by the actor-critic route with 4 x 10^4 updates, tagged [actor-critic-40k]",
+        needs="planners_reacher", seeds=(0,))),
     # robust (scenario) CEM: the delta-0.5 planner's V as terminal value, and every candidate sequence
     # scored by its worst rollout over the delta set at the same rho (the rollouts, not only V, are robust)
     ("rfvi_delta05_scenario_cartpole", _p("cartpole", "rfvi_delta05_scenario_cartpole", [

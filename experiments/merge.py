@@ -1,7 +1,10 @@
 """Puts the rows of extra runs beside the paper-settings rows in ``results/<env>/``.
 
-Usage: ``python experiments/merge.py <env> <run name> [<run name> ...] [--seeds <k> ...]``
-(``--seeds``: merge only those seeds of the runs).
+Usage: ``python experiments/merge.py <env> <run name> [<run name> ...] [--keep-old-as <tag>] [--seeds <k> ...]``
+(``--seeds``: merge only those seeds of the runs; ``--keep-old-as``: before the new rows replace
+those of a (method, seed) whose episodes differ, the old rows are kept as ``<method> [<tag>]``:
+e.g. the appendix-default rows beside the reruns with new defaults; a kept copy is never
+overwritten, so merging again changes nothing).
 
 For every ``outputs/<run name>/seed_<k>/`` that finished (holds a results.csv):
 
@@ -53,6 +56,28 @@ def _unseen(got: list[dict], seen: dict, run: Path) -> list[dict]:
     return keep
 
 
+def _kept_copies(rows: list[dict], new: list[dict], tag: str) -> list[dict]:
+    """Copies, labelled ``<method> [tag]``, of the old rows of each (method, seed) the new rows change.
+
+    Only untagged methods whose episodes differ are copied, and only where no ``[tag]`` copy of
+    that (method, seed) exists yet (the first merge keeps the originals).
+    """
+    def group(rs: list[dict]) -> dict[tuple[str, str], list[dict]]:
+        out: dict[tuple[str, str], list[dict]] = {}
+        for r in rs:
+            out.setdefault((r["method"], r["seed"]), []).append(r)
+        return out
+
+    old, fresh = group(rows), group(new)
+    copies = []
+    for (method, seed), got in fresh.items():
+        if " [" in method or (method, seed) not in old or (f"{method} [{tag}]", seed) in old:
+            continue
+        if _episodes(old[(method, seed)]) != _episodes(got):
+            copies += [{**r, "method": f"{method} [{tag}]"} for r in old[(method, seed)]]
+    return copies
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) < 2:
@@ -64,6 +89,13 @@ def main(argv: list[str] | None = None) -> None:
         argv = argv[:at]
         if not only or not all(x.isdigit() for x in only):
             raise SystemExit(f"--seeds needs seed numbers, got {sorted(only)}")
+    keep_tag: str | None = None
+    if "--keep-old-as" in argv:
+        at = argv.index("--keep-old-as")
+        if at + 1 >= len(argv) or argv[at + 1].startswith("-") or not argv[at + 1].strip() or "[" in argv[at + 1]:
+            raise SystemExit("--keep-old-as needs a tag (a word without brackets), e.g. --keep-old-as appendix")
+        keep_tag = argv[at + 1]
+        argv = argv[:at] + argv[at + 2:]
     env, names = argv[0], argv[1:]
     dst = Path("results") / env
     for f in ("results.csv", "timings.csv"):
@@ -87,6 +119,8 @@ def main(argv: list[str] | None = None) -> None:
             new += _unseen(got, seen, run)
             new_timing += timing_rows(run, name, run.name[len("seed_"):])
             files.update({f"{env}/{run.name}/{name}/{f}": data for f, data in run_files(run).items()})
+    if keep_tag is not None:
+        rows = rows + _kept_copies(rows, new, keep_tag)
     merged = replace_rows(rows, new, key=lambda r: (r["method"], r["seed"]))
     # timings of a rerun replace the old ones in place (the summary's stage order stays)
     fresh = {(t["run"], t["seed"]) for t in new_timing}

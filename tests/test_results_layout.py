@@ -206,3 +206,28 @@ def test_merge_seeds_option_keeps_the_other_seeds_out(tmp_path, monkeypatch):
         merge.main([env, "run_s", "--seeds", "5"])
     with pytest.raises(SystemExit, match="--seeds needs seed numbers"):
         merge.main([env, "run_s", "--seeds", "x"])
+
+
+def test_merge_keep_old_as_keeps_the_replaced_rows_labelled_once(tmp_path, monkeypatch):
+    """Rows a rerun changes are kept as '<method> [tag]'; unchanged methods are not copied; idempotent."""
+    env, run = "reacher", "planners_reacher"
+    members = _results_copy(tmp_path, monkeypatch, env)
+    before = aggregate.read_csv(Path("results") / env / "results.csv")
+    _fake_run(Path("outputs") / "rerun" / "seed_1", members, f"{env}/seed_1/{run}/", "1")
+    rows = aggregate.read_csv(Path("outputs") / "rerun" / "seed_1" / "results.csv")
+    for r in rows:
+        if r["method"] == "MVR+FVI":
+            r["return"] = str(float(r["return"]) + 1.0)
+    aggregate.write_csv(Path("outputs") / "rerun" / "seed_1" / "results.csv", rows)
+    merge.main([env, "rerun", "--keep-old-as", "old"])
+    after = aggregate.read_csv(Path("results") / env / "results.csv")
+    old_fvi = sorted(float(r["return"]) for r in before if (r["method"], r["seed"]) == ("MVR+FVI", "1"))
+    kept = sorted(float(r["return"]) for r in after if (r["method"], r["seed"]) == ("MVR+FVI [old]", "1"))
+    new_fvi = sorted(float(r["return"]) for r in after if (r["method"], r["seed"]) == ("MVR+FVI", "1"))
+    assert kept == old_fvi and len(kept) > 0 and new_fvi == [x + 1.0 for x in old_fvi]
+    assert not any(r["method"] in ("MVR+RFVI [old]", "zero-action [old]") for r in after)  # unchanged: not copied
+    snapshot = {p: p.read_bytes() for p in Path("results").rglob("*") if p.is_file() and p.suffix != ".png"}
+    merge.main([env, "rerun", "--keep-old-as", "old"])
+    assert snapshot == {p: p.read_bytes() for p in Path("results").rglob("*") if p.is_file() and p.suffix != ".png"}
+    with pytest.raises(SystemExit, match="--keep-old-as needs a tag"):
+        merge.main([env, "rerun", "--keep-old-as"])
