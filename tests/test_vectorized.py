@@ -179,3 +179,59 @@ def test_per_run_datasets_follow_sequential_runs_on_their_own_data(tmp_path: Pat
     assert not torch.allclose(other["loss_qvalue"][1], out["loss_qvalue"][1], rtol=1e-3)
     with pytest.raises(ValueError, match="one dataset for all runs or one per run"):
         VectorizedOfflineTrainer([_loss(True, s) for s in seeds], datasets + datasets[:1], seeds)
+
+
+def _pendulum_data(n: int, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    lo, hi = torch.tensor([-3.14, -8.0]), torch.tensor([3.14, 8.0])
+    obs = lo + (hi - lo) * torch.rand(n, 2, generator=g)
+    nxt = (obs + 0.2 * torch.randn(n, 2, generator=g)).clamp(lo, hi)
+    return TensorDict({
+        "observation": obs, "action": torch.rand(n, 1, generator=g) * 4 - 2, ("next", "observation"): nxt,
+        ("next", "reward"): -16.0 * torch.rand(n, 1, generator=g),
+        ("next", "done"): torch.zeros(n, 1, dtype=torch.bool), ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
+        ("next", "truncated"): torch.zeros(n, 1, dtype=torch.bool),
+    }, [n])
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_pipeline_losses_with_angle_features_and_hard_targets_follow_sequential_runs(tmp_path: Path, robust: bool) -> None:
+    """The pipeline's own losses (build_loss: angle features (cos, sin), the default hard target copies)."""
+    from torchrl_dr.pipeline.stages.offline import build_loss
+
+    method = {"robust": robust, "rho": 0.4, "divergence": "tv", "k_samples": 0, "tv_target": "closed_form",
+              "tv_floor": "batch"}
+    algo = {"gamma": 0.99, "angle_features": True}
+    env = {"name": "pendulum"}
+    seeds, updates, period = [3, 4], 11, 4
+    data = _pendulum_data(400)
+
+    def losses():
+        out = []
+        for s in seeds:
+            torch.manual_seed(s)
+            out.append(build_loss(method, algo, env, s))
+        return out
+
+    seq, fresh = losses(), losses()
+    assert seq[0].angle_dims == (0,)
+    seq_q = []
+    for s, loss in zip(seeds, seq):
+        rb = memmap_replay_buffer(tmp_path / f"rb{s}", max_size=400, data=data)
+        trainer = OfflineTrainer(loss, rb, total_updates=updates, batch_size=16, lr=1e-3, tau=None,
+                                 target_update="hard", target_update_period=period, progress_bar=False, seed=s)
+        for _ in range(updates):
+            out = trainer.step()
+        seq_q.append(out["loss_qvalue"].item())
+    vec = VectorizedOfflineTrainer(fresh, data, seeds, batch_size=16, lr=1e-3, target_update="hard",
+                                   target_update_period=period)
+    out = vec.train(updates)
+    assert torch.allclose(out["loss_qvalue"], torch.tensor(seq_q), rtol=1e-4, atol=1e-6)
+    vec.write_back()
+    for a, b in zip(seq, fresh):
+        sa, sb = a.state_dict(), b.state_dict()
+        for key, value in sa.items():
+            if isinstance(value, torch.Tensor) and value.is_floating_point():
+                # float rounding of batched vs single matmuls, amplified by Adam's m / sqrt(v) where the
+                # gradient is near 0: measured <= 1e-5 after 11 updates; 1e-4 is a tenth of lr
+                assert (value - sb[key]).abs().max() < 1e-4, key

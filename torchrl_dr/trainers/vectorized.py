@@ -14,7 +14,13 @@ one per run, built as the sequential pipeline builds them (``torch.manual_seed(s
 * the loss maths of ``FQILoss.forward`` / ``RFQILoss`` (see those modules for the symbols),
   evaluated with one batched matmul per layer for all runs;
 * one Adam step over the stacked parameters (elementwise, so per run the same step) and the
-  Polyak update θ' <- (1 - τ) θ' + τ θ of the target actor and critics.
+  target update of the target actor and critics: Polyak θ' <- (1 - τ) θ' + τ θ (``"soft"``) or
+  a copy θ' <- θ after every M-th update (``"hard"``, TorchRL ``HardUpdate``'s schedule).
+
+The losses may use angle features (``angle_dims``: the data are mapped once by the loss's
+``_obs``) and, for RFQI, ``tv_target`` ``"closed_form"`` (no dual network), ``"dual"`` or
+``"dual_clamped"`` with ``tv_floor`` ``"batch"`` or ``"zero"``; ``tv_floor="state_sample"``,
+K-sample targets and the KL / χ² duals are not reimplemented (they raise ``ValueError``).
 
 So run s of a stacked training follows the sequential run with the same seed up to float
 rounding (tests/test_vectorized.py). Runs may differ in seed, radius ρ and discount γ; every
@@ -41,7 +47,7 @@ from torchrl_dr.trainers.offline import make_adam
 
 __all__ = ["VectorizedOfflineTrainer"]
 
-_SAME = ("observation_dim", "action_dim", "sample_mode", "lmbda", "num_target_actions", "reward_bounds", "target_bf16")
+_SAME = ("observation_dim", "action_dim", "angle_dims", "feature_dim", "sample_mode", "lmbda", "num_target_actions", "reward_bounds", "target_bf16")
 
 
 class _Frozen(nn.Module):
@@ -68,7 +74,11 @@ class VectorizedOfflineTrainer:
     Keyword Args:
         batch_size: minibatch size B of every run.
         lr: Adam learning rate.
-        tau: Polyak coefficient τ of the target networks.
+        tau: Polyak coefficient τ of the target networks (``target_update="soft"``).
+        target_update: ``"soft"`` (Polyak τ every update, TorchRL ``SoftUpdate``) or ``"hard"``
+            (θ' <- θ after every ``target_update_period``-th update, TorchRL ``HardUpdate``), as
+            :class:`~torchrl_dr.trainers.OfflineTrainer`.
+        target_update_period: M, updates between hard copies.
         adam_impl: ``"fused"``, ``"foreach"`` or ``"single"``.
         log_dirs: optional per-run CSV log directories (``<dir>/<exp_name>/scalars/*.csv``, the
             layout and keys of ``OfflineTrainer``'s logs).
@@ -89,6 +99,8 @@ class VectorizedOfflineTrainer:
         batch_size: int = 100,
         lr: float = 1e-3,
         tau: float = 0.005,
+        target_update: str = "soft",
+        target_update_period: int = 200,
         adam_impl: str = "fused",
         log_dirs: Sequence[str | Path] | None = None,
         exp_name: str = "train",
@@ -103,6 +115,12 @@ class VectorizedOfflineTrainer:
             raise ValueError(
                 f"expected batch_size >= 1, lr > 0, tau in (0, 1], log_every >= 0; got {batch_size}, {lr}, {tau}, {log_every}"
             )
+        if target_update not in ("soft", "hard"):
+            raise ValueError(f"target_update must be 'soft' or 'hard', got {target_update!r}")
+        if target_update == "hard" and (isinstance(target_update_period, bool) or int(target_update_period) != target_update_period
+                                        or target_update_period < 1):
+            raise ValueError(f"target_update_period must be an int >= 1, got {target_update_period!r}")
+        self.target_update, self.target_update_period = target_update, int(target_update_period)
         if log_dirs is not None and len(log_dirs) != S:
             raise ValueError(f"need one log dir per run: {S} losses, {len(log_dirs)} log dirs")
         first = losses[0]
@@ -115,7 +133,9 @@ class VectorizedOfflineTrainer:
         self.target_bf16 = first.target_bf16
         self.gamma = torch.tensor([l.gamma for l in losses])[:, None]  # [S, 1]
         self.rho = torch.tensor([l.rho for l in losses])[:, None] if self.robust else None
-        self.value_scale = torch.tensor([l.dual_network.value_scale for l in losses]) if self.robust else None
+        # tv_target="closed_form" has no dual network eta(s, a) (RFQILoss builds none)
+        self.uses_dual = self.robust and first.dual_network is not None
+        self.value_scale = torch.tensor([float(l.value_scale) for l in losses]) if self.robust else None
         self.tv_floor = first.tv_floor if self.robust else None
         self.tv_target = first.tv_target if self.robust else None
         self._prepare_data(first, data)
@@ -132,7 +152,7 @@ class VectorizedOfflineTrainer:
         self.num_heads = first.qvalue_network.num_heads
         self.target_actor = [p.detach().clone() for p in self._stack(losses, "actor_network", "target_actor_network_params").parameters()]
         self.target_critic = [p.detach().clone() for p in self._stack(losses, "qvalue_network", "target_qvalue_network_params").parameters()]
-        self.dual = BatchedMLP.from_modules([l.dual_network.net for l in losses]) if self.robust else None
+        self.dual = BatchedMLP.from_modules([l.dual_network.net for l in losses]) if self.uses_dual else None
         self.modules = nn.ModuleDict({"vae_encoder": self.vae_encoder, "vae_head": self.vae_head,
                                       "vae_decoder": self.vae_decoder, "actor": self.actor, "critic": self.critic})
         if self.dual is not None:
@@ -155,14 +175,12 @@ class VectorizedOfflineTrainer:
                 raise ValueError(f"vectorized training supports sample_mode='single' only, got {l.sample_mode!r}")
             if isinstance(l, RFQILoss) and (l.divergence != "tv" or l.per_sample_rho):
                 raise ValueError(f"vectorized RFQI supports the TV dual with a constant rho, got divergence={l.divergence!r}, per_sample_rho={l.per_sample_rho}")
-            if tuple(getattr(l, "angle_dims", ())):
-                raise ValueError(f"vectorized training feeds the raw state to the networks; got a loss with angle "
-                                 f"features on angle_dims={tuple(l.angle_dims)} (build it with angle_dims=())")
             if isinstance(l, RFQILoss) and l.tv_floor not in ("batch", "zero"):
                 raise ValueError(f"vectorized RFQI reimplements tv_floor 'batch' / 'zero', got tv_floor={l.tv_floor!r}")
         nets = (("vae_network", ActionVAE), ("actor_network", PerturbationActor), ("qvalue_network", TwinCritic))
         for l in losses:
-            for name, cls in nets + ((("dual_network", DualNetwork),) if isinstance(l, RFQILoss) else ()):
+            uses_dual = isinstance(l, RFQILoss) and l.dual_network is not None
+            for name, cls in nets + ((("dual_network", DualNetwork),) if uses_dual else ()):
                 if type(getattr(l, name)) is not cls:
                     raise ValueError(f"vectorized training reimplements the default {cls.__name__} as {name}, "
                                      f"got a {type(getattr(l, name)).__name__}")
@@ -284,7 +302,7 @@ class VectorizedOfflineTrainer:
         with torch.no_grad():
             y = self.reward[idx] + self.gamma * self.alive[idx] * self._next_state_value(self.next_obs[idx])
             if self.robust:
-                eta = self._dual(obs, act).detach()
+                eta = self._dual(obs, act).detach() if self.uses_dual else None
                 floor = y.min(1, keepdim=True).values if self.tv_floor == "batch" else torch.zeros(self.num_runs, 1)
                 target = tv_sample_target(y, floor, self.rho, self.tv_target, eta)  # the loss's own TV target
             else:
@@ -301,6 +319,8 @@ class VectorizedOfflineTrainer:
         out["target_value"] = target.mean(1)
         if self.robust:
             out["nominal_target_value"] = y.mean(1)
+            out["tv_floor_value"] = floor.squeeze(-1)
+        if self.uses_dual:
             eta = self._dual(obs, act)
             objective = eta - (eta - y).clamp_min(0.0) - self.rho * (eta - floor).clamp_min(0.0)
             out["loss_dual"] = -objective.mean(1) / self.value_scale
@@ -321,8 +341,12 @@ class VectorizedOfflineTrainer:
         self.optimizer.step()
         with torch.no_grad():
             live = list(self.actor.parameters()) + list(self.critic.parameters())
-            # SoftUpdate's weight 1 - eps with eps = 1 - tau (same rounding)
-            torch._foreach_lerp_(self.target_actor + self.target_critic, live, 1 - (1 - self.tau))
+            if self.target_update == "soft":
+                # SoftUpdate's weight 1 - eps with eps = 1 - tau (same rounding)
+                torch._foreach_lerp_(self.target_actor + self.target_critic, live, 1 - (1 - self.tau))
+            elif (self.updates + 1) % self.target_update_period == 0:
+                # HardUpdate(value_network_update_interval=M) copies after the M-th, 2M-th, ... update
+                torch._foreach_copy_(self.target_actor + self.target_critic, live)
         self.updates += 1
         return TensorDict({k: v.detach() for k, v in out.items()}, batch_size=[self.num_runs])
 
@@ -373,7 +397,7 @@ class VectorizedOfflineTrainer:
                 module = getattr(l, net)
                 with getattr(l, params).to_module(module):
                     copy(stacked, linears_of(module), s, per)
-            if self.robust:
+            if self.uses_dual:
                 copy(list(self.dual.parameters()), linears_of(l.dual_network.net), s, 1)
             l.generator.set_state(self.loss_generators[s].get_state())
         return self.losses
