@@ -46,6 +46,8 @@ __all__ = [
     "validate_offline_targets",
     "perturbation_configs",
     "METHOD_LABELS",
+    "VECTORIZABLE_KEYS",
+    "validate_vectorize",
     "PLANNER_LABELS",
     "ZERO_ACTION_LABEL",
     "CEMConfig",
@@ -544,6 +546,13 @@ class Config:
             artefact keys (CPU artefacts keep their hashes); another device is part of every
             stage's key (its artefacts differ numerically).
         progress: show progress bars.
+        vectorize: keys of a ``-m`` sweep whose values may be trained together in one process
+            (``vectorize=[seed]``, ``vectorize=[algo.rfqi.rho]``; allowed: :data:`VECTORIZABLE_KEYS`).
+            The sweeper of ``torchrl_dr.sweeps`` groups the jobs that differ only in these keys
+            into one job; its offline FQI / RFQI-TV stages are stacked
+            (:class:`~torchrl_dr.trainers.vectorized.VectorizedOfflineTrainer`), every other
+            stage runs per run, and each run writes its own directory. ``[]`` (default): one job
+            per run. Outside a sweep it has no effect.
         env, model, collector, behavior, algo, eval, logger: the config groups.
     """
 
@@ -553,6 +562,7 @@ class Config:
     num_threads: int = 0
     device: str = "cpu"
     progress: bool = True
+    vectorize: List[str] = field(default_factory=list)
     env: EnvConfig = field(default_factory=EnvConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
@@ -583,6 +593,10 @@ def register_configs() -> None:
         ("logger", LoggerConfig),
     ):
         cs.store(group=group, name=f"base_{group}", node=node)
+    # the default sweeper of config.yaml (also stored by its plugin module, hydra_plugins.torchrl_dr_sweeper)
+    from torchrl_dr.sweeps import VectorizedSweeperConf
+
+    cs.store(group="hydra/sweeper", name="vectorized", node=VectorizedSweeperConf, provider="torchrl_dr")
 
 
 # Values the stages check (kept next to the schema so the config test can see them).
@@ -655,6 +669,36 @@ def validate(cfg: Any) -> None:
     _validate_eval_methods(cfg)
     validate_offline_targets(cfg)
     _validate_loss_kwargs(cfg)
+    validate_vectorize(cfg.vectorize if "vectorize" in cfg else [])
+
+
+#: keys a sweep may vectorize (``vectorize=[...]``): values that change no shape and no code
+#: path of a stage, so runs differing in them can be stacked (the offline stage's
+#: VectorizedOfflineTrainer stacks runs differing in seed, rho and gamma).
+VECTORIZABLE_KEYS: tuple = ("seed", "algo.gamma", *(f"algo.{k}.rho" for k in METHOD_LABELS))
+
+
+def validate_vectorize(keys: Any) -> List[str]:
+    """Checks a ``vectorize`` list (every entry in :data:`VECTORIZABLE_KEYS`, no repeats).
+
+    Args:
+        keys: the ``vectorize`` value (list of config keys).
+
+    Returns:
+        The keys as a list of str.
+
+    Raises:
+        ValueError: naming the bad entry and the allowed keys.
+    """
+    keys = [str(k) for k in (keys or [])]
+    for k in keys:
+        if k not in VECTORIZABLE_KEYS:
+            raise ValueError(f"vectorize={keys}: {k!r} cannot be vectorized (it may change shapes or code paths); "
+                             f"allowed keys: {list(VECTORIZABLE_KEYS)}")
+    dup = sorted({k for k in keys if keys.count(k) > 1})
+    if dup:
+        raise ValueError(f"vectorize={keys} names {dup} more than once")
+    return keys
 
 
 #: device types the stages can run on (torch's other backends are not supported by the pipeline).

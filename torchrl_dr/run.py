@@ -11,7 +11,8 @@ arguments), ``smoke`` (every stage, tiny budgets), ``pendulum`` (length perturba
 
 Outputs go to ``outputs/<name>/seed_<seed>/`` (``results.csv``, ``report.md``, plots,
 ``timings.json``); rerunning the same command skips finished stages. Sweeps: ``-m`` (multirun),
-see the README.
+see the README; ``-m seed=0,1,2 vectorize=[seed]`` runs the three seeds as one job with their
+offline FQI / RFQI-TV stages stacked (:mod:`torchrl_dr.sweeps`).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 import torchrl_dr.conf  # noqa: F401  (registers the structured schemas)
 from torchrl_dr.config import validate
@@ -31,9 +32,20 @@ from torchrl_dr.config import validate
 def main(cfg: DictConfig) -> None:
     """Validates ``cfg`` and runs (or resumes) the pipeline in hydra's output directory."""
     validate(cfg)
+    hydra_cfg = HydraConfig.get()
+    if OmegaConf.select(hydra_cfg, "sweeper.group", default=""):
+        # a job of a vectorized sweep: S runs together, each in its own directory
+        from torchrl_dr.sweeps import run_group_job
+
+        for summary in run_group_job(cfg, hydra_cfg):
+            print(f"\nresults: {summary['results']}\nwall time {summary['wall_s']:.1f} s (its share of the group)",
+                  flush=True)
+        return
+    if len(cfg.vectorize) > 0:
+        print(f"[vectorize] vectorize={list(cfg.vectorize)} has no effect outside a -m sweep", flush=True)
     from torchrl_dr.pipeline.runner import run_pipeline
 
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    run_dir = Path(hydra_cfg.runtime.output_dir)
     summary = run_pipeline(cfg, run_dir)
     print(f"\nresults: {summary['results']}\nwall time {summary['wall_s']:.1f} s, "
           f"peak RSS {summary['peak_rss_mb']:.0f} MB; timings: {run_dir / 'timings.json'}", flush=True)

@@ -25,15 +25,17 @@ inputs; the work is in :mod:`torchrl_dr.pipeline.stages`.
 
 from __future__ import annotations
 
+import copy
 import json
 import shutil
 import sys
-from collections.abc import Callable, Mapping
+import time
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from torchrl_dr import registry
 from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, perturbation_configs, validate
@@ -45,9 +47,10 @@ from torchrl_dr.modules import on_device
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore
 from torchrl_dr.pipeline.timing import StageTimer, process_peak_rss_mb
+from torchrl_dr.pipeline.vectorize import OfflineRequest, run_stacked_offline
 from torchrl_dr.planners.build import planner_key
 
-__all__ = ["run_pipeline", "as_config"]
+__all__ = ["run_pipeline", "run_group", "as_config"]
 
 
 def as_config(cfg: Config | DictConfig | Mapping[str, Any]) -> DictConfig:
@@ -63,6 +66,74 @@ def _plain(node: Any) -> Any:
     return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
 
 
+def _config_yaml(cfg: DictConfig) -> str:
+    """``config.yaml`` of a run: the config without ``vectorize``, which says how a sweep schedules
+    its runs, not what a run computes (a run of a vectorized group writes what it writes alone)."""
+    if "vectorize" not in cfg:
+        return OmegaConf.to_yaml(cfg)
+    plain = copy.deepcopy(cfg)
+    with open_dict(plain):
+        del plain["vectorize"]
+    return OmegaConf.to_yaml(plain)
+
+
+class _Run:
+    """One run: its config, directory, artefact store and the pipeline as a generator (:func:`_run`)."""
+
+    def __init__(self, cfg: Config | DictConfig | Mapping[str, Any], run_dir: Path | str,
+                 log: Callable[[str], None]) -> None:
+        cfg = as_config(cfg)
+        validate(cfg)
+        self.cfg, self.log = cfg, log
+        self.run_dir = run_dir = Path(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if cfg.num_threads > 0:
+            torch.set_num_threads(int(cfg.num_threads))
+        (run_dir / "config.yaml").write_text(_config_yaml(cfg))
+        artefact_root = Path(cfg.artefact_dir) if cfg.artefact_dir else run_dir / "artefacts"
+        self.store = ArtefactStore(artefact_root, timing_log=run_dir / "timings.json", log=log)
+        self.steps = _run(cfg, run_dir, self.store, log)
+        self.summary: dict[str, Any] | None = None
+        self.wall_s = self.cpu_s = 0.0
+
+    def advance(self, done: Mapping[str, Artefact] | None = None) -> list[OfflineRequest] | None:
+        """Runs the pipeline to its offline stages (first call: returns their requests) or to its end
+        (second call, with the artefacts run elsewhere: ``done``); times what it runs."""
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            requests = next(self.steps) if done is None else self.steps.send(dict(done))
+            for r in requests:
+                r.store = self.store
+            return requests
+        except StopIteration as stop:
+            self.summary = stop.value
+            return None
+        finally:
+            self.wall_s += time.perf_counter() - t0
+            self.cpu_s += time.process_time() - c0
+
+    def finish(self, wall_s: float, cpu_s: float, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """Writes ``timings.json``; returns the run's summary."""
+        store = self.store
+        timings = {"stages": store.entries, "total_wall_s": wall_s, "total_cpu_s": cpu_s,
+                   "peak_rss_mb": process_peak_rss_mb()}
+        # cost of computing every artefact (skipped ones report the run that computed them)
+        compute = sum(e["wall_s"] for e in store.entries)
+        grad = sum(e.get("update_s", 0.0) for e in store.entries)
+        timings["stages_wall_s"] = compute
+        timings["gradient_update_s"] = grad
+        timings["outside_updates_fraction"] = (1.0 - grad / compute) if compute > 0 else None
+        timings.update(extra or {})
+        (self.run_dir / "timings.json").write_text(json.dumps(timings, indent=2, sort_keys=True))
+        summary = dict(self.summary)
+        summary.update(wall_s=wall_s, peak_rss_mb=timings["peak_rss_mb"], stages=store.entries)
+        return summary
+
+
+def _print(msg: str) -> None:
+    print(msg, flush=True)
+
+
 def run_pipeline(cfg: Config | DictConfig | Mapping[str, Any], run_dir: Path | str,
                  log: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Runs (or resumes) the experiment in ``run_dir``; returns a summary.
@@ -75,34 +146,68 @@ def run_pipeline(cfg: Config | DictConfig | Mapping[str, Any], run_dir: Path | s
     Returns:
         ``{"results": path, "report": markdown, "stages": [...], "wall_s": ..., "peak_rss_mb": ...}``.
     """
-    cfg = as_config(cfg)
-    validate(cfg)
-    if log is None:
-        def log(msg: str) -> None:
-            print(msg, flush=True)
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if cfg.num_threads > 0:
-        torch.set_num_threads(int(cfg.num_threads))
-    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
-    artefact_root = Path(cfg.artefact_dir) if cfg.artefact_dir else run_dir / "artefacts"
-    store = ArtefactStore(artefact_root, timing_log=run_dir / "timings.json", log=log)
+    run = _Run(cfg, run_dir, log or _print)
     with StageTimer() as total:
-        summary = _run(cfg, run_dir, store, log)
-    timings = {"stages": store.entries, "total_wall_s": total.wall_s, "total_cpu_s": total.cpu_s,
-               "peak_rss_mb": process_peak_rss_mb()}
-    # cost of computing every artefact (skipped ones report the run that computed them)
-    compute = sum(e["wall_s"] for e in store.entries)
-    grad = sum(e.get("update_s", 0.0) for e in store.entries)
-    timings["stages_wall_s"] = compute
-    timings["gradient_update_s"] = grad
-    timings["outside_updates_fraction"] = (1.0 - grad / compute) if compute > 0 else None
-    (run_dir / "timings.json").write_text(json.dumps(timings, indent=2, sort_keys=True))
-    summary.update(wall_s=total.wall_s, peak_rss_mb=timings["peak_rss_mb"], stages=store.entries)
-    return summary
+        run.advance()
+        run.advance({})
+    return run.finish(total.wall_s, total.cpu_s)
 
 
-def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[str], None]) -> dict[str, Any]:
+def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs: Sequence[Path | str],
+              log: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Runs (or resumes) S runs of a vectorized sweep together; each writes its own ``run_dir``.
+
+    The runs must differ only in :data:`torchrl_dr.config.VECTORIZABLE_KEYS` (the sweeper of
+    :mod:`torchrl_dr.sweeps` builds such groups). Every config is validated before any work.
+    Each run's stages up to its offline methods run per run, as :func:`run_pipeline` runs them;
+    then the offline stages that can be stacked are trained for all runs at once
+    (:func:`torchrl_dr.pipeline.vectorize.run_stacked_offline`, under keys marked ``stacked``),
+    the others per run; then each run's planners, evaluation and report, per run. Each run's
+    ``results.csv``, ``report.md``, plots, ``config.yaml`` and ``timings.json`` are the files a
+    separate run writes (``timings.json`` adds ``vectorized_group``: the run's index and S).
+
+    Args:
+        cfgs: one root config per run.
+        run_dirs: one output directory per run.
+        log: line logger (default: print to stdout, flushed).
+
+    Returns:
+        One summary per run (as :func:`run_pipeline`'s).
+    """
+    log = log or _print
+    if len(cfgs) != len(run_dirs) or not cfgs:
+        raise ValueError(f"need one run directory per config, got {len(cfgs)} configs and {len(run_dirs)} directories")
+    dirs = [Path(d).resolve() for d in run_dirs]
+    if len(set(dirs)) != len(dirs):
+        raise ValueError(f"two runs of the group write the same directory: {[str(d) for d in run_dirs]}")
+    for i, c in enumerate(cfgs):
+        validate(as_config(c))  # every run's config fails here, before any run starts
+    runs = []
+    for c, d in zip(cfgs, run_dirs):
+        runs.append(_Run(c, d, log))
+    S = len(runs)
+    requests = []
+    for i, run in enumerate(runs):
+        log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): stages before the offline methods")
+        requests.append(run.advance())
+    log(f"[vectorize] {S} runs: MVR, SAC / MPC and the datasets ran per run; the offline FQI / single-sample "
+        "TV RFQI stages are stacked; planners and evaluation run per run")
+    t0, c0 = time.perf_counter(), time.process_time()
+    done = run_stacked_offline(requests, log)
+    # the stacked stages' cost, shared equally by the runs
+    share_wall, share_cpu = (time.perf_counter() - t0) / S, (time.process_time() - c0) / S
+    summaries = []
+    for i, (run, d) in enumerate(zip(runs, done)):
+        log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): remaining stages")
+        run.advance(d)
+        summaries.append(run.finish(run.wall_s + share_wall, run.cpu_s + share_cpu,
+                                    {"vectorized_group": {"run": i, "runs": S}}))
+    return summaries
+
+
+def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[str], None]):
+    """The pipeline of one run, as a generator: it yields its offline stages' requests once and is
+    sent back ``{method: Artefact}`` of those run elsewhere (``{}``: none); returns the summary."""
     env_cfg = _plain(cfg.env)
     seed = int(cfg.seed)
     progress = bool(cfg.progress)
@@ -214,13 +319,22 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
 
     # ---------------------------------------------------------------- 5. offline methods
     algo_common = {k: v for k, v in _plain(cfg.algo).items() if k not in METHOD_LABELS and k not in PLANNER_LABELS}
+    backend = str(logger_cfg.get("backend", "csv")) if logger_cfg else "csv"
+    requests = [OfflineRequest(
+        name, {"dataset": datasets[(m.data, float(m.epsilon))].key_hash, "method": _plain(m), "algo": algo_common,
+               "seed": seed, **on_dev},
+        datasets[(m.data, float(m.epsilon))],
+        stages.OfflineStageConfig.from_config(cfg, name, stages.stage_seed(seed, "offline", name)), backend)
+        for name, m in enabled.items()]
+    # a vectorized group (run_group) trains the stackable ones of all its runs together and sends
+    # their artefacts back; a run alone gets {} and runs each stage here
+    done = yield requests
     methods: list[EvalMethod] = []
-    for name, m in enabled.items():
-        ds = datasets[(m.data, float(m.epsilon))]
-        art = store.run(
-            f"offline_{name}", {"dataset": ds.key_hash, "method": _plain(m), "algo": algo_common, "seed": seed, **on_dev},
-            stages.offline_stage(ds.path, stages.OfflineStageConfig.from_config(cfg, name, stages.stage_seed(
-                seed, "offline", name)), logger_for(f"offline_{name}")))
+    for req in requests:
+        name, m, ds = req.name, enabled[req.name], req.dataset
+        art = done.get(name) if done else None
+        if art is None:
+            art = store.run(req.stage, req.key, stages.offline_stage(ds.path, req.config, logger_for(req.stage)))
         upstream = mvr.queries if m.data == "model" else behaviour_queries("true") + ds.queries
         policy = stages.load_offline_policy(art.path, env_cfg, int(cfg.eval.policy_samples), device)
         methods.append(EvalMethod(METHOD_LABELS[name], on_device(policy, device), queries=upstream))

@@ -1,0 +1,224 @@
+"""Stacked offline stages of a vectorized group of runs (``vectorize=[seed]`` sweeps).
+
+A group is S runs of the pipeline that differ only in keys of
+:data:`torchrl_dr.config.VECTORIZABLE_KEYS` (seed, ``algo.gamma``, ``algo.<method>.rho``).
+:func:`torchrl_dr.pipeline.runner.run_group` runs every stage of every run as a separate run
+would, except the offline FQI / RFQI stages that can be stacked: those are trained here, for all
+runs of the group at once, by :class:`~torchrl_dr.trainers.vectorized.VectorizedOfflineTrainer`.
+
+What can be stacked (:func:`stack_blocker` says why not, and the runner logs it and falls back to
+the ordinary per-run stage): FQI, and RFQI with the single-sample TV target (``k_samples = 0``,
+``divergence = tv``, ``tv_floor`` ``batch`` or ``zero``), on the CPU, with the ``csv`` (or
+``none``) logger and no ``algo.loss_kwargs``. K-sample targets, KL / χ² duals, the
+``state_sample`` TV floor, other devices and other loggers run per run, unchanged.
+
+Artefacts. Run s of a stacked training equals ``OfflineTrainer(seed=s)`` to float rounding only
+(batched matmuls round differently; Adam amplifies the difference where a gradient is near 0:
+about 1e-5 on the weights after a few updates). So a stacked artefact is not the artefact a
+sequential run would have written, and it is stored under its own content key: the sequential
+key plus ``"stacked": true`` (:func:`stacked_key`). A later sequential run therefore recomputes
+its offline stages instead of reusing numerically different weights, and a rerun of the same
+vectorized sweep skips them (resume). The files of a stacked artefact are those of a sequential
+one (``loss.pt``, ``method.json``, ``logs/train/scalars/*.csv``), so loading, evaluation and the
+report are unchanged; ``meta.json`` also holds ``stacked: {"runs": S, "update_s": ...}``. A
+stacked training is not checkpointed: a run killed during it restarts that training (every
+finished stage, of every run, is skipped).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from torchrl_dr.checkpointing import save_atomic
+from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore, config_hash, verify_artefact
+from torchrl_dr.pipeline.stages.common import as_record
+from torchrl_dr.pipeline.stages.offline import OfflineStageConfig, algo_record, build_loss
+
+__all__ = ["OfflineRequest", "stack_blocker", "stacked_key", "run_stacked_offline"]
+
+#: logger backends whose logs the stacked trainer writes as the per-run stage would.
+STACKABLE_LOGGERS = ("csv", "none")
+
+
+@dataclass
+class OfflineRequest:
+    """One run's offline stage, as the runner would run it (see :func:`torchrl_dr.pipeline.runner.run_group`).
+
+    Attributes:
+        name: the method's config key (``fqi``, ``mvr_rfqi``, ...); the stage is ``offline_<name>``.
+        key: the sequential artefact key.
+        dataset: the dataset artefact the method trains on.
+        config: the stage's typed settings.
+        logger_backend: ``logger.backend`` of the run.
+        store: the run's artefact store.
+    """
+
+    name: str
+    key: dict[str, Any]
+    dataset: Artefact
+    config: OfflineStageConfig
+    logger_backend: str
+    store: ArtefactStore | None = field(default=None, repr=False)
+
+    @property
+    def stage(self) -> str:
+        return f"offline_{self.name}"
+
+
+def stack_blocker(req: OfflineRequest) -> str | None:
+    """Why ``req``'s stage cannot be trained by VectorizedOfflineTrainer (None: it can)."""
+    m, algo = req.config.method, req.config.algo
+    if torch.device(req.config.device).type != "cpu":
+        return f"device={req.config.device} (the stacked trainer runs on the CPU)"
+    if int(m.k_samples) > 0:
+        return f"k_samples={m.k_samples} (the stacked trainer has the single-sample target only)"
+    if m.robust and m.divergence != "tv":
+        return f"divergence={m.divergence} (the stacked trainer has the single-sample TV target only)"
+    if m.robust and m.tv_floor not in ("batch", "zero"):
+        return f"tv_floor={m.tv_floor} (the stacked trainer has the 'batch' and 'zero' floors only)"
+    if req.logger_backend not in STACKABLE_LOGGERS:
+        return f"logger.backend={req.logger_backend} (the stacked trainer writes CSV logs only)"
+    if dict(algo.loss_kwargs):
+        return f"algo.loss_kwargs={dict(algo.loss_kwargs)} (not checked against the stacked maths)"
+    return None
+
+
+def stacked_key(key: Mapping[str, Any]) -> dict[str, Any]:
+    """The content key of a stacked artefact: the sequential key marked ``"stacked": True``
+    (equal to the sequential result to float rounding only, see the module docstring)."""
+    return {**key, "stacked": True}
+
+
+def _signature(req: OfflineRequest) -> str:
+    """What runs stacked together must share: every setting but the vectorizable ones."""
+    method = {k: v for k, v in as_record(req.config.method).items() if k != "rho"}
+    algo = {k: v for k, v in algo_record(req.config.algo).items() if k != "gamma"}
+    return json.dumps([req.name, method, algo, as_record(req.config.env)], sort_keys=True, default=str)
+
+
+def _finished(store: ArtefactStore, stage: str, key: Mapping[str, Any]) -> bool:
+    path = store.path_for(stage, key)
+    return (path / "meta.json").exists() and verify_artefact(path)[1] is None
+
+
+def _train(reqs: Sequence[OfflineRequest], scratch: Path, log: Callable[[str], None]) -> list[dict[str, Any]]:
+    """Trains the runs of ``reqs`` stacked; returns per run its state dict, final metrics and log dir."""
+    from torchrl_dr.data import load_dataset
+    from torchrl_dr.trainers.vectorized import VectorizedOfflineTrainer
+
+    first = reqs[0].config
+    losses, data = [], {}
+    for r in reqs:
+        c = r.config
+        torch.manual_seed(c.seed)  # what offline_stage does before build_loss
+        losses.append(build_loss(as_record(c.method), algo_record(c.algo), as_record(c.env), c.seed))
+        if r.dataset.key_hash not in data:
+            rb = load_dataset(r.dataset.path)
+            data[r.dataset.key_hash] = rb[: len(rb)]
+    # one copy of a dataset the runs share (a radius sweep), else one dataset per run
+    datasets = [data[r.dataset.key_hash] for r in reqs]
+    shared = len(data) == 1
+    log_dirs = [scratch / f"run{i}" / "logs" for i in range(len(reqs))] if reqs[0].logger_backend == "csv" else None
+    vec = VectorizedOfflineTrainer(
+        losses, datasets[0] if shared else datasets, [r.config.seed for r in reqs],
+        batch_size=first.method.batch_size, lr=first.algo.lr, tau=first.algo.tau,
+        target_update=first.algo.target_update, target_update_period=first.algo.target_update_period,
+        adam_impl="fused", log_dirs=log_dirs, exp_name="train", log_every=first.algo.log_every)
+    t0 = time.perf_counter()
+    out = vec.train(first.method.steps)
+    update_s = time.perf_counter() - t0
+    for lg in vec.loggers or []:
+        lg.flush()
+    vec.write_back()
+    results = []
+    for i, (r, loss) in enumerate(zip(reqs, losses)):
+        final = {k: float(v) for k, v in out[i].items()} if out is not None else {}
+        results.append({"state": loss.state_dict(), "final": final, "updates": vec.updates, "update_s": update_s,
+                        "runs": len(reqs), "logs": log_dirs[i] if log_dirs is not None else None})
+    log(f"[vectorize] offline_{reqs[0].name}: {len(reqs)} runs stacked, {vec.updates} updates each, "
+        f"{update_s:.1f} s ({update_s / len(reqs):.2f} s per run)")
+    return results
+
+
+def run_stacked_offline(requests: Sequence[Sequence[OfflineRequest]],
+                        log: Callable[[str], None]) -> list[dict[str, Artefact]]:
+    """Runs the stackable offline stages of a group of runs together.
+
+    Args:
+        requests: per run, its offline stages (:class:`OfflineRequest`, ``store`` set).
+        log: line logger.
+
+    Returns:
+        Per run, ``{method name: Artefact}`` of the stages run (or found finished) here, under
+        :func:`stacked_key`; the runner runs the other stages per run, as usual.
+    """
+    done: list[dict[str, Artefact]] = [{} for _ in requests]
+    by_name: dict[str, list[tuple[int, OfflineRequest]]] = {}
+    for i, reqs in enumerate(requests):
+        for r in reqs:
+            by_name.setdefault(r.name, []).append((i, r))
+    for name, members in by_name.items():
+        blockers = {stack_blocker(r) for _, r in members} - {None}
+        if blockers:
+            log(f"[vectorize] offline_{name}: not stacked, runs per run as usual: {'; '.join(sorted(blockers))}")
+            continue
+        groups: dict[str, list[tuple[int, OfflineRequest]]] = {}
+        for i, r in members:
+            groups.setdefault(_signature(r), []).append((i, r))
+        if len(groups) > 1:
+            log(f"[vectorize] offline_{name}: runs differ in a setting that is not vectorizable; "
+                f"{len(groups)} stacked trainings")
+        for group in groups.values():
+            _run_group(group, done, log)
+    return done
+
+
+def _run_group(group: list[tuple[int, OfflineRequest]], done: list[dict[str, Artefact]],
+               log: Callable[[str], None]) -> None:
+    # runs with the same key (e.g. FQI in a radius sweep of RFQI) are trained once
+    unique: dict[str, OfflineRequest] = {}
+    for _, r in group:
+        k = config_hash(stacked_key(r.key))
+        if k not in unique and not _finished(r.store, r.stage, stacked_key(r.key)):
+            unique[k] = r
+    trained: dict[str, dict[str, Any]] = {}
+    scratch_root = group[0][1].store.root
+    with tempfile.TemporaryDirectory(prefix=f".stacked-{group[0][1].stage}-", dir=scratch_root) as scratch:
+
+        def result(k: str) -> dict[str, Any]:
+            if k not in trained:  # the first stage to need it trains all pending runs together
+                todo = list(unique) if k in unique else [k]
+                reqs = [unique[h] for h in todo] if k in unique else [next(r for _, r in group if
+                                                                            config_hash(stacked_key(r.key)) == k)]
+                sub = Path(scratch) / f"t{len(trained)}"
+                for h, res in zip(todo, _train(reqs, sub, log)):
+                    trained[h] = res
+            return trained[k]
+
+        for i, r in group:
+            key = stacked_key(r.key)
+            k = config_hash(key)
+
+            def stage(out: Path, work: Path, k: str = k, r: OfflineRequest = r) -> dict[str, Any]:
+                res = result(k)
+                if res["logs"] is not None and Path(res["logs"]).exists():
+                    shutil.copytree(res["logs"], out / "logs")
+                save_atomic(res["state"], out / "loss.pt")
+                c = r.config
+                (out / "method.json").write_text(json.dumps(
+                    {"method": as_record(c.method), "algo": algo_record(c.algo), "env": as_record(c.env),
+                     "seed": c.seed}, default=str))
+                runs = res["runs"]
+                return {"queries": 0, "updates": res["updates"], "update_s": res["update_s"] / runs,
+                        "final": res["final"], "stacked": {"runs": runs, "update_s": res["update_s"]}}
+
+            done[i][r.name] = r.store.run(r.stage, key, stage)
