@@ -646,7 +646,8 @@ def validate(cfg: Any) -> None:
       simulator (e.g. a relative length change p <= -1 is rejected);
     * ``eval.methods`` against the labels of the run, and that something is left to evaluate;
     * ``algo.loss_kwargs`` against the loss constructors of the enabled methods;
-    * ``device`` names a device torch can use here (:func:`validate_device`).
+    * ``device`` names a device torch can use here (:func:`validate_device`);
+    * ``vectorize`` names keys of :data:`VECTORIZABLE_KEYS` only (:func:`validate_vectorize`).
 
     Args:
         cfg: a composed :class:`Config` (DictConfig or dataclass instance).
@@ -658,6 +659,7 @@ def validate(cfg: Any) -> None:
 
     if not OmegaConf.is_config(cfg):  # a Config dataclass instance
         cfg = OmegaConf.structured(cfg)
+    validate_vectorize(cfg.vectorize if "vectorize" in cfg else [])
     validate_device(cfg.device if "device" in cfg else "cpu")
     _validate_choices(cfg)
     _validate_budgets(cfg)
@@ -669,7 +671,6 @@ def validate(cfg: Any) -> None:
     _validate_eval_methods(cfg)
     validate_offline_targets(cfg)
     _validate_loss_kwargs(cfg)
-    validate_vectorize(cfg.vectorize if "vectorize" in cfg else [])
 
 
 #: keys a sweep may vectorize (``vectorize=[...]``): values that change no shape and no code
