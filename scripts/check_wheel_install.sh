@@ -17,6 +17,7 @@ trap 'rm -rf "$WORK"' EXIT
 mkdir -p "$WORK/src"
 cp "$REPO/pyproject.toml" "$REPO/README.md" "$WORK/src/"
 cp -r "$REPO/torchrl_dr" "$WORK/src/torchrl_dr"
+cp -r "$REPO/hydra_plugins" "$WORK/src/hydra_plugins"
 find "$WORK/src" -name __pycache__ -prune -exec rm -rf {} +
 "$PY" -m pip wheel -q --no-deps --no-build-isolation -w "$WORK/dist" "$WORK/src"
 "$PY" -m venv --without-pip "$WORK/venv"

@@ -27,7 +27,8 @@ def wheel(tmp_path_factory) -> Path:
     src = tmp_path_factory.mktemp("src")
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, src / name)
-    shutil.copytree(ROOT / "torchrl_dr", src / "torchrl_dr", ignore=shutil.ignore_patterns("__pycache__"))
+    for package in ("torchrl_dr", "hydra_plugins"):
+        shutil.copytree(ROOT / package, src / package, ignore=shutil.ignore_patterns("__pycache__"))
     out = tmp_path_factory.mktemp("dist")
     proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
                            "-w", str(out), str(src)], capture_output=True, text=True)
@@ -42,6 +43,8 @@ def test_every_conf_file_is_in_the_wheel(wheel):
     assert len(expected) > 20
     assert expected <= names, sorted(expected - names)
     assert "torchrl_dr/conf/__init__.py" in names
+    # the vectorized sweeper's plugin module, in hydra's plugin namespace package
+    assert "hydra_plugins/torchrl_dr_sweeper/__init__.py" in names
 
 
 @pytest.fixture(scope="module")
@@ -70,6 +73,17 @@ def test_installed_package_runs_the_hydra_entry_point(installed, tmp_path):
     proc = _run(installed, tmp_path, "-m", "torchrl_dr.run", "--cfg", "job", "experiment=smoke")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "name: smoke" in proc.stdout
+
+
+def test_installed_package_ships_the_vectorized_sweeper_plugin(installed, tmp_path):
+    script = ("from hydra.core.plugins import Plugins\nfrom hydra.plugins.sweeper import Sweeper\n"
+              "print([f'{c.__module__}.{c.__name__}' for c in Plugins.instance().discover(Sweeper)])\n")
+    proc = _run(installed, tmp_path, "-c", script)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "hydra_plugins.torchrl_dr_sweeper.VectorizedSweeper" in proc.stdout
+    proc = _run(installed, tmp_path, "-m", "torchrl_dr.run", "--cfg", "hydra", "experiment=smoke")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "_target_: hydra_plugins.torchrl_dr_sweeper.VectorizedSweeper" in proc.stdout
 
 
 def test_another_project_uses_pkg_searchpath(installed, tmp_path):
