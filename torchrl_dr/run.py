@@ -42,7 +42,8 @@ def main(cfg: DictConfig) -> None:
                   flush=True)
         return
     if len(cfg.vectorize) > 0:
-        print(f"[vectorize] vectorize={list(cfg.vectorize)} has no effect outside a -m sweep", flush=True)
+        print(f"[vectorize] vectorize={list(cfg.vectorize)}: this job is a single run (no other run of the "
+              "sweep differs from it only in those keys), nothing is stacked", flush=True)
     from torchrl_dr.pipeline.runner import run_pipeline
 
     run_dir = Path(hydra_cfg.runtime.output_dir)

@@ -17,6 +17,12 @@ Each stage's artefact is content-addressed by its settings and upstream artefact
 (:class:`~torchrl_dr.pipeline.artefacts.ArtefactStore`), so a rerun skips finished stages.
 The ``queries`` of a method are the sum of the true-simulator counters of the stages it consumed.
 
+``run_group(cfgs, run_dirs)`` runs S such runs that differ only in vectorizable keys (a job of a
+``vectorize=[seed]`` sweep, :mod:`torchrl_dr.sweeps`): every stage per run as above, except the
+offline stages that can be stacked, trained once for all runs
+(:mod:`torchrl_dr.pipeline.vectorize`). ``_run`` is a generator for that: it yields its offline
+stages' requests and is sent back the artefacts run elsewhere (``run_pipeline`` sends ``{}``).
+
 This module is wiring only: it decides which stages run, builds each stage's typed config from
 the root config (``<StageConfig>.from_config``), its artefact key (exactly the entries of the
 earlier versions, plus ``device`` off the CPU for the stages that compute on it) and its
