@@ -275,6 +275,16 @@ _PRESETS: list[tuple[str, Preset]] = [
             "cem.horizon=20", "cem.num_candidates=200", "cem.top_k=20", "cem.iterations=6", "tag=cem-200")]],
         "MVR+RFVI / MVR+FVI on Cartpole by CEM at 24000 model queries a step (the budget chosen on f_hat), tagged [cem-200]",
         needs="planners_cartpole")),
+    # scenario CEM at the radius the price rule takes on f_hat (rho 0.1: model return within 20 % of the
+    # non-scenario CEM's; 0.2 is not, experiments/probes/cartpole_cem_budget.py), with its paired control:
+    # the same delta-0.1 planner and CEM budget (15 x 100 x 5, 10 elites) without scenarios
+    *[(f"rfvi_delta_{name}_cartpole", _p("cartpole", f"rfvi_delta_{name}_cartpole", [
+        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
+        "algo.mvr_rfvi.target=delta", "algo.mvr_rfvi.radius_rule=fixed", "algo.mvr_rfvi.rho=0.1",
+        "algo.mvr_rfvi.cem.num_candidates=100", "algo.mvr_rfvi.cem.top_k=10", *extra, f"algo.mvr_rfvi.tag=delta-0.1-{name}"],
+        f"MVR+RFVI (delta 0.1) by CEM 15 x 100 x 5{doc}", needs="planners_cartpole"))
+      for name, extra, doc in (("cem100", [], ", nominal rollouts (the control)"),
+                               ("scenario01", ["algo.mvr_rfvi.cem.scenario_rho=0.1"], ", worst rollout over the delta set at rho 0.1"))],
     # the nominal actor-critic on Reacher with 4x the updates (does the route's -6.1 at nominal move
     # with training on f_hat alone?), seed 0 first
     ("planners_reacher_ac40k", _p("reacher", "planners_reacher_ac40k", [

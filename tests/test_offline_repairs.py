@@ -300,10 +300,13 @@ def test_appendix_target_preset_composes() -> None:
     from torchrl_dr.config import validate
 
     default = _compose(["experiment=pendulum"]).algo
-    assert (default.target_update, default.target_update_period) == ("hard", 200)
+    assert (default.target_update, default.tau) == ("soft", 0.005)  # chosen on 3 seeds (issue 13)
     cfg = _compose(["experiment=pendulum", "+target=appendix"])
     validate(cfg)
     assert (cfg.algo.target_update, cfg.algo.tau) == ("soft", 0.005)
+    cfg = _compose(["experiment=pendulum", "+target=hard200"])
+    validate(cfg)
+    assert (cfg.algo.target_update, cfg.algo.target_update_period) == ("hard", 200)
 
 
 def test_build_loss_passes_the_new_settings_and_rebuilds_old_artefacts() -> None:

@@ -421,11 +421,12 @@ class AlgoConfig:
         lr: Adam learning rate.
         tau: Polyak coefficient of target networks (``target_update: soft``).
         target_update: ``soft`` (Polyak ``tau`` every update: about N tau backups in N updates) or
-            ``hard`` (copy every ``target_update_period`` updates: N / M backups). Default: hard
-            copies every 200 updates, the best MVR+FQI nominal return of the issue-13 study
-            (notes/issue-13.md; Polyak 0.005, the same 10 backups in 2000 updates, was within
-            noise of it, 4x more backups was much worse). The appendix's Polyak 0.005 is the
-            preset ``+target=appendix`` (``conf/target/``).
+            ``hard`` (copy every ``target_update_period`` updates: N / M backups). Default: the
+            appendix's Polyak 0.005, chosen by the issue-13 study on 3 seeds (notes/issue-13.md):
+            against hard copies every 200 updates (the same 10 backups in 2000 updates) MVR+FQI
+            ties at nominal (mean -582 vs -579) and is better on the grid and the large lengths
+            on all three seeds; 4x more backups was much worse. The presets ``+target=appendix``
+            and ``+target=hard200`` (``conf/target/``) pin either schedule.
         target_update_period: M, updates between hard target copies.
         angle_features: every network (critics, dual network, BCQ VAE and actor) sees each angle
             of the state (``sim.angle_dims``) as (cos theta, sin theta): no seam in Q at +-pi.
@@ -452,7 +453,7 @@ class AlgoConfig:
     gamma: float = 0.99
     lr: float = 1e-3
     tau: float = 0.005
-    target_update: str = "hard"
+    target_update: str = "soft"
     target_update_period: int = 200
     angle_features: bool = True
     log_every: int = 100
