@@ -229,6 +229,12 @@ _PRESETS: list[tuple[str, Preset]] = [
         "pendulum", "i13_rfqi_rho0.9_algo.target_update-hard_algo.target_update_period-200", [
             I13_ARTEFACTS, "eval.plot=false", "eval.methods=[RFQI]", *HARD200],
         "issue 13: RFQI 2000 x 100 at rho 0.9, hard target copy every 200", seeds=(0,))),
+    ("i13_defaults_soft", _p("pendulum", "i13_defaults_soft", [
+        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[SAC,MVR+RFQI,MVR+FQI,RFQI,FQI]",
+        "algo.target_update=soft", "algo.tau=0.005"],
+        "issue 13 item 4: the paper's Pendulum rows rerun with the defaults chosen on 3 seeds (Polyak 0.005, "
+        "angle features, closed-form TV target, floor over S), on the study's artefacts; merge with "
+        "merge.py pendulum i13_defaults_soft --keep-old-as unrepaired")),
     # ---- issue 12: robust planning on the learned model, at the paper's MVR budgets (60 / 150 / 2000) ----
     ("planners_pendulum", _p("pendulum", "planners_pendulum", [PLANNERS], "MVR+RFVI / MVR+FVI, Pendulum length")),
     ("planners_pendulum_action", _p("pendulum_action", "planners_pendulum_action", [PLANNERS],
