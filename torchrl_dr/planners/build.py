@@ -90,8 +90,9 @@ def planner_key(settings: Mapping[str, Any]) -> dict[str, Any]:
     """The settings that decide what a planner fits (its artefact key).
 
     ``checkpoint_every`` and ``tag`` decide when checkpoints are written and how the method is
-    labelled, and ``cem.scenario_rho`` how the CEM route acts, not what is fitted; the ``actor_critic`` settings count only on that route (so the
-    keys of the greedy and CEM routes do not depend on them).
+    labelled, and ``cem.scenario_rho`` how the CEM route acts (:func:`acting_key`), not what is
+    fitted; the ``actor_critic`` settings count only on that route (so the keys of the greedy and
+    CEM routes do not depend on them).
     """
     key = {k: v for k, v in settings.items() if k not in ("checkpoint_every", "tag", "actor_critic")}
     if "cem" in key and "scenario_rho" in key["cem"]:  # how the CEM acts, not what is fitted
