@@ -64,6 +64,18 @@ def test_batched_mlp_equals_each_runs_mlp() -> None:
         stack_linears([nn.Linear(5, 3), nn.Linear(4, 3)])
 
 
+def _sequential_q(tmp_path: Path, losses, seeds, datasets, updates: int, **trainer_kw) -> list[float]:
+    """Final critic loss of ``OfflineTrainer(seed=s)`` on each loss / dataset in turn (the reference runs)."""
+    out_q = []
+    for s, loss, d in zip(seeds, losses, datasets):
+        rb = memmap_replay_buffer(tmp_path / f"rb{s}", max_size=d.shape[0], data=d)
+        trainer = OfflineTrainer(loss, rb, total_updates=updates, progress_bar=False, seed=s, **trainer_kw)
+        for _ in range(updates):
+            out = trainer.step()
+        out_q.append(out["loss_qvalue"].item())
+    return out_q
+
+
 @pytest.mark.parametrize("robust", [False, True])
 def test_stacked_runs_follow_sequential_runs(tmp_path: Path, robust: bool) -> None:
     """Run s of a stacked training == OfflineTrainer(seed=s) on the loss built with seed s (float rounding).
@@ -74,14 +86,7 @@ def test_stacked_runs_follow_sequential_runs(tmp_path: Path, robust: bool) -> No
     data = _data(500)
     losses = [_loss(robust, s, rho) for s, rho in zip(seeds, rhos)]
     fresh = [copy.deepcopy(l) for l in losses]
-    seq_q = []
-    for s, loss in zip(seeds, losses):
-        rb = memmap_replay_buffer(tmp_path / f"rb{s}", max_size=500, data=data)
-        trainer = OfflineTrainer(loss, rb, total_updates=updates, batch_size=32, lr=1e-3, tau=0.005,
-                                 progress_bar=False, seed=s)
-        for _ in range(updates):
-            out = trainer.step()
-        seq_q.append(out["loss_qvalue"].item())
+    seq_q = _sequential_q(tmp_path, losses, seeds, [data] * len(seeds), updates, batch_size=32, lr=1e-3, tau=0.005)
     vec = VectorizedOfflineTrainer(fresh, data, seeds, batch_size=32, lr=1e-3, tau=0.005)
     out = vec.train(updates)
     assert out.batch_size == torch.Size([4]) and vec.updates == updates
@@ -164,13 +169,7 @@ def test_per_run_datasets_follow_sequential_runs_on_their_own_data(tmp_path: Pat
     datasets, seeds, updates = [_data(300, seed=10), _data(450, seed=11)], [3, 4], 8
     losses = [_loss(True, s) for s in seeds]
     fresh = [copy.deepcopy(l) for l in losses]
-    seq = []
-    for s, loss, d in zip(seeds, losses, datasets):
-        rb = memmap_replay_buffer(tmp_path / f"rb{s}", max_size=d.shape[0], data=d)
-        trainer = OfflineTrainer(loss, rb, total_updates=updates, batch_size=16, progress_bar=False, seed=s)
-        for _ in range(updates):
-            out = trainer.step()
-        seq.append(out["loss_qvalue"].item())
+    seq = _sequential_q(tmp_path, losses, seeds, datasets, updates, batch_size=16)
     vec = VectorizedOfflineTrainer(fresh, datasets, seeds, batch_size=16)
     out = vec.train(updates)
     assert torch.allclose(out["loss_qvalue"], torch.tensor(seq), rtol=1e-4, atol=1e-6)
@@ -215,14 +214,8 @@ def test_pipeline_losses_with_angle_features_and_hard_targets_follow_sequential_
 
     seq, fresh = losses(), losses()
     assert seq[0].angle_dims == (0,)
-    seq_q = []
-    for s, loss in zip(seeds, seq):
-        rb = memmap_replay_buffer(tmp_path / f"rb{s}", max_size=400, data=data)
-        trainer = OfflineTrainer(loss, rb, total_updates=updates, batch_size=16, lr=1e-3, tau=None,
-                                 target_update="hard", target_update_period=period, progress_bar=False, seed=s)
-        for _ in range(updates):
-            out = trainer.step()
-        seq_q.append(out["loss_qvalue"].item())
+    seq_q = _sequential_q(tmp_path, seq, seeds, [data] * len(seeds), updates, batch_size=16, lr=1e-3, tau=None,
+                          target_update="hard", target_update_period=period)
     vec = VectorizedOfflineTrainer(fresh, data, seeds, batch_size=16, lr=1e-3, target_update="hard",
                                    target_update_period=period)
     out = vec.train(updates)
