@@ -353,8 +353,8 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         p_config = stages.PlannerStageConfig.from_config(cfg, name, stages.stage_seed(seed, "planner", name))
         art = store.run(f"planner_{name}", key, stages.planner_stage(mvr.path, p_config, log))
         label = PLANNER_LABELS[name] + (f" [{p.tag}]" if p.tag else "")
-        if acting_key(pcfg):
-            acting[label] = acting_key(pcfg)
+        if act := acting_key(pcfg):
+            acting[label] = act
         policy = stages.load_planner_policy(art.path, mvr.path, env_cfg, p_config.planner, p_config.seed, device)
         methods.append(EvalMethod(label, on_device(policy, device), queries=mvr.queries + art.queries))
     if bool(cfg.eval.zero_action):
