@@ -235,6 +235,12 @@ _PRESETS: list[tuple[str, Preset]] = [
         "issue 13 item 4: the paper's Pendulum rows rerun with the defaults chosen on 3 seeds (Polyak 0.005, "
         "angle features, closed-form TV target, floor over S), on the study's artefacts; merge with "
         "merge.py pendulum i13_defaults_soft --keep-old-as unrepaired")),
+    ("i13_defaults_cartpole", _p("cartpole", "i13_defaults_cartpole", [
+        "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
+        "eval.methods=[MVR+RFQI,MVR+FQI,RFQI,FQI]"],
+        "issue 13 item 4: the paper's Cartpole offline rows rerun with main's defaults (Polyak 0.005, angle "
+        "features, closed-form TV target, floor over S); MPC is unchanged; merge with "
+        "merge.py cartpole i13_defaults_cartpole --keep-old-as unrepaired")),
     # ---- issue 12: robust planning on the learned model, at the paper's MVR budgets (60 / 150 / 2000) ----
     ("planners_pendulum", _p("pendulum", "planners_pendulum", [PLANNERS], "MVR+RFVI / MVR+FVI, Pendulum length")),
     ("planners_pendulum_action", _p("pendulum_action", "planners_pendulum_action", [PLANNERS],
