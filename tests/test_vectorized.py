@@ -228,3 +228,63 @@ def test_pipeline_losses_with_angle_features_and_hard_targets_follow_sequential_
                 # float rounding of batched vs single matmuls, amplified by Adam's m / sqrt(v) where the
                 # gradient is near 0: measured <= 1e-5 after 11 updates; 1e-4 is a tenth of lr
                 assert (value - sb[key]).abs().max() < 1e-4, key
+
+
+@pytest.mark.parametrize("tv_target", ["closed_form", "dual_clamped"])
+def test_state_sample_floor_follows_sequential_runs(tmp_path: Path, tv_target: str) -> None:
+    """tv_floor="state_sample" (the pipeline's default): each run's m over its own fixed state sample,
+    refreshed every floor_every updates with the target nets, as RFQILoss computes it."""
+    seeds, updates, rhos = [3, 4], 9, [0.2, 0.5]
+
+    def losses():
+        out = []
+        for s, rho in zip(seeds, rhos):
+            torch.manual_seed(s)
+            nets = {"vae_network": ActionVAE(3, 1, hidden=(32, 32)), "actor_network": PerturbationActor(3, 1, hidden=(24, 16)),
+                    "qvalue_network": TwinCritic(3, 1, hidden=(24, 16))}
+            out.append(RFQILoss(3, 1, divergence="tv", rho=rho, sample_mode="single", tv_target=tv_target,
+                                tv_floor="state_sample", floor_quantile=0.1, floor_states=64, floor_every=4,
+                                observation_bounds=([-3.0] * 3, [3.0] * 3), action_bounds=([-2.0], [2.0]),
+                                reward_bounds=(-16.0, 0.0), seed=s, gamma=0.99, num_target_actions=4, **nets))
+        return out
+
+    data = _data(300)
+    seq, fresh = losses(), losses()
+    floors = []  # the sequential floor of run 0 at every update (it changes at the refreshes)
+    for s, loss in zip(seeds, seq):
+        rb = memmap_replay_buffer(tmp_path / f"rb{s}", max_size=data.shape[0], data=data)
+        trainer = OfflineTrainer(loss, rb, total_updates=updates, progress_bar=False, seed=s, batch_size=16)
+        run = [trainer.step() for _ in range(updates)]
+        floors.append(torch.stack([o["tv_floor_value"] for o in run]))
+    vec = VectorizedOfflineTrainer(fresh, data, seeds, batch_size=16)
+    vec_floors = torch.stack([vec.step()["tv_floor_value"] for _ in range(updates)], 1)  # [S, updates]
+    assert torch.allclose(vec_floors, torch.stack(floors), rtol=1e-4, atol=1e-5)
+    assert len(set(vec_floors[0].tolist())) > 1  # refreshed within the run (updates 1, 5, 9)
+    assert not torch.allclose(vec_floors[0], vec_floors[1])  # each run its own sample and discount-scaled V
+    vec.write_back()
+    for a, b in zip(seq, fresh):
+        assert b._floor_age == a._floor_age == 1
+        assert abs(b._floor_value - a._floor_value) <= 1e-4 * max(1.0, abs(a._floor_value))
+        assert abs(b.state_sample_floor() - a.state_sample_floor()) <= 1e-3
+
+
+def test_state_sample_floor_runs_must_share_the_floor_settings() -> None:
+    def loss(seed: int, **kw):
+        torch.manual_seed(seed)
+        return RFQILoss(3, 1, divergence="tv", rho=0.3, sample_mode="single", tv_target="closed_form",
+                        tv_floor="state_sample", observation_bounds=([-3.0] * 3, [3.0] * 3),
+                        action_bounds=([-2.0], [2.0]), reward_bounds=(-16.0, 0.0), seed=seed,
+                        vae_network=ActionVAE(3, 1, hidden=(8,)), actor_network=PerturbationActor(3, 1, hidden=(8,)),
+                        qvalue_network=TwinCritic(3, 1, hidden=(8,)), **kw)
+
+    data = _data(50)
+    with pytest.raises(ValueError, match="floor_every"):
+        VectorizedOfflineTrainer([loss(0, floor_every=4), loss(1, floor_every=5)], data, [0, 1])
+    with pytest.raises(ValueError, match="floor_quantile"):
+        VectorizedOfflineTrainer([loss(0), loss(1, floor_quantile=0.2)], data, [0, 1])
+    with pytest.raises(ValueError, match="floor sample size"):
+        VectorizedOfflineTrainer([loss(0, floor_states=32), loss(1, floor_states=16)], data, [0, 1])
+    started = loss(1)
+    started.refresh_floor()
+    with pytest.raises(ValueError, match="same floor schedule"):
+        VectorizedOfflineTrainer([loss(0), started], data, [0, 1])

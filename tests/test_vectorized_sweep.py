@@ -1,8 +1,9 @@
 """Vectorized hydra sweeps (``-m seed=0,1 vectorize=[seed]``) against the plain multirun.
 
-The same tiny sweep (2 seeds; FQI, RFQI, MVR+FQI) runs twice through ``python -m torchrl_dr.run -m``:
-plainly (one job per seed) and with ``vectorize=[seed]`` (one job, FQI and MVR+FQI stacked,
-RFQI's default ``tv_floor=state_sample`` not stackable: it falls back to its per-run stage).
+The same tiny sweep (2 seeds; FQI, RFQI, MVR+FQI, MVR+RFQI) runs twice through ``python -m torchrl_dr.run -m``:
+plainly (one job per seed) and with ``vectorize=[seed]`` (one job; FQI, RFQI with its default
+``tv_floor=state_sample`` and MVR+FQI stacked; smoke's K-sample KL MVR+RFQI is not stackable: it
+falls back to its per-run stage).
 Both must write the same files in the same directories, the same CSV rows (methods,
 perturbation points, episodes, seeds, query counts), the fallback stage's exact sequential
 result, and stacked weights equal to the sequential ones to float rounding.
@@ -33,7 +34,7 @@ TINY = [
     "behavior.sac.init_random_steps=30", "behavior.dataset.num_transitions=400", "behavior.dataset.num_envs=40",
     "eval.perturbations.length.values=[0.5]", "eval.plot=false", "eval.episodes=1", "num_threads=1",
 ]
-METHODS = "eval.methods=[FQI,RFQI,MVR+FQI]"
+METHODS = "eval.methods=[FQI,RFQI,MVR+FQI,MVR+RFQI]"
 #: stacked vs sequential offline weights (batched matmuls round differently; Adam amplifies it
 #: where a gradient is near 0): measured <= 1e-5 after 20 updates
 WEIGHT_ATOL = 1e-4
@@ -80,8 +81,8 @@ def sweeps(tmp_path_factory):
 def test_vectorized_sweep_writes_the_files_and_rows_of_the_plain_multirun(sweeps) -> None:
     plain, vec, out = sweeps
     assert _files(plain) == _files(vec)  # results.csv, report.md, timings.json, config.yaml, .hydra/, run.log
-    assert out.count("2 runs stacked") == 2  # FQI and MVR+FQI
-    assert "offline_rfqi: not stacked, runs per run as usual: tv_floor=state_sample" in out
+    assert out.count("2 runs stacked") == 3  # FQI, RFQI (state-sample floor) and MVR+FQI
+    assert "offline_mvr_rfqi: not stacked, runs per run as usual: k_samples=4" in out
     for seed in (0, 1):
         a, b = _job(plain, seed), _job(vec, seed)
         assert (a / "config.yaml").read_text() == (b / "config.yaml").read_text()
@@ -91,7 +92,7 @@ def test_vectorized_sweep_writes_the_files_and_rows_of_the_plain_multirun(sweeps
         for ra, rb in zip(rows_a, rows_b):
             assert {k: v for k, v in ra.items() if k != "return"} == {k: v for k, v in rb.items() if k != "return"}
             ret_a, ret_b = float(ra["return"]), float(rb["return"])
-            if ra["method"] in ("RFQI", "zero-action"):  # not stacked: the sequential stage, exactly
+            if ra["method"] in ("MVR+RFQI", "zero-action"):  # not stacked: the sequential stage, exactly
                 assert ret_a == ret_b, ra
             else:
                 assert abs(ret_a - ret_b) <= RETURN_RTOL * abs(ret_a), (ra, rb)
@@ -106,8 +107,8 @@ def test_stacked_offline_artefacts_match_the_sequential_ones(sweeps) -> None:
     for seed in (0, 1):
         a, b = _job(plain, seed), _job(vec, seed)
         # the fallback stage is the sequential artefact itself (same content key)
-        assert _artefact(a, "offline_rfqi").name == _artefact(b, "offline_rfqi").name
-        for stage in ("offline_fqi", "offline_mvr_fqi"):
+        assert _artefact(a, "offline_mvr_rfqi").name == _artefact(b, "offline_mvr_rfqi").name
+        for stage in ("offline_fqi", "offline_rfqi", "offline_mvr_fqi"):
             seq, stacked = _artefact(a, stage), _artefact(b, stage)
             # only equal to float rounding: stored under its own key (marked stacked), same files
             assert seq.name != stacked.name

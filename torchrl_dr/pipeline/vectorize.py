@@ -8,9 +8,9 @@ runs of the group at once, by :class:`~torchrl_dr.trainers.vectorized.Vectorized
 
 What can be stacked (:func:`stack_blocker` says why not, and the runner logs it and falls back to
 the ordinary per-run stage): FQI, and RFQI with the single-sample TV target (``k_samples = 0``,
-``divergence = tv``, ``tv_floor`` ``batch`` or ``zero``), on the CPU, with the ``csv`` (or
-``none``) logger and no ``algo.loss_kwargs``. K-sample targets, KL / χ² duals, the
-``state_sample`` TV floor, other devices and other loggers run per run, unchanged.
+``divergence = tv``, any ``tv_floor``), on the CPU, with the ``csv`` (or ``none``) logger and no
+``algo.loss_kwargs``. K-sample targets, KL / χ² duals, other devices and other loggers run per
+run, unchanged.
 
 Artefacts. Run s of a stacked training equals ``OfflineTrainer(seed=s)`` to float rounding only
 (batched matmuls round differently; Adam amplifies the difference where a gradient is near 0:
@@ -83,8 +83,6 @@ def stack_blocker(req: OfflineRequest) -> str | None:
         return f"k_samples={m.k_samples} (the stacked trainer has the single-sample target only)"
     if m.robust and m.divergence != "tv":
         return f"divergence={m.divergence} (the stacked trainer has the single-sample TV target only)"
-    if m.robust and m.tv_floor not in ("batch", "zero"):
-        return f"tv_floor={m.tv_floor} (the stacked trainer has the 'batch' and 'zero' floors only)"
     if req.logger_backend not in STACKABLE_LOGGERS:
         return f"logger.backend={req.logger_backend} (the stacked trainer writes CSV logs only)"
     if dict(algo.loss_kwargs):

@@ -19,8 +19,11 @@ one per run, built as the sequential pipeline builds them (``torch.manual_seed(s
 
 The losses may use angle features (``angle_dims``: the data are mapped once by the loss's
 ``_obs``) and, for RFQI, ``tv_target`` ``"closed_form"`` (no dual network), ``"dual"`` or
-``"dual_clamped"`` with ``tv_floor`` ``"batch"`` or ``"zero"``; ``tv_floor="state_sample"``,
-K-sample targets and the KL / χ² duals are not reimplemented (they raise ``ValueError``).
+``"dual_clamped"`` with any ``tv_floor``: ``"batch"``, ``"zero"`` or ``"state_sample"`` (m = γ
+q_α(V(s_j)) over each run's own fixed uniform state sample and decoder latents, refreshed every
+``floor_every`` updates with the target networks, as :class:`~torchrl_dr.objectives.RFQILoss`
+does; the runs must share ``floor_quantile``, ``floor_every`` and the sample size). K-sample
+targets and the KL / χ² duals are not reimplemented (they raise ``ValueError``).
 
 So run s of a stacked training follows the sequential run with the same seed up to float
 rounding (tests/test_vectorized.py). Runs may differ in seed, radius ρ and discount γ; every
@@ -138,6 +141,7 @@ class VectorizedOfflineTrainer:
         self.value_scale = torch.tensor([float(l.value_scale) for l in losses]) if self.robust else None
         self.tv_floor = first.tv_floor if self.robust else None
         self.tv_target = first.tv_target if self.robust else None
+        self._init_state_floor(losses)
         self._prepare_data(first, data)
         self.loss_generators = [torch.Generator().manual_seed(0) for _ in losses]
         for g, l in zip(self.loss_generators, losses):
@@ -175,8 +179,6 @@ class VectorizedOfflineTrainer:
                 raise ValueError(f"vectorized training supports sample_mode='single' only, got {l.sample_mode!r}")
             if isinstance(l, RFQILoss) and (l.divergence != "tv" or l.per_sample_rho):
                 raise ValueError(f"vectorized RFQI supports the TV dual with a constant rho, got divergence={l.divergence!r}, per_sample_rho={l.per_sample_rho}")
-            if isinstance(l, RFQILoss) and l.tv_floor not in ("batch", "zero"):
-                raise ValueError(f"vectorized RFQI reimplements tv_floor 'batch' / 'zero', got tv_floor={l.tv_floor!r}")
         nets = (("vae_network", ActionVAE), ("actor_network", PerturbationActor), ("qvalue_network", TwinCritic))
         for l in losses:
             uses_dual = isinstance(l, RFQILoss) and l.dual_network is not None
@@ -191,7 +193,7 @@ class VectorizedOfflineTrainer:
                                ("latent_dim", l.vae_network.latent_dim, first.vae_network.latent_dim)):
                 if a != b:
                     raise ValueError(f"runs must share {attr}: {b!r} vs {a!r}")
-            for name in _SAME + (("tv_floor", "tv_target") if isinstance(first, RFQILoss) else ()):
+            for name in _SAME + (("tv_floor", "tv_target", "floor_quantile", "floor_every") if isinstance(first, RFQILoss) else ()):
                 if getattr(l, name) != getattr(first, name):
                     raise ValueError(f"runs must share {name}: {getattr(first, name)!r} vs {getattr(l, name)!r}")
             for box in ("action_box", "observation_box"):
@@ -262,12 +264,16 @@ class VectorizedOfflineTrainer:
         return torch.stack([torch.randn(rows, self.latent_dim, generator=g) for g in self.loss_generators])
 
     @torch.no_grad()
-    def _next_state_value(self, next_obs: Tensor) -> Tensor:
-        """V(s') [S, B]: max over n decoded, perturbed actions of the target critics' λ-mix."""
+    def _next_state_value(self, next_obs: Tensor, latents: Tensor | None = None) -> Tensor:
+        """V(s') [S, B]: max over n decoded, perturbed actions of the target critics' λ-mix.
+
+        ``latents`` [S, B * n, latent_dim] (clipped) replace the decoder latents drawn from the runs'
+        loss generators (the fixed latents of the state-sample floor).
+        """
         S, B, _ = next_obs.shape
         n = self.n_target
         rep = next_obs.repeat_interleave(n, 1)
-        z = self._randn(B * n).clamp(-self.latent_clip, self.latent_clip)
+        z = self._randn(B * n).clamp(-self.latent_clip, self.latent_clip) if latents is None else latents
         ta = [(self.target_actor[2 * i], self.target_actor[2 * i + 1]) for i in range(len(self.target_actor) // 2)]
         tc = [(self.target_critic[2 * i], self.target_critic[2 * i + 1]) for i in range(len(self.target_critic) // 2)]
         block = max(256, 4096 // S)
@@ -279,6 +285,43 @@ class VectorizedOfflineTrainer:
                 q = self._critic(s_blk, a, params=tc).float()
                 mixed.append(self.lmbda * q.min(1).values + (1.0 - self.lmbda) * q.max(1).values)
         return torch.cat(mixed, 1).view(S, B, n).max(-1).values
+
+    # ------------------------------------------------------------------ TV floor over S
+    def _init_state_floor(self, losses: Sequence[FQILoss]) -> None:
+        """Stacks the runs' fixed floor samples and floor state (``tv_floor="state_sample"``)."""
+        self.state_floor = self.robust and self.tv_floor == "state_sample"
+        if not self.state_floor:
+            return
+        shapes = {(tuple(l._floor_features.shape), tuple(l._floor_latents.shape)) for l in losses}
+        if len(shapes) != 1:
+            raise ValueError(f"runs must share the floor sample size (floor_states), got shapes {sorted(shapes)}")
+        values, ages = [l._floor_value for l in losses], {l._floor_age for l in losses}
+        if len(ages) != 1 or len({v is None for v in values}) != 1:
+            raise ValueError(f"runs must start from the same floor schedule: floor ages {sorted(ages)}, "
+                             f"values {values}")
+        self.floor_features = torch.stack([l._floor_features for l in losses])  # [S, n, feature_dim]
+        self.floor_latents = torch.stack([l._floor_latents for l in losses])  # [S, n * n_target, latent_dim]
+        self.floor_quantile, self.floor_every = losses[0].floor_quantile, losses[0].floor_every
+        self.gamma64 = torch.tensor([l.gamma for l in losses], dtype=torch.float64)
+        self.floor_value = None if values[0] is None else torch.tensor(values, dtype=torch.float64)  # [S]
+        self.floor_age = ages.pop()
+
+    @torch.no_grad()
+    def state_sample_floor(self) -> Tensor:
+        """m [S] (float64): γ q_α(V(s_j)) over each run's fixed state sample, with the current target nets."""
+        v = self._next_state_value(self.floor_features, self.floor_latents)
+        return self.gamma64 * torch.quantile(v.double(), self.floor_quantile, dim=1)
+
+    def _floor(self, y: Tensor) -> Tensor:
+        """m [S, 1] of every run for this update (the state-sample estimate ages by one update)."""
+        if self.tv_floor == "batch":
+            return y.min(1, keepdim=True).values
+        if self.tv_floor == "zero":
+            return torch.zeros(self.num_runs, 1)
+        if self.floor_value is None or self.floor_age >= self.floor_every:
+            self.floor_value, self.floor_age = self.state_sample_floor(), 0
+        self.floor_age += 1
+        return self.floor_value.to(y.dtype)[:, None]
 
     # ------------------------------------------------------------------ update
     def sample_indices(self) -> Tensor:
@@ -303,7 +346,7 @@ class VectorizedOfflineTrainer:
             y = self.reward[idx] + self.gamma * self.alive[idx] * self._next_state_value(self.next_obs[idx])
             if self.robust:
                 eta = self._dual(obs, act).detach() if self.uses_dual else None
-                floor = y.min(1, keepdim=True).values if self.tv_floor == "batch" else torch.zeros(self.num_runs, 1)
+                floor = self._floor(y)
                 target = tv_sample_target(y, floor, self.rho, self.tv_target, eta)  # the loss's own TV target
             else:
                 target = y
@@ -400,4 +443,7 @@ class VectorizedOfflineTrainer:
             if self.uses_dual:
                 copy(list(self.dual.parameters()), linears_of(l.dual_network.net), s, 1)
             l.generator.set_state(self.loss_generators[s].get_state())
+            if self.state_floor:
+                l._floor_value = None if self.floor_value is None else float(self.floor_value[s])
+                l._floor_age = self.floor_age
         return self.losses
