@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from collections.abc import Mapping
 from typing import Any, Dict, List, Optional
 
 from torchrl_dr import registry
@@ -250,6 +251,15 @@ class MethodConfig:
         tv_floor_every: updates between refreshes of the ``state_sample`` floor.
         num_target_actions_per_sample: decoded candidate actions per next-state atom in the
             K-sample target (None: the loss's ``num_target_actions``, 10). Fewer bias V(s'_k) low.
+        radius_rule: how rho is chosen, with no true-environment query (robust methods on
+            ``data: model`` only for the last two): ``fixed`` (``rho``), ``calibrated`` (a
+            per-transition rho(s, a) from the GP posterior, as the planners' rule) or ``price``
+            (train at rho -> 0 and at each ``radius_grid`` radius; keep the largest rho whose
+            return on f_hat stays within ``price_fraction`` of the nominal one).
+        radius_grid: candidate radii of the ``price`` rule.
+        price_fraction: allowed relative loss of return on f_hat of the ``price`` rule.
+        price_episodes: episodes on f_hat per candidate of the ``price`` rule.
+        calibration_delta: delta of beta = Phi^-1(1 - delta / (2 d)) (``calibrated`` rule).
     """
 
     enabled: bool = True
@@ -267,6 +277,30 @@ class MethodConfig:
     tv_floor_states: int = 1024
     tv_floor_every: int = 100
     num_target_actions_per_sample: Optional[int] = None
+    radius_rule: str = "fixed"
+    radius_grid: List[float] = field(default_factory=lambda: [0.02, 0.05, 0.1, 0.2, 0.5])
+    price_fraction: float = 0.2
+    price_episodes: int = 16
+    calibration_delta: float = 0.05
+
+
+#: the radius-rule fields of an offline method; left out of its artefact key under the ``fixed``
+#: rule, so the keys (and artefacts) of runs made before the rules existed stay valid
+RADIUS_RULE_FIELDS = ("radius_rule", "radius_grid", "price_fraction", "price_episodes", "calibration_delta")
+
+
+def offline_method_key(method: Mapping[str, Any]) -> Dict[str, Any]:
+    """The record of an offline method's settings that enters its artefact key.
+
+    Args:
+        method: the ``algo.<method>`` settings as a plain mapping.
+
+    Returns:
+        The settings, without :data:`RADIUS_RULE_FIELDS` when ``radius_rule`` is ``fixed`` (or absent).
+    """
+    if method.get("radius_rule", "fixed") == "fixed":
+        return {k: v for k, v in method.items() if k not in RADIUS_RULE_FIELDS}
+    return dict(method)
 
 
 @dataclass
@@ -622,6 +656,7 @@ VALID_CHOICES: Dict[str, List[str]] = {
     "logger.backend": ["csv", "tensorboard", "wandb", "none"],
     "method.tv_target": ["closed_form", "dual_clamped", "dual"],
     "method.tv_floor": ["state_sample", "batch", "zero"],
+    "method.radius_rule": ["fixed", "calibrated", "price"],
     "algo.target_update": ["soft", "hard"],
 }
 
@@ -1084,6 +1119,7 @@ def validate_offline_targets(cfg: Any) -> None:
             raise ValueError(
                 f"algo.{key}.tv_floor_states={m.tv_floor_states!r} and tv_floor_every={m.tv_floor_every!r} must be >= 1"
             )
+        _validate_radius_rule(f"algo.{key}", m)
         if m.num_target_actions_per_sample is not None and m.num_target_actions_per_sample < 1:
             raise ValueError(
                 f"algo.{key}.num_target_actions_per_sample={m.num_target_actions_per_sample!r} must be >= 1 (or null)"
@@ -1096,6 +1132,34 @@ def validate_offline_targets(cfg: Any) -> None:
                 f"are stochastic (env.noise_std={cfg.env.noise_std}, behavior.dataset.model_mode="
                 f"{cfg.behavior.dataset.model_mode!r}); use tv_target=dual_clamped"
             )
+
+
+def _validate_radius_rule(k: str, m: Any) -> None:
+    """Checks an offline method's radius rule (:class:`MethodConfig`), naming the key and its value."""
+    from torchrl_dr.objectives.functional import check_rho
+
+    rules = VALID_CHOICES["method.radius_rule"]
+    if m.radius_rule not in rules:
+        raise ValueError(f"{k}.radius_rule={m.radius_rule!r} is not valid; expected one of {rules}")
+    if m.radius_rule == "fixed":
+        return
+    if not m.robust or m.data != "model":
+        raise ValueError(f"{k}.radius_rule={m.radius_rule!r} needs a robust method on model data (it chooses rho "
+                         f"from the GP f_hat), got robust={m.robust}, data={m.data!r}; use radius_rule=fixed")
+    if m.radius_rule == "price":
+        if len(m.radius_grid) == 0:
+            raise ValueError(f"{k}.radius_grid is empty; the price rule needs at least one radius")
+        for i, r in enumerate(m.radius_grid):
+            try:
+                check_rho(float(r), m.divergence, f"{k}.radius_grid[{i}]")
+            except ValueError as err:
+                raise ValueError(f"{k}.radius_grid[{i}]={r!r} is not a valid {m.divergence} radius: {err}") from None
+        if not m.price_fraction >= 0.0:
+            raise ValueError(f"{k}.price_fraction={m.price_fraction!r} must be >= 0")
+        if m.price_episodes < 1:
+            raise ValueError(f"{k}.price_episodes={m.price_episodes!r} must be >= 1")
+    if m.radius_rule == "calibrated" and not 0.0 < m.calibration_delta < 1.0:
+        raise ValueError(f"{k}.calibration_delta={m.calibration_delta!r} must be in (0, 1)")
 
 
 def perturbation_configs(cfg: Any) -> Dict[str, Any]:

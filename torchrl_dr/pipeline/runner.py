@@ -44,7 +44,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from torchrl_dr import registry
-from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, perturbation_configs, validate
+from torchrl_dr.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, offline_method_key,
+                               perturbation_configs, validate)
 from torchrl_dr.envs import PlanningSimulatorEnv, SimulatorEnv
 from torchrl_dr.eval.harness import EvalMethod, Perturbation
 from torchrl_dr.eval.report import make_report
@@ -327,7 +328,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     algo_common = {k: v for k, v in _plain(cfg.algo).items() if k not in METHOD_LABELS and k not in PLANNER_LABELS}
     backend = str(logger_cfg.get("backend", "csv")) if logger_cfg else "csv"
     requests = [OfflineRequest(
-        name, {"dataset": datasets[(m.data, float(m.epsilon))].key_hash, "method": _plain(m), "algo": algo_common,
+        name, {"dataset": datasets[(m.data, float(m.epsilon))].key_hash, "method": offline_method_key(_plain(m)), "algo": algo_common,
                "seed": seed, **on_dev},
         datasets[(m.data, float(m.epsilon))],
         stages.OfflineStageConfig.from_config(cfg, name, stages.stage_seed(seed, "offline", name)), backend)
@@ -340,7 +341,9 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         name, m, ds = req.name, enabled[req.name], req.dataset
         art = done.get(name) if done else None
         if art is None:
-            art = store.run(req.stage, req.key, stages.offline_stage(ds.path, req.config, logger_for(req.stage)))
+            art = store.run(req.stage, req.key, stages.offline_stage(
+                ds.path, req.config, logger_for(req.stage),
+                (lambda: model_env("mean", "radius")) if m.data == "model" else None))
         upstream = mvr.queries if m.data == "model" else behaviour_queries("true") + ds.queries
         policy = stages.load_offline_policy(art.path, env_cfg, int(cfg.eval.policy_samples), device)
         methods.append(EvalMethod(METHOD_LABELS[name], on_device(policy, device), queries=upstream))

@@ -79,6 +79,8 @@ def stack_blocker(req: OfflineRequest) -> str | None:
     m, algo = req.config.method, req.config.algo
     if torch.device(req.config.device).type != "cpu":
         return f"device={req.config.device} (the stacked trainer runs on the CPU)"
+    if m.robust and m.radius_rule != "fixed":
+        return f"radius_rule={m.radius_rule} (the stacked trainer has a fixed rho per run)"
     if int(m.k_samples) > 0:
         return f"k_samples={m.k_samples} (the stacked trainer has the single-sample target only)"
     if m.robust and m.divergence != "tv":

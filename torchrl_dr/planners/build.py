@@ -233,19 +233,19 @@ def fit_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int, wo
         planner, hist = fit_one("main", None, bool(settings["robust"]))
         info["rho"] = float(settings["rho"]) if settings["robust"] and settings["radius_rule"] == "fixed" else None
     else:  # price of robustness on f_hat
+        from torchrl_dr.theory.radius import price_of_robustness
+
         nominal, _ = fit_one("nominal", None, False)
         r0 = _model_return(nominal, sim, settings, seed)
-        threshold = r0 - float(settings["price_fraction"]) * abs(r0)
-        returns, chosen, smallest = {}, None, None
+        returns, fitted = {}, {}
         for rho in sorted(float(r) for r in settings["radius_grid"]):
-            cand, h = fit_one(f"rho{rho!r}", rho, True)
-            smallest = smallest or (rho, cand, h)
-            returns[repr(rho)] = _model_return(cand, sim, settings, seed)
-            if returns[repr(rho)] >= threshold:
-                chosen, planner, hist = rho, cand, h
-        if chosen is None:  # no radius keeps the price: the smallest one
-            chosen, planner, hist = smallest
-        info.update(rho=chosen, nominal_model_return=r0, model_returns=returns, threshold=threshold)
+            fitted[rho] = fit_one(f"rho{rho!r}", rho, True)
+            returns[rho] = _model_return(fitted[rho][0], sim, settings, seed)
+        # the largest rho within the price (or, if none is, the smallest)
+        chosen, threshold = price_of_robustness(r0, returns, float(settings["price_fraction"]))
+        planner, hist = fitted[chosen]
+        info.update(rho=chosen, nominal_model_return=r0, model_returns={repr(k): v for k, v in returns.items()},
+                    threshold=threshold)
     info.update(fit_seconds=hist.seconds, final_mean_target=hist.mean_value[-1],
                 final_max_change=hist.max_change[-1],
                 projected_fraction=(sum(hist.projected_fraction) / len(hist.projected_fraction)))

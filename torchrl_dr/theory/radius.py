@@ -39,6 +39,7 @@ Glossary (code name -> paper symbol):
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Literal, Protocol
 
 import torch
@@ -254,3 +255,34 @@ class CalibratedRadius:
             raise ValueError(f"quantile must lie in (0, 1], got {quantile!r}")
         r = self(state, action).reshape(-1)
         return float(r.max()) if quantile == 1.0 else float(torch.quantile(r, quantile))
+
+
+def price_of_robustness(nominal_return: float, returns: Mapping[float, float], fraction: float) -> tuple[float, float]:
+    """The "price of robustness" rule: the largest radius whose return stays within a fraction.
+
+    Keeps the largest rho with R(rho) >= R(0) - fraction * |R(0)|, where the returns are measured on
+    the learned model f_hat (no true-environment query). When no radius keeps the price, the
+    smallest radius is returned.
+
+    Args:
+        nominal_return: R(0), the return of the non-robust (rho -> 0) solution.
+        returns: rho -> R(rho) for every candidate radius (at least one).
+        fraction: allowed relative loss (>= 0; 0.2 = 20 %).
+
+    Returns:
+        ``(rho, threshold)``: the chosen radius and R(0) - fraction * |R(0)|.
+
+    Raises:
+        ValueError: no candidate, a negative or non-finite fraction, or a non-finite return.
+    """
+    if len(returns) == 0:
+        raise ValueError("price_of_robustness needs at least one candidate radius")
+    if not (math.isfinite(fraction) and fraction >= 0.0):
+        raise ValueError(f"fraction must be finite and >= 0, got {fraction!r}")
+    bad = {r: v for r, v in [(None, nominal_return), *returns.items()] if not math.isfinite(float(v))}
+    if bad:
+        raise ValueError(f"returns must be finite, got {bad} (None: the nominal return)")
+    threshold = float(nominal_return) - float(fraction) * abs(float(nominal_return))
+    radii = sorted(float(r) for r in returns)
+    kept = [r for r in radii if float(returns[r]) >= threshold]
+    return (kept[-1] if kept else radii[0]), threshold

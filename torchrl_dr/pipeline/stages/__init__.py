@@ -28,6 +28,7 @@ from torchrl_dr.pipeline.stages.offline import (
     build_loss,
     load_offline_policy,
     offline_stage,
+    policy_model_return,
 )
 from torchrl_dr.pipeline.stages.planner import PlannerStageConfig, load_planner_policy, planner_stage
 
@@ -53,6 +54,7 @@ __all__ = [
     "build_loss",
     "offline_stage",
     "load_offline_policy",
+    "policy_model_return",
     "PlannerStageConfig",
     "planner_stage",
     "load_planner_policy",

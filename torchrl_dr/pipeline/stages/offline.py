@@ -9,6 +9,16 @@ K-sample control: the nominal mean over the same K atoms. Rewards are mapped to 
 simulator's ``reward_bounds`` inside the losses; with ``algo.angle_features`` the networks see the
 simulator's angles as (cos, sin).
 
+The radius of a robust method on model data is chosen by its ``radius_rule``, with no
+true-environment query: ``fixed`` (``rho``); ``calibrated`` (a per-transition radius rho(s, a) of
+:func:`torchrl_dr.planners.build.calibrated_rho`, the GP posterior's, stored with each transition
+and read by ``RFQILoss(per_sample_rho=True)``); ``price`` (the price of robustness on f_hat: the
+method is trained at rho -> 0, i.e. its non-robust twin on the same data and budget, and at every
+radius of ``radius_grid``; each policy is rolled ``price_episodes`` episodes on the learned model's
+mean from s_0 ~ P_0, and the largest rho with R(rho) >= R(0) - price_fraction |R(0)| is kept,
+:func:`torchrl_dr.theory.radius.price_of_robustness`). The chosen rho and every candidate's return
+on f_hat are in ``radius.json`` and the stage's meta.
+
 Artefacts written before these settings existed hold no such keys; they are rebuilt with the
 behaviour of that time (dual target, batch floor, raw angles, Polyak tau). :func:`build_loss`
 therefore reads the plain ``method.json`` record (a mapping), while the stage itself reads its
@@ -37,7 +47,7 @@ from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, AlgoConfig, EnvConf
 from torchrl_dr.data import load_dataset
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, as_record, build_simulator
 
-__all__ = ["OfflineStageConfig", "algo_record", "build_loss", "offline_stage", "load_offline_policy"]
+__all__ = ["OfflineStageConfig", "algo_record", "build_loss", "offline_stage", "load_offline_policy", "policy_model_return"]
 
 #: default number of candidate actions the BCQ evaluation policy decodes per state
 #: (``eval.policy_samples``; the released RFQI ``select_action`` decodes 100).
@@ -127,58 +137,161 @@ def build_loss(method: MethodLike, algo: Union[AlgoConfig, Mapping[str, Any]], e
                   floor_quantile=float(method.get("tv_floor_quantile", 0.0)),
                   floor_states=int(method.get("tv_floor_states", 1024)),
                   floor_every=int(method.get("tv_floor_every", 100)))
+        # the calibrated rule reads rho(s, a) from every transition (stored under "rho")
+        per_sample = method.get("radius_rule", "fixed") == "calibrated"
         loss = RFQILoss(sim.state_dim, sim.action_dim, divergence=method["divergence"], rho=float(method["rho"]),
-                        sample_mode=mode, **tv, **kwargs)
+                        sample_mode=mode, **({"per_sample_rho": True} if per_sample else {}), **tv, **kwargs)
     else:
         loss = FQILoss(sim.state_dim, sim.action_dim, sample_mode=mode, **kwargs)
     loss.make_value_estimator(gamma=float(algo["gamma"]))
     return loss
 
 
+@torch.no_grad()
+def policy_model_return(policy: nn.Module, env: Any, episodes: int) -> float:
+    """Mean undiscounted return of ``policy`` over ``episodes`` episodes on the learned env.
+
+    Args:
+        policy: TensorDict policy (``observation`` -> ``action``), run deterministically.
+        env: a batch-unlocked env (the ``GPModelEnv`` on f_hat's mean), freshly seeded: the
+            episodes start from s_0 ~ P_0 drawn with its generator.
+        episodes: parallel episodes B, each ``env.simulator.horizon`` steps long.
+
+    Returns:
+        The mean return over the B episodes, in simulator reward units.
+    """
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    td = env.reset(TensorDict({}, batch_size=[int(episodes)]))
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        out = env.rollout(int(env.simulator.horizon), policy, tensordict=td, auto_reset=False,
+                          break_when_any_done=False)
+    return float(out["next", "reward"].sum(-2).double().mean())
+
+
+def _with_calibrated_rho(rb: Any, model: Any, method: Mapping[str, Any]) -> tuple[Any, dict]:
+    """The dataset in memory with ``rho`` = rho(s, a) of the calibrated rule per transition."""
+    from torchrl.data import TensorDictReplayBuffer, TensorStorage
+
+    from torchrl_dr.planners.build import calibrated_rho
+
+    data = rb.storage.get(slice(0, len(rb))).to_tensordict()
+    radius = calibrated_rho(model, str(method["divergence"]), float(method["calibration_delta"]))
+    obs, act = data["observation"].to(torch.float64), data["action"].to(torch.float64)
+    rho = torch.cat([radius(o, a) for o, a in zip(obs.split(65536), act.split(65536))]).to(torch.float32)
+    data["rho"] = rho[:, None]
+    stats = {"min": float(rho.min()), "median": float(rho.median()), "mean": float(rho.mean()), "max": float(rho.max())}
+    return TensorDictReplayBuffer(storage=TensorStorage(data)), stats
+
+
 def offline_stage(dataset_path: Path, config: OfflineStageConfig,
-                  logger_factory: Callable[[Path], Logger | None] | None = None) -> StageFn:
+                  logger_factory: Callable[[Path], Logger | None] | None = None,
+                  model_env_factory: Callable[[], tuple[Any, Any]] | None = None) -> StageFn:
     """Stage function: trains one method on the dataset at ``dataset_path``; writes ``loss.pt``.
 
     Training runs in :class:`torchrl_dr.trainers.OfflineTrainer` (fused Adam, ``SoftUpdate`` or
     ``HardUpdate`` of the target networks, checkpoints in the stage's work directory so an
-    interrupted run resumes where it stopped).
+    interrupted run resumes where it stopped; under the ``price`` rule each candidate radius has
+    its own checkpoints, so a resume skips the finished candidates' updates).
 
     Args:
         dataset_path: the ``dataset_*`` artefact directory.
         config: the stage's settings.
         logger_factory: ``artefact_dir -> Logger`` (see :func:`torchrl_dr.loggers.make_logger`);
-            default: TorchRL ``CSVLogger`` logs in the artefact (``logs/train/scalars/``).
+            default: TorchRL ``CSVLogger`` logs in the artefact (``logs/train/scalars/``). Under
+            the ``price`` rule it logs the chosen radius's training; every candidate also writes
+            CSV logs to ``logs/price_<candidate>/``.
+        model_env_factory: ``() -> (env, sim)``, the learned env on f_hat's mean with a fixed seed
+            (never querying ``sim``); needed by the ``calibrated`` (its GP) and ``price`` (its
+            rollouts) radius rules.
 
     Returns:
-        The stage function; ``meta`` holds ``queries`` (0), ``updates``, ``update_s`` and the
-        last logged metrics (``final``).
+        The stage function; ``meta`` holds ``queries`` (0), ``updates`` (summed over the price
+        rule's candidates), ``update_s``, the last logged metrics (``final``) and, for a
+        ``calibrated`` or ``price`` rule, ``radius`` (what ``radius.json`` holds).
+
+    Raises:
+        ValueError: a ``calibrated`` or ``price`` rule without ``model_env_factory``.
     """
     method, algo, seed = config.method, config.algo, config.seed
     method_rec, algo_rec, env_rec = as_record(method), algo_record(algo), as_record(config.env)
+    rule = method.radius_rule if method.robust else "fixed"
+    if rule != "fixed" and model_env_factory is None:
+        raise ValueError(f"radius_rule={rule!r} needs model_env_factory (the learned env on f_hat)")
 
-    def run(out: Path, work: Path) -> dict[str, Any]:
+    def train(record: Mapping[str, Any], rb: Any, work: Path, logger: Logger | None, log_dir: Path | None):
         from torchrl_dr.trainers import OfflineTrainer
 
         torch.manual_seed(seed)
-        rb = load_dataset(dataset_path)
-        loss = build_loss(method_rec, algo_rec, env_rec, seed)
-        logger = logger_factory(out) if logger_factory is not None else None
+        loss = build_loss(record, algo_rec, env_rec, seed)
         device = torch.device(config.device)
         trainer = OfflineTrainer(
             loss, rb, total_updates=method.steps, batch_size=method.batch_size, lr=algo.lr,
             tau=algo.tau, target_update=algo.target_update, target_update_period=algo.target_update_period,
-            adam_impl="fused", logger=logger, log_dir=out / "logs" if logger_factory is None else None,
-            exp_name="train", log_every=algo.log_every, checkpoint_dir=work, checkpoint_every=algo.checkpoint_every,
+            adam_impl="fused", logger=logger, log_dir=log_dir, exp_name="train", log_every=algo.log_every,
+            checkpoint_dir=work, checkpoint_every=algo.checkpoint_every,
             resume=True, progress_bar=config.progress, seed=seed, device=None if device.type == "cpu" else device,
         )
         t0 = time.perf_counter()
         final = trainer.train()
-        update_s = time.perf_counter() - t0
+        return loss, trainer.updates, time.perf_counter() - t0, {k: float(v) for k, v in (final or {}).items()}
+
+    def write(out: Path, loss: nn.Module, record: Mapping[str, Any]) -> None:
         save_atomic(loss.state_dict(), out / "loss.pt")
         (out / "method.json").write_text(json.dumps(
-            {"method": method_rec, "algo": algo_rec, "env": env_rec, "seed": seed}, default=str))
-        return {"queries": 0, "updates": trainer.updates, "update_s": update_s,
-                "final": {k: float(v) for k, v in (final or {}).items()}}
+            {"method": dict(record), "algo": algo_rec, "env": env_rec, "seed": seed}, default=str))
+
+    def run(out: Path, work: Path) -> dict[str, Any]:
+        rb = load_dataset(dataset_path)
+        logger = logger_factory(out) if logger_factory is not None else None
+        log_dir = out / "logs" if logger_factory is None else None
+        if rule == "fixed":
+            loss, updates, update_s, final = train(method_rec, rb, work, logger, log_dir)
+            write(out, loss, method_rec)
+            return {"queries": 0, "updates": updates, "update_s": update_s, "final": final}
+        env, _ = model_env_factory()
+        if rule == "calibrated":
+            rb, stats = _with_calibrated_rho(rb, env.world_model, method_rec)
+            loss, updates, update_s, final = train(method_rec, rb, work, logger, log_dir)
+            info = {"radius_rule": "calibrated", "calibration_delta": float(method.calibration_delta), "rho_stats": stats}
+            write(out, loss, method_rec)
+            (out / "radius.json").write_text(json.dumps(info, indent=2, sort_keys=True))
+            return {"queries": 0, "updates": updates, "update_s": update_s, "final": final, "radius": info}
+        return _price_rule(out, work, rb, logger, train, write)
+
+    def _price_rule(out: Path, work: Path, rb: Any, logger: Logger | None, train, write) -> dict[str, Any]:
+        from torchrl_dr.theory.radius import price_of_robustness
+
+        def candidate(tag: str, record: Mapping[str, Any]) -> tuple[nn.Module, float, float, int, dict]:
+            loss, updates, update_s, final = train(record, rb, work / tag, None, out / "logs" / f"price_{tag}")
+            env, _ = model_env_factory()  # the same seed for every candidate: the same s_0
+            policy = loss.policy(num_samples=POLICY_SAMPLES, seed=seed)
+            return loss, policy_model_return(policy, env, method.price_episodes), update_s, updates, final
+
+        nominal_rec = {**method_rec, "robust": False}
+        _, r0, total_s, total_updates, _ = candidate("nominal", nominal_rec)
+        returns, trained = {}, {}
+        for rho in sorted(float(r) for r in method.radius_grid):
+            record = {**method_rec, "rho": rho}
+            loss, ret, s_, n_, final = candidate(f"rho{rho!r}", record)
+            returns[rho], trained[rho] = ret, (loss, record, final)
+            total_s, total_updates = total_s + s_, total_updates + n_
+        chosen, threshold = price_of_robustness(r0, returns, float(method.price_fraction))
+        loss, record, final = trained[chosen]
+        if logger is not None:  # the chosen candidate's final metrics, in the run's own logger
+            for k, v in final.items():
+                logger.log_scalar(k, v, step=int(method.steps))
+        elif (out / "logs" / f"price_rho{chosen!r}").exists():
+            import shutil
+
+            shutil.copytree(out / "logs" / f"price_rho{chosen!r}", out / "logs", dirs_exist_ok=True)
+        write(out, loss, record)
+        info = {"radius_rule": "price", "rho": chosen, "nominal_model_return": r0, "threshold": threshold,
+                "model_returns": {repr(k): v for k, v in returns.items()}, "price_fraction": float(method.price_fraction),
+                "price_episodes": int(method.price_episodes)}
+        (out / "radius.json").write_text(json.dumps(info, indent=2, sort_keys=True))
+        return {"queries": 0, "updates": total_updates, "update_s": total_s, "final": final, "radius": info}
 
     return run
 
