@@ -235,6 +235,11 @@ _PRESETS: list[tuple[str, Preset]] = [
         "issue 13 item 4: the paper's Pendulum rows rerun with the defaults chosen on 3 seeds (Polyak 0.005, "
         "angle features, closed-form TV target, floor over S), on the study's artefacts; merge with "
         "merge.py pendulum i13_defaults_soft --keep-old-as unrepaired")),
+    ("i13_mvr_rfqi_price", _p("pendulum", "i13_mvr_rfqi_price", [
+        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.radius_rule=price",
+        "algo.mvr_rfqi.radius_grid=[0.02,0.05,0.1,0.3]"],
+        "issue 13 item 3: MVR+RFQI 5000 x 100 at the radius the price-of-robustness rule chooses on f_hat "
+        "(20 %; nominal = the same budget at rho -> 0), main's defaults, on the study's artefacts", seeds=(0,))),
     ("i13_defaults_cartpole", _p("cartpole", "i13_defaults_cartpole", [
         "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+RFQI,MVR+FQI,RFQI,FQI]"],
