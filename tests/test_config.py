@@ -178,3 +178,19 @@ def test_a_logger_backend_that_is_not_installed_fails_validation(monkeypatch):
     cfg.logger.backend = "wandb"
     with pytest.raises(ValueError, match="logger.backend='wandb' needs the wandb package"):
         validate(cfg)
+
+
+def test_model_std_scale_is_checked_and_kept_out_of_default_dataset_keys():
+    from torchrl_dr.config import DatasetConfig, dataset_key
+    from torchrl_dr.pipeline.stages.common import as_record
+
+    record = as_record(DatasetConfig())
+    assert "model_std_scale" in record and "model_std_scale" not in dataset_key(record)  # earlier keys stay valid
+    assert dataset_key({**record, "model_std_scale": 2.0})["model_std_scale"] == 2.0
+    with pytest.raises(ValueError, match=r"model_std_scale=2.0 scales sigma_n, which only enters with "
+                                         r"behavior.dataset.include_model_std=true"):
+        validate(_compose(["experiment=smoke", "behavior.dataset.model_std_scale=2.0"]))
+    with pytest.raises(ValueError, match=r"model_std_scale=-1.0 must be finite and >= 0"):
+        validate(_compose(["experiment=smoke", "behavior.dataset.include_model_std=true",
+                           "behavior.dataset.model_std_scale=-1.0"]))
+    validate(_compose(["experiment=smoke", "behavior.dataset.include_model_std=true", "behavior.dataset.model_std_scale=3.0"]))

@@ -194,3 +194,37 @@ def test_project_to_state_box_keeps_states_in_S_and_rewards_in_bounds():
     assert env.num_predicted == 2 * 40 * 256 * 4  # two steps a loop, 1 state + 3 samples each
     assert raw.projected_fraction is None and raw.num_projected == 0
     assert sim.num_queries == 20
+
+
+def test_model_std_scale_sets_the_epistemic_spread(trained):
+    """K samples of N(mu_n, sigma^2 + beta^2 sigma_n^2): same draws, deviations scaled exactly."""
+    sim, model = trained["pendulum"]
+    g = torch.Generator().manual_seed(3)
+    state = sim.sample_initial_state(5, generator=g)
+    action = torch.rand(5, 1, generator=g) * 4 - 2
+    x = model.normalize_input(state, action)
+    mean, var = model.posterior(x, return_var=True)
+    sigma2 = model.noise_std.to(torch.float64) ** 2
+
+    def deviations(**kw):
+        env = GPModelEnv(model, sim, mode="mean", num_samples=6, seed=0, **kw)
+        td = env.reset(TensorDict({"observation": state}, batch_size=[5]), set_state=True)
+        td["action"] = action
+        samples = env.step(td)["next", "observation_samples"].to(torch.float64)  # [5, 6, ds]
+        return samples - samples.mean(-2, keepdim=True)
+
+    base = deviations(include_model_std=True)
+    assert torch.equal(deviations(include_model_std=True, model_std_scale=1.0), base)  # the default
+    # beta = 0: the noise alone, as include_model_std=False
+    assert torch.allclose(deviations(include_model_std=True, model_std_scale=0.0), deviations(), atol=1e-12)
+    beta = 3.0
+    ratio = ((sigma2 + beta**2 * var) / (sigma2 + var)).sqrt()  # per state and dim, in delta units
+    scaled = deviations(include_model_std=True, model_std_scale=beta)
+    # angles are wrapped after sampling; compare the angular velocity (dim 1), never wrapped
+    expected = base[..., 1] * ratio[:, None, 1]  # the delta's de-normalisation is affine: ratios carry over
+    assert not torch.allclose(scaled[..., 1], base[..., 1], rtol=1e-3)
+    assert torch.allclose(scaled[..., 1], expected, rtol=1e-4, atol=1e-5)  # samples are stored in float32
+    with pytest.raises(ValueError, match="model_std_scale must be finite and >= 0"):
+        GPModelEnv(model, sim, include_model_std=True, model_std_scale=-1.0)
+    with pytest.raises(ValueError, match="only enters with include_model_std=True"):
+        GPModelEnv(model, sim, model_std_scale=2.0)

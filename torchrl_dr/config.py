@@ -196,12 +196,24 @@ class DatasetConfig:
         include_model_std: add the GP posterior variance sigma_n^2(s, a) to the variance of
             P_f_hat (for ``sample`` mode and the K next-state samples); default: sigma = the GP's
             noise std only.
+        model_std_scale: beta of that epistemic spread, variance sigma^2 + beta^2 sigma_n^2
+            (``include_model_std`` only; default 1). Left out of the dataset's artefact key at 1.
     """
 
     num_transitions: int = 1000000
     num_envs: int = 1000
     model_mode: str = "mean"
     include_model_std: bool = False
+    model_std_scale: float = 1.0
+
+
+def dataset_key(dataset: Mapping[str, Any]) -> Dict[str, Any]:
+    """The record of ``behavior.dataset`` that enters a dataset's artefact key.
+
+    ``model_std_scale`` is left out at its default 1 (so the keys of datasets made before it existed
+    stay valid).
+    """
+    return {k: v for k, v in dataset.items() if not (k == "model_std_scale" and float(v) == 1.0)}
 
 
 @dataclass
@@ -818,6 +830,12 @@ def _validate_choices(cfg: Any) -> None:
     _choice("collector.strategy", cfg.collector.strategy)
     _choice("behavior.kind", cfg.behavior.kind)
     _choice("behavior.dataset.model_mode", cfg.behavior.dataset.model_mode)
+    beta = cfg.behavior.dataset.model_std_scale
+    if not (math.isfinite(beta) and beta >= 0.0):
+        raise ValueError(f"behavior.dataset.model_std_scale={beta!r} must be finite and >= 0")
+    if beta != 1.0 and not cfg.behavior.dataset.include_model_std:
+        raise ValueError(f"behavior.dataset.model_std_scale={beta!r} scales sigma_n, which only enters with "
+                         "behavior.dataset.include_model_std=true")
     if "logger" in cfg:
         _choice("logger.backend", cfg.logger.backend)
         _check_logger_installed(cfg.logger.backend)

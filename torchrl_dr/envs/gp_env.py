@@ -22,6 +22,8 @@ projection is counted, not silent: :attr:`GPModelEnv.num_projected` of
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -66,6 +68,8 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         num_samples: K next-state samples per step (0: none).
         noise_std: σ of P_f̂ in normalised delta units, scalar or [ds] (default: the GP's √λ).
         include_model_std: add the posterior variance σ_n² to the sampling variance.
+        model_std_scale: β of the epistemic spread with ``include_model_std``: the sampling
+            variance is σ² + β²σ_n² (default 1; 0 gives σ² alone). Must be finite and >= 0.
         project_to_state_box: project predicted next states (and samples) onto S =
             ``simulator.state_bounds`` and compute the reward on the projected state; the moved
             predictions are counted in :attr:`num_projected`.
@@ -93,6 +97,7 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         num_samples: int = 0,
         noise_std: float | torch.Tensor | None = None,
         include_model_std: bool = False,
+        model_std_scale: float = 1.0,
         project_to_state_box: bool = False,
         seed: int | None = None,
         device: torch.device | str | None = "cpu",
@@ -102,6 +107,12 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
             raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
         if not isinstance(num_samples, int) or isinstance(num_samples, bool) or num_samples < 0:
             raise ValueError(f"num_samples must be an int >= 0, got {num_samples!r}")
+        if not (math.isfinite(float(model_std_scale)) and float(model_std_scale) >= 0.0):
+            raise ValueError(f"model_std_scale must be finite and >= 0, got {model_std_scale!r}")
+        if float(model_std_scale) != 1.0 and not include_model_std:
+            raise ValueError(f"model_std_scale={model_std_scale!r} scales sigma_n, which only enters with "
+                             "include_model_std=True")
+        self.model_std_scale = float(model_std_scale)
         if not isinstance(model, GPDynamicsModel):
             self._init_general(model, simulator, mode, num_samples, noise_std, include_model_std, project_to_state_box,
                                seed, device, batch_size)
@@ -259,7 +270,8 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         mean, var = m.posterior(x, return_var=need_std and self.include_model_std)
         s64 = state.to(torch.float64)
         if need_std:
-            std = (self.noise_std**2 + (var if var is not None else 0.0)).sqrt().expand_as(mean)
+            epistemic = self.model_std_scale**2 * var if var is not None else 0.0
+            std = (self.noise_std**2 + epistemic).sqrt().expand_as(mean)
         if self.mode == "mean":
             next_state = m.denormalize_delta(s64, mean)
         else:

@@ -44,7 +44,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from torchrl_dr import registry
-from torchrl_dr.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, offline_method_key,
+from torchrl_dr.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, dataset_key, offline_method_key,
                                perturbation_configs, validate)
 from torchrl_dr.envs import PlanningSimulatorEnv, SimulatorEnv
 from torchrl_dr.eval.harness import EvalMethod, Perturbation
@@ -255,7 +255,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         sim = stages.build_simulator(env_cfg)  # the model env never queries it: its counter stays 0
         env = stages.make_model_env(model, sim, mode, stages.stage_seed(seed, "model_env", tag), num_samples,
                                     bool(cfg.behavior.dataset.include_model_std),
-                                    bool(cfg.model.project_to_state_box))
+                                    bool(cfg.model.project_to_state_box), float(cfg.behavior.dataset.model_std_scale))
         return env, sim
 
     def true_env(tag: str = "env"):
@@ -314,7 +314,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         needs[key] = max(needs.get(key, 0), int(m.k_samples))
     datasets: dict[tuple[str, float], Artefact] = {}
     for (source, eps), k in sorted(needs.items()):
-        key = {"source": source, "epsilon": eps, "k_samples": k, "dataset": dataset_cfg,
+        key = {"source": source, "epsilon": eps, "k_samples": k, "dataset": dataset_key(dataset_cfg),
                "behavior": behaviour_hash("model" if source == "model" else "true"),
                "upstream": mvr.key_hash if source == "model" else None, **common_key}
         env_factory = (lambda k=k: model_env(cfg.behavior.dataset.model_mode, "data", k)) if source == "model" else (

@@ -147,7 +147,8 @@ def load_gp_model(path: Path | str, env_cfg: EnvLike, device: str | torch.device
 
 
 def make_model_env(model: Any, sim: Simulator, mode: str, seed: int, num_samples: int = 0,
-                   include_model_std: bool = False, project_to_state_box: bool = True) -> EnvBase:
+                   include_model_std: bool = False, project_to_state_box: bool = True,
+                   model_std_scale: float = 1.0) -> EnvBase:
     """The learned environment (``GPModelEnv``) on f_hat_n with P^o's reward, horizon, s_0 law.
 
     Args:
@@ -157,6 +158,7 @@ def make_model_env(model: Any, sim: Simulator, mode: str, seed: int, num_samples
         seed: seed of the env's generator.
         num_samples: K next-state samples per step from P_f_hat(s, a) (0 = none).
         include_model_std: add sigma_n^2 to the sampling variance of P_f_hat.
+        model_std_scale: beta, the variance then being sigma^2 + beta^2 sigma_n^2.
         project_to_state_box: project predicted next states onto the state space S (the box
             ``sim.state_bounds``), see :class:`~torchrl_dr.envs.GPModelEnv`.
 
@@ -166,4 +168,5 @@ def make_model_env(model: Any, sim: Simulator, mode: str, seed: int, num_samples
     from torchrl_dr.envs import GPModelEnv
 
     return GPModelEnv(model, sim, mode=mode, seed=seed, num_samples=int(num_samples),
-                      include_model_std=include_model_std, project_to_state_box=project_to_state_box)
+                      include_model_std=include_model_std, model_std_scale=float(model_std_scale),
+                      project_to_state_box=project_to_state_box)
