@@ -40,7 +40,7 @@ from torchrl_dr.data.keys import TRANSITION_KEYS
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
 
-__all__ = ["train_sac"]
+__all__ = ["train_sac", "build_sac_loss"]
 
 
 def _env_dims(env: EnvBase) -> tuple[int, torch.Tensor, torch.Tensor]:
@@ -49,6 +49,37 @@ def _env_dims(env: EnvBase) -> tuple[int, torch.Tensor, torch.Tensor]:
     low = spec.space.low.reshape(-1, spec.shape[-1])[0]
     high = spec.space.high.reshape(-1, spec.shape[-1])[0]
     return obs_dim, low, high
+
+
+def build_sac_loss(env: EnvBase, hidden: Sequence[int], gamma: float,
+                   device: str | torch.device = "cpu") -> tuple[ProbabilisticActor, SACLoss, torch.Tensor, torch.Tensor]:
+    """SAC's actor and ``SACLoss`` for ``env``, built as :func:`train_sac` builds them.
+
+    The networks are initialised from torch's global generator (actor first, then the critic).
+
+    Args:
+        env: supplies the observation dimension and the action box.
+        hidden: hidden layer widths of actor and critics.
+        gamma: discount of the TD(0) value estimator.
+        device: where the networks and the loss go.
+
+    Returns:
+        ``(actor, loss, low, high)``: the acting actor (it shares the loss's parameters) and the
+        action box on the CPU.
+    """
+    device = torch.device(device)
+    obs_dim, low, high = _env_dims(env)
+    actor = make_sac_actor(obs_dim, low.to(device), high.to(device), hidden).to(device)
+    qvalue = make_sac_qvalue(obs_dim, low.numel(), hidden).to(device)
+    with torch.no_grad():
+        probe = TensorDict({"observation": torch.zeros(1, obs_dim, device=device)}, [1], device=device)
+        actor(probe)
+        qvalue(probe)
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0,
+                   action_spec=env.action_spec_unbatched if hasattr(env, "action_spec_unbatched") else env.action_spec)
+    loss.make_value_estimator(gamma=gamma)
+    loss.to(device)
+    return actor, loss, low, high
 
 
 def train_sac(
@@ -127,17 +158,7 @@ def train_sac(
                     ("frames_per_batch", frames_per_batch), ("checkpoint_every", checkpoint_every)):
         if v <= 0:
             raise ValueError(f"{name} must be > 0, got {v}")
-    obs_dim, low, high = _env_dims(env)
-    actor = make_sac_actor(obs_dim, low.to(device), high.to(device), hidden).to(device)
-    qvalue = make_sac_qvalue(obs_dim, low.numel(), hidden).to(device)
-    with torch.no_grad():
-        probe = TensorDict({"observation": torch.zeros(1, obs_dim, device=device)}, [1], device=device)
-        actor(probe)
-        qvalue(probe)
-    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0,
-                   action_spec=env.action_spec_unbatched if hasattr(env, "action_spec_unbatched") else env.action_spec)
-    loss.make_value_estimator(gamma=gamma)
-    loss.to(device)
+    actor, loss, low, high = build_sac_loss(env, hidden, gamma, device)
     updater = SoftUpdate(loss, tau=tau)
     optim = make_adam(loss.parameters(), lr, "fused")
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(min(buffer_size, total_steps)), batch_size=batch_size)
