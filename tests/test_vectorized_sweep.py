@@ -1,12 +1,17 @@
 """Vectorized hydra sweeps (``-m seed=0,1 vectorize=[seed]``) against the plain multirun.
 
 The same tiny sweep (2 seeds; FQI, RFQI, MVR+FQI, MVR+RFQI) runs twice through ``python -m torchrl_dr.run -m``:
-plainly (one job per seed) and with ``vectorize=[seed]`` (one job; FQI, RFQI with its default
-``tv_floor=state_sample`` and MVR+FQI stacked; smoke's K-sample KL MVR+RFQI is not stackable: it
-falls back to its per-run stage).
+plainly (one job per seed) and with ``vectorize=[seed]`` (one job; both SAC stages stacked
+(``train_sac_stacked``); FQI, RFQI with its default ``tv_floor=state_sample`` and MVR+FQI stacked;
+smoke's K-sample KL MVR+RFQI is not stackable: it falls back to its per-run stage).
 Both must write the same files in the same directories, the same CSV rows (methods,
-perturbation points, episodes, seeds, query counts), the fallback stage's exact sequential
-result, and stacked weights equal to the sequential ones to float rounding.
+perturbation points, episodes, seeds, query counts) and the same zero-action returns.
+
+Every method now trains on data of a stacked SAC policy. A stacked SAC run draws its sequential
+run's random numbers but is that run only in distribution in general (tests/test_sac_stacked.py
+compares batches of runs); at this sweep's tiny budget (100 updates) it still tracks it to float
+rounding (actor weights measured <= 3e-7 apart), so the weights and returns downstream are
+compared with tolerances, not exactly.
 """
 
 from __future__ import annotations
@@ -35,10 +40,13 @@ TINY = [
     "eval.perturbations.length.values=[0.5]", "eval.plot=false", "eval.episodes=1", "num_threads=1",
 ]
 METHODS = "eval.methods=[FQI,RFQI,MVR+FQI,MVR+RFQI]"
-#: stacked vs sequential offline weights (batched matmuls round differently; Adam amplifies it
-#: where a gradient is near 0): measured <= 1e-5 after 20 updates
+#: stacked vs sequential SAC actors after 100 updates (StackedSAC vs SACLoss, same random numbers):
+#: measured <= 3e-7
+SAC_ATOL = 1e-5
+#: stacked vs sequential offline weights (batched matmuls round differently, the datasets come from
+#: those SAC policies; Adam amplifies it where a gradient is near 0): measured <= 1.4e-5 after 20 updates
 WEIGHT_ATOL = 1e-4
-#: returns of the evaluated policies built from those weights: measured <= 1e-7 relative here
+#: returns of the evaluated policies built from those weights: measured <= 2e-5 relative here
 RETURN_RTOL = 1e-3
 
 
@@ -81,7 +89,9 @@ def sweeps(tmp_path_factory):
 def test_vectorized_sweep_writes_the_files_and_rows_of_the_plain_multirun(sweeps) -> None:
     plain, vec, out = sweeps
     assert _files(plain) == _files(vec)  # results.csv, report.md, timings.json, config.yaml, .hydra/, run.log
-    assert out.count("2 runs stacked") == 3  # FQI, RFQI (state-sample floor) and MVR+FQI
+    assert out.count("2 runs stacked") == 5  # both SAC stages; FQI, RFQI (state-sample floor) and MVR+FQI
+    assert "[vectorize] behavior_model: 2 runs stacked (SAC), 100 updates each" in out
+    assert "[vectorize] baseline_true: 2 runs stacked (SAC), 100 updates each" in out
     assert "offline_mvr_rfqi: not stacked, runs per run as usual: k_samples=4" in out
     for seed in (0, 1):
         a, b = _job(plain, seed), _job(vec, seed)
@@ -92,7 +102,7 @@ def test_vectorized_sweep_writes_the_files_and_rows_of_the_plain_multirun(sweeps
         for ra, rb in zip(rows_a, rows_b):
             assert {k: v for k, v in ra.items() if k != "return"} == {k: v for k, v in rb.items() if k != "return"}
             ret_a, ret_b = float(ra["return"]), float(rb["return"])
-            if ra["method"] in ("MVR+RFQI", "zero-action"):  # not stacked: the sequential stage, exactly
+            if ra["method"] == "zero-action":  # trains nothing: exactly
                 assert ret_a == ret_b, ra
             else:
                 assert abs(ret_a - ret_b) <= RETURN_RTOL * abs(ret_a), (ra, rb)
@@ -106,16 +116,23 @@ def test_stacked_offline_artefacts_match_the_sequential_ones(sweeps) -> None:
     plain, vec, _ = sweeps
     for seed in (0, 1):
         a, b = _job(plain, seed), _job(vec, seed)
-        # the fallback stage is the sequential artefact itself (same content key)
-        assert _artefact(a, "offline_mvr_rfqi").name == _artefact(b, "offline_mvr_rfqi").name
-        for stage in ("offline_fqi", "offline_rfqi", "offline_mvr_fqi"):
+        # the fallback stage is the per-run stage (its key unmarked), on the dataset of the
+        # stacked behaviour policy (the only entry of its key that differs)
+        seq, fallback = _artefact(a, "offline_mvr_rfqi"), _artefact(b, "offline_mvr_rfqi")
+        seq_key, fb_key = (json.loads((p / "meta.json").read_text())["key"] for p in (seq, fallback))
+        assert "stacked" not in fb_key and seq_key["dataset"] != fb_key["dataset"]
+        assert {k: v for k, v in seq_key.items() if k != "dataset"} == {k: v for k, v in fb_key.items() if k != "dataset"}
+        for stage in ("offline_fqi", "offline_rfqi", "offline_mvr_fqi", "offline_mvr_rfqi"):
             seq, stacked = _artefact(a, stage), _artefact(b, stage)
-            # only equal to float rounding: stored under its own key (marked stacked), same files
-            assert seq.name != stacked.name
             meta = json.loads((stacked / "meta.json").read_text())
-            assert meta["key"]["stacked"] is True and meta["stacked"]["runs"] == 2
             seq_meta = json.loads((seq / "meta.json").read_text())
-            assert {k: v for k, v in meta["key"].items() if k != "stacked"} == seq_meta["key"]
+            if stage != "offline_mvr_rfqi":
+                # only equal to float rounding: stored under its own key (marked stacked), same files
+                assert seq.name != stacked.name
+                assert meta["key"]["stacked"] is True and meta["stacked"]["runs"] == 2
+                # the sequential key, but for the dataset of the stacked SAC policy
+                assert {k: v for k, v in meta["key"].items() if k not in ("stacked", "dataset")} == {
+                    k: v for k, v in seq_meta["key"].items() if k != "dataset"}
             assert set(meta["files"]) == set(seq_meta["files"])
             assert (seq / "method.json").read_text() == (stacked / "method.json").read_text()
             wa, wb = load_tensors(seq / "loss.pt", "seq"), load_tensors(stacked / "loss.pt", "stacked")
@@ -127,6 +144,68 @@ def test_stacked_offline_artefacts_match_the_sequential_ones(sweeps) -> None:
     w0 = load_tensors(_artefact(_job(vec, 0), "offline_fqi") / "loss.pt", "a")
     w1 = load_tensors(_artefact(_job(vec, 1), "offline_fqi") / "loss.pt", "b")
     assert any(not torch.equal(v, w1[k]) for k, v in w0.items() if isinstance(v, torch.Tensor))
+
+
+@pytest.mark.timeout(600)
+def test_stacked_sac_artefacts_have_the_layout_of_the_sequential_ones(sweeps) -> None:
+    plain, vec, _ = sweeps
+    for seed in (0, 1):
+        a, b = _job(plain, seed), _job(vec, seed)
+        for stage, queries in (("behavior_model", 0), ("baseline_true", 60)):
+            seq, stacked = _artefact(a, stage), _artefact(b, stage)
+            assert seq.name != stacked.name  # its own key: a later plain run recomputes it
+            meta, seq_meta = (json.loads((p / "meta.json").read_text()) for p in (stacked, seq))
+            assert meta["key"] == {**seq_meta["key"], "stacked": True}
+            assert meta["stacked"]["runs"] == 2 and set(meta) == set(seq_meta) | {"stacked"}
+            assert set(meta["files"]) == set(seq_meta["files"])  # actor.pt, logs/train/scalars/*.csv
+            for k in ("queries", "updates", "env_steps", "projected_fraction"):
+                assert meta[k] == seq_meta[k], k
+            assert meta["queries"] == queries
+            for log in (p / "logs" / "train" / "scalars" for p in (seq, stacked)):
+                assert sorted(f.name for f in log.iterdir()) == ["alpha.csv", "loss_actor.csv", "loss_alpha.csv",
+                                                                  "loss_qvalue.csv"]
+            wa = load_tensors(seq / "actor.pt", "seq")
+            wb = load_tensors(stacked / "actor.pt", "stacked")
+            assert wa["hidden"] == wb["hidden"] and set(wa["state_dict"]) == set(wb["state_dict"])
+            for key, value in wa["state_dict"].items():
+                if value.is_floating_point():
+                    assert (value - wb["state_dict"][key]).abs().max() <= SAC_ATOL, (stage, key)
+    w0 = load_tensors(_artefact(_job(vec, 0), "baseline_true") / "actor.pt", "a")["state_dict"]
+    w1 = load_tensors(_artefact(_job(vec, 1), "baseline_true") / "actor.pt", "b")["state_dict"]
+    assert any(not torch.equal(v, w1[k]) for k, v in w0.items())  # each run its own seed
+
+
+@pytest.mark.timeout(600)
+def test_killed_stacked_sac_resumes_from_its_checkpoint(sweeps, tmp_path: Path) -> None:
+    """A group killed during its stacked SAC resumes it from the checkpoint in its first run's work
+    directory and ends with the actors of the uninterrupted sweep, bit for bit."""
+    _, vec, _ = sweeps
+
+    class Killed(RuntimeError):
+        pass
+
+    def kill(line: str) -> None:
+        if line.startswith("SAC 60/60") and "stacked runs" in line:
+            raise Killed(line)
+
+    with initialize_config_dir(config_dir=str(ROOT / "torchrl_dr" / "conf"), version_base="1.3"):
+        cfgs = [compose(config_name="config", overrides=TINY + [METHODS, f"seed={s}", "progress=true",
+                                                                 "behavior.sac.checkpoint_every=20"]) for s in (0, 1)]
+    dirs = [tmp_path / "s0", tmp_path / "s1"]
+    with pytest.raises(Killed):
+        run_group(cfgs, dirs, log=kill)
+    (checkpoint,) = (dirs[0] / "artefacts").glob("behavior_model-*.work/sac_stacked_*.pt")
+    assert torch.load(checkpoint, weights_only=False)["steps"] == 50
+    lines: list[str] = []
+    run_group(cfgs, dirs, log=lines.append)
+    assert not checkpoint.exists()  # removed with the finished stage's work directory
+    for s, d in enumerate(dirs):
+        for stage in ("behavior_model", "baseline_true"):
+            mine, ref = _artefact(d, stage), _artefact(_job(vec, s), stage)
+            assert mine.name == ref.name
+            wa = load_tensors(mine / "actor.pt", "resumed")["state_dict"]
+            wb = load_tensors(ref / "actor.pt", "uninterrupted")["state_dict"]
+            assert all(torch.equal(v, wb[k]) for k, v in wa.items()), stage
 
 
 @pytest.mark.timeout(600)
@@ -167,6 +246,10 @@ def test_radius_group_stacks_rfqi_and_trains_a_shared_fqi_once(tmp_path: Path) -
     summaries = run_group(cfgs, [tmp_path / "rho0.3", tmp_path / "rho0.6"], log=lines.append)
     assert "[vectorize] offline_rfqi: 2 runs stacked, 20 updates each" in "\n".join(lines)
     assert "[vectorize] offline_fqi: 1 runs stacked, 20 updates each" in "\n".join(lines)
+    # both runs need the same SAC (one seed): nothing to stack, the per-run stage trains it once
+    assert "[vectorize] baseline_true: not stacked, runs per run as usual: the 2 runs share one key" in "\n".join(lines)
+    sac = [[e for e in s["stages"] if e["stage"] == "baseline_true"][0] for s in summaries]
+    assert sac[0]["artefact"] == sac[1]["artefact"] and [e["skipped"] for e in sac] == [False, True]
     fqi = [[e for e in s["stages"] if e["stage"] == "offline_fqi"][0] for s in summaries]
     assert fqi[0]["artefact"] == fqi[1]["artefact"] and [e["skipped"] for e in fqi] == [False, True]
     rfqi = {e["artefact"] for s in summaries for e in s["stages"] if e["stage"] == "offline_rfqi"}
@@ -174,3 +257,25 @@ def test_radius_group_stacks_rfqi_and_trains_a_shared_fqi_once(tmp_path: Path) -
     for rho in (0.3, 0.6):
         rows = _rows(tmp_path / f"rho{rho}" / "results.csv")
         assert {r["method"] for r in rows} == {"FQI", "RFQI", "zero-action"}
+
+
+def test_sac_stages_that_cannot_be_stacked_fall_back_per_run_and_say_why() -> None:
+    from torchrl_dr.config import SACConfig
+    from torchrl_dr.pipeline.stages import SACStageConfig
+    from torchrl_dr.pipeline.vectorize import SACRequest, run_stacked_sac, sac_stack_blocker
+
+    def never() -> None:
+        raise AssertionError("a blocked stage must not be built here")
+
+    def request(seed: int, device: str = "cpu", backend: str = "csv") -> SACRequest:
+        return SACRequest("baseline_true", {"seed": seed, "steps": 10}, never,
+                          SACStageConfig(sac=SACConfig(), steps=10, seed=seed, device=device), backend)
+
+    assert sac_stack_blocker(request(0)) is None
+    assert sac_stack_blocker(request(0, device="cuda:0")) == "device=cuda:0 (the stacked SAC runs on the CPU)"
+    assert sac_stack_blocker(request(0, backend="tensorboard")).startswith("logger.backend=tensorboard")
+    lines: list[str] = []
+    done = run_stacked_sac([[request(0, backend="wandb")], [request(1)]], lines.append)
+    assert done == [{}, {}]  # the runner runs both per run
+    assert lines == ["[vectorize] baseline_true: not stacked, runs per run as usual: logger.backend=wandb "
+                     "(the stacked SAC writes CSV logs only)"]

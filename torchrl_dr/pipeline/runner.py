@@ -19,9 +19,10 @@ The ``queries`` of a method are the sum of the true-simulator counters of the st
 
 ``run_group(cfgs, run_dirs)`` runs S such runs that differ only in vectorizable keys (a job of a
 ``vectorize=[seed]`` sweep, :mod:`torchrl_dr.sweeps`): every stage per run as above, except the
-offline stages that can be stacked, trained once for all runs
-(:mod:`torchrl_dr.pipeline.vectorize`). ``_run`` is a generator for that: it yields its offline
-stages' requests and is sent back the artefacts run elsewhere (``run_pipeline`` sends ``{}``).
+SAC stages and the offline stages that can be stacked, trained once for all runs
+(:mod:`torchrl_dr.pipeline.vectorize`). ``_run`` is a generator for that: it yields its SAC
+stages' requests, then its offline stages' requests, and is sent back the artefacts run
+elsewhere each time (``run_pipeline`` sends ``{}``).
 
 This module is wiring only: it decides which stages run, builds each stage's typed config from
 the root config (``<StageConfig>.from_config``), its artefact key (exactly the entries of the
@@ -53,7 +54,7 @@ from torchrl_dr.modules import on_device
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore
 from torchrl_dr.pipeline.timing import StageTimer, process_peak_rss_mb
-from torchrl_dr.pipeline.vectorize import OfflineRequest, run_stacked_offline
+from torchrl_dr.pipeline.vectorize import OfflineRequest, SACRequest, run_stacked_offline, run_stacked_sac
 from torchrl_dr.planners.build import acting_key, planner_key
 
 __all__ = ["run_pipeline", "run_group", "as_config"]
@@ -102,9 +103,11 @@ class _Run:
         self.summary: dict[str, Any] | None = None
         self.wall_s = self.cpu_s = 0.0
 
-    def advance(self, done: Mapping[str, Artefact] | None = None) -> list[OfflineRequest] | None:
-        """Runs the pipeline to its offline stages (first call: returns their requests) or to its end
-        (second call, with the artefacts run elsewhere: ``done``); times what it runs."""
+    def advance(self, done: Mapping[str, Artefact] | None = None) -> list[SACRequest] | list[OfflineRequest] | None:
+        """Runs the pipeline to its next stacking point and returns that point's requests: its SAC
+        stages (first call, ``done`` None), its offline stages (second call, sent the SAC artefacts
+        run elsewhere: ``done``), then None at its end (third call, sent the offline artefacts);
+        times what it runs."""
         t0, c0 = time.perf_counter(), time.process_time()
         try:
             requests = next(self.steps) if done is None else self.steps.send(dict(done))
@@ -154,8 +157,9 @@ def run_pipeline(cfg: Config | DictConfig | Mapping[str, Any], run_dir: Path | s
     """
     run = _Run(cfg, run_dir, log or _print)
     with StageTimer() as total:
-        run.advance()
-        run.advance({})
+        requests = run.advance()
+        while requests is not None:  # alone, a run runs every stage itself
+            requests = run.advance({})
     return run.finish(total.wall_s, total.cpu_s)
 
 
@@ -165,10 +169,13 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
 
     The runs must differ only in :data:`torchrl_dr.config.VECTORIZABLE_KEYS` (the sweeper of
     :mod:`torchrl_dr.sweeps` builds such groups). Every config is validated before any work.
-    Each run's stages up to its offline methods run per run, as :func:`run_pipeline` runs them;
-    then the offline stages that can be stacked are trained for all runs at once
-    (:func:`torchrl_dr.pipeline.vectorize.run_stacked_offline`, under keys marked ``stacked``),
-    the others per run; then each run's planners, evaluation and report, per run. Each run's
+    Each run's MVR stage runs per run, as :func:`run_pipeline` runs it; then the SAC stages
+    (``behavior_model``, ``baseline_true``) that can be stacked are trained for all runs at once
+    (:func:`torchrl_dr.pipeline.vectorize.run_stacked_sac`), the others per run; then each run's
+    datasets, per run; then the offline stages that can be stacked, for all runs at once
+    (:func:`torchrl_dr.pipeline.vectorize.run_stacked_offline`), the others per run; then each
+    run's planners, evaluation and report, per run. Stacked artefacts are stored under keys marked
+    ``stacked``. Each run's
     ``results.csv``, ``report.md``, plots, ``config.yaml`` and ``timings.json`` are the files a
     separate run writes (``timings.json`` adds ``vectorized_group``: the run's index and S).
 
@@ -192,16 +199,24 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
     for c, d in zip(cfgs, run_dirs):
         runs.append(_Run(c, d, log))
     S = len(runs)
-    requests = []
+    sac_requests = []
     for i, run in enumerate(runs):
+        log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): stages before SAC")
+        sac_requests.append(run.advance())
+    log(f"[vectorize] {S} runs: MVR ran per run; the SAC stages are stacked, then the datasets run per run, "
+        "then the offline FQI / single-sample TV RFQI stages are stacked; planners and evaluation run per run")
+    t0, c0 = time.perf_counter(), time.process_time()
+    sac_done = run_stacked_sac(sac_requests, log)
+    stacked_wall, stacked_cpu = time.perf_counter() - t0, time.process_time() - c0
+    requests = []
+    for i, (run, d) in enumerate(zip(runs, sac_done)):
         log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): stages before the offline methods")
-        requests.append(run.advance())
-    log(f"[vectorize] {S} runs: MVR, SAC / MPC and the datasets ran per run; the offline FQI / single-sample "
-        "TV RFQI stages are stacked; planners and evaluation run per run")
+        requests.append(run.advance(d))
     t0, c0 = time.perf_counter(), time.process_time()
     done = run_stacked_offline(requests, log)
     # the stacked stages' cost, shared equally by the runs
-    share_wall, share_cpu = (time.perf_counter() - t0) / S, (time.process_time() - c0) / S
+    share_wall = (stacked_wall + time.perf_counter() - t0) / S
+    share_cpu = (stacked_cpu + time.process_time() - c0) / S
     summaries = []
     for i, (run, d) in enumerate(zip(runs, done)):
         log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): remaining stages")
@@ -212,8 +227,9 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
 
 
 def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[str], None]):
-    """The pipeline of one run, as a generator: it yields its offline stages' requests once and is
-    sent back ``{method: Artefact}`` of those run elsewhere (``{}``: none); returns the summary."""
+    """The pipeline of one run, as a generator: it yields its SAC stages' requests, is sent back
+    ``{stage: Artefact}`` of those run elsewhere (``{}``: none), then yields its offline stages'
+    requests and is sent back ``{method: Artefact}`` likewise; returns the summary."""
     env_cfg = _plain(cfg.env)
     seed = int(cfg.seed)
     progress = bool(cfg.progress)
@@ -244,6 +260,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     mvr = store.run("mvr", mvr_key, stages.mvr_stage(stages.MVRStageConfig.from_config(cfg)))
 
     logger_cfg = _plain(cfg.logger) if "logger" in cfg else None
+    backend = str(logger_cfg.get("backend", "csv")) if logger_cfg else "csv"
 
     def logger_for(stage: str) -> Callable[[Path], Any]:
         """The ``logger`` config's TorchRL logger of one training stage (CSV: in its artefact)."""
@@ -263,25 +280,34 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
 
     # ---------------------------------------------------------------- 2./3. behaviour policies
     behavior_arts: dict[str, Artefact | None] = {"model": None, "true": None}  # MPC: no training
+    sac_requests: list[SACRequest] = []
     if kind == "sac":
         sac_cfg = _plain(cfg.behavior.sac)
         # checkpoint_every decides when checkpoints are written, not what is trained: not in the key
         sac_common = {k: v for k, v in sac_cfg.items() if k not in ("model_steps", "true_steps", "checkpoint_every")}
         if need_model_policy:
-            behavior_arts["model"] = store.run(
+            sac_requests.append(SACRequest(
                 "behavior_model",
                 {"mvr": mvr.key_hash, "sac": sac_common, "steps": sac_cfg["model_steps"], "seed": seed, **on_dev},
-                stages.sac_stage(lambda: model_env("mean", "sac"),
-                                 stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.model_steps,
-                                                                   stages.stage_seed(seed, "sac", "model")),
-                                 log, logger_for("behavior_model")))
+                lambda: model_env("mean", "sac"),
+                stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.model_steps,
+                                                  stages.stage_seed(seed, "sac", "model")),
+                backend, logger_for("behavior_model"), log))
         if need_true_policy:
-            behavior_arts["true"] = store.run(
+            sac_requests.append(SACRequest(
                 "baseline_true", {**common_key, "sac": sac_common, "steps": sac_cfg["true_steps"], **on_dev},
-                stages.sac_stage(lambda: true_env("sac"),
-                                 stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.true_steps,
-                                                                   stages.stage_seed(seed, "sac", "true")),
-                                 log, logger_for("baseline_true")))
+                lambda: true_env("sac"),
+                stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.true_steps,
+                                                  stages.stage_seed(seed, "sac", "true")),
+                backend, logger_for("baseline_true"), log))
+    # a vectorized group (run_group) trains the stackable ones of all its runs together and sends
+    # their artefacts back; a run alone gets {} and runs each stage here
+    sac_done = yield sac_requests
+    for req in sac_requests:
+        art = sac_done.get(req.stage) if sac_done else None
+        if art is None:
+            art = store.run(req.stage, req.key, stages.sac_stage(req.env_factory, req.config, log, req.logger_factory))
+        behavior_arts["model" if req.stage == "behavior_model" else "true"] = art
     mpc_cfg = _plain(cfg.behavior.mpc)
     mpc_typed = OmegaConf.to_object(cfg.behavior.mpc)
 
@@ -325,7 +351,6 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
 
     # ---------------------------------------------------------------- 5. offline methods
     algo_common = {k: v for k, v in _plain(cfg.algo).items() if k not in METHOD_LABELS and k not in PLANNER_LABELS}
-    backend = str(logger_cfg.get("backend", "csv")) if logger_cfg else "csv"
     requests = [OfflineRequest(
         name, {"dataset": datasets[(m.data, float(m.epsilon))].key_hash, "method": _plain(m), "algo": algo_common,
                "seed": seed, **on_dev},

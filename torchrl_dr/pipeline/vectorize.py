@@ -43,7 +43,8 @@ from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore, config_hash, 
 from torchrl_dr.pipeline.stages.common import as_record
 from torchrl_dr.pipeline.stages.offline import OfflineStageConfig, algo_record, build_loss
 
-__all__ = ["OfflineRequest", "stack_blocker", "stacked_key", "run_stacked_offline"]
+__all__ = ["OfflineRequest", "stack_blocker", "stacked_key", "run_stacked_offline", "SACRequest", "sac_stack_blocker",
+           "run_stacked_sac"]
 
 #: logger backends whose logs the stacked trainer writes as the per-run stage would.
 STACKABLE_LOGGERS = ("csv", "none")
@@ -220,3 +221,160 @@ def _run_group(group: list[tuple[int, OfflineRequest]], done: list[dict[str, Art
                         "final": res["final"], "stacked": {"runs": runs, "update_s": res["update_s"]}}
 
             done[i][r.name] = r.store.run(r.stage, key, stage)
+
+
+# ---------------------------------------------------------------------- stacked SAC stages
+@dataclass
+class SACRequest:
+    """One run's SAC stage (``behavior_model`` or ``baseline_true``), as the runner would run it.
+
+    Attributes:
+        stage: the stage name.
+        key: the sequential artefact key.
+        env_factory: returns ``(env, true_sim)`` as for :func:`~torchrl_dr.pipeline.stages.sac_stage`.
+        config: the stage's typed settings.
+        logger_backend: ``logger.backend`` of the run.
+        logger_factory: ``directory -> Logger | None`` of the run's stage (CSV: ``<directory>/logs``).
+        log: the run's line logger (progress lines, when ``config.progress``).
+        store: the run's artefact store.
+    """
+
+    stage: str
+    key: dict[str, Any]
+    env_factory: Callable[[], tuple[Any, Any]] = field(repr=False)
+    config: Any
+    logger_backend: str
+    logger_factory: Callable[[Path], Any] | None = field(default=None, repr=False)
+    log: Callable[[str], None] | None = field(default=None, repr=False)
+    store: ArtefactStore | None = field(default=None, repr=False)
+
+
+def sac_stack_blocker(req: SACRequest) -> str | None:
+    """Why ``req``'s SAC stage cannot be trained by :func:`~torchrl_dr.trainers.sac_stacked.train_sac_stacked`
+    (None: it can)."""
+    if torch.device(req.config.device).type != "cpu":
+        return f"device={req.config.device} (the stacked SAC runs on the CPU)"
+    if req.logger_backend not in STACKABLE_LOGGERS:
+        return f"logger.backend={req.logger_backend} (the stacked SAC writes CSV logs only)"
+    return None
+
+
+def _sac_signature(req: SACRequest) -> str:
+    """What SAC runs stacked together must share: the key but for the seed and the upstream model."""
+    rest = {k: v for k, v in req.key.items() if k not in ("seed", "mvr")}
+    return json.dumps([req.stage, rest, req.config.steps], sort_keys=True, default=str)
+
+
+def _train_sac(reqs: Sequence[SACRequest], checkpoint: Path, scratch: Path,
+               log: Callable[[str], None]) -> list[dict[str, Any]]:
+    """Trains the SAC runs of ``reqs`` stacked; returns per run its actor, info, queries and log dir."""
+    from torchrl_dr.pipeline.stages.common import projected_fraction
+    from torchrl_dr.trainers.sac_stacked import train_sac_stacked
+
+    first = reqs[0].config
+    sac = first.sac
+    envs, sims, before, loggers, log_dirs = [], [], [], [], []
+    for i, r in enumerate(reqs):
+        torch.manual_seed(r.config.seed)  # what sac_stage does before building its env
+        env, sim = r.env_factory()
+        envs.append(env)
+        sims.append(sim)
+        before.append(sim.num_queries)
+        run_dir = scratch / f"run{i}"
+        loggers.append(r.logger_factory(run_dir) if r.logger_factory is not None else None)
+        log_dirs.append(run_dir / "logs")
+    t0 = time.perf_counter()
+    out = train_sac_stacked(
+        envs, first.steps, seeds=[r.config.seed for r in reqs], num_envs=sac.num_envs,
+        init_random_steps=sac.init_random_steps, frames_per_batch=sac.frames_per_batch, utd_ratio=sac.utd_ratio,
+        batch_size=sac.batch_size, buffer_size=sac.buffer_size, lr=sac.lr, hidden=list(sac.hidden), gamma=sac.gamma,
+        tau=sac.tau, progress=reqs[0].log if first.progress else None, checkpoint_path=checkpoint,
+        checkpoint_every=sac.checkpoint_every, loggers=loggers)
+    wall = time.perf_counter() - t0
+    results = []
+    for i, ((actor, info), env, sim) in enumerate(zip(out, envs, sims)):
+        results.append({"actor": actor, "info": info, "queries": sim.num_queries - before[i],
+                        "projected_fraction": projected_fraction(env), "runs": len(reqs),
+                        "update_s": info["update_s"] * len(reqs), "logs": log_dirs[i]})
+    log(f"[vectorize] {reqs[0].stage}: {len(reqs)} runs stacked (SAC), {out[0][1]['updates']} updates each, "
+        f"{wall:.1f} s ({wall / len(reqs):.2f} s per run)")
+    return results
+
+
+def run_stacked_sac(requests: Sequence[Sequence[SACRequest]], log: Callable[[str], None]) -> list[dict[str, Artefact]]:
+    """Runs the stackable SAC stages of a group of runs together.
+
+    Stacked: the runs of one stage with the same settings (their keys but for ``seed`` and the
+    upstream model) on the CPU with the ``csv`` or ``none`` logger, when they are not all one
+    key (a radius sweep trains one SAC: it runs as usual). Run s of a stacked training is a
+    sequential run with its seed in distribution, not bit for bit
+    (:mod:`torchrl_dr.trainers.sac_stacked`), so its artefact is stored under
+    :func:`stacked_key` with the files of the per-run stage (``actor.pt``,
+    ``logs/train/scalars/*.csv``) and the per-run stage's meta plus ``stacked: {"runs", "update_s"}``.
+    The stacked training checkpoints every ``checkpoint_every`` steps into the work directory of
+    its first pending run's artefact: a killed group resumes it (the scalar logs then hold the
+    rows written after the resume, as a resumed per-run stage's do).
+
+    Args:
+        requests: per run, its SAC stages (:class:`SACRequest`, ``store`` set).
+        log: line logger.
+
+    Returns:
+        Per run, ``{stage: Artefact}`` of the stages run (or found finished) here; the runner
+        runs the other stages per run, as usual.
+    """
+    done: list[dict[str, Artefact]] = [{} for _ in requests]
+    by_stage: dict[str, list[tuple[int, SACRequest]]] = {}
+    for i, reqs in enumerate(requests):
+        for r in reqs:
+            by_stage.setdefault(r.stage, []).append((i, r))
+    for stage, members in by_stage.items():
+        blockers = {sac_stack_blocker(r) for _, r in members} - {None}
+        if blockers:
+            log(f"[vectorize] {stage}: not stacked, runs per run as usual: {'; '.join(sorted(blockers))}")
+            continue
+        groups: dict[str, list[tuple[int, SACRequest]]] = {}
+        for i, r in members:
+            groups.setdefault(_sac_signature(r), []).append((i, r))
+        if len(groups) > 1:
+            log(f"[vectorize] {stage}: runs differ in a setting that is not vectorizable; "
+                f"{len(groups)} stacked trainings")
+        for group in groups.values():
+            if len({config_hash(r.key) for _, r in group}) == 1:
+                log(f"[vectorize] {stage}: not stacked, runs per run as usual: the {len(group)} runs share "
+                    "one key (one SAC to train)")
+                continue
+            _run_sac_group(group, done, log)
+    return done
+
+
+def _run_sac_group(group: list[tuple[int, SACRequest]], done: list[dict[str, Artefact]],
+                   log: Callable[[str], None]) -> None:
+    unique: dict[str, SACRequest] = {}  # the pending runs, one per stacked key
+    for _, r in group:
+        k = config_hash(stacked_key(r.key))
+        if k not in unique and not _finished(r.store, r.stage, stacked_key(r.key)):
+            unique[k] = r
+    trained: dict[str, dict[str, Any]] = {}
+    with tempfile.TemporaryDirectory(prefix=f".stacked-{group[0][1].stage}-", dir=group[0][1].store.root) as scratch:
+        for i, r in group:
+            key = stacked_key(r.key)
+            k = config_hash(key)
+
+            def stage(out: Path, work: Path, k: str = k, r: SACRequest = r) -> dict[str, Any]:
+                if k not in trained:  # the first pending run trains them all, checkpointing in its work dir
+                    todo = [h for h in unique if h not in trained] if k in unique else [k]
+                    reqs = [unique[h] for h in todo] if k in unique else [r]
+                    tag = config_hash({"stacked": todo})  # another set of runs: another checkpoint
+                    sub = Path(scratch) / f"t{len(trained)}"
+                    for h, res in zip(todo, _train_sac(reqs, work / f"sac_stacked_{tag}.pt", sub, log)):
+                        trained[h] = res
+                res = trained[k]
+                if Path(res["logs"]).exists():
+                    shutil.copytree(res["logs"], out / "logs")
+                save_atomic({"state_dict": res["actor"].state_dict(), "hidden": [int(h) for h in r.config.sac.hidden]},
+                            out / "actor.pt")
+                return {"queries": res["queries"], "projected_fraction": res["projected_fraction"], **res["info"],
+                        "stacked": {"runs": res["runs"], "update_s": res["update_s"]}}
+
+            done[i][r.stage] = r.store.run(r.stage, key, stage)
