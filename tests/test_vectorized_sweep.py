@@ -121,7 +121,8 @@ def test_stacked_offline_artefacts_match_the_sequential_ones(sweeps) -> None:
         seq, fallback = _artefact(a, "offline_mvr_rfqi"), _artefact(b, "offline_mvr_rfqi")
         seq_key, fb_key = (json.loads((p / "meta.json").read_text())["key"] for p in (seq, fallback))
         assert "stacked" not in fb_key and seq_key["dataset"] != fb_key["dataset"]
-        assert {k: v for k, v in seq_key.items() if k != "dataset"} == {k: v for k, v in fb_key.items() if k != "dataset"}
+        same = lambda key: {k: v for k, v in key.items() if k != "dataset"}  # noqa: E731
+        assert same(seq_key) == same(fb_key)
         for stage in ("offline_fqi", "offline_rfqi", "offline_mvr_fqi", "offline_mvr_rfqi"):
             seq, stacked = _artefact(a, stage), _artefact(b, stage)
             meta = json.loads((stacked / "meta.json").read_text())

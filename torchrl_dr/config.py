@@ -555,9 +555,10 @@ class Config:
         vectorize: keys of a ``-m`` sweep whose values may be trained together in one process
             (``vectorize=[seed]``, ``vectorize=[algo.rfqi.rho]``; allowed: :data:`VECTORIZABLE_KEYS`).
             The sweeper of ``torchrl_dr.sweeps`` groups the jobs that differ only in these keys
-            into one job; its offline FQI / RFQI-TV stages are stacked
-            (:class:`~torchrl_dr.trainers.vectorized.VectorizedOfflineTrainer`), every other
-            stage runs per run, and each run writes its own directory. ``[]`` (default): one job
+            into one job; its SAC stages
+            (:func:`~torchrl_dr.trainers.sac_stacked.train_sac_stacked`) and its offline FQI /
+            RFQI-TV stages (:class:`~torchrl_dr.trainers.vectorized.VectorizedOfflineTrainer`)
+            are stacked, every other stage runs per run, and each run writes its own directory. ``[]`` (default): one job
             per run. Outside a sweep it has no effect.
         env, model, collector, behavior, algo, eval, logger: the config groups.
     """

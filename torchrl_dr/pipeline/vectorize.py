@@ -1,19 +1,35 @@
-"""Stacked offline stages of a vectorized group of runs (``vectorize=[seed]`` sweeps).
+"""Stacked SAC and offline stages of a vectorized group of runs (``vectorize=[seed]`` sweeps).
 
 A group is S runs of the pipeline that differ only in keys of
 :data:`torchrl_dr.config.VECTORIZABLE_KEYS` (seed, ``algo.gamma``, ``algo.<method>.rho``).
 :func:`torchrl_dr.pipeline.runner.run_group` runs every stage of every run as a separate run
-would, except the offline FQI / RFQI stages that can be stacked: those are trained here, for all
-runs of the group at once, by :class:`~torchrl_dr.trainers.vectorized.VectorizedOfflineTrainer`.
+would, except the SAC stages and the offline FQI / RFQI stages that can be stacked: those are
+trained here, for all runs of the group at once, by
+:func:`~torchrl_dr.trainers.sac_stacked.train_sac_stacked` (:func:`run_stacked_sac`) and
+:class:`~torchrl_dr.trainers.vectorized.VectorizedOfflineTrainer` (:func:`run_stacked_offline`).
 
-What can be stacked (:func:`stack_blocker` says why not, and the runner logs it and falls back to
-the ordinary per-run stage): FQI, and RFQI with the single-sample TV target (``k_samples = 0``,
+SAC (``behavior_model``: SAC on each run's learned model; ``baseline_true``: SAC on P^o). What
+can be stacked (:func:`sac_stack_blocker`): the runs of a stage on the CPU with the ``csv`` (or
+``none``) logger; runs whose keys differ in more than the seed and the upstream model are
+stacked in separate trainings, and a group whose runs all share one key (a radius sweep) trains
+that SAC per run as usual. Run s of a stacked SAC draws the random numbers of a sequential run
+with its seed, but its updates are :class:`~torchrl_dr.trainers.vectorized_sac.StackedSAC`'s
+batched maths, not ``SACLoss``: it matches the sequential run in distribution (and, on short
+trainings, to float rounding), not bit for bit. Its artefact is stored under
+:func:`stacked_key` with the per-run stage's files (``actor.pt``, ``logs/train/scalars/*.csv``)
+and meta plus ``stacked: {"runs": S, "update_s": ...}``; every artefact downstream (datasets,
+offline methods, evaluation) then has its own key too. A stacked SAC checkpoints like the
+per-run stage (every ``checkpoint_every`` steps, into the work directory of its first pending
+run): a killed group resumes it bit-identical.
+
+Offline stages. What can be stacked (:func:`stack_blocker` says why not, and the runner logs it
+and falls back to the ordinary per-run stage): FQI, and RFQI with the single-sample TV target (``k_samples = 0``,
 ``divergence = tv``, any ``tv_floor``), on the CPU, with the ``csv`` (or ``none``) logger and no
 ``algo.loss_kwargs``. K-sample targets, KL / χ² duals, other devices and other loggers run per
 run, unchanged.
 
-Artefacts. Run s of a stacked training equals ``OfflineTrainer(seed=s)`` to float rounding only
-(batched matmuls round differently; Adam amplifies the difference where a gradient is near 0:
+Artefacts of the offline stages. Run s of a stacked training equals ``OfflineTrainer(seed=s)``
+to float rounding only (batched matmuls round differently; Adam amplifies the difference where a gradient is near 0:
 about 1e-5 on the weights after a few updates). So a stacked artefact is not the artefact a
 sequential run would have written, and it is stored under its own content key: the sequential
 key plus ``"stacked": true`` (:func:`stacked_key`). A later sequential run therefore recomputes

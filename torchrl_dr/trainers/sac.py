@@ -5,7 +5,9 @@ behaviour policy that generates the offline data of MVR+RFQI / MVR+FQI; trained 
 simulator** P^o it is the SAC baseline and generates the data of RFQI / FQI. This module only
 wires TorchRL's implementation to our environments (any batch-unlocked TorchRL env with
 ``observation`` / ``action`` / ``reward`` keys: ``SimulatorEnv`` or ``GPModelEnv``); it does
-not re-implement SAC. The networks are :mod:`torchrl_dr.modules.sac`'s.
+not re-implement SAC. The networks are :mod:`torchrl_dr.modules.sac`'s. S runs at once (a
+vectorized sweep): :func:`torchrl_dr.trainers.sac_stacked.train_sac_stacked`, this loop around
+one stacked update.
 
 Checkpoints are written with :func:`torchrl_dr.checkpointing.save_atomic` and read with
 :func:`torchrl_dr.checkpointing.load_checkpoint_dict` (``weights_only`` loading, a sha256
@@ -51,8 +53,9 @@ def _env_dims(env: EnvBase) -> tuple[int, torch.Tensor, torch.Tensor]:
     return obs_dim, low, high
 
 
-def build_sac_loss(env: EnvBase, hidden: Sequence[int], gamma: float,
-                   device: str | torch.device = "cpu") -> tuple[ProbabilisticActor, SACLoss, torch.Tensor, torch.Tensor]:
+def build_sac_loss(
+    env: EnvBase, hidden: Sequence[int], gamma: float, device: str | torch.device = "cpu",
+) -> tuple[ProbabilisticActor, SACLoss, torch.Tensor, torch.Tensor]:
     """SAC's actor and ``SACLoss`` for ``env``, built as :func:`train_sac` builds them.
 
     The networks are initialised from torch's global generator (actor first, then the critic).
