@@ -22,6 +22,7 @@ CASES = {
     "bench_model_env": ["--train", "40", "--batch", "16", "--min-time", "0.01", "--repeats", "1"],
     "bench_mvr": ["--queries", "10", "--long-queries", "20", "--candidates", "64", "--skip-naive"],
     "fit_gp_hyperparams": ["--system", "pendulum", "--fit-points", "40", "--test-points", "40", "--iterations", "2"],
+    "bench_stacked_sac_sweep": ["--seeds", "2", "--steps", "60", "--skip-sweeps"],  # the in-process loops only
 }
 
 
