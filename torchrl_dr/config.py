@@ -153,6 +153,10 @@ class SACConfig:
         checkpoint_every: environment steps between resumable checkpoints (kept in the stage's
             work directory until it finishes; not part of the artefact's key).
         num_envs: environments stepped in parallel (a batched tensor env).
+        update_impl: ``sacloss`` (TorchRL's ``SACLoss``, the default: the published rows) or
+            ``lean`` (the same maths as plain tensor code, ``StackedSAC`` with one run: 1.6–2x the
+            updates/s here, and the random streams of the stacked SAC of ``vectorize=[seed]``
+            sweeps; CPU only). Left out of the SAC artefact key at ``sacloss``.
     """
 
     model_steps: int = 20000
@@ -168,6 +172,7 @@ class SACConfig:
     tau: float = 0.005
     checkpoint_every: int = 10000
     num_envs: int = 1
+    update_impl: str = "sacloss"
 
 
 @dataclass
@@ -670,6 +675,7 @@ VALID_CHOICES: Dict[str, List[str]] = {
     "method.tv_target": ["closed_form", "dual_clamped", "dual"],
     "method.tv_floor": ["state_sample", "batch", "zero"],
     "method.radius_rule": ["fixed", "calibrated", "price"],
+    "behavior.sac.update_impl": ["sacloss", "lean"],
     "algo.target_update": ["soft", "hard"],
 }
 
@@ -831,6 +837,10 @@ def _validate_choices(cfg: Any) -> None:
     _choice("collector.strategy", cfg.collector.strategy)
     _choice("behavior.kind", cfg.behavior.kind)
     _choice("behavior.dataset.model_mode", cfg.behavior.dataset.model_mode)
+    _choice("behavior.sac.update_impl", cfg.behavior.sac.update_impl)
+    if cfg.behavior.sac.update_impl == "lean" and "device" in cfg and str(cfg.device) != "cpu":
+        raise ValueError(f"behavior.sac.update_impl='lean' runs on the CPU only, got device={cfg.device!r}; "
+                         "use update_impl=sacloss")
     beta = cfg.behavior.dataset.model_std_scale
     if not (math.isfinite(beta) and beta >= 0.0):
         raise ValueError(f"behavior.dataset.model_std_scale={beta!r} must be finite and >= 0")

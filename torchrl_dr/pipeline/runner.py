@@ -285,7 +285,9 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     if kind == "sac":
         sac_cfg = _plain(cfg.behavior.sac)
         # checkpoint_every decides when checkpoints are written, not what is trained: not in the key
-        sac_common = {k: v for k, v in sac_cfg.items() if k not in ("model_steps", "true_steps", "checkpoint_every")}
+        # update_impl is in the key only off its default (keys of runs made before it existed stay valid)
+        sac_common = {k: v for k, v in sac_cfg.items() if k not in ("model_steps", "true_steps", "checkpoint_every")
+                      and not (k == "update_impl" and v == "sacloss")}
         if need_model_policy:
             sac_requests.append(SACRequest(
                 "behavior_model",

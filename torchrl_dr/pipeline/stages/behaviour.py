@@ -88,7 +88,7 @@ def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], config: SACS
             frames_per_batch=sac.frames_per_batch, utd_ratio=sac.utd_ratio, batch_size=sac.batch_size,
             buffer_size=sac.buffer_size, lr=sac.lr, hidden=list(sac.hidden), gamma=sac.gamma, tau=sac.tau,
             progress=log if config.progress else None, checkpoint_path=work / "sac_checkpoint.pt",
-            checkpoint_every=sac.checkpoint_every, logger=logger, device=config.device,
+            checkpoint_every=sac.checkpoint_every, logger=logger, update_impl=sac.update_impl, device=config.device,
         )
         save_atomic({"state_dict": actor.state_dict(), "hidden": [int(h) for h in sac.hidden]}, out / "actor.pt")
         return {"queries": true_sim.num_queries - before, "projected_fraction": projected_fraction(env), **info}
