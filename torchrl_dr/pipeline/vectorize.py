@@ -179,24 +179,40 @@ def run_stacked_offline(requests: Sequence[Sequence[OfflineRequest]],
         :func:`stacked_key`; the runner runs the other stages per run, as usual.
     """
     done: list[dict[str, Artefact]] = [{} for _ in requests]
-    by_name: dict[str, list[tuple[int, OfflineRequest]]] = {}
+    for _, group in _stackable_groups(requests, lambda r: r.stage, stack_blocker, _signature, log):
+        _run_group(group, done, log)
+    return done
+
+
+def _stackable_groups(requests: Sequence[Sequence[Any]], stage_of: Callable[[Any], str],
+                      blocker: Callable[[Any], str | None], signature: Callable[[Any], str],
+                      log: Callable[[str], None]) -> list[tuple[str, list[tuple[int, Any]]]]:
+    """The requests of all runs, by stage, split into the groups that can be trained stacked.
+
+    A stage with a blocker in any run is left out (logged: it runs per run); the runs of a stage
+    are grouped by ``signature`` (everything but the vectorizable keys must agree within a group).
+
+    Returns:
+        ``(stage, [(run index, request), ...])`` per stacked training, in the order of the stages.
+    """
+    by_stage: dict[str, list[tuple[int, Any]]] = {}
     for i, reqs in enumerate(requests):
         for r in reqs:
-            by_name.setdefault(r.name, []).append((i, r))
-    for name, members in by_name.items():
-        blockers = {stack_blocker(r) for _, r in members} - {None}
+            by_stage.setdefault(stage_of(r), []).append((i, r))
+    out = []
+    for stage, members in by_stage.items():
+        blockers = {blocker(r) for _, r in members} - {None}
         if blockers:
-            log(f"[vectorize] offline_{name}: not stacked, runs per run as usual: {'; '.join(sorted(blockers))}")
+            log(f"[vectorize] {stage}: not stacked, runs per run as usual: {'; '.join(sorted(blockers))}")
             continue
-        groups: dict[str, list[tuple[int, OfflineRequest]]] = {}
+        groups: dict[str, list[tuple[int, Any]]] = {}
         for i, r in members:
-            groups.setdefault(_signature(r), []).append((i, r))
+            groups.setdefault(signature(r), []).append((i, r))
         if len(groups) > 1:
-            log(f"[vectorize] offline_{name}: runs differ in a setting that is not vectorizable; "
+            log(f"[vectorize] {stage}: runs differ in a setting that is not vectorizable; "
                 f"{len(groups)} stacked trainings")
-        for group in groups.values():
-            _run_group(group, done, log)
-    return done
+        out += [(stage, group) for group in groups.values()]
+    return out
 
 
 def _run_group(group: list[tuple[int, OfflineRequest]], done: list[dict[str, Artefact]],
@@ -342,27 +358,12 @@ def run_stacked_sac(requests: Sequence[Sequence[SACRequest]], log: Callable[[str
         runs the other stages per run, as usual.
     """
     done: list[dict[str, Artefact]] = [{} for _ in requests]
-    by_stage: dict[str, list[tuple[int, SACRequest]]] = {}
-    for i, reqs in enumerate(requests):
-        for r in reqs:
-            by_stage.setdefault(r.stage, []).append((i, r))
-    for stage, members in by_stage.items():
-        blockers = {sac_stack_blocker(r) for _, r in members} - {None}
-        if blockers:
-            log(f"[vectorize] {stage}: not stacked, runs per run as usual: {'; '.join(sorted(blockers))}")
+    for stage, group in _stackable_groups(requests, lambda r: r.stage, sac_stack_blocker, _sac_signature, log):
+        if len({config_hash(r.key) for _, r in group}) == 1:
+            log(f"[vectorize] {stage}: not stacked, runs per run as usual: the {len(group)} runs share "
+                "one key (one SAC to train)")
             continue
-        groups: dict[str, list[tuple[int, SACRequest]]] = {}
-        for i, r in members:
-            groups.setdefault(_sac_signature(r), []).append((i, r))
-        if len(groups) > 1:
-            log(f"[vectorize] {stage}: runs differ in a setting that is not vectorizable; "
-                f"{len(groups)} stacked trainings")
-        for group in groups.values():
-            if len({config_hash(r.key) for _, r in group}) == 1:
-                log(f"[vectorize] {stage}: not stacked, runs per run as usual: the {len(group)} runs share "
-                    "one key (one SAC to train)")
-                continue
-            _run_sac_group(group, done, log)
+        _run_sac_group(group, done, log)
     return done
 
 
