@@ -250,9 +250,8 @@ def offline_stage(dataset_path: Path, config: OfflineStageConfig,
             loss, updates, update_s, final = train(method_rec, rb, work, logger, log_dir)
             write(out, loss, method_rec)
             return {"queries": 0, "updates": updates, "update_s": update_s, "final": final}
-        env, _ = model_env_factory()
         if rule == "calibrated":
-            rb, stats = _with_calibrated_rho(rb, env.world_model, method_rec)
+            rb, stats = _with_calibrated_rho(rb, model_env_factory()[0].world_model, method_rec)
             loss, updates, update_s, final = train(method_rec, rb, work, logger, log_dir)
             info = {"radius_rule": "calibrated", "calibration_delta": float(method.calibration_delta), "rho_stats": stats}
             write(out, loss, method_rec)
