@@ -62,19 +62,29 @@ def test_every_preset_dry_run_composes_and_validates(name, capsys, tmp_path, mon
     lines = _dry_run(capsys, name)
     assert len(lines) == len(preset.seeds)
     assert not (tmp_path / "outputs").exists()
-    n_jobs = 0
+    n_jobs, first = 0, None
     for seed, line in zip(preset.seeds, lines):
         jobs = _jobs(line)
         assert len(jobs) >= (2 if preset.multirun else 1)
         for overrides in jobs:
             assert not any("{seed}" in o for o in overrides)
-            with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-                cfg = compose(config_name="config", overrides=overrides)
-            validate(cfg)
-            assert cfg.name == preset.name and cfg.seed == seed
             if preset.needs:
-                assert cfg.artefact_dir == f"outputs/{preset.needs}/seed_{seed}/artefacts"
-            n_jobs += 1
+                assert f"artefact_dir=outputs/{preset.needs}/seed_{seed}/artefacts" in overrides
+        if first is None:  # the first seed's jobs are composed and validated in full
+            for overrides in jobs:
+                with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+                    cfg = compose(config_name="config", overrides=overrides)
+                validate(cfg)
+                assert cfg.name == preset.name and cfg.seed == seed
+                if preset.needs:
+                    assert cfg.artefact_dir == f"outputs/{preset.needs}/seed_{seed}/artefacts"
+            first = (seed, jobs)
+        else:  # the other seeds' jobs are the first seed's with only the seed substituted
+            s0, jobs0 = first
+            back = [[f"seed={s0}" if o == f"seed={seed}" else o.replace(f"seed_{seed}/", f"seed_{s0}/") for o in job]
+                    for job in jobs]
+            assert back == jobs0 and all(f"seed={seed}" in job for job in jobs)
+        n_jobs += len(jobs)
     assert n_jobs >= len(preset.seeds)
 
 

@@ -364,6 +364,11 @@ class ActorCriticConfig:
         floor_every: updates between re-estimates of m = min_S V (``tv_s``).
         log_every: updates between diagnostics rows (with a return on f_hat).
         checkpoint_every: updates between resumable checkpoints (0 = none; not part of the key).
+        update_impl: ``sacloss`` (each fit through TorchRL's ``SACLoss``, the default: the published
+            rows) or ``lean`` (the same maths as plain tensor code,
+            :func:`~torchrl_dr.planners.actor_critic_stacked.fit_actor_critics_stacked`; the
+            ``price`` rule's candidates are then trained stacked, in one batched update; CPU only).
+            Left out of the planner's key at ``sacloss``.
     """
 
     hidden: List[int] = field(default_factory=lambda: [256, 256])
@@ -379,6 +384,7 @@ class ActorCriticConfig:
     floor_every: int = 100
     log_every: int = 1000
     checkpoint_every: int = 2000
+    update_impl: str = "sacloss"
 
 
 @dataclass
@@ -676,6 +682,7 @@ VALID_CHOICES: Dict[str, List[str]] = {
     "method.tv_floor": ["state_sample", "batch", "zero"],
     "method.radius_rule": ["fixed", "calibrated", "price"],
     "behavior.sac.update_impl": ["sacloss", "lean"],
+    "planner.actor_critic.update_impl": ["sacloss", "lean"],
     "algo.target_update": ["soft", "hard"],
 }
 
@@ -1098,6 +1105,10 @@ def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
         if any(c in p.tag for c in ",[]\n"):
             raise ValueError(f"{k}.tag={p.tag!r} must not contain commas, brackets or newlines")
         ac = p.actor_critic
+        choice(f"{k}.actor_critic.update_impl", ac.update_impl, "planner.actor_critic.update_impl")
+        if ac.update_impl == "lean" and "device" in cfg and str(cfg.device) != "cpu":
+            raise ValueError(f"{k}.actor_critic.update_impl='lean' runs on the CPU only, got device={cfg.device!r}; "
+                             "use update_impl=sacloss")
         for name in ("num_envs", "updates", "updates_per_round", "batch_size", "buffer_size", "floor_every",
                      "log_every"):
             positive(f"{k}.actor_critic.{name}", getattr(ac, name))

@@ -262,10 +262,12 @@ class RobustActorCritic:
         self.floor = float(self.loss.soft_value(self._floor_sample).min())
 
     # ------------------------------------------------------------------ model
-    def _atoms(self, s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _atoms(self, s: torch.Tensor, a: torch.Tensor,
+               generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Next-state atoms [E, K, ds] of the nominal (or epistemic) model and their rewards [E, K].
 
         K = ``num_samples`` Gaussian atoms, or the 2 ds + 3 rescalings of the predicted change (``delta``).
+        The Gaussian noise comes from ``generator`` (default: torch's global generator, on the CPU).
         """
         p = self.planner
         ds = s.shape[-1]
@@ -279,7 +281,7 @@ class RobustActorCritic:
         if p.target == "delta":
             nxt = p.delta_atoms(s, mean, p.radius(s, a))  # [E, 2 ds + 3, ds], no noise
         else:
-            z = torch.randn(s.shape[0], p.num_samples, ds, dtype=_DTYPE).to(self.device)  # the CPU generator
+            z = torch.randn(s.shape[0], p.num_samples, ds, dtype=_DTYPE, generator=generator).to(self.device)  # CPU
             nxt = p.project(mean[:, None, :] + std * z)
         k = nxt.shape[1]
         r = p.reward01(s[:, None].expand(-1, k, -1), a[:, None].expand(-1, k, -1), nxt)

@@ -98,7 +98,8 @@ def planner_key(settings: Mapping[str, Any]) -> dict[str, Any]:
     if "cem" in key and "scenario_rho" in key["cem"]:  # how the CEM acts, not what is fitted
         key["cem"] = {k: v for k, v in key["cem"].items() if k != "scenario_rho"}
     if settings["route"] == "actor_critic":
-        key["actor_critic"] = {k: v for k, v in settings["actor_critic"].items() if k != "checkpoint_every"}
+        key["actor_critic"] = {k: v for k, v in settings["actor_critic"].items() if k != "checkpoint_every"
+                               and not (k == "update_impl" and v == "sacloss")}  # the published keys at the default
     return key
 
 
@@ -207,19 +208,41 @@ def fit_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int, wo
     work = Path(work_dir) if work_dir is not None else None
     if work is not None:
         work.mkdir(parents=True, exist_ok=True)
+    ac_cfg = settings.get("actor_critic") or {}
+    lean = settings["route"] == "actor_critic" and ac_cfg.get("update_impl", "sacloss") == "lean"
+
+    def fit_actor_critics(tags: list[str], planners: list[RobustFittedValueIteration]) -> list[Any]:
+        """The actor-critics of ``planners``, fitted one by one (SACLoss) or stacked (lean)."""
+        acs = [_actor_critic(p, settings, seed, tag) for p, tag in zip(planners, tags)]
+        every = int(ac_cfg["checkpoint_every"])
+        if lean:  # one stacked training per group of equal shapes (delta's atoms differ from the nominal's)
+            from torchrl_dr.planners.actor_critic_stacked import fit_actor_critics_stacked, stack_signature
+
+            groups: dict[str, list[int]] = {}
+            for i, ac in enumerate(acs):
+                groups.setdefault(json.dumps(stack_signature(ac), sort_keys=True, default=str), []).append(i)
+            hists = [None] * len(acs)
+            for members in groups.values():
+                name = f"ac_{'+'.join(tags[i] for i in members)}_lean.pt"
+                out = fit_actor_critics_stacked([acs[i] for i in members], checkpoint_every=every, log=log,
+                                                checkpoint_path=None if work is None else work / name)
+                for i, h in zip(members, out):
+                    hists[i] = h
+        else:
+            hists = [ac.fit(checkpoint_path=None if work is None else work / f"ac_{tag}.pt",
+                            checkpoint_every=every, log=log) for ac, tag in zip(acs, tags)]
+        for p, ac, hist, tag in zip(planners, acs, hists, tags):
+            p.actor_critic = ac
+            if log is not None:
+                log(f"planner {tag} (actor-critic{', lean' if lean else ''}): {hist.seconds:.1f} s, "
+                    f"return on f_hat {hist.model_return[-1]:.2f}")
+        return hists
 
     def fit_one(tag: str, rho: float | None, robust: bool) -> tuple[RobustFittedValueIteration, Any]:
         s = dict(settings, robust=robust)
         planner = make_planner(model, sim, s, seed, rho=rho)
         if settings["route"] == "actor_critic":
-            ac = _actor_critic(planner, settings, seed, tag)
-            ac_cfg = settings["actor_critic"]
-            hist = ac.fit(checkpoint_path=None if work is None else work / f"ac_{tag}.pt",
-                          checkpoint_every=int(ac_cfg["checkpoint_every"]), log=log)
-            planner.actor_critic = ac
-            if log is not None:
-                log(f"planner {tag} (actor-critic): {hist.seconds:.1f} s, return on f_hat {hist.model_return[-1]:.2f}")
-            return planner, hist
+            return planner, fit_actor_critics([tag], [planner])[0]
         hist = planner.fit(int(settings["iterations"]), int(settings["states_per_iteration"]),
                            torch.Generator().manual_seed(_seed(seed, "fit", tag)),
                            checkpoint_path=None if work is None else work / f"fit_{tag}.pt",
@@ -235,12 +258,22 @@ def fit_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int, wo
     else:  # price of robustness on f_hat
         from torchrl_dr.theory.radius import price_of_robustness
 
-        nominal, _ = fit_one("nominal", None, False)
-        r0 = _model_return(nominal, sim, settings, seed)
+        grid = sorted(float(r) for r in settings["radius_grid"])
         returns, fitted = {}, {}
-        for rho in sorted(float(r) for r in settings["radius_grid"]):
-            fitted[rho] = fit_one(f"rho{rho!r}", rho, True)
-            returns[rho] = _model_return(fitted[rho][0], sim, settings, seed)
+        if lean:  # the nominal fit and every candidate radius in one stacked training
+            planners = [make_planner(model, sim, dict(settings, robust=False), seed)]
+            planners += [make_planner(model, sim, dict(settings, robust=True), seed, rho=rho) for rho in grid]
+            hists = fit_actor_critics(["nominal"] + [f"rho{rho!r}" for rho in grid], planners)
+            nominal = planners[0]
+            fitted = {rho: (p, h) for rho, p, h in zip(grid, planners[1:], hists[1:])}
+            r0 = _model_return(nominal, sim, settings, seed)
+            returns = {rho: _model_return(fitted[rho][0], sim, settings, seed) for rho in grid}
+        else:
+            nominal, _ = fit_one("nominal", None, False)
+            r0 = _model_return(nominal, sim, settings, seed)
+            for rho in grid:
+                fitted[rho] = fit_one(f"rho{rho!r}", rho, True)
+                returns[rho] = _model_return(fitted[rho][0], sim, settings, seed)
         # the largest rho within the price (or, if none is, the smallest)
         chosen, threshold = price_of_robustness(r0, returns, float(settings["price_fraction"]))
         planner, hist = fitted[chosen]

@@ -27,7 +27,7 @@ and noise.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDict
@@ -53,7 +53,33 @@ def _layers_of(params, module: nn.Module) -> list[_Copy]:
         return [_Copy(lin.weight.detach().clone(), lin.bias.detach().clone()) for lin in linears_of(module)]
 
 
-_LEAVES = {"Linear", "ReLU", "NormalParamExtractor", "biased_softplus", "SafeProbabilisticModule"}
+_LEAVES = {"Linear", "ReLU", "NormalParamExtractor", "biased_softplus", "SafeProbabilisticModule", "BoxNormalizer"}
+
+
+def _features_of(loss: SACLoss):
+    """The state features phi(s) of the loss's networks (:class:`~torchrl_dr.modules.sac.FeatureMLP`), or None.
+
+    Raises:
+        ValueError: only one of the actor and the critic has features, or their boxes / angles differ.
+    """
+    from torchrl_dr.modules.sac import FeatureMLP
+
+    def find(net):
+        found = [m for m in net.modules() if isinstance(m, FeatureMLP)]
+        return found[0]._features if found else None
+
+    fa, fc = find(loss.actor_network), find(loss.qvalue_network)
+    if (fa is None) != (fc is None):
+        raise ValueError("StackedSAC needs the actor and the critic to see the same inputs: one of them has "
+                         "state features (FeatureMLP) and the other has not")
+    if fa is not None and not _same_features(fa, fc):
+        raise ValueError("StackedSAC needs the actor's and the critic's state features to be equal (box, angles)")
+    return fa
+
+
+def _same_features(a, b) -> bool:
+    return (a.angle_dims == b.angle_dims and a.state_dim == b.state_dim
+            and torch.equal(a.box.center, b.box.center) and torch.equal(a.box.half_width, b.box.half_width))
 
 
 def _check_sac_loss(loss: SACLoss) -> None:
@@ -104,6 +130,10 @@ class StackedSAC(nn.Module):
         adam_impl: ``"fused"``, ``"foreach"`` or ``"single"``.
         scale_bias, scale_min, scale_lb: σ = softplus(x + scale_bias) + scale_min, at least
             scale_lb (``NormalParamExtractor("biased_softplus_1.0")``: softplus⁻¹(0.99), 0.01, 1e-4).
+        features: optional state features phi(s) applied to every observation before the actor and
+            the critics (:class:`~torchrl_dr.modules.bcq.StateFeatures`: the box-normalised state
+            with each angle as (cos, sin), what :class:`~torchrl_dr.modules.sac.FeatureMLP`
+            networks see); shared by all runs. None: the networks see the raw state.
         autocast_bf16: evaluate the losses (forward and backward matmuls) under bfloat16 autocast;
             parameters, Adam and the targets stay float32. About 1.9x the updates/s with S = 8 on
             CPUs with AMX (benchmarks/bench_vectorized.py), at bfloat16 precision of the
@@ -130,6 +160,7 @@ class StackedSAC(nn.Module):
         scale_bias: float | None = None,
         scale_min: float = 0.01,
         scale_lb: float = 1e-4,
+        features: Callable[[Tensor], Tensor] | None = None,
     ) -> None:
         super().__init__()
         S = actor.num_runs
@@ -157,6 +188,7 @@ class StackedSAC(nn.Module):
         self.scale_bias = float(inv_softplus(1.0 - scale_min) if scale_bias is None else scale_bias)
         self.scale_min, self.scale_lb = float(scale_min), float(scale_lb)
         self.autocast_bf16 = bool(autocast_bf16)
+        self.features = features
         self.generators = [s if isinstance(s, torch.Generator) else torch.Generator().manual_seed(int(s)) for s in seeds]
         self.optimizer = make_adam(list(self.parameters()), lr, adam_impl)
         self.updates = 0
@@ -177,8 +209,12 @@ class StackedSAC(nn.Module):
         if not losses:
             raise ValueError("need at least one SACLoss")
         actors, critics, targets = [], [], []
+        features = _features_of(losses[0])
         for loss in losses:
             _check_sac_loss(loss)
+            f = _features_of(loss)
+            if (f is None) != (features is None) or (f is not None and not _same_features(f, features)):
+                raise ValueError("the stacked runs' networks must see the same state features (box, angles)")
             actors.append(_layers_of(loss.actor_network_params, loss.actor_network))
             for i in range(2):
                 critics.append(_layers_of(loss.qvalue_network_params[i], loss.qvalue_network))
@@ -194,11 +230,15 @@ class StackedSAC(nn.Module):
         kw.setdefault("scale_bias", float(extractor.scale_mapping.bias))
         kw.setdefault("scale_lb", float(extractor.scale_lb))
         log_alpha = torch.stack([loss.log_alpha.detach().reshape(()) for loss in losses])
+        kw.setdefault("features", features)
         return cls(stack(actors), stack(critics), list(stack(targets).parameters()), log_alpha, low, high, seeds, **kw)
 
     # ------------------------------------------------------------------ policy
+    def _phi(self, obs: Tensor) -> Tensor:
+        return obs if self.features is None else self.features(obs)
+
     def _dist(self, obs: Tensor, detach: bool = False) -> tuple[Tensor, Tensor]:
-        loc, raw = self.actor(obs, detach=detach).chunk(2, -1)
+        loc, raw = self.actor(self._phi(obs), detach=detach).chunk(2, -1)
         scale = (nn.functional.softplus(raw + self.scale_bias) + self.scale_min).clamp_min(self.scale_lb)
         return loc, scale
 
@@ -216,7 +256,7 @@ class StackedSAC(nn.Module):
         return a, logp
 
     def _critic(self, obs: Tensor, action: Tensor, params=None, detach: bool = False) -> Tensor:
-        x = torch.cat([obs, action], -1)
+        x = torch.cat([self._phi(obs), action], -1)
         S, B, d = x.shape
         x = x[:, None].expand(S, 2, B, d).reshape(2 * S, B, d)
         q = self.critic.forward_with(params, x) if params is not None else self.critic(x, detach=detach)
@@ -226,16 +266,40 @@ class StackedSAC(nn.Module):
         return torch.stack([torch.randn(batch, self.action_dim, generator=g) for g in self.generators])
 
     # ------------------------------------------------------------------ update
-    def losses(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor, terminated: Tensor) -> dict[str, Tensor]:
-        """Per-run losses [S] on minibatches [S, B, ·] (``reward`` and ``terminated`` [S, B]); draws ε₁, ε₂."""
+    @torch.no_grad()
+    def soft_value(self, obs: Tensor, runs: Sequence[int] | None = None) -> Tensor:
+        """V(s) = min_i Q_θ̄i(s, a) - α log π_φ(a | s), a ~ π_φ(· | s), of every run on states [S, N, d_s] -> [S, N].
+
+        The target critics and the current α; draws one ε per state from each run's generator,
+        or only from those of ``runs`` (the other runs' rows are then computed at ε = 0 and their
+        generators are left alone).
+        """
         alpha = self.log_alpha.detach().exp()[:, None]  # [S, 1]
-        with torch.no_grad():
-            loc, scale = self._dist(next_obs)
-            next_a, next_logp = self._sample(loc, scale, self._noise(next_obs.shape[1]))
-            tc = [(self.target_critic[2 * i], self.target_critic[2 * i + 1]) for i in range(len(self.target_critic) // 2)]
-            q_next = self._critic(next_obs, next_a, params=tc)
-            v_next = (q_next - alpha[:, None] * next_logp[:, None]).min(1).values
-            target = reward + self.gamma * (~terminated.bool()).int() * v_next
+        loc, scale = self._dist(obs)
+        if runs is None:
+            eps = self._noise(obs.shape[1])
+        else:
+            eps = torch.zeros_like(loc)
+            for s in runs:
+                eps[s] = torch.randn(obs.shape[1], self.action_dim, generator=self.generators[s])
+        a, logp = self._sample(loc, scale, eps)
+        tc = [(self.target_critic[2 * i], self.target_critic[2 * i + 1]) for i in range(len(self.target_critic) // 2)]
+        q = self._critic(obs, a, params=tc)
+        return (q - alpha[:, None] * logp[:, None]).min(1).values
+
+    def losses(self, obs: Tensor, action: Tensor, reward: Tensor | None, next_obs: Tensor | None,
+               terminated: Tensor | None, target: Tensor | None = None) -> dict[str, Tensor]:
+        """Per-run losses [S] on minibatches [S, B, ·] (``reward`` and ``terminated`` [S, B]); draws ε₁, ε₂.
+
+        ``target``: optional critic targets y [S, B] computed by the caller (e.g. a robust target
+        over next-state atoms from :meth:`soft_value`); ``reward``, ``next_obs`` and ``terminated``
+        are then unused (and ε₁ is not drawn).
+        """
+        alpha = self.log_alpha.detach().exp()[:, None]  # [S, 1]
+        if target is None:
+            v_next = self.soft_value(next_obs)
+            with torch.no_grad():
+                target = reward + self.gamma * (~terminated.bool()).int() * v_next
         pred = self._critic(obs, action)
         loss_q = (pred - target[:, None]).square().sum(1).mean(1)
         loc, scale = self._dist(obs)
@@ -246,10 +310,11 @@ class StackedSAC(nn.Module):
         return {"loss_actor": loss_actor, "loss_qvalue": loss_q, "loss_alpha": loss_alpha,
                 "alpha": alpha[:, 0], "entropy": -logp.detach().mean(1)}
 
-    def update(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor, terminated: Tensor) -> TensorDict:
+    def update(self, obs: Tensor, action: Tensor, reward: Tensor | None, next_obs: Tensor | None,
+               terminated: Tensor | None, target: Tensor | None = None) -> TensorDict:
         """One SAC update of every run (see :meth:`losses`); returns the per-run losses, batch [S]."""
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.autocast_bf16):
-            out = self.losses(obs, action, reward, next_obs, terminated)
+            out = self.losses(obs, action, reward, next_obs, terminated, target)
         total = (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).sum()
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
