@@ -95,9 +95,9 @@ def test_the_lean_price_rule_stacks_its_candidates_and_chooses_as_sacloss_does(t
     save_planner(planner, info, tmp_path)
     _, loaded = load_planner(gp, sim, lean, 0, tmp_path)
     assert torch.equal(loaded(obs), make_policy(planner, lean, 0)(obs))
-    # the key: unchanged at the default, a new one for the lean maths
-    assert planner_key(settings) == planner_key(dict(settings, actor_critic=dict(settings["actor_critic"],
-                                                                                update_impl="sacloss")))
+    # the key: at the default, that of settings written before the field existed; a new one for the lean maths
+    old = dict(settings, actor_critic={k: v for k, v in settings["actor_critic"].items() if k != "update_impl"})
+    assert settings["actor_critic"]["update_impl"] == "sacloss" and planner_key(settings) == planner_key(old)
     assert planner_key(lean) != planner_key(settings)
 
 
@@ -115,3 +115,21 @@ def test_bad_stacks_raise_naming_the_difference():
         fit_actor_critics_stacked([a, _actor_critic(a.planner, settings, 3, "main")])
     with pytest.raises(ValueError, match="checkpoint_every"):
         fit_actor_critics_stacked([a], checkpoint_every=-1)
+
+
+def test_update_impl_is_checked_up_front_naming_the_key():
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_dr.config import register_configs, validate
+
+    register_configs()
+    conf = str(Path(__file__).resolve().parent.parent / "torchrl_dr" / "conf")
+    with initialize_config_dir(config_dir=conf, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["experiment=smoke", "algo.mvr_rfvi.route=actor_critic",
+                                                       "algo.mvr_rfvi.actor_critic.update_impl=lean"])
+        validate(cfg)
+        bad = compose(config_name="config", overrides=["experiment=smoke", "algo.mvr_rfvi.actor_critic.update_impl=fast"])
+    with pytest.raises(ValueError, match=r"algo.mvr_rfvi.actor_critic.update_impl='fast' is not valid"):
+        validate(bad)
