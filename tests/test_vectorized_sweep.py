@@ -1,9 +1,10 @@
 """Vectorized hydra sweeps (``-m seed=0,1 vectorize=[seed]``) against the plain multirun.
 
-The same tiny sweep (2 seeds; FQI, RFQI, MVR+FQI, MVR+RFQI) runs twice through ``python -m torchrl_dr.run -m``:
+The same tiny sweep (2 seeds; FQI, RFQI, MVR+FQI, MVR+RFQI, MVR+FVI by the actor-critic route) runs twice through ``python -m torchrl_dr.run -m``:
 plainly (one job per seed) and with ``vectorize=[seed]`` (one job; both SAC stages stacked
 (``train_sac_stacked``); FQI, RFQI with its default ``tv_floor=state_sample`` and MVR+FQI stacked;
-smoke's K-sample KL MVR+RFQI is not stackable: it falls back to its per-run stage).
+smoke's K-sample KL MVR+RFQI is not stackable: it falls back to its per-run stage; MVR+FVI's
+actor-critic stacked by ``fit_planners_stacked``).
 Both must write the same files in the same directories, the same CSV rows (methods,
 perturbation points, episodes, seeds, query counts) and the same zero-action returns.
 
@@ -38,8 +39,14 @@ TINY = [
     "experiment=smoke", "collector.budget=10", "behavior.sac.true_steps=60", "behavior.sac.model_steps=60",
     "behavior.sac.init_random_steps=30", "behavior.dataset.num_transitions=400", "behavior.dataset.num_envs=40",
     "eval.perturbations.length.values=[0.5]", "eval.plot=false", "eval.episodes=1", "num_threads=1",
+    # MVR+FVI by the actor-critic route, tiny: stacked by fit_planners_stacked
+    "algo.mvr_fvi.route=actor_critic", "algo.mvr_fvi.price_episodes=2", "algo.mvr_fvi.actor_critic.updates=24",
+    "algo.mvr_fvi.actor_critic.num_envs=4", "algo.mvr_fvi.actor_critic.updates_per_round=2",
+    "algo.mvr_fvi.actor_critic.batch_size=16", "algo.mvr_fvi.actor_critic.init_random_transitions=16",
+    "algo.mvr_fvi.actor_critic.log_every=8", "algo.mvr_fvi.actor_critic.hidden=[16,16]",
+    "algo.mvr_fvi.actor_critic.checkpoint_every=8",
 ]
-METHODS = "eval.methods=[FQI,RFQI,MVR+FQI,MVR+RFQI]"
+METHODS = "eval.methods=[FQI,RFQI,MVR+FQI,MVR+RFQI,MVR+FVI]"
 #: stacked vs sequential SAC actors after 100 updates (StackedSAC vs SACLoss, same random numbers):
 #: measured <= 3e-7
 SAC_ATOL = 1e-5
@@ -51,7 +58,9 @@ RETURN_RTOL = 1e-3
 
 
 def _sweep(out: Path, *extra: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "torchrl_dr.run", "-m", *TINY, METHODS, "seed=0,1", f"hydra.sweep.dir={out}", *extra]
+    # job directories named by the seed only (the overrides above would make too long a name)
+    cmd = [sys.executable, "-m", "torchrl_dr.run", "-m", *TINY, METHODS, "seed=0,1", f"hydra.sweep.dir={out}",
+           "hydra.sweep.subdir=job_s${seed}", *extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"}
     return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
 
@@ -66,7 +75,7 @@ def _rows(path: Path) -> list[dict]:
 
 
 def _job(root: Path, seed: int) -> Path:
-    (job,) = [p for p in root.iterdir() if p.is_dir() and p.name.endswith(f"seed={seed}")]
+    (job,) = [p for p in root.iterdir() if p.is_dir() and p.name == f"job_s{seed}"]
     return job
 
 
@@ -89,7 +98,9 @@ def sweeps(tmp_path_factory):
 def test_vectorized_sweep_writes_the_files_and_rows_of_the_plain_multirun(sweeps) -> None:
     plain, vec, out = sweeps
     assert _files(plain) == _files(vec)  # results.csv, report.md, timings.json, config.yaml, .hydra/, run.log
-    assert out.count("2 runs stacked") == 5  # both SAC stages; FQI, RFQI (state-sample floor) and MVR+FQI
+    # both SAC stages; FQI, RFQI (state-sample floor) and MVR+FQI; MVR+FVI's actor-critic
+    assert out.count("2 runs stacked") == 6
+    assert "[vectorize] planner_mvr_fvi: 2 runs stacked (actor-critic), 24 updates each" in out
     assert "[vectorize] behavior_model: 2 runs stacked (SAC), 100 updates each" in out
     assert "[vectorize] baseline_true: 2 runs stacked (SAC), 100 updates each" in out
     assert "offline_mvr_rfqi: not stacked, runs per run as usual: k_samples=4" in out
@@ -174,6 +185,31 @@ def test_stacked_sac_artefacts_have_the_layout_of_the_sequential_ones(sweeps) ->
     w0 = load_tensors(_artefact(_job(vec, 0), "baseline_true") / "actor.pt", "a")["state_dict"]
     w1 = load_tensors(_artefact(_job(vec, 1), "baseline_true") / "actor.pt", "b")["state_dict"]
     assert any(not torch.equal(v, w1[k]) for k, v in w0.items())  # each run its own seed
+
+
+@pytest.mark.timeout(600)
+def test_stacked_planner_artefacts_match_the_sequential_ones(sweeps) -> None:
+    """MVR+FVI's actor-critic, fitted stacked (lean maths) vs per run (SACLoss): same files, the
+    sequential key marked stacked, the same networks to float rounding (measured ~1e-8 after 24 updates)."""
+    plain, vec, _ = sweeps
+    for seed in (0, 1):
+        seq, stacked = _artefact(_job(plain, seed), "planner_mvr_fvi"), _artefact(_job(vec, seed), "planner_mvr_fvi")
+        meta, seq_meta = (json.loads((p / "meta.json").read_text()) for p in (stacked, seq))
+        assert seq.name != stacked.name and meta["key"] == {**seq_meta["key"], "stacked": True}
+        assert meta["stacked"]["runs"] == 2 and meta["queries"] == seq_meta["queries"] == 0
+        assert set(meta["files"]) == set(seq_meta["files"]) == {"planner.pt", "planner.json"}
+        info, seq_info = (json.loads((p / "planner.json").read_text()) for p in (stacked, seq))
+        assert set(info) == set(seq_info) and info["radius_rule"] == seq_info["radius_rule"] == "none"
+        assert info["final_mean_target"] == pytest.approx(seq_info["final_mean_target"], abs=1e-4)
+        wa = load_tensors(seq / "planner.pt", "seq")["actor_critic"]["loss"]
+        wb = load_tensors(stacked / "planner.pt", "stacked")["actor_critic"]["loss"]
+        assert set(wa) == set(wb)
+        for key, value in wa.items():
+            if value.is_floating_point():
+                assert (value - wb[key]).abs().max() <= WEIGHT_ATOL, key
+    w0, w1 = (load_tensors(_artefact(_job(vec, s), "planner_mvr_fvi") / "planner.pt", "p")["actor_critic"]["loss"]
+              for s in (0, 1))
+    assert any(not torch.equal(v, w1[k]) for k, v in w0.items() if v.is_floating_point())  # each run its own seed
 
 
 @pytest.mark.timeout(600)

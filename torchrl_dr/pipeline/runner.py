@@ -55,7 +55,8 @@ from torchrl_dr.modules import on_device
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore
 from torchrl_dr.pipeline.timing import StageTimer, process_peak_rss_mb
-from torchrl_dr.pipeline.vectorize import OfflineRequest, SACRequest, run_stacked_offline, run_stacked_sac
+from torchrl_dr.pipeline.vectorize import (OfflineRequest, PlannerRequest, SACRequest, run_stacked_offline,
+                                          run_stacked_planners, run_stacked_sac)
 from torchrl_dr.planners.build import acting_key, planner_key
 
 __all__ = ["run_pipeline", "run_group", "as_config"]
@@ -104,11 +105,11 @@ class _Run:
         self.summary: dict[str, Any] | None = None
         self.wall_s = self.cpu_s = 0.0
 
-    def advance(self, done: Mapping[str, Artefact] | None = None) -> list[SACRequest] | list[OfflineRequest] | None:
+    def advance(self, done: Mapping[str, Artefact] | None = None) -> list[Any] | None:
         """Runs the pipeline to its next stacking point and returns that point's requests: its SAC
         stages (first call, ``done`` None), its offline stages (second call, sent the SAC artefacts
-        run elsewhere: ``done``), then None at its end (third call, sent the offline artefacts);
-        times what it runs."""
+        run elsewhere: ``done``), its planner stages (third call, sent the offline artefacts), then
+        None at its end (fourth call, sent the planner artefacts); times what it runs."""
         t0, c0 = time.perf_counter(), time.process_time()
         try:
             requests = next(self.steps) if done is None else self.steps.send(dict(done))
@@ -205,7 +206,8 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
         log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): stages before SAC")
         sac_requests.append(run.advance())
     log(f"[vectorize] {S} runs: MVR ran per run; the SAC stages are stacked, then the datasets run per run, "
-        "then the offline FQI / single-sample TV RFQI stages are stacked; planners and evaluation run per run")
+        "then the offline FQI / single-sample TV RFQI stages are stacked, then the actor-critic planners; "
+        "the other planners and evaluation run per run")
     t0, c0 = time.perf_counter(), time.process_time()
     sac_done = run_stacked_sac(sac_requests, log)
     stacked_wall, stacked_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -215,11 +217,18 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
         requests.append(run.advance(d))
     t0, c0 = time.perf_counter(), time.process_time()
     done = run_stacked_offline(requests, log)
+    stacked_wall, stacked_cpu = stacked_wall + time.perf_counter() - t0, stacked_cpu + time.process_time() - c0
+    planner_requests = []
+    for i, (run, d) in enumerate(zip(runs, done)):
+        log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): offline methods' policies; stages before the planners")
+        planner_requests.append(run.advance(d))
+    t0, c0 = time.perf_counter(), time.process_time()
+    planner_done = run_stacked_planners(planner_requests, log)
     # the stacked stages' cost, shared equally by the runs
     share_wall = (stacked_wall + time.perf_counter() - t0) / S
     share_cpu = (stacked_cpu + time.process_time() - c0) / S
     summaries = []
-    for i, (run, d) in enumerate(zip(runs, done)):
+    for i, (run, d) in enumerate(zip(runs, planner_done)):
         log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): remaining stages")
         run.advance(d)
         summaries.append(run.finish(run.wall_s + share_wall, run.cpu_s + share_cpu,
@@ -230,7 +239,8 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
 def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[str], None]):
     """The pipeline of one run, as a generator: it yields its SAC stages' requests, is sent back
     ``{stage: Artefact}`` of those run elsewhere (``{}``: none), then yields its offline stages'
-    requests and is sent back ``{method: Artefact}`` likewise; returns the summary."""
+    requests and is sent back ``{method: Artefact}`` likewise, then its planner stages' requests
+    (sent back ``{planner: Artefact}``); returns the summary."""
     env_cfg = _plain(cfg.env)
     seed = int(cfg.seed)
     progress = bool(cfg.progress)
@@ -377,11 +387,19 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
 
     # planning on the learned model (MVR+RFVI / MVR+FVI): no data, no query beyond MVR's
     acting: dict[str, Any] = {}  # acting settings outside the planner key (they decide the evaluation)
-    for name, p in planners.items():
+    planner_requests = [PlannerRequest(
+        name, {"mvr": mvr.key_hash, "planner": planner_key(_plain(p)), "seed": seed, **on_dev}, mvr,
+        stages.PlannerStageConfig.from_config(cfg, name, stages.stage_seed(seed, "planner", name)))
+        for name, p in planners.items()]
+    # a vectorized group (run_group) fits the stackable ones of all its runs together and sends
+    # their artefacts back; a run alone gets {} and runs each stage here
+    planner_done = yield planner_requests
+    for req in planner_requests:
+        name, p, p_config = req.name, planners[req.name], req.config
         pcfg = _plain(p)
-        key = {"mvr": mvr.key_hash, "planner": planner_key(pcfg), "seed": seed, **on_dev}
-        p_config = stages.PlannerStageConfig.from_config(cfg, name, stages.stage_seed(seed, "planner", name))
-        art = store.run(f"planner_{name}", key, stages.planner_stage(mvr.path, p_config, log))
+        art = planner_done.get(name) if planner_done else None
+        if art is None:
+            art = store.run(req.stage, req.key, stages.planner_stage(mvr.path, p_config, log))
         label = PLANNER_LABELS[name] + (f" [{p.tag}]" if p.tag else "")
         if act := acting_key(pcfg):
             acting[label] = act

@@ -1,4 +1,4 @@
-"""Stacked SAC and offline stages of a vectorized group of runs (``vectorize=[seed]`` sweeps).
+"""Stacked SAC, offline and planner stages of a vectorized group of runs (``vectorize=[seed]`` sweeps).
 
 A group is S runs of the pipeline that differ only in keys of
 :data:`torchrl_dr.config.VECTORIZABLE_KEYS` (seed, ``algo.gamma``, ``algo.<method>.rho``).
@@ -39,6 +39,13 @@ one (``loss.pt``, ``method.json``, ``logs/train/scalars/*.csv``), so loading, ev
 report are unchanged; ``meta.json`` also holds ``stacked: {"runs": S, "update_s": ...}``. A
 stacked training is not checkpointed: a run killed during it restarts that training (every
 finished stage, of every run, is skipped).
+
+Planner stages (``planner_mvr_rfvi`` / ``planner_mvr_fvi``). The actor-critic route with a fixed
+or calibrated radius, on the CPU, is fitted for all runs at once by
+:func:`~torchrl_dr.planners.build.fit_planners_stacked` (:func:`run_stacked_planners`); the
+greedy and CEM routes (value iteration, no networks to stack) and the price rule (whose
+candidates stack within the run, ``actor_critic.update_impl=lean``) run per run. Keys, files and
+checkpoints as for the stacked SAC.
 """
 
 from __future__ import annotations
@@ -60,7 +67,7 @@ from torchrl_dr.pipeline.stages.common import as_record
 from torchrl_dr.pipeline.stages.offline import OfflineStageConfig, algo_record, build_loss
 
 __all__ = ["OfflineRequest", "stack_blocker", "stacked_key", "run_stacked_offline", "SACRequest", "sac_stack_blocker",
-           "run_stacked_sac"]
+           "run_stacked_sac", "PlannerRequest", "planner_stack_blocker", "run_stacked_planners"]
 
 #: logger backends whose logs the stacked trainer writes as the per-run stage would.
 STACKABLE_LOGGERS = ("csv", "none")
@@ -397,3 +404,120 @@ def _run_sac_group(group: list[tuple[int, SACRequest]], done: list[dict[str, Art
                         "stacked": {"runs": res["runs"], "update_s": res["update_s"]}}
 
             done[i][r.stage] = r.store.run(r.stage, key, stage)
+
+
+# ---------------------------------------------------------------------- stacked planner stages
+@dataclass
+class PlannerRequest:
+    """One run's planner stage (``planner_<name>``: MVR+RFVI / MVR+FVI), as the runner would run it.
+
+    Attributes:
+        name: the planner's config key (``mvr_rfvi`` or ``mvr_fvi``).
+        key: the sequential artefact key.
+        mvr: the MVR artefact (the GP the planner fits on).
+        config: the stage's typed settings (:class:`~torchrl_dr.pipeline.stages.planner.PlannerStageConfig`).
+        store: the run's artefact store.
+    """
+
+    name: str
+    key: dict[str, Any]
+    mvr: Artefact
+    config: Any
+    store: ArtefactStore | None = field(default=None, repr=False)
+
+    @property
+    def stage(self) -> str:
+        return f"planner_{self.name}"
+
+
+def planner_stack_blocker(req: PlannerRequest) -> str | None:
+    """Why ``req``'s planner cannot be fitted by :func:`~torchrl_dr.planners.build.fit_planners_stacked` (None: it can)."""
+    from torchrl_dr.planners.build import stack_blocker as blocker
+
+    return blocker(as_record(req.config.planner), req.config.device)
+
+
+def _planner_signature(req: PlannerRequest) -> str:
+    """What planner runs stacked together must share: every setting but rho, gamma and the labels."""
+    settings = {k: v for k, v in as_record(req.config.planner).items() if k not in ("rho", "gamma", "tag")}
+    return json.dumps([req.name, settings, as_record(req.config.env)], sort_keys=True, default=str)
+
+
+def _fit_planners(reqs: Sequence[PlannerRequest], checkpoint: Path, log: Callable[[str], None]) -> list[dict[str, Any]]:
+    """Fits the planners of ``reqs`` stacked; returns per run its planner, info and the training's wall time."""
+    from torchrl_dr.pipeline.stages.common import build_simulator
+    from torchrl_dr.pipeline.stages.mvr import load_gp_model
+    from torchrl_dr.planners.build import fit_planners_stacked
+
+    models = [load_gp_model(r.mvr.path, r.config.env, r.config.device) for r in reqs]
+    sims = [build_simulator(r.config.env) for r in reqs]
+    first = reqs[0].config
+    t0 = time.perf_counter()
+    fitted = fit_planners_stacked(models, sims, [as_record(r.config.planner) for r in reqs],
+                                  [r.config.seed for r in reqs], checkpoint_path=checkpoint,
+                                  log=log if first.progress else None)
+    wall = time.perf_counter() - t0
+    for r, sim in zip(reqs, sims):
+        if sim.num_queries:
+            raise RuntimeError(f"the planner of {r.stage} queried the true simulator {sim.num_queries} times; it must not")
+    log(f"[vectorize] {reqs[0].stage}: {len(reqs)} runs stacked (actor-critic), "
+        f"{int(first.planner.actor_critic.updates)} updates each, {wall:.1f} s ({wall / len(reqs):.2f} s per run)")
+    return [{"planner": p, "info": info, "runs": len(reqs), "wall_s": wall} for p, info in fitted]
+
+
+def run_stacked_planners(requests: Sequence[Sequence[PlannerRequest]],
+                         log: Callable[[str], None]) -> list[dict[str, Artefact]]:
+    """Runs the stackable planner stages of a group of runs together.
+
+    Stacked: the actor-critic route with a fixed or calibrated radius on the CPU
+    (:func:`planner_stack_blocker`), for runs of one stage whose settings agree but for rho,
+    gamma and the tag (and the seed and the MVR model), when they are not all one key. Run s of a
+    stacked fit draws the random numbers of its sequential fit but runs the lean maths
+    (:mod:`torchrl_dr.planners.actor_critic_stacked`): its artefact is stored under
+    :func:`stacked_key`, with the per-run stage's files (``planner.pt``, ``planner.json``) and meta
+    plus ``stacked: {"runs", "update_s"}``. The stacked fit checkpoints into the work directory of
+    its first pending run: a killed group resumes it.
+
+    Args:
+        requests: per run, its planner stages (:class:`PlannerRequest`, ``store`` set).
+        log: line logger.
+
+    Returns:
+        Per run, ``{planner name: Artefact}`` of the stages run (or found finished) here; the
+        runner runs the other planner stages per run, as usual.
+    """
+    done: list[dict[str, Artefact]] = [{} for _ in requests]
+    for stage, group in _stackable_groups(requests, lambda r: r.stage, planner_stack_blocker, _planner_signature, log):
+        if len({config_hash(r.key) for _, r in group}) == 1:
+            log(f"[vectorize] {stage}: not stacked, runs per run as usual: the {len(group)} runs share one key")
+            continue
+        _run_planner_group(group, done, log)
+    return done
+
+
+def _run_planner_group(group: list[tuple[int, PlannerRequest]], done: list[dict[str, Artefact]],
+                       log: Callable[[str], None]) -> None:
+    from torchrl_dr.planners import save_planner
+
+    unique: dict[str, PlannerRequest] = {}  # the pending runs, one per stacked key
+    for _, r in group:
+        k = config_hash(stacked_key(r.key))
+        if k not in unique and not _finished(r.store, r.stage, stacked_key(r.key)):
+            unique[k] = r
+    trained: dict[str, dict[str, Any]] = {}
+    for i, r in group:
+        key = stacked_key(r.key)
+        k = config_hash(key)
+
+        def stage(out: Path, work: Path, k: str = k, r: PlannerRequest = r) -> dict[str, Any]:
+            if k not in trained:  # the first pending run fits them all, checkpointing in its work dir
+                todo = [h for h in unique if h not in trained] if k in unique else [k]
+                reqs = [unique[h] for h in todo] if k in unique else [r]
+                tag = config_hash({"stacked": todo})
+                for h, res in zip(todo, _fit_planners(reqs, work / f"ac_stacked_{tag}.pt", log)):
+                    trained[h] = res
+            res = trained[k]
+            save_planner(res["planner"], res["info"], out)
+            return {"queries": 0, **res["info"], "stacked": {"runs": res["runs"], "update_s": res["wall_s"]}}
+
+        done[i][r.name] = r.store.run(r.stage, key, stage)

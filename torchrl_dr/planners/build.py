@@ -30,7 +30,7 @@ planner fitted on CUDA reloads on a CPU-only machine (with a CPU GP), and vice v
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +43,7 @@ from torchrl_dr.planners.policies import ModelCEMPolicy, RobustGreedyPolicy
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction
 
 __all__ = ["RADIUS_RULES", "ROUTES", "VALUES", "planner_key", "make_planner", "make_policy", "fit_planner", "save_planner",
-           "load_planner", "calibrated_rho"]
+           "load_planner", "calibrated_rho", "stack_blocker", "fit_planners_stacked"]
 
 RADIUS_RULES = ("fixed", "calibrated", "price")
 ROUTES = ("greedy", "cem", "actor_critic")
@@ -279,10 +279,71 @@ def fit_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int, wo
         planner, hist = fitted[chosen]
         info.update(rho=chosen, nominal_model_return=r0, model_returns={repr(k): v for k, v in returns.items()},
                     threshold=threshold)
+    return planner, _fit_info(info, hist)
+
+
+def _fit_info(info: dict[str, Any], hist: Any) -> dict[str, Any]:
     info.update(fit_seconds=hist.seconds, final_mean_target=hist.mean_value[-1],
                 final_max_change=hist.max_change[-1],
                 projected_fraction=(sum(hist.projected_fraction) / len(hist.projected_fraction)))
-    return planner, info
+    return info
+
+
+def stack_blocker(settings: Mapping[str, Any], device: str | torch.device = "cpu") -> str | None:
+    """Why the planner of ``settings`` cannot be fitted by :func:`fit_planners_stacked` (None: it can)."""
+    if settings["route"] != "actor_critic":
+        return f"route={settings['route']} (only the actor-critic route trains networks to stack)"
+    if settings["robust"] and settings["radius_rule"] == "price":
+        return "radius_rule=price (its candidates are stacked within the run with actor_critic.update_impl=lean)"
+    if torch.device(device).type != "cpu":
+        return f"device={device} (the stacked actor-critic runs on the CPU)"
+    return None
+
+
+def fit_planners_stacked(models: Sequence[Any], sims: Sequence[Any], settings: Sequence[Mapping[str, Any]],
+                         seeds: Sequence[int], checkpoint_path: Path | str | None = None,
+                         log: Callable[[str], None] | None = None) -> list[tuple[RobustFittedValueIteration, dict[str, Any]]]:
+    """Fits S actor-critic planners (fixed or calibrated radius) in one stacked training.
+
+    Run s is what ``fit_planner(models[s], sims[s], settings[s], seeds[s])`` fits, with the lean
+    maths (:func:`~torchrl_dr.planners.actor_critic_stacked.fit_actor_critics_stacked`): the same
+    random numbers, equal to float rounding on short fits and in distribution in general. The runs
+    may differ in the model, the seed, rho and gamma, not in the schedule or the shapes.
+
+    Args:
+        models, sims, settings, seeds: per run, as for :func:`fit_planner`.
+        checkpoint_path: the stacked training's resumable checkpoint (None: none).
+        log: optional line logger.
+
+    Returns:
+        Per run, ``(planner, info)`` as :func:`fit_planner` returns them (``fit_seconds``: the
+        run's share of the stacked training).
+
+    Raises:
+        ValueError: lists of different lengths, a run :func:`stack_blocker` refuses, or runs that
+            cannot share one stacked training.
+    """
+    from torchrl_dr.planners.actor_critic_stacked import fit_actor_critics_stacked
+
+    if not (len(models) == len(sims) == len(settings) == len(seeds)) or not models:
+        raise ValueError(f"need one model, simulator, settings and seed per run, got {len(models)}, {len(sims)}, "
+                         f"{len(settings)} and {len(seeds)}")
+    for s, (m, st) in enumerate(zip(models, settings)):
+        why = stack_blocker(st, getattr(m, "device", "cpu"))
+        if why is not None:
+            raise ValueError(f"run {s} cannot be stacked: {why}")
+    planners = [make_planner(m, sim, st, seed) for m, sim, st, seed in zip(models, sims, settings, seeds)]
+    acs = [_actor_critic(p, st, seed, "main") for p, st, seed in zip(planners, settings, seeds)]
+    hists = fit_actor_critics_stacked(acs, checkpoint_path=checkpoint_path,
+                                      checkpoint_every=int(settings[0]["actor_critic"]["checkpoint_every"]), log=log)
+    out = []
+    for p, ac, hist, st in zip(planners, acs, hists, settings):
+        p.actor_critic = ac
+        robust = bool(st["robust"])
+        info = {"radius_rule": st["radius_rule"] if robust else "none",
+                "rho": float(st["rho"]) if robust and st["radius_rule"] == "fixed" else None}
+        out.append((p, _fit_info(info, hist)))
+    return out
 
 
 def save_planner(planner: RobustFittedValueIteration, info: Mapping[str, Any], out_dir: Path | str) -> None:
