@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import platform
 import statistics
@@ -82,6 +83,8 @@ def main() -> None:
             raise SystemExit(f"--{name} must be >= 1, got {getattr(args, name)}")
     torch.set_num_threads(args.threads)
     from torchrl_dr.planners.actor_critic_stacked import fit_actor_critics_stacked
+
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # after torchrl's import: stdout carries the JSON only
 
     sim, gp = _setup(args.points)
     settings = _settings(args.updates, args.warmup)

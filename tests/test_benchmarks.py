@@ -23,6 +23,7 @@ CASES = {
     "bench_mvr": ["--queries", "10", "--long-queries", "20", "--candidates", "64", "--skip-naive"],
     "fit_gp_hyperparams": ["--system", "pendulum", "--fit-points", "40", "--test-points", "40", "--iterations", "2"],
     "bench_stacked_sac_sweep": ["--seeds", "2", "--steps", "60", "--skip-sweeps"],  # the in-process loops only
+    "bench_actor_critic_stacked": ["--runs", "2", "--updates", "8", "--warmup", "64", "--points", "50"],
 }
 
 
