@@ -6,17 +6,21 @@
 * :mod:`~torchrl_dr.planners.policies`: greedy robust lookahead and CEM with a robust terminal value.
 * :mod:`~torchrl_dr.planners.actor_critic`: a robust soft actor-critic trained on the model with
   the same exact robust targets over K next-state atoms (multi-dimensional actions).
+* :mod:`~torchrl_dr.planners.actor_critic_stacked`: S of those actor-critics trained together (the
+  lean maths: one batched update of all S per step).
 * :mod:`~torchrl_dr.planners.build`: planners from plain settings, the radius rules (fixed,
   calibrated, price of robustness on f_hat), save / load.
 """
 
 from torchrl_dr.planners.actor_critic import ActorCriticHistory, RobustActorCritic, RobustSACLoss
+from torchrl_dr.planners.actor_critic_stacked import fit_actor_critics_stacked, stack_signature
 from torchrl_dr.planners.build import (
     RADIUS_RULES,
     ROUTES,
     VALUES,
     calibrated_rho,
     fit_planner,
+    fit_planners_stacked,
     load_planner,
     make_planner,
     make_policy,
@@ -41,4 +45,5 @@ __all__ = [
     "GridValueFunction", "MLPValueFunction", "ValueFunction",
     "RobustGreedyPolicy", "ModelCEMPolicy", "as_tensordict_policy",
     "planner_key", "make_planner", "make_policy", "fit_planner", "save_planner", "load_planner", "calibrated_rho",
+    "fit_actor_critics_stacked", "stack_signature", "fit_planners_stacked",
 ]
