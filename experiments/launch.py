@@ -26,6 +26,7 @@ see :data:`PRESETS`, each entry's ``doc`` says which script and what it measures
 from __future__ import annotations
 
 import argparse
+import shlex
 import os
 import subprocess
 import sys
@@ -54,6 +55,9 @@ class Preset:
         needs: the run whose ``outputs/<needs>/seed_<k>/artefacts`` this preset trains on (it
             would silently recompute every upstream stage without them).
         multirun: a hydra sweep (``-m``; comma-separated values in the overrides).
+        vectorized: all seeds in one ``vectorize=[seed]`` sweep (one command, one process: the
+            stackable stages of the seeds train stacked), written to ``outputs/<name>/seed_<k>/``
+            as separate runs would be; ``{seed}`` in the overrides becomes hydra's ``${seed}``.
     """
 
     experiment: str
@@ -64,6 +68,7 @@ class Preset:
     threads: int = 1
     needs: str | None = None
     multirun: bool = False
+    vectorized: bool = False
 
 
 def _p(experiment, name, overrides=(), doc="", **kw) -> Preset:
@@ -309,6 +314,23 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_fvi.route=actor_critic", "algo.mvr_fvi.actor_critic.updates=40000", "algo.mvr_fvi.tag=actor-critic-40k"],
         "MVR+FVI on Reacher by the actor-critic route with 4 x 10^4 updates, tagged [actor-critic-40k]",
         needs="planners_reacher", seeds=(0,))),
+    # Cartpole's actor-critic with 4x the updates (the Reacher lesson), K = 4 atoms, lean maths, the
+    # 3 seeds stacked in one vectorized sweep (session 9); and its robust twin with the epistemic KL
+    # set at Pendulum's beta 3, rho 0.3 (carried over, not re-chosen)
+    ("planners_cartpole_ac40k", _p("cartpole", "planners_cartpole_ac40k", [
+        "eval.methods=[MVR+FVI]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
+        "algo.mvr_fvi.route=actor_critic", "algo.mvr_fvi.actor_critic.updates=40000", "algo.mvr_fvi.num_samples=4",
+        "algo.mvr_fvi.actor_critic.update_impl=lean", "algo.mvr_fvi.tag=actor-critic-40k", "eval.plot=false"],
+        "MVR+FVI on Cartpole by the actor-critic route, 4 x 10^4 updates, K = 4, lean, seeds stacked; "
+        "tagged [actor-critic-40k]", needs="planners_cartpole", vectorized=True)),
+    ("rfvi_epistemic_cartpole_ac40k", _p("cartpole", "rfvi_epistemic_cartpole_ac40k", [
+        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
+        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.num_samples=4",
+        "algo.mvr_rfvi.actor_critic.update_impl=lean", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3",
+        "algo.mvr_rfvi.tag=actor-critic-40k-epistemic-kl-0.3", "eval.plot=false"],
+        "MVR+RFVI on Cartpole by the actor-critic route, 4 x 10^4 updates, the epistemic KL set (beta 3, "
+        "rho 0.3), K = 4, lean, seeds stacked: the robust twin of planners_cartpole_ac40k",
+        needs="planners_cartpole", vectorized=True)),
     ("rfvi_delta05_reacher_ac40k", _p("reacher", "rfvi_delta05_reacher_ac40k", [
         "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
         "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=delta",
@@ -341,6 +363,14 @@ def command(preset: Preset, seed: int, threads: int, extra: list[str] = ()) -> l
     return [sys.executable, "-m", "torchrl_dr.run", *(["-m"] if preset.multirun else []),
             f"experiment={preset.experiment}", f"name={preset.name}", f"seed={seed}",
             f"num_threads={threads}", "progress=false", *subst]
+
+
+def vectorized_command(preset: Preset, seeds: list[int], threads: int, extra: list[str] = ()) -> list[str]:
+    """The one ``python -m torchrl_dr.run -m ... vectorize=[seed]`` command of a vectorized preset's seeds."""
+    subst = [o.replace("{seed}", "${seed}") for o in (*preset.overrides, *extra)]
+    return [sys.executable, "-m", "torchrl_dr.run", "-m", f"experiment={preset.experiment}", f"name={preset.name}",
+            "seed=" + ",".join(str(s) for s in seeds), "vectorize=[seed]", f"num_threads={threads}", "progress=false",
+            f"hydra.sweep.dir=outputs/{preset.name}", "hydra.sweep.subdir=seed_${seed}", *subst]
 
 
 def missing_input(preset: Preset, seed: int) -> str | None:
@@ -383,9 +413,10 @@ def main(argv: list[str] | None = None) -> None:
         if problems:
             raise SystemExit("\n".join(problems))
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
-    for seed in seeds:
-        cmd = command(preset, seed, threads, extra)
-        print(" ".join(cmd), flush=True)
+    cmds = ([vectorized_command(preset, seeds, threads, extra)] if preset.vectorized else
+            [command(preset, seed, threads, extra) for seed in seeds])
+    for cmd in cmds:
+        print(shlex.join(cmd), flush=True)  # quoted: ${seed} and brackets survive a copy into a shell
         if not args.dry_run:
             subprocess.run(cmd, env=env, check=True)
 

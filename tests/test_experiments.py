@@ -60,6 +60,9 @@ def test_every_preset_dry_run_composes_and_validates(name, capsys, tmp_path, mon
     monkeypatch.chdir(tmp_path)  # no outputs/ here: a dry run neither checks inputs nor runs anything
     preset = launch.PRESETS[name]
     lines = _dry_run(capsys, name)
+    if preset.vectorized:
+        _check_vectorized(preset, lines)
+        return
     assert len(lines) == len(preset.seeds)
     assert not (tmp_path / "outputs").exists()
     n_jobs, first = 0, None
@@ -86,6 +89,25 @@ def test_every_preset_dry_run_composes_and_validates(name, capsys, tmp_path, mon
             assert back == jobs0 and all(f"seed={seed}" in job for job in jobs)
         n_jobs += len(jobs)
     assert n_jobs >= len(preset.seeds)
+
+
+def _check_vectorized(preset, lines):
+    """One ``-m seed=... vectorize=[seed]`` command; its jobs differ in the seed only; each run's
+    artefact_dir and output directory are its seed's."""
+    assert len(lines) == 1
+    jobs = _jobs(lines[0])
+    assert len(jobs) == len(preset.seeds) and all("vectorize=[seed]" in job for job in jobs)
+    assert "hydra.sweep.subdir=seed_${seed}" in jobs[0] and f"hydra.sweep.dir=outputs/{preset.name}" in jobs[0]
+    for seed, job in zip(preset.seeds, jobs):
+        assert f"seed={seed}" in job
+        assert [o for o in job if not o.startswith("seed=")] == [o for o in jobs[0] if not o.startswith("seed=")]
+    overrides = [o for o in jobs[0] if not o.startswith("hydra.")]
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=overrides)
+    validate(cfg)
+    assert cfg.name == preset.name and cfg.seed == preset.seeds[0] and list(cfg.vectorize) == ["seed"]
+    if preset.needs:
+        assert cfg.artefact_dir == f"outputs/{preset.needs}/seed_{preset.seeds[0]}/artefacts"
 
 
 def test_dry_run_substitutes_seed_threads_and_extra_overrides(capsys):
