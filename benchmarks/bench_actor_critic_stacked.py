@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import os
 import platform
 import statistics
@@ -82,9 +81,10 @@ def main() -> None:
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name} must be >= 1, got {getattr(args, name)}")
     torch.set_num_threads(args.threads)
+    from torchrl_dr.loggers import library_logs_to_stderr
     from torchrl_dr.planners.actor_critic_stacked import fit_actor_critics_stacked
 
-    logging.getLogger("torchrl").setLevel(logging.WARNING)  # after torchrl's import: stdout carries the JSON only
+    library_logs_to_stderr()  # stdout is exactly one JSON object
 
     sim, gp = _setup(args.points)
     settings = _settings(args.updates, args.warmup)

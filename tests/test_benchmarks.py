@@ -8,6 +8,7 @@ stdout stream (TorchRL's console handler) and what tqdm would write there.
 from __future__ import annotations
 
 import json
+import logging
 import runpy
 import sys
 from pathlib import Path
@@ -31,10 +32,12 @@ CASES = {
 def test_benchmark_stdout_is_one_json_object(name, capfd, monkeypatch):
     monkeypatch.setattr(sys, "argv", [str(BENCH / f"{name}.py"), *CASES[name]])
     threads = torch.get_num_threads()
+    level = logging.getLogger("torchrl").level
     try:
         runpy.run_path(str(BENCH / f"{name}.py"), run_name="__main__")
-    finally:
+    finally:  # nothing a benchmark sets in-process leaks into the tests after it
         torch.set_num_threads(threads)
+        logging.getLogger("torchrl").setLevel(level)
     out = capfd.readouterr().out
     assert isinstance(json.loads(out), dict), out[:500]
     assert out.count("\n") == 1  # one line: the object
