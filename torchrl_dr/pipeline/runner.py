@@ -201,34 +201,35 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
     for c, d in zip(cfgs, run_dirs):
         runs.append(_Run(c, d, log))
     S = len(runs)
-    sac_requests = []
-    for i, run in enumerate(runs):
-        log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): stages before SAC")
-        sac_requests.append(run.advance())
+
+    def advance_all(done: Sequence[Mapping[str, Artefact] | None], what: str) -> list[Any]:
+        out = []
+        for i, (run, d) in enumerate(zip(runs, done)):
+            log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): {what}")
+            out.append(run.advance(d))
+        return out
+
+    requests = advance_all([None] * S, "stages before SAC")
     log(f"[vectorize] {S} runs: MVR ran per run; the SAC stages are stacked, then the datasets run per run, "
         "then the offline FQI / single-sample TV RFQI stages are stacked, then the actor-critic planners; "
         "the other planners and evaluation run per run")
-    t0, c0 = time.perf_counter(), time.process_time()
-    sac_done = run_stacked_sac(sac_requests, log)
-    stacked_wall, stacked_cpu = time.perf_counter() - t0, time.process_time() - c0
-    requests = []
-    for i, (run, d) in enumerate(zip(runs, sac_done)):
-        log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): stages before the offline methods")
-        requests.append(run.advance(d))
-    t0, c0 = time.perf_counter(), time.process_time()
-    done = run_stacked_offline(requests, log)
-    stacked_wall, stacked_cpu = stacked_wall + time.perf_counter() - t0, stacked_cpu + time.process_time() - c0
-    planner_requests = []
-    for i, (run, d) in enumerate(zip(runs, done)):
-        log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): offline methods' policies; stages before the planners")
-        planner_requests.append(run.advance(d))
-    t0, c0 = time.perf_counter(), time.process_time()
-    planner_done = run_stacked_planners(planner_requests, log)
+    stacked_wall = stacked_cpu = 0.0
+    # the stacking points in order: their stackable stages train for all runs at once, then the
+    # runs advance to the next point (what they run on the way is in the label)
+    points = ((run_stacked_sac, "stages before the offline methods"),
+              (run_stacked_offline, "offline methods' policies; stages before the planners"),
+              (run_stacked_planners, None))
+    for run_stacked, next_label in points:
+        t0, c0 = time.perf_counter(), time.process_time()
+        done = run_stacked(requests, log)
+        stacked_wall += time.perf_counter() - t0
+        stacked_cpu += time.process_time() - c0
+        if next_label is not None:
+            requests = advance_all(done, next_label)
     # the stacked stages' cost, shared equally by the runs
-    share_wall = (stacked_wall + time.perf_counter() - t0) / S
-    share_cpu = (stacked_cpu + time.process_time() - c0) / S
+    share_wall, share_cpu = stacked_wall / S, stacked_cpu / S
     summaries = []
-    for i, (run, d) in enumerate(zip(runs, planner_done)):
+    for i, (run, d) in enumerate(zip(runs, done)):
         log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): remaining stages")
         run.advance(d)
         summaries.append(run.finish(run.wall_s + share_wall, run.cpu_s + share_cpu,

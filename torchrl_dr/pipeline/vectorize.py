@@ -364,46 +364,65 @@ def run_stacked_sac(requests: Sequence[Sequence[SACRequest]], log: Callable[[str
         Per run, ``{stage: Artefact}`` of the stages run (or found finished) here; the runner
         runs the other stages per run, as usual.
     """
+    def train(reqs: list[SACRequest], work: Path, tag: str, scratch: Path) -> list[dict[str, Any]]:
+        return _train_sac(reqs, work / f"sac_stacked_{tag}.pt", scratch, log)
+
+    def write(res: dict[str, Any], out: Path, r: SACRequest) -> dict[str, Any]:
+        if Path(res["logs"]).exists():
+            shutil.copytree(res["logs"], out / "logs")
+        save_atomic({"state_dict": res["actor"].state_dict(), "hidden": [int(h) for h in r.config.sac.hidden]},
+                    out / "actor.pt")
+        return {"queries": res["queries"], "projected_fraction": res["projected_fraction"], **res["info"],
+                "stacked": {"runs": res["runs"], "update_s": res["update_s"]}}
+
+    return _run_stacked_stages(requests, sac_stack_blocker, _sac_signature, " (one SAC to train)", train, write,
+                               lambda r: r.stage, log)
+
+
+def _run_stacked_stages(requests: Sequence[Sequence[Any]], blocker: Callable[[Any], str | None],
+                        signature: Callable[[Any], str], one_key_note: str,
+                        train: Callable[[list[Any], Path, str, Path], list[dict[str, Any]]],
+                        write: Callable[[dict[str, Any], Path, Any], dict[str, Any]],
+                        done_key: Callable[[Any], str], log: Callable[[str], None]) -> list[dict[str, Artefact]]:
+    """The checkpointed stacked stages (SAC, planners) of a group of runs.
+
+    For each stackable group (:func:`_stackable_groups`) whose runs are not all one key, the first
+    run whose stage is pending trains every pending run of the group at once (``train(reqs, its
+    work directory, a tag of the set of runs, a scratch directory)``, checkpointing in its work
+    directory), and every run's stage writes its own result (``write(result, out, request)``
+    returns the stage's meta) under :func:`stacked_key`.
+
+    Returns:
+        Per run, ``{done_key(request): Artefact}`` of the stages run (or found finished) here.
+    """
     done: list[dict[str, Artefact]] = [{} for _ in requests]
-    for stage, group in _stackable_groups(requests, lambda r: r.stage, sac_stack_blocker, _sac_signature, log):
+    for stage, group in _stackable_groups(requests, lambda r: r.stage, blocker, signature, log):
         if len({config_hash(r.key) for _, r in group}) == 1:
             log(f"[vectorize] {stage}: not stacked, runs per run as usual: the {len(group)} runs share "
-                "one key (one SAC to train)")
+                f"one key{one_key_note}")
             continue
-        _run_sac_group(group, done, log)
+        unique: dict[str, Any] = {}  # the pending runs, one per stacked key
+        for _, r in group:
+            k = config_hash(stacked_key(r.key))
+            if k not in unique and not _finished(r.store, r.stage, stacked_key(r.key)):
+                unique[k] = r
+        trained: dict[str, dict[str, Any]] = {}
+        with tempfile.TemporaryDirectory(prefix=f".stacked-{stage}-", dir=group[0][1].store.root) as scratch:
+            for i, r in group:
+                key = stacked_key(r.key)
+                k = config_hash(key)
+
+                def run(out: Path, work: Path, k: str = k, r: Any = r) -> dict[str, Any]:
+                    if k not in trained:  # the first pending run trains them all, checkpointing in its work dir
+                        todo = [h for h in unique if h not in trained] if k in unique else [k]
+                        reqs = [unique[h] for h in todo] if k in unique else [r]
+                        tag = config_hash({"stacked": todo})  # another set of runs: another checkpoint
+                        for h, res in zip(todo, train(reqs, work, tag, Path(scratch) / f"t{len(trained)}")):
+                            trained[h] = res
+                    return write(trained[k], out, r)
+
+                done[i][done_key(r)] = r.store.run(r.stage, key, run)
     return done
-
-
-def _run_sac_group(group: list[tuple[int, SACRequest]], done: list[dict[str, Artefact]],
-                   log: Callable[[str], None]) -> None:
-    unique: dict[str, SACRequest] = {}  # the pending runs, one per stacked key
-    for _, r in group:
-        k = config_hash(stacked_key(r.key))
-        if k not in unique and not _finished(r.store, r.stage, stacked_key(r.key)):
-            unique[k] = r
-    trained: dict[str, dict[str, Any]] = {}
-    with tempfile.TemporaryDirectory(prefix=f".stacked-{group[0][1].stage}-", dir=group[0][1].store.root) as scratch:
-        for i, r in group:
-            key = stacked_key(r.key)
-            k = config_hash(key)
-
-            def stage(out: Path, work: Path, k: str = k, r: SACRequest = r) -> dict[str, Any]:
-                if k not in trained:  # the first pending run trains them all, checkpointing in its work dir
-                    todo = [h for h in unique if h not in trained] if k in unique else [k]
-                    reqs = [unique[h] for h in todo] if k in unique else [r]
-                    tag = config_hash({"stacked": todo})  # another set of runs: another checkpoint
-                    sub = Path(scratch) / f"t{len(trained)}"
-                    for h, res in zip(todo, _train_sac(reqs, work / f"sac_stacked_{tag}.pt", sub, log)):
-                        trained[h] = res
-                res = trained[k]
-                if Path(res["logs"]).exists():
-                    shutil.copytree(res["logs"], out / "logs")
-                save_atomic({"state_dict": res["actor"].state_dict(), "hidden": [int(h) for h in r.config.sac.hidden]},
-                            out / "actor.pt")
-                return {"queries": res["queries"], "projected_fraction": res["projected_fraction"], **res["info"],
-                        "stacked": {"runs": res["runs"], "update_s": res["update_s"]}}
-
-            done[i][r.stage] = r.store.run(r.stage, key, stage)
 
 
 # ---------------------------------------------------------------------- stacked planner stages
@@ -486,38 +505,14 @@ def run_stacked_planners(requests: Sequence[Sequence[PlannerRequest]],
         Per run, ``{planner name: Artefact}`` of the stages run (or found finished) here; the
         runner runs the other planner stages per run, as usual.
     """
-    done: list[dict[str, Artefact]] = [{} for _ in requests]
-    for stage, group in _stackable_groups(requests, lambda r: r.stage, planner_stack_blocker, _planner_signature, log):
-        if len({config_hash(r.key) for _, r in group}) == 1:
-            log(f"[vectorize] {stage}: not stacked, runs per run as usual: the {len(group)} runs share one key")
-            continue
-        _run_planner_group(group, done, log)
-    return done
-
-
-def _run_planner_group(group: list[tuple[int, PlannerRequest]], done: list[dict[str, Artefact]],
-                       log: Callable[[str], None]) -> None:
     from torchrl_dr.planners import save_planner
 
-    unique: dict[str, PlannerRequest] = {}  # the pending runs, one per stacked key
-    for _, r in group:
-        k = config_hash(stacked_key(r.key))
-        if k not in unique and not _finished(r.store, r.stage, stacked_key(r.key)):
-            unique[k] = r
-    trained: dict[str, dict[str, Any]] = {}
-    for i, r in group:
-        key = stacked_key(r.key)
-        k = config_hash(key)
+    def train(reqs: list[PlannerRequest], work: Path, tag: str, scratch: Path) -> list[dict[str, Any]]:
+        return _fit_planners(reqs, work / f"ac_stacked_{tag}.pt", log)
 
-        def stage(out: Path, work: Path, k: str = k, r: PlannerRequest = r) -> dict[str, Any]:
-            if k not in trained:  # the first pending run fits them all, checkpointing in its work dir
-                todo = [h for h in unique if h not in trained] if k in unique else [k]
-                reqs = [unique[h] for h in todo] if k in unique else [r]
-                tag = config_hash({"stacked": todo})
-                for h, res in zip(todo, _fit_planners(reqs, work / f"ac_stacked_{tag}.pt", log)):
-                    trained[h] = res
-            res = trained[k]
-            save_planner(res["planner"], res["info"], out)
-            return {"queries": 0, **res["info"], "stacked": {"runs": res["runs"], "update_s": res["wall_s"]}}
+    def write(res: dict[str, Any], out: Path, r: PlannerRequest) -> dict[str, Any]:
+        save_planner(res["planner"], res["info"], out)
+        return {"queries": 0, **res["info"], "stacked": {"runs": res["runs"], "update_s": res["wall_s"]}}
 
-        done[i][r.name] = r.store.run(r.stage, key, stage)
+    return _run_stacked_stages(requests, planner_stack_blocker, _planner_signature, "", train, write,
+                               lambda r: r.name, log)
