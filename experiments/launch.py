@@ -331,6 +331,17 @@ _PRESETS: list[tuple[str, Preset]] = [
         "MVR+RFVI on Cartpole by the actor-critic route, 4 x 10^4 updates, the epistemic KL set (beta 3, "
         "rho 0.3), K = 4, lean, seeds stacked: the robust twin of planners_cartpole_ac40k",
         needs="planners_cartpole", vectorized=True)),
+    # "robust, or just a shorter horizon?" for that twin: the nominal target at the discount its
+    # critics imply on f_hat, 1 - (1 - 0.95) * 9.54 / 4.28 = 0.89 (mean final critic targets of the
+    # nominal / epistemic fits over the 3 seeds; no true-environment query picks it)
+    ("horizon_control_cartpole_ac40k", _p("cartpole", "horizon_control_cartpole_ac40k", [
+        "eval.methods=[MVR+FVI]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
+        "algo.mvr_fvi.route=actor_critic", "algo.mvr_fvi.actor_critic.updates=40000", "algo.mvr_fvi.num_samples=4",
+        "algo.mvr_fvi.actor_critic.update_impl=lean", "algo.mvr_fvi.gamma=0.89",
+        "algo.mvr_fvi.tag=actor-critic-40k-gamma-0.89", "eval.plot=false"],
+        "MVR+FVI on Cartpole by the actor-critic route at gamma 0.89, the discount the epistemic twin's "
+        "critics imply: the shorter-horizon control of rfvi_epistemic_cartpole_ac40k",
+        needs="planners_cartpole", vectorized=True)),
     ("rfvi_delta05_reacher_ac40k", _p("reacher", "rfvi_delta05_reacher_ac40k", [
         "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
         "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=delta",
