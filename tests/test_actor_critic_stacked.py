@@ -21,7 +21,8 @@ def _max_diff(a, b) -> float:
     return max(float((v - sb[k]).abs().max()) for k, v in sa.items())
 
 
-@pytest.mark.parametrize("kw", [dict(target="tv_s", rho=0.2), dict(divergence="kl", rho=0.3)])
+@pytest.mark.parametrize("kw", [dict(target="tv_s", rho=0.2), dict(divergence="kl", rho=0.3),
+                                dict(target="gain", rho=0.3)])
 def test_stacked_run_s_tracks_the_sequential_fit_with_seed_s(kw):
     """Run s draws its sequential fit's numbers: the same networks, floor and diagnostics to float rounding."""
     sim, gp = _pendulum_gp()

@@ -1,4 +1,4 @@
-"""The action-robust and model-error ("delta") targets of the planner against tabular oracles.
+"""The action-robust, model-error ("delta") and actuator-gain ("gain") targets against tabular oracles.
 
 Each target is checked three ways: against an independent tabular robust value iteration on a
 1-D chain whose atoms land on the grid's nodes; by the guarantee of its set (the robust value is
@@ -17,7 +17,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from torchrl_dr.config import register_configs, validate
-from torchrl_dr.planners import GridValueFunction, RobustFittedValueIteration, delta_factors
+from torchrl_dr.planners import GridValueFunction, RobustFittedValueIteration, delta_factors, gain_factors
 
 GRID = np.linspace(-1.0, 1.0, 21)  # nodes 0.1 apart
 ACTIONS = np.array([-1.0, 0.0, 1.0])
@@ -30,10 +30,10 @@ def _reward(s2):
     return 1.0 - s2**2
 
 
-def _planner(target, rho, gamma=GAMMA, step=0.2):
+def _planner(target, rho, gamma=GAMMA, step=0.2, drift=0.0):
     nodes = torch.tensor(GRID, dtype=torch.float64)[:, None]
     return RobustFittedValueIteration(
-        dynamics=lambda s, a: s + step * a,
+        dynamics=lambda s, a: s + drift + step * a,
         noise_std=0.0,
         reward_fn=lambda s, a, s2: _reward(s2[..., 0]),
         reward_bounds=(0.0, 1.0),
@@ -80,6 +80,15 @@ def _tabular_delta(rho, iterations, gamma=GAMMA):
     return v
 
 
+def _tabular_gain(rho, iterations, gamma=GAMMA, drift=0.1):
+    """Robust VI where the adversary scales the action's effect 0.2 a by a gain 1, 1 + rho or 1 - rho."""
+    outs = [np.clip(GRID[:, None] + drift + c * 0.2 * ACTIONS[None, :], -1.0, 1.0) for c in (1.0, 1.0 + rho, 1.0 - rho)]
+    v = np.zeros_like(GRID)
+    for _ in range(iterations):
+        v = np.min([_reward(s2) + gamma * v[_idx(s2)] for s2 in outs], axis=0).max(-1)
+    return v
+
+
 def _evaluate(policy_idx, transition, iterations=400, gamma=GAMMA):
     """Tabular policy evaluation: transition(a_idx [S]) -> (probabilities [S, M], next idx [S, M], rewards [S, M])."""
     v = np.zeros_like(GRID)
@@ -106,6 +115,46 @@ def test_delta_target_matches_tabular_robust_vi():
     nominal = _planner("nominal", 0.5)
     nominal.fit(80, 21, torch.Generator().manual_seed(0))
     assert (nominal.value(nodes).numpy() - want).max() > 1e-3  # the set is not inert
+
+
+def test_gain_target_matches_tabular_robust_vi_and_leaves_the_drift_alone():
+    """s' = s + 0.1 + 0.2 a: the adversary scales 0.2 a, not the passive drift 0.1 (which delta would scale)."""
+    nodes = torch.tensor(GRID, dtype=torch.float64)[:, None]
+    planner = _planner("gain", 0.5, drift=0.1)
+    planner.fit(80, 21, torch.Generator().manual_seed(0))
+    want = _tabular_gain(0.5, 80)
+    np.testing.assert_allclose(planner.value(nodes).numpy(), want, atol=1e-8)
+    for other in ("nominal", "delta"):
+        p = _planner(other, 0.5, drift=0.1)
+        p.fit(80, 21, torch.Generator().manual_seed(0))
+        assert np.abs(p.value(nodes).numpy() - want).max() > 1e-3, other  # neither inert nor the delta set
+
+
+def test_gain_atoms_are_the_model_with_scaled_actuators_on_control_affine_dynamics():
+    """For s' = g(s) + B a the atom of gain c is the model at the action a_0 + c (a - a_0), a_0 the box centre."""
+    planner = _planner("gain", 0.4, drift=0.1)
+    planner.actions = torch.tensor([[-1.0], [0.5], [2.0]], dtype=torch.float64)  # centre a_0 = 0.5
+    planner.passive_action = torch.tensor([0.5], dtype=torch.float64)
+    planner._box = None  # no projection: compare the raw affine maps
+    s = torch.tensor([[-0.3], [0.2]], dtype=torch.float64)
+    a = torch.tensor([[1.5], [-1.0]], dtype=torch.float64)
+    atoms = planner.gain_atoms(s, planner.dynamics(s, a), 0.4)  # [2, 3, 1]
+    for i, c in enumerate((1.0, 1.4, 0.6)):
+        torch.testing.assert_close(atoms[:, i], planner.dynamics(s, 0.5 + c * (a - 0.5)), rtol=0, atol=1e-12)
+    assert torch.equal(gain_factors(0.4), torch.tensor([1.0, 1.4, 0.6], dtype=torch.float64))
+    assert gain_factors(torch.tensor([0.1, 0.2], dtype=torch.float64)).shape == (2, 3)
+
+
+def test_gain_value_lower_bounds_its_policy_under_stronger_and_weaker_actuators():
+    nodes = torch.tensor(GRID, dtype=torch.float64)[:, None]
+    planner = _planner("gain", 0.5, drift=0.1)
+    planner.fit(300, 21, torch.Generator().manual_seed(0))
+    pi = planner.q_values(nodes).argmax(-1).numpy()
+    for gain in (0.5, 1.0, 1.5):
+        def transition(a_idx, gain=gain):
+            s2 = np.clip(GRID + 0.1 + gain * 0.2 * ACTIONS[a_idx], -1.0, 1.0)[:, None]
+            return np.ones((GRID.size, 1)), _idx(s2), _reward(s2)
+        assert (planner.value(nodes).numpy() <= _evaluate(pi, transition) + 1e-8).all(), gain
 
 
 def test_action_robust_value_lower_bounds_its_policy_under_random_actions():
@@ -138,11 +187,11 @@ def test_delta_value_lower_bounds_its_policy_under_weaker_dynamics():
         assert (planner.value(nodes).numpy() <= _evaluate(pi, transition) + 1e-8).all(), factor
 
 
-@pytest.mark.parametrize("target,rho", [("action", 0.4), ("delta", 0.5)])
+@pytest.mark.parametrize("target,rho", [("action", 0.4), ("delta", 0.5), ("gain", 0.5)])
 def test_the_new_sets_are_not_r_contamination(target, rho):
     """Unlike TV over S, these values are not the nominal value at gamma (1 - rho) up to a constant."""
     nodes = torch.tensor(GRID, dtype=torch.float64)[:, None]
-    robust, short = _planner(target, rho), _planner("nominal", rho, gamma=GAMMA * (1 - rho))
+    robust, short = _planner(target, rho, drift=0.1), _planner("nominal", rho, gamma=GAMMA * (1 - rho), drift=0.1)
     robust.fit(300, 21, torch.Generator().manual_seed(0))
     short.fit(300, 21, torch.Generator().manual_seed(0))
     gap = (robust.value(nodes) - short.value(nodes)).numpy()
@@ -175,7 +224,7 @@ def test_delta_atoms_take_the_change_modulo_two_pi_on_angles():
     torch.testing.assert_close(moved, torch.tensor([0.1, 0.15, 0.05, 0.15, 0.05], dtype=torch.float64))
 
 
-@pytest.mark.parametrize("target", ["action", "delta"])
+@pytest.mark.parametrize("target", ["action", "delta", "gain"])
 @pytest.mark.parametrize("rho", [0.0, 1.5, float("nan")])
 def test_bad_radius_of_the_new_sets_is_rejected_with_its_range(target, rho):
     with pytest.raises(ValueError, match=r"must be finite and lie in \(0, 1\]"):
@@ -189,14 +238,18 @@ def test_unsupported_combinations_are_rejected_up_front():
     from tests.test_robust_planning import _pendulum_gp, _settings
 
     sim, gp = _pendulum_gp()
-    with pytest.raises(ValueError, match="target='delta' needs radius_rule='fixed' or 'price'"):
-        make_planner(gp, sim, _settings(target="delta", radius_rule="calibrated"), seed=0)
+    for target in ("delta", "gain"):
+        with pytest.raises(ValueError, match=f"target='{target}' needs radius_rule='fixed' or 'price'"):
+            make_planner(gp, sim, _settings(target=target, radius_rule="calibrated"), seed=0)
     with pytest.raises(ValueError, match="target='action' needs the Q of every action"):
         RobustActorCritic(make_planner(gp, sim, _settings(target="action", rho=0.2), seed=0), updates=1)
     for over, msg in ((["algo.mvr_rfvi.target=action", "algo.mvr_rfvi.route=actor_critic"],
                        "target='action' needs the Q of every action"),
                       (["algo.mvr_rfvi.target=delta", "algo.mvr_rfvi.radius_rule=calibrated"],
                        "target='delta' scales the model's predicted change"),
+                      (["algo.mvr_rfvi.target=gain", "algo.mvr_rfvi.radius_rule=calibrated"],
+                       "target='gain' scales the model's predicted change"),
+                      (["algo.mvr_rfvi.target=gain", "algo.mvr_rfvi.rho=1.5"], r"rho=1.5 must be in \(0, 1\]"),
                       (["algo.mvr_rfvi.target=delta", "algo.mvr_rfvi.rho=2.0"], r"rho=2.0 must be in \(0, 1\]")):
         with initialize_config_dir(config_dir=CONF, version_base="1.3"):
             cfg = compose(config_name="config", overrides=["experiment=smoke", *over])
@@ -204,7 +257,7 @@ def test_unsupported_combinations_are_rejected_up_front():
             validate(cfg)
 
 
-@pytest.mark.parametrize("target", ["action", "delta"])
+@pytest.mark.parametrize("target", ["action", "delta", "gain"])
 def test_new_targets_fit_on_the_pendulum_gp_and_act_in_the_box(target):
     from torchrl_dr.planners import fit_planner, make_policy
 
@@ -240,6 +293,32 @@ def test_actor_critic_delta_target_is_the_min_over_the_rescaled_atoms():
     batch = TensorDict({"observation": s.float(), "action": a.float()}, batch_size=[3])
     y = ac._target(r, v, batch).double()
     torch.testing.assert_close(y, (r + planner.gamma * v).min(-1).values, rtol=1e-6, atol=1e-6)
+
+
+def test_actor_critic_gain_target_is_the_min_over_the_actuator_gains():
+    from tensordict import TensorDict
+
+    from torchrl_dr.planners import make_planner
+    from torchrl_dr.planners.actor_critic import RobustActorCritic
+
+    from tests.test_robust_planning import _ac_settings, _pendulum_gp
+
+    sim, gp = _pendulum_gp()
+    planner = make_planner(gp, sim, _ac_settings(target="gain", rho=0.3), seed=0)
+    ac = RobustActorCritic(planner, hidden=[8], num_envs=2, updates=1, batch_size=4, seed=0)
+    s = sim.sample_state_space(3, generator=torch.Generator().manual_seed(0)).double()
+    a = torch.tensor([[1.5], [-0.7], [0.2]], dtype=torch.float64)
+    nxt, r = ac._atoms(s, a)
+    assert nxt.shape == (3, 3, 2) and r.shape == (3, 3)
+    torch.testing.assert_close(nxt[:, 0], planner.step_mean(s, a)[0])
+    passive = planner.dynamics(s, torch.zeros(3, 1, dtype=torch.float64)).double()  # the box centre: no torque
+    change = planner.dynamics(s, a).double() - passive
+    change[:, 0] = torch.remainder(change[:, 0] + np.pi, 2 * np.pi) - np.pi
+    torch.testing.assert_close(nxt[:, 1], planner.project(passive + 1.3 * change))
+    v = torch.rand(3, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    batch = TensorDict({"observation": s.float(), "action": a.float()}, batch_size=[3])
+    torch.testing.assert_close(ac._target(r, v, batch).double(), (r + planner.gamma * v).min(-1).values,
+                               rtol=1e-6, atol=1e-6)
 
 
 # ---------------------------------------------------------------- scenario CEM (worst rollout over the delta set)

@@ -399,8 +399,10 @@ class PlannerConfig:
         target: robust target: ``ksample`` (exact K-sample dual of ``divergence`` over
             N(mu_n, sigma^2 (+ beta^2 sigma_n^2))), ``tv_s`` (the TV set over S in closed form,
             (1 - rho) E[V] + rho min_S V), ``action`` (with probability rho the worst action of the
-            set is taken) or ``delta`` (the predicted change mu_n - s rescaled per dimension by the
-            worst factor in [1 - rho, 1 + rho]); see :mod:`torchrl_dr.planners.fvi`.
+            set is taken), ``delta`` (the predicted change mu_n - s rescaled per dimension by the
+            worst factor in [1 - rho, 1 + rho]) or ``gain`` (the action's effect
+            mu_n(s, a) - mu_n(s, a_0) scaled by the worst actuator gain of {1, 1 + rho, 1 - rho});
+            see :mod:`torchrl_dr.planners.fvi`.
         divergence: ``kl``, ``chi2`` or ``tv`` (``ksample`` target).
         rho: the radius rho (``radius_rule=fixed``).
         radius_rule: ``fixed``, ``calibrated`` (rho(s, a) from the GP posterior) or ``price``
@@ -673,7 +675,7 @@ VALID_CHOICES: Dict[str, List[str]] = {
     "method.data": ["model", "simulator"],
     "method.divergence": list(registry.DIVERGENCES),
     "perturbation.mode": ["relative", "absolute"],
-    "planner.target": ["ksample", "tv_s", "action", "delta"],
+    "planner.target": ["ksample", "tv_s", "action", "delta", "gain"],
     "planner.radius_rule": ["fixed", "calibrated", "price"],
     "planner.value": ["grid", "mlp"],
     "planner.route": ["greedy", "cem", "actor_critic"],
@@ -1063,18 +1065,18 @@ def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
         choice(f"{k}.route", p.route, "planner.route")
         if not 0.0 < p.gamma < 1.0:
             raise ValueError(f"{k}.gamma={p.gamma!r} must be in (0, 1)")
-        tv = p.target in ("tv_s", "action", "delta") or p.divergence == "tv"
+        tv = p.target in ("tv_s", "action", "delta", "gain") or p.divergence == "tv"
         radii = [("rho", p.rho)] + [(f"radius_grid[{i}]", r) for i, r in enumerate(p.radius_grid)]
         for name, r in radii:
             if not (math.isfinite(r) and r > 0 and (r <= 1.0 or not tv)):
                 raise ValueError(f"{k}.{name}={r!r} must be in {'(0, 1]' if tv else '(0, inf)'} "
                                  f"for target={p.target!r}, divergence={p.divergence!r}")
-        if p.robust and p.target == "delta" and p.radius_rule == "calibrated":
-            raise ValueError(f"{k}.radius_rule='calibrated' gives a divergence radius; target='delta' scales the "
+        if p.robust and p.target in ("delta", "gain") and p.radius_rule == "calibrated":
+            raise ValueError(f"{k}.radius_rule='calibrated' gives a divergence radius; target={p.target!r} scales the "
                              "model's predicted change and needs radius_rule='fixed' or 'price'")
         if p.robust and p.target == "action" and p.route == "actor_critic":
             raise ValueError(f"{k}.target='action' needs the Q of every action of the set; route='actor_critic' "
-                             "supports targets ksample, tv_s and delta (use route='greedy' or 'cem')")
+                             "supports targets ksample, tv_s, delta and gain (use route='greedy' or 'cem')")
         if p.radius_rule == "price" and len(p.radius_grid) == 0:
             raise ValueError(f"{k}.radius_grid is empty; the price rule needs at least one radius")
         if not 0.0 <= p.price_fraction:

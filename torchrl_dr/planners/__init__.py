@@ -33,6 +33,7 @@ from torchrl_dr.planners.fvi import (
     RobustFittedValueIteration,
     action_grid,
     delta_factors,
+    gain_factors,
     planner_from_gp,
     uniform_state_sampler,
 )
@@ -41,7 +42,8 @@ from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, Valu
 
 __all__ = [
     "RADIUS_RULES", "ROUTES", "VALUES", "TARGETS", "RobustActorCritic", "RobustSACLoss", "ActorCriticHistory",
-    "RobustFittedValueIteration", "FitHistory", "action_grid", "delta_factors", "uniform_state_sampler", "planner_from_gp",
+    "RobustFittedValueIteration", "FitHistory", "action_grid", "delta_factors", "gain_factors", "uniform_state_sampler",
+    "planner_from_gp",
     "GridValueFunction", "MLPValueFunction", "ValueFunction",
     "RobustGreedyPolicy", "ModelCEMPolicy", "as_tensordict_policy",
     "planner_key", "make_planner", "make_policy", "fit_planner", "save_planner", "load_planner", "calibrated_rho",

@@ -14,6 +14,7 @@ replaced by the exact robust target over K next-state atoms:
         ksample:  inf_{p : D(p || p_hat) <= rho} E_p[r~ + gamma V]        (KL / chi2 / TV, exact)
         tv_s:     E[r~] + gamma inf_{TV(p, p_hat) <= rho} E_p[V] on the atoms and m = min_S V
         delta:    min over the 2 ds + 3 rescalings d of the predicted change of r~ + gamma V(s'_d)
+        gain:     min over the 3 actuator gains c of the action's effect of r~ + gamma V(s'_c)
         nominal:  E[r~ + gamma V]                                        (the non-robust control)
 
 Rewards are mapped to [0, 1] (the planner's ``reward01``) before any dual, as everywhere in the
@@ -197,7 +198,7 @@ class RobustActorCritic:
             raise ValueError(f"uniform_start_fraction must lie in [0, 1], got {uniform_start_fraction}")
         if planner.target == "action":
             raise ValueError("target='action' needs the Q of every action of the set; the actor-critic route "
-                             "supports targets ksample, tv_s, delta and nominal")
+                             "supports targets ksample, tv_s, delta, gain and nominal")
         if planner.noise_atoms is not None:
             raise ValueError("the actor-critic route draws Gaussian atoms; a planner with fixed noise_atoms is not supported")
         if planner.initial_state_sampler is None or planner.horizon is None:
@@ -245,7 +246,7 @@ class RobustActorCritic:
         r, v = reward.to(_DTYPE), value.to(_DTYPE)
         if p.target == "nominal":
             return (r + p.gamma * v).mean(-1).float()
-        if p.target == "delta":  # the atoms are the adversary's rescalings of the predicted change
+        if p.target in ("delta", "gain"):  # the atoms are the adversary's rescalings of the predicted change
             return (r + p.gamma * v).min(-1).values.float()
         rho = p.radius(batch.get("observation").to(_DTYPE), batch.get("action").to(_DTYPE))
         if p.target == "ksample":
@@ -266,7 +267,8 @@ class RobustActorCritic:
                generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Next-state atoms [E, K, ds] of the nominal (or epistemic) model and their rewards [E, K].
 
-        K = ``num_samples`` Gaussian atoms, or the 2 ds + 3 rescalings of the predicted change (``delta``).
+        K = ``num_samples`` Gaussian atoms, the 2 ds + 3 rescalings of the predicted change (``delta``),
+        or the 3 actuator gains of the action's effect (``gain``).
         The Gaussian noise comes from ``generator`` (default: torch's global generator, on the CPU).
         """
         p = self.planner
@@ -280,6 +282,8 @@ class RobustActorCritic:
             mean = p.dynamics(s, a).to(_DTYPE)
         if p.target == "delta":
             nxt = p.delta_atoms(s, mean, p.radius(s, a))  # [E, 2 ds + 3, ds], no noise
+        elif p.target == "gain":
+            nxt = p.gain_atoms(s, mean, p.radius(s, a))  # [E, 3, ds], no noise
         else:
             z = torch.randn(s.shape[0], p.num_samples, ds, dtype=_DTYPE, generator=generator).to(self.device)  # CPU
             nxt = p.project(mean[:, None, :] + std * z)

@@ -55,14 +55,15 @@ def _state_dim(ac: RobustActorCritic) -> int:
 
 
 def _atom_count(ac: RobustActorCritic) -> int:
-    return 2 * _state_dim(ac) + 3 if ac.planner.target == "delta" else int(ac.planner.num_samples)
+    target = ac.planner.target
+    return 2 * _state_dim(ac) + 3 if target == "delta" else 3 if target == "gain" else int(ac.planner.num_samples)
 
 
 def stack_signature(ac: RobustActorCritic) -> dict[str, Any]:
     """What S actor-critics stacked together must share: the schedule, the shapes and the boxes.
 
     The seed, the planner's model, radius, divergence, gamma and target may differ, as long as
-    the number of next-state atoms is the same (``delta`` has 2 d_s + 3, the others K).
+    the number of next-state atoms is the same (``delta`` has 2 d_s + 3, ``gain`` 3, the others K).
     """
     p = ac.planner
     return {

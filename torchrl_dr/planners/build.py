@@ -134,8 +134,8 @@ def make_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int,
     divergence = settings["divergence"]
     if rho is None:
         if robust and settings["radius_rule"] == "calibrated":
-            if target == "delta":
-                raise ValueError("radius_rule='calibrated' gives a divergence radius; target='delta' needs "
+            if target in ("delta", "gain"):
+                raise ValueError(f"radius_rule='calibrated' gives a divergence radius; target={target!r} needs "
                                  "radius_rule='fixed' or 'price'")
             rho_arg: Any = calibrated_rho(model, "tv" if target in ("tv_s", "action") else divergence,
                                           float(settings["calibration_delta"]))

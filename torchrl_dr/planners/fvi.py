@@ -41,6 +41,16 @@ Robust targets (``target``), exact for the set they name over the K nominal atom
   physics' effect sizes (a longer pendulum turns the same torque into a smaller change of speed),
   not the noise, which is what the K-sample sets on sigma = 0.01 atoms cannot reach. The atoms
   carry no transition noise.
+* ``"gain"``: an actuator-gain set: the adversary scales the action's effect on the predicted
+  next state, mu_n(s, a) - mu_n(s, a_0) with a_0 the centre of the action box (the zero action),
+  by a gain c in [1 - rho, 1 + rho] (rho in (0, 1]), choosing the worst of the 3 points
+  {1, 1 + rho, 1 - rho} (:func:`gain_factors`; one gain for all actuators):
+  Q(s, a) = min_c r~(s, a, s'_c) + gamma V(s'_c), s'_c = proj_S(mu_n(s, a_0) + c (mu_n(s, a) - mu_n(s, a_0))).
+  For control-affine dynamics s' = g(s) + B(s) a (Cartpole's force, Pendulum's torque, MuJoCo's
+  joint torques over one control step, up to the integrator) this is exactly the model whose
+  actuators are c times as strong, evaluated inside the data's action box. Exact for that finite
+  set (the end points and the nominal, as ``"delta"``'s vertices). Unlike ``"delta"`` it leaves the
+  passive dynamics mu_n(s, a_0) alone. The atoms carry no transition noise.
 * ``"nominal"``: E[y] (non-robust fitted value iteration; the MVR+FVI control).
 
 Rewards are computed on next states projected onto the state box (angles wrapped), as the
@@ -91,6 +101,7 @@ __all__ = [
     "FitHistory",
     "action_grid",
     "delta_factors",
+    "gain_factors",
     "uniform_state_sampler",
     "planner_from_gp",
     "GridValueFunction",
@@ -100,7 +111,7 @@ __all__ = [
 _DTYPE = torch.float64
 
 #: robust targets of :class:`RobustFittedValueIteration`.
-TARGETS = ("ksample", "tv_s", "action", "delta", "nominal")
+TARGETS = ("ksample", "tv_s", "action", "delta", "gain", "nominal")
 
 Rho = float | Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -145,6 +156,19 @@ def delta_factors(ds: int, rho: float | torch.Tensor) -> torch.Tensor:
     dirs = torch.cat([torch.zeros(1, ds, dtype=_DTYPE), eye, -eye, ones, -ones])  # [2 ds + 3, ds]
     rho_t = torch.as_tensor(rho, dtype=_DTYPE)
     return 1.0 + rho_t[..., None, None] * dirs
+
+
+def gain_factors(rho: float | torch.Tensor) -> torch.Tensor:
+    """The adversary's actuator gains of the ``"gain"`` target, [..., 3]: {1, 1 + rho, 1 - rho}.
+
+    Args:
+        rho: the radius, a float or a tensor [...] of per-(s, a) radii, in (0, 1].
+
+    Returns:
+        The gains (float64); entry 0 is the nominal (1).
+    """
+    rho_t = torch.as_tensor(rho, dtype=_DTYPE)
+    return 1.0 + rho_t[..., None] * torch.tensor([0.0, 1.0, -1.0], dtype=_DTYPE)
 
 
 def uniform_state_sampler(
@@ -198,8 +222,8 @@ class RobustFittedValueIteration:
         gamma: discount gamma in (0, 1).
         divergence: ``"kl"``, ``"chi2"`` or ``"tv"`` (``target="ksample"``).
         rho: radius, a float or a callable (state [M, J, ds], action [M, J, da]) -> [M, J].
-        target: ``"ksample"``, ``"tv_s"``, ``"action"``, ``"delta"`` or ``"nominal"`` (see the module
-            docstring).
+        target: ``"ksample"``, ``"tv_s"``, ``"action"``, ``"delta"``, ``"gain"`` or ``"nominal"`` (see
+            the module docstring).
         num_samples: K next-state samples per (s, a) (ignored when ``noise_atoms`` is given).
         angle_dims: state indices wrapped to [-pi, pi) after adding noise.
         state_bounds: (low, high) of S; when given, next states are projected onto it (non-angle
@@ -264,8 +288,8 @@ class RobustFittedValueIteration:
         if divergence not in DIVERGENCES:
             raise ValueError(f"divergence must be one of {DIVERGENCES}, got {divergence!r}")
         if target != "nominal" and not callable(rho):
-            # tv_s moves a mass rho, action mixes with probability rho, delta scales by 1 +- rho: (0, 1]
-            rho = float(check_rho(rho, "tv" if target in ("tv_s", "action", "delta") else divergence))
+            # tv_s moves a mass rho, action mixes with probability rho, delta / gain scale by 1 +- rho: (0, 1]
+            rho = float(check_rho(rho, "tv" if target in ("tv_s", "action", "delta", "gain") else divergence))
         if noise_atoms is None and num_samples < 1:
             raise ValueError(f"num_samples must be >= 1, got {num_samples}")
         if not (math.isfinite(epistemic_beta) and epistemic_beta >= 0):
@@ -292,6 +316,8 @@ class RobustFittedValueIteration:
         self.r_min, self.r_span = r_min, r_max - r_min
         self.state_sampler = state_sampler
         self.actions = actions.to(_DTYPE)
+        #: a_0, the centre of the action box (the zero action): the ``"gain"`` target's passive action
+        self.passive_action = (self.actions.min(0).values + self.actions.max(0).values) / 2
         self.value = value_fn
         self.gamma = float(gamma)
         self.divergence = divergence
@@ -388,11 +414,28 @@ class RobustFittedValueIteration:
         factors = delta_factors(state.shape[-1], rho).to(self.device)  # [(...,) D, ds]
         return self.scaled_step(state[..., None, :], mean[..., None, :], factors)
 
+    def gain_atoms(self, state: torch.Tensor, mean: torch.Tensor, rho: float | torch.Tensor) -> torch.Tensor:
+        """Next-state atoms of the ``"gain"`` target: proj_S(mu_n(s, a_0) + c (mu_n(s, a) - mu_n(s, a_0))).
+
+        Args:
+            state: s [..., ds].
+            mean: the nominal next state mu_n(s, a) [..., ds] (the action's effect is taken modulo
+                2 pi on angle dims).
+            rho: the radius, a float or a tensor [...] (per (s, a)).
+
+        Returns:
+            The atoms [..., 3, ds] for the gains {1, 1 + rho, 1 - rho} (row 0: the projected nominal mean).
+        """
+        a0 = self.passive_action.expand(*state.shape[:-1], -1)
+        passive = self.dynamics(state, a0).to(_DTYPE)  # mu_n(s, a_0) [..., ds]
+        gains = gain_factors(rho).to(self.device)  # [(...,) 3]
+        return self.scaled_step(passive[..., None, :], mean[..., None, :], gains[..., None])
+
     def scaled_step(self, state: torch.Tensor, mean: torch.Tensor, factors: torch.Tensor) -> torch.Tensor:
         """proj_S(s + d * (mu - s)): the predicted change rescaled per dimension by the factors d.
 
-        The change is taken modulo 2 pi on angle dims. Shared by the ``"delta"`` target and the
-        scenario CEM (:class:`~torchrl_dr.planners.policies.ModelCEMPolicy` with ``scenario_rho``).
+        The change is taken modulo 2 pi on angle dims. Shared by the ``"delta"`` and ``"gain"`` targets
+        (for ``"gain"`` the base point is mu_n(s, a_0) instead of s) and the scenario CEM (:class:`~torchrl_dr.planners.policies.ModelCEMPolicy` with ``scenario_rho``).
 
         Args:
             state: s [..., ds].
@@ -475,8 +518,9 @@ class RobustFittedValueIteration:
             else:
                 mean = self.dynamics(s_rep, a_rep).to(_DTYPE)  # [b, J, ds]
             rho = self.radius(s_rep, a_rep) if self.target != "nominal" else None
-            if self.target == "delta":  # the worst rescaling of the predicted change (no noise atoms)
-                nxt = self.delta_atoms(s_rep, mean, rho)  # [b, J, 2 ds + 3, ds]
+            if self.target in ("delta", "gain"):  # the worst rescaling of the predicted change (no noise atoms)
+                # [b, J, 2 ds + 3, ds] (delta) or [b, J, 3, ds] (gain)
+                nxt = self.delta_atoms(s_rep, mean, rho) if self.target == "delta" else self.gain_atoms(s_rep, mean, rho)
                 k = nxt.shape[2]
                 r01 = self.reward01(s_rep[:, :, None].expand(b, j, k, ds), a_rep[:, :, None].expand(b, j, k, -1), nxt)
                 out.append((r01 + self.gamma * self.value(nxt)).min(-1).values)
