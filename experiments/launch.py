@@ -342,6 +342,15 @@ _PRESETS: list[tuple[str, Preset]] = [
         "MVR+FVI on Cartpole by the actor-critic route at gamma 0.89, the discount the epistemic twin's "
         "critics imply: the shorter-horizon control of rfvi_epistemic_cartpole_ac40k",
         needs="planners_cartpole", vectorized=True)),
+    # the actuator-gain set (the action's effect scaled by the worst of {1, 1 +- rho}) at the delta
+    # set's rho 0.5 from Pendulum (carried over, not re-chosen), same route and budget
+    ("rfvi_gain05_cartpole_ac40k", _p("cartpole", "rfvi_gain05_cartpole_ac40k", [
+        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
+        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=gain",
+        "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.actor_critic.update_impl=lean",
+        "algo.mvr_rfvi.tag=actor-critic-40k-gain-0.5", "eval.plot=false"],
+        "MVR+RFVI on Cartpole by the actor-critic route, 4 x 10^4 updates, the actuator-gain set at rho 0.5, "
+        "lean, seeds stacked", needs="planners_cartpole", vectorized=True)),
     ("rfvi_delta05_reacher_ac40k", _p("reacher", "rfvi_delta05_reacher_ac40k", [
         "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
         "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=delta",
