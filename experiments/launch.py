@@ -93,7 +93,7 @@ def _actor_critic_preset(env: str, label: str) -> tuple[str, Preset]:
 
 def _robust_set_preset(experiment: str, target: str, rule: str, rho: float = 0.1, name: str | None = None,
                        methods: str = "MVR+RFVI", **kw) -> tuple[str, Preset]:
-    """MVR+RFVI with the ``action`` / ``delta`` target, at a fixed rho or by the price rule, tagged ``<target>-<rho|price>``."""
+    """MVR+RFVI with the ``action`` / ``delta`` / ``gain`` target, at a fixed rho or by the price rule, tagged ``<target>-<rho|price>``."""
     tag = f"{target}-{rho if rule == 'fixed' else 'price'}"
     if name is None:
         name = f"rfvi_{target}{'' if rule == 'fixed' else '_price'}{'' if rho == 0.1 else str(rho).replace('.', '')}_{experiment}"
@@ -289,6 +289,11 @@ _PRESETS: list[tuple[str, Preset]] = [
                        methods="MVR+FVI,MVR+RFVI", seeds=(3, 4, 5, 6, 7, 8, 9)),
     _robust_set_preset("cartpole", "delta", "fixed", 0.5),  # Pendulum's radius carried over, not re-chosen
     *[_delta_actor_critic_preset(env) for env in ("reacher", "cartpole")],
+    # the actuator-gain set (session 10): the action's effect scaled by the worst gain of {1, 1 +- rho},
+    # at the delta set's rho 0.5 (carried over, not re-chosen) and by the price rule on f_hat
+    *[_robust_set_preset(exp, "gain", rule, 0.5 if rule == "fixed" else 0.1) for exp in ("pendulum", "pendulum_action")
+      for rule in ("fixed", "price")],
+    _robust_set_preset("cartpole", "gain", "fixed", 0.5),
     # the CEM route at a larger budget (20 steps x 200 candidates x 6 rounds, 20 elites: 24000 model
     # queries a step), chosen on seed 0's f_hat model returns (experiments/probes/cartpole_cem_budget.py)
     ("planners_cartpole_cem200", _p("cartpole", "planners_cartpole_cem200", [
