@@ -131,7 +131,7 @@ def test_closed_form_has_no_dual_network_and_bad_settings_raise() -> None:
 
 # ------------------------------------------------------------------------------------ 2. floor over S
 def test_state_sample_floor_does_not_depend_on_the_batch_size() -> None:
-    loss = _rfqi("closed_form", "state_sample", gamma=0.9, floor_states=256, floor_quantile=0.05)
+    loss = _rfqi("closed_form", "state_sample", gamma=0.9, floor_states=256, floor_quantile=0.05, floor_clip=False)
     floors = {b: float(copy.deepcopy(loss)(_batch(b, seed=b))["tv_floor_value"]) for b in (100, 500)}
     assert floors[100] == floors[500]
     # it is gamma times the quantile of V over the fixed state sample, with the target networks
@@ -140,6 +140,23 @@ def test_state_sample_floor_does_not_depend_on_the_batch_size() -> None:
     # the released minibatch estimate does change with the batch size (so this test can fail)
     batch = _rfqi("closed_form", "batch", gamma=0.9)
     assert float(batch(_batch(100, seed=100))["tv_floor_value"]) != float(batch(_batch(500, seed=500))["tv_floor_value"])
+
+
+@pytest.mark.parametrize("shift,want", [(-50.0, 0.0), (3.0, None), (1e4, 1 / (1 - 0.9))])
+def test_state_sample_floor_is_projected_onto_the_value_range(shift: float, want: float | None) -> None:
+    """V below 0 or above 1/(1 - gamma) off the data cannot drag m out of [0, gamma/(1 - gamma)]."""
+    clipped = _rfqi("closed_form", "state_sample", gamma=0.9, floor_states=64)
+    raw = _rfqi("closed_form", "state_sample", gamma=0.9, floor_states=64, floor_clip=False)
+    assert clipped.floor_clip and not raw.floor_clip
+    for loss in (clipped, raw):
+        real = loss._next_state_value
+        loss._next_state_value = lambda *a, real=real: real(*a) * 0.0 + shift  # a V that sits at `shift` over S
+    m_raw = float(raw(_batch(16))["tv_floor_value"])
+    out = clipped(_batch(16))
+    assert m_raw == pytest.approx(0.9 * shift, rel=1e-6)
+    assert float(out["tv_floor_value"]) == pytest.approx(0.9 * shift if want is None else 0.9 * want, rel=1e-6)
+    if shift < 0:  # every target is then at least (1 - rho) y (the clipped floor is 0)
+        assert float(out["target_value"]) > float(raw(_batch(16))["target_value"])
 
 
 def test_state_sample_floor_is_refreshed_every_k_updates_and_resumes() -> None:
@@ -320,6 +337,7 @@ def test_build_loss_passes_the_new_settings_and_rebuilds_old_artefacts() -> None
     rfqi = OmegaConf.to_container(OmegaConf.structured(MethodConfig(robust=True, rho=0.2, tv_floor_states=16)))
     loss = build_loss(rfqi, algo, env, seed=0)
     assert (loss.tv_target, loss.tv_floor, loss.angle_dims, loss.feature_dim) == ("closed_form", "state_sample", (0,), 3)
+    assert loss.floor_clip and not build_loss(dict(rfqi, tv_floor_clip=False), algo, env, seed=0).floor_clip
     control = dict(rfqi, robust=False, k_samples=4, num_target_actions_per_sample=7)
     fqi = build_loss(control, algo, env, seed=0)
     assert type(fqi) is FQILoss and fqi.sample_mode == "k_samples" and fqi.num_target_actions_per_sample == 7
@@ -327,3 +345,17 @@ def test_build_loss_passes_the_new_settings_and_rebuilds_old_artefacts() -> None
     old = {k: rfqi[k] for k in ("enabled", "data", "robust", "steps", "batch_size", "rho", "divergence", "k_samples", "epsilon")}
     legacy = build_loss(old, {"gamma": 0.99}, env, seed=0)
     assert (legacy.tv_target, legacy.tv_floor, legacy.angle_dims) == ("dual", "batch", ())
+    assert not build_loss({k: v for k, v in rfqi.items() if k != "tv_floor_clip"}, algo, env, seed=0).floor_clip
+
+
+def test_floor_clip_enters_the_key_only_where_it_changes_the_maths() -> None:
+    from omegaconf import OmegaConf
+
+    from torchrl_dr.config import MethodConfig, offline_method_key
+
+    rfqi = OmegaConf.to_container(OmegaConf.structured(MethodConfig(robust=True)))
+    assert rfqi["tv_floor_clip"] is True and offline_method_key(rfqi)["tv_floor_clip"] is True
+    old = {k: v for k, v in rfqi.items() if k != "tv_floor_clip"}  # a key written before the option existed
+    assert offline_method_key(dict(rfqi, tv_floor_clip=False)) == offline_method_key(old)
+    for other in (dict(robust=False), dict(k_samples=4), dict(tv_floor="zero"), dict(tv_floor="batch")):
+        assert offline_method_key(dict(rfqi, **other)) == offline_method_key(dict(old, **other)), other

@@ -231,9 +231,11 @@ def test_pipeline_losses_with_angle_features_and_hard_targets_follow_sequential_
 
 
 @pytest.mark.parametrize("tv_target", ["closed_form", "dual_clamped"])
-def test_state_sample_floor_follows_sequential_runs(tmp_path: Path, tv_target: str) -> None:
+@pytest.mark.parametrize("clip", [False, True])
+def test_state_sample_floor_follows_sequential_runs(tmp_path: Path, tv_target: str, clip: bool) -> None:
     """tv_floor="state_sample" (the pipeline's default): each run's m over its own fixed state sample,
-    refreshed every floor_every updates with the target nets, as RFQILoss computes it."""
+    refreshed every floor_every updates with the target nets, as RFQILoss computes it (projected onto
+    [0, gamma / (1 - gamma)] with floor_clip, as the loss does)."""
     seeds, updates, rhos = [3, 4], 9, [0.2, 0.5]
 
     def losses():
@@ -244,6 +246,7 @@ def test_state_sample_floor_follows_sequential_runs(tmp_path: Path, tv_target: s
                     "qvalue_network": TwinCritic(3, 1, hidden=(24, 16))}
             out.append(RFQILoss(3, 1, divergence="tv", rho=rho, sample_mode="single", tv_target=tv_target,
                                 tv_floor="state_sample", floor_quantile=0.1, floor_states=64, floor_every=4,
+                                floor_clip=clip,
                                 observation_bounds=([-3.0] * 3, [3.0] * 3), action_bounds=([-2.0], [2.0]),
                                 reward_bounds=(-16.0, 0.0), seed=s, gamma=0.99, num_target_actions=4, **nets))
         return out
@@ -259,8 +262,12 @@ def test_state_sample_floor_follows_sequential_runs(tmp_path: Path, tv_target: s
     vec = VectorizedOfflineTrainer(fresh, data, seeds, batch_size=16)
     vec_floors = torch.stack([vec.step()["tv_floor_value"] for _ in range(updates)], 1)  # [S, updates]
     assert torch.allclose(vec_floors, torch.stack(floors), rtol=1e-4, atol=1e-5)
-    assert len(set(vec_floors[0].tolist())) > 1  # refreshed within the run (updates 1, 5, 9)
-    assert not torch.allclose(vec_floors[0], vec_floors[1])  # each run its own sample and discount-scaled V
+    if clip:  # the fresh critics sit below 0 on most of the box: the projection holds m at 0
+        assert (vec_floors == 0).all() and vec.floor_clip
+    else:
+        assert (vec_floors < 0).any()  # what the clip would have lifted
+        assert len(set(vec_floors[0].tolist())) > 1  # refreshed within the run (updates 1, 5, 9)
+        assert not torch.allclose(vec_floors[0], vec_floors[1])  # each run its own sample and discount-scaled V
     vec.write_back()
     for a, b in zip(seq, fresh):
         assert b._floor_age == a._floor_age == 1

@@ -266,6 +266,11 @@ class MethodConfig:
         tv_floor_quantile: the quantile alpha in [0, 1) of ``state_sample`` (0 = the minimum).
         tv_floor_states: size of the fixed uniform state sample of ``state_sample``.
         tv_floor_every: updates between refreshes of the ``state_sample`` floor.
+        tv_floor_clip: project the ``state_sample`` quantile onto the value range [0, 1 / (1 - gamma)]
+            (default; on Cartpole the unclipped minimum over a uniform sample of the 4-D box, mostly
+            off the data, ran the RFQI critics down to -92). ``false`` is the behaviour before the
+            option existed; it is left out of the artefact key then, and wherever it has no effect
+            (non-robust, K-sample, or another ``tv_floor``).
         num_target_actions_per_sample: decoded candidate actions per next-state atom in the
             K-sample target (None: the loss's ``num_target_actions``, 10). Fewer bias V(s'_k) low.
         radius_rule: how rho is chosen, with no true-environment query (robust methods on
@@ -293,6 +298,7 @@ class MethodConfig:
     tv_floor_quantile: float = 0.0
     tv_floor_states: int = 1024
     tv_floor_every: int = 100
+    tv_floor_clip: bool = True
     num_target_actions_per_sample: Optional[int] = None
     radius_rule: str = "fixed"
     radius_grid: List[float] = field(default_factory=lambda: [0.02, 0.05, 0.1, 0.2, 0.5])
@@ -313,11 +319,15 @@ def offline_method_key(method: Mapping[str, Any]) -> Dict[str, Any]:
         method: the ``algo.<method>`` settings as a plain mapping.
 
     Returns:
-        The settings, without :data:`RADIUS_RULE_FIELDS` when ``radius_rule`` is ``fixed`` (or absent).
+        The settings, without :data:`RADIUS_RULE_FIELDS` when ``radius_rule`` is ``fixed`` (or absent),
+        and without ``tv_floor_clip`` when it is off or has no effect.
     """
-    if method.get("radius_rule", "fixed") == "fixed":
-        return {k: v for k, v in method.items() if k not in RADIUS_RULE_FIELDS}
-    return dict(method)
+    drop = set(RADIUS_RULE_FIELDS) if method.get("radius_rule", "fixed") == "fixed" else set()
+    floor_used = (method.get("robust", False) and int(method.get("k_samples", 0)) == 0
+                  and method.get("tv_floor") == "state_sample")
+    if not (floor_used and method.get("tv_floor_clip", False)):
+        drop.add("tv_floor_clip")  # the behaviour of every key written before the option existed
+    return {k: v for k, v in method.items() if k not in drop}
 
 
 @dataclass

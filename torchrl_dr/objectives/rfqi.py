@@ -39,7 +39,12 @@ P(s, a) = {p : D(p || p_hat(s, a)) <= rho}, rewards mapped to [0, 1] first (valu
     (``floor_states`` states, drawn once from the loss's seed; decoder latents fixed with them),
     refreshed every ``floor_every`` calls of ``forward`` (one per update of the trainer). With
     rewards mapped to [0, 1] (r~ >= 0) this bounds inf_{s'} y = inf_{s'} r~ + gamma V(s') from
-    below, and it does not depend on the minibatch.
+    below, and it does not depend on the minibatch. With ``floor_clip`` (the default) the quantile
+    is projected onto the value range [0, 1 / (1 - gamma)] of every valid V before the factor
+    gamma: a uniform sample of a box of several dimensions lies mostly off the data, where the
+    network extrapolates, and an unclipped minimum there can sit below 0 and drag every target
+    with it (on Cartpole the critics of RFQI and MVR+RFQI ran down to Q = -92 and -64 in 5000
+    updates, against a valid range of [0, 100]). The logged ``tv_floor_value`` is the m used.
   - ``"batch"``: the minimum of y over the minibatch (biased, noisy, and it changes with the batch
     size; kept for comparison).
   - ``"zero"``: m = 0, the lower end of the value range (the released RFQI's convention; the most
@@ -134,6 +139,8 @@ class RFQILoss(FQILoss):
         floor_quantile: alpha in [0, 1) of ``tv_floor="state_sample"`` (0: the minimum).
         floor_states: n, the size of its fixed uniform state sample (>= 1).
         floor_every: updates between its refreshes (>= 1).
+        floor_clip: project the state-sample quantile onto the value range [0, 1 / (1 - gamma)]
+            (default); False keeps the raw quantile (the behaviour before the option existed).
         per_sample_rho: read a radius rho(s, a) per transition from the batch (key ``rho``, e.g.
             :class:`torchrl_dr.theory.radius.CalibratedRadius`) instead of the constant ``rho``;
             values outside the divergence's range raise ``ValueError``.
@@ -169,6 +176,7 @@ class RFQILoss(FQILoss):
         floor_quantile: float = 0.0,
         floor_states: int = 1024,
         floor_every: int = 100,
+        floor_clip: bool = True,
         per_sample_rho: bool = False,
         **kwargs,
     ) -> None:
@@ -202,6 +210,7 @@ class RFQILoss(FQILoss):
         self.tv_floor = tv_floor
         self.floor_quantile = float(floor_quantile)
         self.floor_every = int(floor_every)
+        self.floor_clip = bool(floor_clip)
         self.per_sample_rho = bool(per_sample_rho)
         uses_dual = sample_mode == "single" and tv_target != "closed_form"
         if uses_dual:
@@ -273,13 +282,18 @@ class RFQILoss(FQILoss):
     def state_sample_floor(self) -> float:
         """gamma * q_alpha(V(s_j)) over the fixed uniform state sample, with the current target nets.
 
+        With ``floor_clip`` the quantile is first projected onto [0, 1 / (1 - gamma)].
+
         Raises:
             ValueError: the loss was not built with ``tv_floor="state_sample"`` (single-sample mode).
         """
         if not hasattr(self, "_floor_features"):
             raise ValueError("state_sample_floor needs sample_mode='single' and tv_floor='state_sample'")
         v = self._next_state_value(self._floor_features, self.num_target_actions, self._floor_latents)
-        return self.gamma * float(torch.quantile(v.double(), self.floor_quantile))
+        q = torch.quantile(v.double(), self.floor_quantile)
+        if self.floor_clip:
+            q = q.clamp(0.0, 1.0 / (1.0 - self.gamma))
+        return self.gamma * float(q)
 
     def refresh_floor(self) -> None:
         """Recomputes the state-sample floor m now (it then ages ``floor_every`` updates)."""

@@ -193,7 +193,8 @@ class VectorizedOfflineTrainer:
                                ("latent_dim", l.vae_network.latent_dim, first.vae_network.latent_dim)):
                 if a != b:
                     raise ValueError(f"runs must share {attr}: {b!r} vs {a!r}")
-            for name in _SAME + (("tv_floor", "tv_target", "floor_quantile", "floor_every") if isinstance(first, RFQILoss) else ()):
+            for name in _SAME + (("tv_floor", "tv_target", "floor_quantile", "floor_every", "floor_clip")
+                           if isinstance(first, RFQILoss) else ()):
                 if getattr(l, name) != getattr(first, name):
                     raise ValueError(f"runs must share {name}: {getattr(first, name)!r} vs {getattr(l, name)!r}")
             for box in ("action_box", "observation_box"):
@@ -302,15 +303,22 @@ class VectorizedOfflineTrainer:
         self.floor_features = torch.stack([l._floor_features for l in losses])  # [S, n, feature_dim]
         self.floor_latents = torch.stack([l._floor_latents for l in losses])  # [S, n * n_target, latent_dim]
         self.floor_quantile, self.floor_every = losses[0].floor_quantile, losses[0].floor_every
+        self.floor_clip = losses[0].floor_clip
         self.gamma64 = torch.tensor([l.gamma for l in losses], dtype=torch.float64)
         self.floor_value = None if values[0] is None else torch.tensor(values, dtype=torch.float64)  # [S]
         self.floor_age = ages.pop()
 
     @torch.no_grad()
     def state_sample_floor(self) -> Tensor:
-        """m [S] (float64): γ q_α(V(s_j)) over each run's fixed state sample, with the current target nets."""
+        """m [S] (float64): γ q_α(V(s_j)) over each run's fixed state sample, with the current target nets.
+
+        With ``floor_clip`` each run's quantile is first projected onto [0, 1 / (1 - γ)], as the loss does.
+        """
         v = self._next_state_value(self.floor_features, self.floor_latents)
-        return self.gamma64 * torch.quantile(v.double(), self.floor_quantile, dim=1)
+        q = torch.quantile(v.double(), self.floor_quantile, dim=1)
+        if self.floor_clip:
+            q = torch.minimum(q.clamp_min(0.0), 1.0 / (1.0 - self.gamma64))
+        return self.gamma64 * q
 
     def _floor(self, y: Tensor) -> Tensor:
         """m [S, 1] of every run for this update (the state-sample estimate ages by one update)."""

@@ -108,7 +108,7 @@ def build_loss(method: MethodLike, algo: Union[AlgoConfig, Mapping[str, Any]], e
 
     Args:
         method: the ``algo.<method>`` config (robust, rho, divergence, k_samples, tv_target,
-            tv_floor, tv_floor_quantile, tv_floor_states, tv_floor_every,
+            tv_floor, tv_floor_quantile, tv_floor_states, tv_floor_every, tv_floor_clip,
             num_target_actions_per_sample).
         algo: shared settings (gamma, angle_features, loss_kwargs).
         env_cfg: the ``env`` config (dimensions and boxes of the simulator).
@@ -136,7 +136,8 @@ def build_loss(method: MethodLike, algo: Union[AlgoConfig, Mapping[str, Any]], e
         tv = dict(tv_target=method.get("tv_target", "dual"), tv_floor=method.get("tv_floor", "batch"),
                   floor_quantile=float(method.get("tv_floor_quantile", 0.0)),
                   floor_states=int(method.get("tv_floor_states", 1024)),
-                  floor_every=int(method.get("tv_floor_every", 100)))
+                  floor_every=int(method.get("tv_floor_every", 100)),
+                  floor_clip=bool(method.get("tv_floor_clip", False)))
         # the calibrated rule reads rho(s, a) from every transition (stored under "rho")
         per_sample = method.get("radius_rule", "fixed") == "calibrated"
         loss = RFQILoss(sim.state_dim, sim.action_dim, divergence=method["divergence"], rho=float(method["rho"]),
