@@ -358,7 +358,7 @@ def test_mvr_stage_on_cuda_saves_a_device_free_gp_that_loads_on_the_cpu(tmp_path
 
 CUDA_PLANNERS = [dict(), dict(target="tv_s", rho=0.2), dict(robust=False), dict(radius_rule="calibrated"),
                  dict(epistemic_beta=2.0), dict(divergence="chi2"), dict(value="mlp", mlp_hidden=[16], mlp_epochs=1),
-                 dict(target="action", rho=0.3), dict(target="delta", rho=0.3)]
+                 dict(target="action", rho=0.3), dict(target="delta", rho=0.3), dict(target="gain", rho=0.3)]
 
 
 @pytest.mark.skipif(NO_CUDA, reason="needs CUDA")
@@ -417,7 +417,8 @@ def test_cem_scores_and_policy_state_rollouts_run_on_cuda():
 
 
 @pytest.mark.skipif(NO_CUDA, reason="needs CUDA")
-@pytest.mark.parametrize("kw", [dict(), dict(target="tv_s", rho=0.2), dict(target="delta", rho=0.3)])
+@pytest.mark.parametrize("kw", [dict(), dict(target="tv_s", rho=0.2), dict(target="delta", rho=0.3),
+                                dict(target="gain", rho=0.3)])
 def test_actor_critic_route_trains_on_cuda_resumes_and_reloads_on_the_cpu(tmp_path, kw):
     from torchrl_dr.planners import fit_planner, load_planner, make_policy, save_planner
 
