@@ -294,6 +294,10 @@ _PRESETS: list[tuple[str, Preset]] = [
     *[_robust_set_preset(exp, "gain", rule, 0.5 if rule == "fixed" else 0.1) for exp in ("pendulum", "pendulum_action")
       for rule in ("fixed", "price")],
     _robust_set_preset("cartpole", "gain", "fixed", 0.5),
+    # the random-action gain of gain-0.5 (+25 +- 12 on the grid, 3/3 seeds) on held-out seeds 3-9,
+    # beside the nominal planner on the same GPs and episodes
+    _robust_set_preset("pendulum_action", "gain", "fixed", 0.5, name="gain05_heldout_pendulum_action",
+                       methods="MVR+FVI,MVR+RFVI", seeds=(3, 4, 5, 6, 7, 8, 9)),
     # the CEM route at a larger budget (20 steps x 200 candidates x 6 rounds, 20 elites: 24000 model
     # queries a step), chosen on seed 0's f_hat model returns (experiments/probes/cartpole_cem_budget.py)
     ("planners_cartpole_cem200", _p("cartpole", "planners_cartpole_cem200", [
