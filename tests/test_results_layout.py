@@ -23,8 +23,9 @@ import merge  # noqa: E402
 
 ENVS = ("pendulum", "pendulum_action", "cartpole", "reacher")
 KEPT = {"results.csv", "timings.csv", "summary.md", "report.md"}
-# issue 13's study tables, and the held-out seeds 3-9 of the delta set beside MVR+FVI (issue 12)
-PENDULUM_EXTRA = {"ablations.csv", "issue13_summary.csv", "heldout.csv"}
+# issue 13's study tables, and the held-out seeds 3-9 of the delta set (length) and of the gain set
+# (random action) beside MVR+FVI (issue 12)
+EXTRA = {"pendulum": {"ablations.csv", "issue13_summary.csv", "heldout.csv"}, "pendulum_action": {"heldout.csv"}}
 
 
 def test_results_holds_only_report_tables_plots_and_archives():
@@ -42,7 +43,7 @@ def test_results_holds_only_report_tables_plots_and_archives():
         assert len(parts) == 2 and parts[0] in ENVS, f"{path}: no per-seed or side directories in results/"
         name = parts[1]
         assert name in KEPT or name.startswith("plot_") and name.endswith(".png") or (
-            parts[0] == "pendulum" and name in PENDULUM_EXTRA), path
+            name in EXTRA.get(parts[0], set())), path
 
 
 @pytest.mark.parametrize("env", ENVS)
