@@ -113,6 +113,18 @@ def _delta_actor_critic_preset(env: str) -> tuple[str, Preset]:
             "<env>", env), needs=f"planners_{env}")
 
 
+def _cartpole_ac40k_preset(name: str, key: str, overrides: list[str], doc: str,
+                           k: int | None = 4) -> tuple[str, Preset]:
+    """A planner ``key`` on Cartpole by the actor-critic route, 4 x 10^4 lean updates, 3 seeds stacked,
+    on planners_cartpole's MVR models; ``k`` next-state atoms (None: the target's own atoms)."""
+    method = "MVR+FVI" if key == "mvr_fvi" else "MVR+RFVI"
+    return name, _p("cartpole", name, [
+        f"eval.methods=[{method}]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
+        f"algo.{key}.route=actor_critic", f"algo.{key}.actor_critic.updates=40000",
+        *([f"algo.{key}.num_samples={k}"] if k is not None else []), f"algo.{key}.actor_critic.update_impl=lean",
+        *overrides, "eval.plot=false"], doc, needs="planners_cartpole", vectorized=True)
+
+
 _PRESETS: list[tuple[str, Preset]] = [
     # ---- the paper's settings (REPORT.md, results/<env>/) ----
     ("pendulum_paper", _p("pendulum", "pendulum_paper", [], (
@@ -326,40 +338,27 @@ _PRESETS: list[tuple[str, Preset]] = [
     # Cartpole's actor-critic with 4x the updates (the Reacher lesson), K = 4 atoms, lean maths, the
     # 3 seeds stacked in one vectorized sweep (session 9); and its robust twin with the epistemic KL
     # set at Pendulum's beta 3, rho 0.3 (carried over, not re-chosen)
-    ("planners_cartpole_ac40k", _p("cartpole", "planners_cartpole_ac40k", [
-        "eval.methods=[MVR+FVI]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
-        "algo.mvr_fvi.route=actor_critic", "algo.mvr_fvi.actor_critic.updates=40000", "algo.mvr_fvi.num_samples=4",
-        "algo.mvr_fvi.actor_critic.update_impl=lean", "algo.mvr_fvi.tag=actor-critic-40k", "eval.plot=false"],
-        "MVR+FVI on Cartpole by the actor-critic route, 4 x 10^4 updates, K = 4, lean, seeds stacked; "
-        "tagged [actor-critic-40k]", needs="planners_cartpole", vectorized=True)),
-    ("rfvi_epistemic_cartpole_ac40k", _p("cartpole", "rfvi_epistemic_cartpole_ac40k", [
-        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
-        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.num_samples=4",
-        "algo.mvr_rfvi.actor_critic.update_impl=lean", "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3",
-        "algo.mvr_rfvi.tag=actor-critic-40k-epistemic-kl-0.3", "eval.plot=false"],
+    _cartpole_ac40k_preset("planners_cartpole_ac40k", "mvr_fvi", ["algo.mvr_fvi.tag=actor-critic-40k"],
+                           "MVR+FVI on Cartpole by the actor-critic route, 4 x 10^4 updates, K = 4, lean, seeds "
+                           "stacked; tagged [actor-critic-40k]"),
+    _cartpole_ac40k_preset("rfvi_epistemic_cartpole_ac40k", "mvr_rfvi", [
+        "algo.mvr_rfvi.epistemic_beta=3.0", "algo.mvr_rfvi.rho=0.3", "algo.mvr_rfvi.tag=actor-critic-40k-epistemic-kl-0.3"],
         "MVR+RFVI on Cartpole by the actor-critic route, 4 x 10^4 updates, the epistemic KL set (beta 3, "
-        "rho 0.3), K = 4, lean, seeds stacked: the robust twin of planners_cartpole_ac40k",
-        needs="planners_cartpole", vectorized=True)),
+        "rho 0.3), K = 4, lean, seeds stacked: the robust twin of planners_cartpole_ac40k"),
     # "robust, or just a shorter horizon?" for that twin: the nominal target at the discount its
     # critics imply on f_hat, 1 - (1 - 0.95) * 9.54 / 4.28 = 0.89 (mean final critic targets of the
     # nominal / epistemic fits over the 3 seeds; no true-environment query picks it)
-    ("horizon_control_cartpole_ac40k", _p("cartpole", "horizon_control_cartpole_ac40k", [
-        "eval.methods=[MVR+FVI]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
-        "algo.mvr_fvi.route=actor_critic", "algo.mvr_fvi.actor_critic.updates=40000", "algo.mvr_fvi.num_samples=4",
-        "algo.mvr_fvi.actor_critic.update_impl=lean", "algo.mvr_fvi.gamma=0.89",
-        "algo.mvr_fvi.tag=actor-critic-40k-gamma-0.89", "eval.plot=false"],
+    _cartpole_ac40k_preset("horizon_control_cartpole_ac40k", "mvr_fvi", [
+        "algo.mvr_fvi.gamma=0.89", "algo.mvr_fvi.tag=actor-critic-40k-gamma-0.89"],
         "MVR+FVI on Cartpole by the actor-critic route at gamma 0.89, the discount the epistemic twin's "
-        "critics imply: the shorter-horizon control of rfvi_epistemic_cartpole_ac40k",
-        needs="planners_cartpole", vectorized=True)),
+        "critics imply: the shorter-horizon control of rfvi_epistemic_cartpole_ac40k"),
     # the actuator-gain set (the action's effect scaled by the worst of {1, 1 +- rho}) at the delta
-    # set's rho 0.5 from Pendulum (carried over, not re-chosen), same route and budget
-    ("rfvi_gain05_cartpole_ac40k", _p("cartpole", "rfvi_gain05_cartpole_ac40k", [
-        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
-        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=gain",
-        "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.actor_critic.update_impl=lean",
-        "algo.mvr_rfvi.tag=actor-critic-40k-gain-0.5", "eval.plot=false"],
+    # set's rho 0.5 from Pendulum (carried over, not re-chosen), same route and budget (its 3 atoms
+    # are the gains, so no K)
+    _cartpole_ac40k_preset("rfvi_gain05_cartpole_ac40k", "mvr_rfvi", [
+        "algo.mvr_rfvi.target=gain", "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.tag=actor-critic-40k-gain-0.5"],
         "MVR+RFVI on Cartpole by the actor-critic route, 4 x 10^4 updates, the actuator-gain set at rho 0.5, "
-        "lean, seeds stacked", needs="planners_cartpole", vectorized=True)),
+        "lean, seeds stacked", k=None),
     ("rfvi_delta05_reacher_ac40k", _p("reacher", "rfvi_delta05_reacher_ac40k", [
         "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
         "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=delta",
