@@ -414,7 +414,8 @@ class RobustFittedValueIteration:
         factors = delta_factors(state.shape[-1], rho).to(self.device)  # [(...,) D, ds]
         return self.scaled_step(state[..., None, :], mean[..., None, :], factors)
 
-    def gain_atoms(self, state: torch.Tensor, mean: torch.Tensor, rho: float | torch.Tensor) -> torch.Tensor:
+    def gain_atoms(self, state: torch.Tensor, mean: torch.Tensor, rho: float | torch.Tensor,
+                   passive: torch.Tensor | None = None) -> torch.Tensor:
         """Next-state atoms of the ``"gain"`` target: proj_S(mu_n(s, a_0) + c (mu_n(s, a) - mu_n(s, a_0))).
 
         Args:
@@ -422,20 +423,24 @@ class RobustFittedValueIteration:
             mean: the nominal next state mu_n(s, a) [..., ds] (the action's effect is taken modulo
                 2 pi on angle dims).
             rho: the radius, a float or a tensor [...] (per (s, a)).
+            passive: mu_n(s, a_0), broadcast against ``mean`` (default: computed from ``state``; pass
+                it to predict it once per state when ``state`` repeats s over an action set).
 
         Returns:
             The atoms [..., 3, ds] for the gains {1, 1 + rho, 1 - rho} (row 0: the projected nominal mean).
         """
-        a0 = self.passive_action.expand(*state.shape[:-1], -1)
-        passive = self.dynamics(state, a0).to(_DTYPE)  # mu_n(s, a_0) [..., ds]
+        if passive is None:
+            passive = self.dynamics(state, self.passive_action.expand(*state.shape[:-1], -1))
+        passive = passive.to(_DTYPE)  # mu_n(s, a_0) [..., ds]
         gains = gain_factors(rho).to(self.device)  # [(...,) 3]
         return self.scaled_step(passive[..., None, :], mean[..., None, :], gains[..., None])
 
     def scaled_step(self, state: torch.Tensor, mean: torch.Tensor, factors: torch.Tensor) -> torch.Tensor:
         """proj_S(s + d * (mu - s)): the predicted change rescaled per dimension by the factors d.
 
-        The change is taken modulo 2 pi on angle dims. Shared by the ``"delta"`` and ``"gain"`` targets
-        (for ``"gain"`` the base point is mu_n(s, a_0) instead of s) and the scenario CEM (:class:`~torchrl_dr.planners.policies.ModelCEMPolicy` with ``scenario_rho``).
+        The change is taken modulo 2 pi on angle dims. Shared by the ``"delta"`` and ``"gain"``
+        targets (for ``"gain"`` the base point is mu_n(s, a_0) instead of s) and the scenario CEM
+        (:class:`~torchrl_dr.planners.policies.ModelCEMPolicy` with ``scenario_rho``).
 
         Args:
             state: s [..., ds].
@@ -520,7 +525,11 @@ class RobustFittedValueIteration:
             rho = self.radius(s_rep, a_rep) if self.target != "nominal" else None
             if self.target in ("delta", "gain"):  # the worst rescaling of the predicted change (no noise atoms)
                 # [b, J, 2 ds + 3, ds] (delta) or [b, J, 3, ds] (gain)
-                nxt = self.delta_atoms(s_rep, mean, rho) if self.target == "delta" else self.gain_atoms(s_rep, mean, rho)
+                if self.target == "delta":
+                    nxt = self.delta_atoms(s_rep, mean, rho)
+                else:  # mu_n(s, a_0) once per state, broadcast over the action set
+                    passive = self.dynamics(s, self.passive_action.expand(b, -1))[:, None, :]
+                    nxt = self.gain_atoms(s_rep, mean, rho, passive=passive)
                 k = nxt.shape[2]
                 r01 = self.reward01(s_rep[:, :, None].expand(b, j, k, ds), a_rep[:, :, None].expand(b, j, k, -1), nxt)
                 out.append((r01 + self.gamma * self.value(nxt)).min(-1).values)
