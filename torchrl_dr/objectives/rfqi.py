@@ -83,6 +83,16 @@ TV_TARGETS = ("closed_form", "dual_clamped", "dual")
 TV_FLOORS = ("state_sample", "batch", "zero")
 
 
+def clip_to_value_range(value: Tensor, gamma: float | Tensor) -> Tensor:
+    """Projects values onto [0, 1 / (1 - gamma)], the range of every V with rewards in [0, 1].
+
+    The ``floor_clip`` of the state-sample floor (:class:`RFQILoss` and the stacked trainer);
+    ``gamma`` may be a tensor broadcast against ``value`` (one discount per stacked run).
+    """
+    gamma = torch.as_tensor(gamma, dtype=value.dtype, device=value.device)
+    return torch.minimum(value.clamp_min(0.0), 1.0 / (1.0 - gamma))
+
+
 def tv_sample_target(
     y: Tensor, floor: Tensor, rho: float | Tensor, mode: str, eta: Tensor | None = None
 ) -> Tensor:
@@ -291,9 +301,7 @@ class RFQILoss(FQILoss):
             raise ValueError("state_sample_floor needs sample_mode='single' and tv_floor='state_sample'")
         v = self._next_state_value(self._floor_features, self.num_target_actions, self._floor_latents)
         q = torch.quantile(v.double(), self.floor_quantile)
-        if self.floor_clip:
-            q = q.clamp(0.0, 1.0 / (1.0 - self.gamma))
-        return self.gamma * float(q)
+        return self.gamma * float(clip_to_value_range(q, self.gamma) if self.floor_clip else q)
 
     def refresh_floor(self) -> None:
         """Recomputes the state-sample floor m now (it then ages ``floor_every`` updates)."""

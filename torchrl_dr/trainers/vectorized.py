@@ -45,7 +45,7 @@ from torchrl.record.loggers.csv import CSVLogger
 from torchrl_dr.modules.batched import BatchedMLP, linears_of, stack_linears
 from torchrl_dr.modules.bcq import ActionVAE, DualNetwork, PerturbationActor, TwinCritic
 from torchrl_dr.objectives.fqi import FQILoss
-from torchrl_dr.objectives.rfqi import RFQILoss, tv_sample_target
+from torchrl_dr.objectives.rfqi import RFQILoss, clip_to_value_range, tv_sample_target
 from torchrl_dr.trainers.offline import make_adam
 
 __all__ = ["VectorizedOfflineTrainer"]
@@ -316,9 +316,7 @@ class VectorizedOfflineTrainer:
         """
         v = self._next_state_value(self.floor_features, self.floor_latents)
         q = torch.quantile(v.double(), self.floor_quantile, dim=1)
-        if self.floor_clip:
-            q = torch.minimum(q.clamp_min(0.0), 1.0 / (1.0 - self.gamma64))
-        return self.gamma64 * q
+        return self.gamma64 * (clip_to_value_range(q, self.gamma64) if self.floor_clip else q)
 
     def _floor(self, y: Tensor) -> Tensor:
         """m [S, 1] of every run for this update (the state-sample estimate ages by one update)."""
