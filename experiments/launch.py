@@ -365,6 +365,14 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.tag=actor-critic-40k-delta-0.5"],
         "MVR+RFVI on Reacher by the actor-critic route with 4 x 10^4 updates and the delta set at Pendulum's "
         "rho 0.5 (carried over, not re-chosen): the robust twin of planners_reacher_ac40k", needs="planners_reacher")),
+    ("rfvi_gain05_reacher_ac40k", _p("reacher", "rfvi_gain05_reacher_ac40k", [
+        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
+        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=gain",
+        "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.actor_critic.update_impl=lean",
+        "algo.mvr_rfvi.tag=actor-critic-40k-gain-0.5", "eval.plot=false"],
+        "MVR+RFVI on Reacher by the actor-critic route, 4 x 10^4 lean updates, the actuator-gain set at rho 0.5 "
+        "(Cartpole's, carried over, not re-chosen), seeds stacked: does a gentler policy stop the flailing "
+        "under stiffness?", needs="planners_reacher", vectorized=True)),
     # robust (scenario) CEM: the delta-0.5 planner's V as terminal value, and every candidate sequence
     # scored by its worst rollout over the delta set at the same rho (the rollouts, not only V, are robust)
     ("rfvi_delta05_scenario_cartpole", _p("cartpole", "rfvi_delta05_scenario_cartpole", [
