@@ -257,6 +257,17 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_rfqi.radius_grid=[0.02,0.05,0.1,0.3]"],
         "issue 13 item 3: MVR+RFQI 5000 x 100 at the radius the price-of-robustness rule chooses on f_hat "
         "(20 %; nominal = the same budget at rho -> 0), main's defaults, on the study's artefacts", seeds=(0,))),
+    # issue 13 item 5: the K-sample ablation without its two confounds: 10 decoded candidates per atom (the
+    # default; pendulum_div used 3) and the non-robust control on the same K = 8 atoms, at beta 0 (atoms
+    # from N(mu_n, sigma^2) only) and beta 3 (N(mu_n, sigma^2 + 9 sigma_n^2), the epistemic spread);
+    # KL at pendulum_div's rho 0.3, 2000 x 100 for both methods, on the study's MVR models and behaviour SACs
+    *[(f"i13_ksample_beta{b}", _p("pendulum", f"i13_ksample_beta{b}", [
+        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.mvr_rfqi.k_samples=8",
+        "algo.mvr_fqi.k_samples=8", "algo.mvr_rfqi.divergence=kl", "algo.mvr_rfqi.rho=0.3", "algo.mvr_rfqi.steps=2000",
+        *([] if b == 0 else ["behavior.dataset.include_model_std=true", f"behavior.dataset.model_std_scale={b}"])],
+        f"issue 13: K = 8-sample KL MVR+RFQI (rho 0.3) against the K-sample MVR+FQI control on the same atoms, "
+        f"10 candidates per atom, atom spread beta = {b}", seeds=(0, 1)))
+      for b in (0, 3)],
     ("i13_defaults_cartpole", _p("cartpole", "i13_defaults_cartpole", [
         "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+RFQI,MVR+FQI,RFQI,FQI]"],
