@@ -150,10 +150,12 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.fqi.batch_size=100"], (
         "Reacher (stiffness, Figure 1c / Table 5), 3 seeds: SAC 10^4 + 10^4 steps, 10^5 transitions, "
         "every offline method 1000 x 100 (results/reacher/; was run_reacher_3seeds.sh)"))),
-    ("reacher_paper", _p("reacher", "reacher_paper", ["artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts"], (
-        "Reacher at the paper's budgets (issue 15): SAC 10^6 steps on f_hat and on P^o, 10^6-transition datasets, "
-        "the appendix's offline budgets; on planners_reacher's MVR model. About a day of one core per seed here: "
-        "it checkpoints every stage and resumes where it stopped when relaunched"), seeds=(0,))),
+    ("reacher_paper", _p("reacher", "reacher_paper", [
+        "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts", "behavior.sac.update_impl=lean"], (
+        "Reacher at the paper's budgets (issue 15): SAC 10^6 steps on f_hat and on P^o (the lean SAC maths, "
+        "benchmarks/bench_reacher_sac.py), 10^6-transition datasets, the appendix's offline budgets; on "
+        "planners_reacher's MVR model. Most of a day of one core per seed here: it checkpoints every stage and "
+        "resumes where it stopped when relaunched"), seeds=(0,))),
     # ---- session 1's reduced-budget runs (results/archive/<env>.tar.xz: session1_reduced/) ----
     ("pendulum_r", _p("pendulum", "pendulum_r", [
         *PENDULUM_R, "algo.mvr_rfqi.steps=2000", "algo.mvr_fqi.steps=1000", "algo.fqi.steps=1000",
