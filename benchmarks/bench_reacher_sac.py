@@ -14,7 +14,9 @@ plain-tensor maths (``update_impl=lean``), for ``--steps`` steps after the rando
 variants alternate for ``--repeats`` rounds so that they see the same machine load; each
 variant's rate is the median over rounds of steps / wall seconds of its whole call (collection,
 model or simulator steps, updates), and ``hours_per_1e6_steps`` is 10^6 / rate / 3600, an
-extrapolation (training is linear in the step count once the buffer is warm). The machine's load
+extrapolation (training is linear in the step count once the buffer is warm; the steps before the
+buffer holds one batch carry no update, so short runs overstate the rate a little: about 5 % at
+the default 3000 steps). The machine's load
 average is reported beside it: absolute rates only mean something on an otherwise idle machine.
 
 Usage: ``python benchmarks/bench_reacher_sac.py [--steps 3000] [--repeats 2] [--threads 1]``.
