@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
             rows.append({
                 "run": name, "seed": seed, "method": label, "steps": n, "batch_size": method["batch_size"],
                 # a radius rule's chosen rho (meta "radius"), else the configured one
-                "rho": meta.get("radius", {}).get("rho", method["rho"]) if method["robust"] else "", "tv_target": method["tv_target"] if method["robust"] else "",
+                "rho": meta.get("radius", {}).get("rho", method["rho"]) if method["robust"] else "", "tv_target": method["tv_target"] if method["robust"] and method["divergence"] == "tv" and not int(method.get("k_samples", 0)) else "",
                 "target_update": algo["target_update"],
                 "tau_or_period": algo["tau"] if algo["target_update"] == "soft" else algo["target_update_period"],
                 "angle_features": algo["angle_features"],
