@@ -270,6 +270,17 @@ _PRESETS: list[tuple[str, Preset]] = [
         f"issue 13: K = 8-sample KL MVR+RFQI (rho 0.3) against the K-sample MVR+FQI control on the same atoms, "
         f"10 candidates per atom, atom spread beta = {b}", seeds=(0, 1)))
       for b in (0, 3)],
+    # the single-sample control on the same K = 8 datasets: MVR+FQI with k_samples = 0 reads only
+    # ("next", "observation") of each transition (drawn from the same N(mu_n, .) as the atoms). MVR+RFQI stays
+    # enabled at K = 8 so that the dataset stage keeps k_samples = 8 (same dataset artefact; its offline and
+    # evaluation stages are found in the shared store and not rerun)
+    *[(f"i13_ksample_single_beta{b}", _p("pendulum", f"i13_ksample_single_beta{b}", [
+        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.mvr_rfqi.k_samples=8",
+        "algo.mvr_fqi.k_samples=0", "algo.mvr_rfqi.divergence=kl", "algo.mvr_rfqi.rho=0.3", "algo.mvr_rfqi.steps=2000",
+        *([] if b == 0 else ["behavior.dataset.include_model_std=true", f"behavior.dataset.model_std_scale={b}"])],
+        f"issue 13: the single-sample MVR+FQI control (k_samples 0) on the K = 8 datasets of i13_ksample_beta{b}, "
+        f"beside its K-sample KL MVR+RFQI (shared store: not retrained)", seeds=(0, 1, 2)))
+      for b in (0, 3)],
     ("i13_defaults_cartpole", _p("cartpole", "i13_defaults_cartpole", [
         "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+RFQI,MVR+FQI,RFQI,FQI]"],
