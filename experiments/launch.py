@@ -287,6 +287,15 @@ _PRESETS: list[tuple[str, Preset]] = [
         "issue 13 item 4: the paper's Cartpole offline rows rerun with main's defaults (Polyak 0.005, angle "
         "features, closed-form TV target, floor over S); MPC is unchanged; merge with "
         "merge.py cartpole i13_defaults_cartpole --keep-old-as unrepaired")),
+    # issue 13 item 3 on Cartpole: MVR+RFQI at the radius the price rule chooses on f_hat, with the goal's
+    # 10 % as the allowed price (no true-environment query chooses rho), on item 4's artefacts (MVR
+    # models and datasets); compare with the fixed rho = 0.5 rows of i13_defaults_cartpole
+    ("i13_mvr_rfqi_price_cartpole", _p("cartpole", "i13_mvr_rfqi_price_cartpole", [
+        "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
+        "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.radius_rule=price", "algo.mvr_rfqi.radius_grid=[0.1,0.2,0.3,0.5]",
+        "algo.mvr_rfqi.price_fraction=0.1", "algo.mvr_rfqi.tag=price-0.1"],
+        "issue 13 item 3 on Cartpole: MVR+RFQI 5000 x 100 at the radius the price-of-robustness rule chooses "
+        "on f_hat (10 % of the return at rho -> 0), main's defaults, on i13_defaults_cartpole's artefacts")),
     # ---- issue 12: robust planning on the learned model, at the paper's MVR budgets (60 / 150 / 2000) ----
     ("planners_pendulum", _p("pendulum", "planners_pendulum", [PLANNERS], "MVR+RFVI / MVR+FVI, Pendulum length")),
     ("planners_pendulum_action", _p("pendulum_action", "planners_pendulum_action", [PLANNERS],

@@ -82,7 +82,21 @@ def test_fixed_rule_keeps_the_artefact_keys_of_earlier_versions() -> None:
     assert set(RADIUS_RULE_FIELDS) <= set(record)
     key = offline_method_key(record)
     assert not set(RADIUS_RULE_FIELDS) & set(key)  # the key a run made before the rules existed
-    assert offline_method_key({**record, "radius_rule": "price"}) == {**record, "radius_rule": "price"}
+    expected = {k: v for k, v in record.items() if k != "tag"}  # a label, never in the key
+    assert offline_method_key({**record, "radius_rule": "price"}) == {**expected, "radius_rule": "price"}
+
+
+def test_tag_is_a_label_only() -> None:
+    """``algo.<method>.tag`` names the CSV rows and stays out of the artefact key; bad tags fail up front."""
+    from torchrl_dr.config import validate
+
+    record = as_record(MethodConfig())
+    assert offline_method_key({**record, "tag": "price-0.1"}) == offline_method_key(record)
+    assert "tag" not in offline_method_key(record)
+    cfg = as_config(Config())
+    cfg.algo.mvr_rfqi.tag = "a,b"
+    with pytest.raises(ValueError, match=r"algo.mvr_rfqi.tag='a,b' must not contain commas, brackets or newlines"):
+        validate(cfg)
 
 
 def test_radius_rules_are_not_stacked() -> None:
@@ -98,7 +112,15 @@ def test_radius_rules_are_not_stacked() -> None:
 @pytest.fixture(scope="module")
 def price_run(tmp_path_factory) -> Path:
     return _run(tmp_path_factory.mktemp("price") / "run", "algo.mvr_rfqi.radius_rule=price",
-                "algo.mvr_rfqi.radius_grid=[0.5,0.1]", "algo.mvr_rfqi.price_episodes=3")
+                "algo.mvr_rfqi.radius_grid=[0.5,0.1]", "algo.mvr_rfqi.price_episodes=3", "algo.mvr_rfqi.tag=price")
+
+
+def test_tagged_method_rows_carry_the_tag(price_run: Path) -> None:
+    import csv
+
+    with open(price_run / "results.csv") as f:
+        labels = {row["method"] for row in csv.DictReader(f)}
+    assert "MVR+RFQI [price]" in labels and "MVR+RFQI" not in labels
 
 
 def test_price_rule_chooses_by_its_model_returns_and_keeps_that_policy(price_run: Path) -> None:

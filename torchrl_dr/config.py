@@ -282,6 +282,8 @@ class MethodConfig:
         price_fraction: allowed relative loss of return on f_hat of the ``price`` rule.
         price_episodes: episodes on f_hat per candidate of the ``price`` rule.
         calibration_delta: delta of beta = Phi^-1(1 - delta / (2 d)) (``calibrated`` rule).
+        tag: optional variant name: the CSV label becomes ``<method> [tag]`` (e.g. ``MVR+RFQI [price-0.1]``),
+            so a variant's rows can sit beside the method's own. Not part of the artefact key.
     """
 
     enabled: bool = True
@@ -305,6 +307,7 @@ class MethodConfig:
     price_fraction: float = 0.2
     price_episodes: int = 16
     calibration_delta: float = 0.05
+    tag: str = ""
 
 
 #: the radius-rule fields of an offline method; left out of its artefact key under the ``fixed``
@@ -320,9 +323,10 @@ def offline_method_key(method: Mapping[str, Any]) -> Dict[str, Any]:
 
     Returns:
         The settings, without :data:`RADIUS_RULE_FIELDS` when ``radius_rule`` is ``fixed`` (or absent),
-        and without ``tv_floor_clip`` when it is off or has no effect.
+        without ``tv_floor_clip`` when it is off or has no effect, and without ``tag`` (a label).
     """
     drop = set(RADIUS_RULE_FIELDS) if method.get("radius_rule", "fixed") == "fixed" else set()
+    drop.add("tag")  # a label only: the trained method does not depend on it
     floor_used = (method.get("robust", False) and int(method.get("k_samples", 0)) == 0
                   and method.get("tv_floor") == "state_sample")
     if not (floor_used and method.get("tv_floor_clip", False)):
@@ -936,6 +940,8 @@ def _validate_method(prefix: str, m: Any) -> None:
     _at_least(f"{prefix}.batch_size", m.batch_size, 1)
     _at_least(f"{prefix}.k_samples", m.k_samples, 0)
     _in_range(f"{prefix}.epsilon", m.epsilon, 0.0, 1.0, False, False)
+    if any(c in str(m.tag) for c in ",[]\n"):
+        raise ValueError(f"{prefix}.tag={m.tag!r} must not contain commas, brackets or newlines")
     if m.k_samples > 0 and m.data != "model":
         raise ValueError(
             f"{prefix}.k_samples={m.k_samples} needs data=model (K next-state samples come "

@@ -384,7 +384,8 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
                 (lambda: model_env("mean", "radius")) if m.data == "model" else None))
         upstream = mvr.queries if m.data == "model" else behaviour_queries("true") + ds.queries
         policy = stages.load_offline_policy(art.path, env_cfg, int(cfg.eval.policy_samples), device)
-        methods.append(EvalMethod(METHOD_LABELS[name], on_device(policy, device), queries=upstream))
+        label = METHOD_LABELS[name] + (f" [{m.tag}]" if m.get("tag", "") else "")
+        methods.append(EvalMethod(label, on_device(policy, device), queries=upstream))
 
     # planning on the learned model (MVR+RFVI / MVR+FVI): no data, no query beyond MVR's
     acting: dict[str, Any] = {}  # acting settings outside the planner key (they decide the evaluation)
