@@ -392,6 +392,15 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_rfvi.target=gain", "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.tag=actor-critic-40k-gain-0.5"],
         "MVR+RFVI on Cartpole by the actor-critic route, 4 x 10^4 updates, the actuator-gain set at rho 0.5, "
         "lean, seeds stacked", k=None),
+    # the gain radius by the price rule on f_hat instead of carried over (the default 20 %; candidates
+    # stacked within each run with the lean maths; no true-environment query chooses rho)
+    ("rfvi_gain_price_cartpole_ac40k", _p("cartpole", "rfvi_gain_price_cartpole_ac40k", [
+        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
+        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000",
+        "algo.mvr_rfvi.actor_critic.update_impl=lean", "algo.mvr_rfvi.target=gain", "algo.mvr_rfvi.radius_rule=price",
+        "algo.mvr_rfvi.radius_grid=[0.25,0.5,0.75]", "algo.mvr_rfvi.tag=actor-critic-40k-gain-price", "eval.plot=false"],
+        "MVR+RFVI on Cartpole by the actor-critic route, 4 x 10^4 lean updates, the actuator-gain set at the "
+        "radius the price rule chooses on f_hat from {0.25, 0.5, 0.75} (20 %)", needs="planners_cartpole")),
     ("rfvi_delta05_reacher_ac40k", _p("reacher", "rfvi_delta05_reacher_ac40k", [
         "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
         "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=delta",
