@@ -932,6 +932,12 @@ def _validate_budgets(cfg: Any) -> None:
     _at_least("eval.policy_samples", cfg.eval.policy_samples, 1)
 
 
+def _check_tag(name: str, tag: str) -> None:
+    """A variant tag becomes the ``[tag]`` of a CSV label: no commas, brackets or newlines."""
+    if any(c in str(tag) for c in ",[]\n"):
+        raise ValueError(f"{name}={tag!r} must not contain commas, brackets or newlines")
+
+
 def _validate_method(prefix: str, m: Any) -> None:
     """One offline method: data source, counts, epsilon, and the robust set (rho, divergence, K)."""
     _choice(f"{prefix}.data", m.data, "method.data")
@@ -940,8 +946,7 @@ def _validate_method(prefix: str, m: Any) -> None:
     _at_least(f"{prefix}.batch_size", m.batch_size, 1)
     _at_least(f"{prefix}.k_samples", m.k_samples, 0)
     _in_range(f"{prefix}.epsilon", m.epsilon, 0.0, 1.0, False, False)
-    if any(c in str(m.tag) for c in ",[]\n"):
-        raise ValueError(f"{prefix}.tag={m.tag!r} must not contain commas, brackets or newlines")
+    _check_tag(f"{prefix}.tag", m.tag)
     if m.k_samples > 0 and m.data != "model":
         raise ValueError(
             f"{prefix}.k_samples={m.k_samples} needs data=model (K next-state samples come "
@@ -1120,8 +1125,7 @@ def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
         positive(f"{k}.checkpoint_every", p.checkpoint_every, allow_zero=True)
         for name in ("horizon", "num_candidates", "top_k", "iterations"):
             positive(f"{k}.cem.{name}", getattr(p.cem, name))
-        if any(c in p.tag for c in ",[]\n"):
-            raise ValueError(f"{k}.tag={p.tag!r} must not contain commas, brackets or newlines")
+        _check_tag(f"{k}.tag", p.tag)
         ac = p.actor_critic
         choice(f"{k}.actor_critic.update_impl", ac.update_impl, "planner.actor_critic.update_impl")
         if ac.update_impl == "lean" and "device" in cfg and str(cfg.device) != "cpu":
