@@ -97,6 +97,10 @@ def test_tag_is_a_label_only() -> None:
     cfg.algo.mvr_rfqi.tag = "a,b"
     with pytest.raises(ValueError, match=r"algo.mvr_rfqi.tag='a,b' must not contain commas, brackets or newlines"):
         validate(cfg)
+    cfg = as_config(Config())
+    cfg.algo.mvr_rfvi.tag = "x]"  # the planners' tags share the check
+    with pytest.raises(ValueError, match=r"algo.mvr_rfvi.tag='x\]' must not contain commas, brackets or newlines"):
+        validate(cfg)
 
 
 def test_radius_rules_are_not_stacked() -> None:
