@@ -271,7 +271,8 @@ _PRESETS: list[tuple[str, Preset]] = [
         f"10 candidates per atom, atom spread beta = {b}", seeds=(0, 1)))
       for b in (0, 3)],
     # the single-sample control on the same K = 8 datasets: MVR+FQI with k_samples = 0 reads only
-    # ("next", "observation") of each transition (drawn from the same N(mu_n, .) as the atoms). MVR+RFQI stays
+    # ("next", "observation") of each transition, which the dataset's mean-mode f_hat sets to mu_n(s, a), so the
+    # beta 0 and beta 3 datasets give it the same trajectories (to float rounding; only the atoms differ). MVR+RFQI stays
     # enabled at K = 8 so that the dataset stage keeps k_samples = 8 (same dataset artefact; its offline and
     # evaluation stages are found in the shared store and not rerun)
     *[(f"i13_ksample_single_beta{b}", _p("pendulum", f"i13_ksample_single_beta{b}", [
