@@ -297,6 +297,13 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_rfqi.price_fraction=0.1", "algo.mvr_rfqi.tag=price-0.1"],
         "issue 13 item 3 on Cartpole: MVR+RFQI 5000 x 100 at the radius the price-of-robustness rule chooses "
         "on f_hat (10 % of the return at rho -> 0), main's defaults, on i13_defaults_cartpole's artefacts")),
+    # issue 13, left from item 4: MVR+FQI's Cartpole critic ended at Q = 218-422, above the valid 1 / (1 - gamma)
+    # = 100; the same method with every backup's V(s') projected onto [0, 100], on item 4's artefacts
+    ("i13_mvr_fqi_value_clip_cartpole", _p("cartpole", "i13_mvr_fqi_value_clip_cartpole", [
+        "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
+        "eval.methods=[MVR+FQI]", "algo.mvr_fqi.value_clip=true", "algo.mvr_fqi.tag=value-clip"],
+        "issue 13: MVR+FQI 50000 x 100 with value_clip (V(s') projected onto [0, 1 / (1 - gamma)] in every "
+        "backup), on i13_defaults_cartpole's artefacts; compare with its MVR+FQI rows")),
     # ---- issue 12: robust planning on the learned model, at the paper's MVR budgets (60 / 150 / 2000) ----
     ("planners_pendulum", _p("pendulum", "planners_pendulum", [PLANNERS], "MVR+RFVI / MVR+FVI, Pendulum length")),
     ("planners_pendulum_action", _p("pendulum_action", "planners_pendulum_action", [PLANNERS],

@@ -82,7 +82,8 @@ def test_fixed_rule_keeps_the_artefact_keys_of_earlier_versions() -> None:
     assert set(RADIUS_RULE_FIELDS) <= set(record)
     key = offline_method_key(record)
     assert not set(RADIUS_RULE_FIELDS) & set(key)  # the key a run made before the rules existed
-    expected = {k: v for k, v in record.items() if k != "tag"}  # a label, never in the key
+    # tag: a label, never in the key; value_clip: in the key only when on (the keys written before it existed)
+    expected = {k: v for k, v in record.items() if k not in ("tag", "value_clip")}
     assert offline_method_key({**record, "radius_rule": "price"}) == {**expected, "radius_rule": "price"}
 
 

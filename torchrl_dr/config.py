@@ -271,6 +271,9 @@ class MethodConfig:
             off the data, ran the RFQI critics down to -92). ``false`` is the behaviour before the
             option existed; it is left out of the artefact key then, and wherever it has no effect
             (non-robust, K-sample, or another ``tv_floor``).
+        value_clip: project V(s') onto the value range [0, 1 / (1 - gamma)] in every backup
+            (``FQILoss(value_clip=True)``): on Cartpole the unprojected MVR+FQI critic ended at
+            Q = 218-422, above the valid 100. Off by default; left out of the artefact key when off.
         num_target_actions_per_sample: decoded candidate actions per next-state atom in the
             K-sample target (None: the loss's ``num_target_actions``, 10). Fewer bias V(s'_k) low.
         radius_rule: how rho is chosen, with no true-environment query (robust methods on
@@ -301,6 +304,7 @@ class MethodConfig:
     tv_floor_states: int = 1024
     tv_floor_every: int = 100
     tv_floor_clip: bool = True
+    value_clip: bool = False
     num_target_actions_per_sample: Optional[int] = None
     radius_rule: str = "fixed"
     radius_grid: List[float] = field(default_factory=lambda: [0.02, 0.05, 0.1, 0.2, 0.5])
@@ -323,7 +327,8 @@ def offline_method_key(method: Mapping[str, Any]) -> Dict[str, Any]:
 
     Returns:
         The settings, without :data:`RADIUS_RULE_FIELDS` when ``radius_rule`` is ``fixed`` (or absent),
-        without ``tv_floor_clip`` when it is off or has no effect, and without ``tag`` (a label).
+        without ``tv_floor_clip`` when it is off or has no effect, without ``value_clip`` when it is
+        off, and without ``tag`` (a label).
     """
     drop = set(RADIUS_RULE_FIELDS) if method.get("radius_rule", "fixed") == "fixed" else set()
     drop.add("tag")  # a label only: the trained method does not depend on it
@@ -331,6 +336,8 @@ def offline_method_key(method: Mapping[str, Any]) -> Dict[str, Any]:
                   and method.get("tv_floor") == "state_sample")
     if not (floor_used and method.get("tv_floor_clip", False)):
         drop.add("tv_floor_clip")  # the behaviour of every key written before the option existed
+    if not method.get("value_clip", False):
+        drop.add("value_clip")  # likewise
     return {k: v for k, v in method.items() if k not in drop}
 
 

@@ -34,9 +34,20 @@ from torchrl.objectives.utils import ValueEstimators
 from torchrl_dr.modules.bcq import ActionVAE, BCQPolicy, BoxNormalizer, PerturbationActor, StateFeatures, TwinCritic
 from torchrl_dr.objectives.construction import BackupEstimator, as_network, resolve_spaces
 
-__all__ = ["FQILoss"]
+__all__ = ["FQILoss", "clip_to_value_range"]
 
 SampleMode = Literal["single", "k_samples"]
+
+
+def clip_to_value_range(value: Tensor, gamma: float | Tensor) -> Tensor:
+    """Projects values onto [0, 1 / (1 - gamma)], the range of every V with rewards in [0, 1].
+
+    The ``value_clip`` of the backups (:class:`FQILoss`, :class:`~torchrl_dr.objectives.rfqi.RFQILoss`)
+    and the ``floor_clip`` of RFQI's state-sample floor, in the losses and in the stacked trainer;
+    ``gamma`` may be a tensor broadcast against ``value`` (one discount per stacked run).
+    """
+    gamma = torch.as_tensor(gamma, dtype=value.dtype, device=value.device)
+    return torch.minimum(value.clamp_min(0.0), 1.0 / (1.0 - gamma))
 
 
 def _as_bounds(bounds, name: str) -> tuple[Tensor, Tensor]:
@@ -100,6 +111,14 @@ class FQILoss(LossModule):
         target_bf16: evaluate the target's candidate actions (decoder, target actor, target
             critics; no gradients) under bfloat16 autocast. About 2.4x faster on CPUs with AMX /
             AVX512-BF16 (benchmarks/bench_rfqi.py), at ~0.5% relative error on V(s'); off by default.
+        value_clip: project V(s') onto [0, 1 / (1 - gamma)] in every backup
+            (:func:`clip_to_value_range`), so y stays in that range too. Every valid value lies
+            there, because rewards are mapped to [0, 1]; the projected backup is still a
+            gamma-contraction with the same fixed point, but the critic's extrapolation on
+            off-data actions can no longer feed overestimates back into its own targets (on
+            Cartpole the unprojected MVR+FQI critic ended at Q = 218-422, above the valid 100).
+            The share of projected values of each minibatch is the ``value_clip_fraction``
+            output. Needs ``reward_bounds``; off by default.
         seed: seed of the loss's generator (VAE noise, decoder latents).
     """
 
@@ -160,6 +179,7 @@ class FQILoss(LossModule):
         num_target_actions: int = 10,
         num_target_actions_per_sample: int | None = None,
         target_bf16: bool = False,
+        value_clip: bool = False,
         seed: int = 0,
     ) -> None:
         super().__init__()
@@ -210,6 +230,11 @@ class FQILoss(LossModule):
             self.reward_bounds: tuple[float, float] | None = (r_min, r_max)
         else:
             self.reward_bounds = None
+        if value_clip and self.reward_bounds is None:
+            raise ValueError("value_clip=True needs reward_bounds: the value range [0, 1 / (1 - gamma)] holds only "
+                             "for rewards mapped to [0, 1]")
+        self.value_clip = bool(value_clip)
+        self._value_clip_fraction: Tensor | None = None
 
         self.generator = torch.Generator().manual_seed(int(seed))
         fd = self.feature_dim
@@ -367,7 +392,7 @@ class FQILoss(LossModule):
                     f"expected reward and terminated of shape [B, 1] = {[*td.batch_size, 1]}, "
                     f"got {tuple(reward.shape)} and {tuple(term.shape)}"
                 )
-            value = self._next_state_value(next_obs, self.num_target_actions)
+            value = self._clipped(self._next_state_value(next_obs, self.num_target_actions))
             return reward.squeeze(-1) + self.gamma * (~term.squeeze(-1).bool()).to(value.dtype) * value
         next_obs = self._obs(self._get_finite(td, ("next", k.observation_samples), "K next-state samples"))
         reward = self._map_reward(self._get(td, ("next", k.reward_samples), "K reward samples"), "reward_samples")
@@ -379,9 +404,17 @@ class FQILoss(LossModule):
         term = td.get(("next", k.terminated_samples), None)
         b, n_atoms = next_obs.shape[:2]
         value = self._next_state_value(next_obs.reshape(b * n_atoms, -1), self.num_target_actions_per_sample)
-        value = value.view(b, n_atoms)
+        value = self._clipped(value.view(b, n_atoms))
         alive = torch.ones_like(value) if term is None else (~term.squeeze(-1).bool()).to(value.dtype)
         return reward.squeeze(-1) + self.gamma * alive * value
+
+    def _clipped(self, value: Tensor) -> Tensor:
+        """V(s') projected onto the value range with ``value_clip`` (recording the projected share), else V(s')."""
+        if not self.value_clip:
+            return value
+        clipped = clip_to_value_range(value, self.gamma)
+        self._value_clip_fraction = (clipped != value).to(value.dtype).mean()
+        return clipped
 
     @torch.no_grad()
     def _next_state_value(self, next_obs: Tensor, n: int, latents: Tensor | None = None) -> Tensor:
@@ -459,7 +492,7 @@ class FQILoss(LossModule):
 
         Returns:
             TensorDict (batch []) of ``loss_vae``, ``loss_qvalue``, ``loss_actor``, ``pred_value``,
-            ``target_value`` (and the subclass's extras).
+            ``target_value``, ``value_clip_fraction`` with ``value_clip`` (and the subclass's extras).
 
         Raises:
             KeyError: a key the sample mode needs is missing.
@@ -500,5 +533,7 @@ class FQILoss(LossModule):
             "pred_value": q.detach().mean(),
             "target_value": target.mean(),
         }
+        if self.value_clip:
+            out["value_clip_fraction"] = self._value_clip_fraction
         out.update(self._extra_losses(tensordict, obs, action, aux))
         return TensorDict(out, batch_size=[])

@@ -72,25 +72,15 @@ from torch import Tensor, nn
 
 from torchrl_dr.modules.bcq import DualNetwork
 from torchrl_dr.objectives.construction import as_network
-from torchrl_dr.objectives.fqi import FQILoss, SampleMode
+from torchrl_dr.objectives.fqi import FQILoss, SampleMode, clip_to_value_range
 from torchrl_dr.objectives.functional import check_rho, worst_case_expectation
 
-__all__ = ["RFQILoss", "tv_sample_target", "TV_TARGETS", "TV_FLOORS"]
+__all__ = ["RFQILoss", "clip_to_value_range", "tv_sample_target", "TV_TARGETS", "TV_FLOORS"]
 
 #: per-sample TV targets of single-sample mode (see the module docstring).
 TV_TARGETS = ("closed_form", "dual_clamped", "dual")
 #: estimates of the TV floor m (see the module docstring).
 TV_FLOORS = ("state_sample", "batch", "zero")
-
-
-def clip_to_value_range(value: Tensor, gamma: float | Tensor) -> Tensor:
-    """Projects values onto [0, 1 / (1 - gamma)], the range of every V with rewards in [0, 1].
-
-    The ``floor_clip`` of the state-sample floor (:class:`RFQILoss` and the stacked trainer);
-    ``gamma`` may be a tensor broadcast against ``value`` (one discount per stacked run).
-    """
-    gamma = torch.as_tensor(gamma, dtype=value.dtype, device=value.device)
-    return torch.minimum(value.clamp_min(0.0), 1.0 / (1.0 - gamma))
 
 
 def tv_sample_target(

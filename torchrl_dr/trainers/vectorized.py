@@ -50,7 +50,7 @@ from torchrl_dr.trainers.offline import make_adam
 
 __all__ = ["VectorizedOfflineTrainer"]
 
-_SAME = ("observation_dim", "action_dim", "angle_dims", "feature_dim", "sample_mode", "lmbda", "num_target_actions", "reward_bounds", "target_bf16")
+_SAME = ("observation_dim", "action_dim", "angle_dims", "feature_dim", "sample_mode", "lmbda", "num_target_actions", "reward_bounds", "target_bf16", "value_clip")
 
 
 class _Frozen(nn.Module):
@@ -129,6 +129,7 @@ class VectorizedOfflineTrainer:
         first = losses[0]
         self.losses, self.num_runs, self.batch_size, self.tau = losses, S, int(batch_size), float(tau)
         self.robust = isinstance(first, RFQILoss)
+        self.value_clip = first.value_clip
         self.lmbda, self.n_target = first.lmbda, first.num_target_actions
         self.latent_dim = first.vae_network.latent_dim
         self.latent_clip = first.vae_network.latent_clip
@@ -349,7 +350,12 @@ class VectorizedOfflineTrainer:
         out = {"loss_vae": recon_loss + 0.5 * kl}
 
         with torch.no_grad():
-            y = self.reward[idx] + self.gamma * self.alive[idx] * self._next_state_value(self.next_obs[idx])
+            value = self._next_state_value(self.next_obs[idx])
+            if self.value_clip:  # the loss's value_clip: V(s') onto [0, 1 / (1 - gamma)]
+                clipped = clip_to_value_range(value, self.gamma)
+                clip_fraction = (clipped != value).to(value.dtype).mean(1)
+                value = clipped
+            y = self.reward[idx] + self.gamma * self.alive[idx] * value
             if self.robust:
                 eta = self._dual(obs, act).detach() if self.uses_dual else None
                 floor = self._floor(y)
@@ -366,6 +372,8 @@ class VectorizedOfflineTrainer:
         out["loss_actor"] = -self._critic(obs, perturbed, detach=True)[:, 0].mean(1)
         out["pred_value"] = q.detach().mean((1, 2))
         out["target_value"] = target.mean(1)
+        if self.value_clip:
+            out["value_clip_fraction"] = clip_fraction
         if self.robust:
             out["nominal_target_value"] = y.mean(1)
             out["tv_floor_value"] = floor.squeeze(-1)

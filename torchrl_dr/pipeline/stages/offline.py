@@ -109,7 +109,7 @@ def build_loss(method: MethodLike, algo: Union[AlgoConfig, Mapping[str, Any]], e
     Args:
         method: the ``algo.<method>`` config (robust, rho, divergence, k_samples, tv_target,
             tv_floor, tv_floor_quantile, tv_floor_states, tv_floor_every, tv_floor_clip,
-            num_target_actions_per_sample).
+            value_clip, num_target_actions_per_sample).
         algo: shared settings (gamma, angle_features, loss_kwargs).
         env_cfg: the ``env`` config (dimensions and boxes of the simulator).
         seed: seed of the loss's generator.
@@ -129,6 +129,8 @@ def build_loss(method: MethodLike, algo: Union[AlgoConfig, Mapping[str, Any]], e
     # .get defaults: the behaviour of artefacts trained before these keys existed
     if algo.get("angle_features", False):
         kwargs["angle_dims"] = tuple(sim.angle_dims)
+    if method.get("value_clip", False):
+        kwargs["value_clip"] = True
     if method.get("num_target_actions_per_sample") is not None:
         kwargs["num_target_actions_per_sample"] = int(method["num_target_actions_per_sample"])
     mode = "k_samples" if int(method["k_samples"]) > 0 else "single"
