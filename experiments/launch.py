@@ -295,7 +295,7 @@ _PRESETS: list[tuple[str, Preset]] = [
         "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.radius_rule=price", "algo.mvr_rfqi.radius_grid=[0.1,0.2,0.3,0.5]",
         "algo.mvr_rfqi.price_fraction=0.1", "algo.mvr_rfqi.tag=price-0.1"],
-        "issue 13 item 3 on Cartpole: MVR+RFQI 5000 x 100 at the radius the price-of-robustness rule chooses "
+        "issue 13 item 3 on Cartpole: MVR+RFQI 5000 x 500 at the radius the price-of-robustness rule chooses "
         "on f_hat (10 % of the return at rho -> 0), main's defaults, on i13_defaults_cartpole's artefacts")),
     # issue 13, left from item 4: MVR+FQI's Cartpole critic ended at Q = 218-422, above the valid 1 / (1 - gamma)
     # = 100; the same method with every backup's V(s') projected onto [0, 100], on item 4's artefacts
