@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import pytest
@@ -14,11 +13,11 @@ from torchrl_dr.objectives import FQILoss, RFQILoss
 from torchrl_dr.trainers import OfflineTrainer, VectorizedOfflineTrainer
 from torchrl_dr.trainers.offline import memmap_replay_buffer
 
+# Pendulum's boxes, rewards in R_BOUNDS = [0, 1] (tests/ is on sys.path under pytest)
+from test_offline_repairs import A_BOUNDS, R_BOUNDS, S_BOUNDS, _batch  # noqa: E402
+
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater")
 
-S_BOUNDS = ([-math.pi, -8.0], [math.pi, 8.0])
-A_BOUNDS = ([-2.0], [2.0])
-R_BOUNDS = (-16.0, 0.0)
 GAMMA = 0.9  # value range [0, 10]
 
 
@@ -42,24 +41,6 @@ def _loss(shift: float, clip: bool, robust: bool = False, mode: str = "single", 
         return RFQILoss(2, 1, divergence="tv", rho=0.3, tv_target="closed_form", tv_floor="state_sample",
                         floor_states=32, **kw)
     return FQILoss(2, 1, **kw)
-
-
-def _batch(b: int, seed: int = 0, k: int | None = None) -> TensorDict:
-    g = torch.Generator().manual_seed(seed)
-    low, high = torch.tensor(S_BOUNDS[0]), torch.tensor(S_BOUNDS[1])
-    data = {
-        "observation": low + (high - low) * torch.rand(b, 2, generator=g),
-        "action": torch.rand(b, 1, generator=g) * 4 - 2,
-        ("next", "observation"): low + (high - low) * torch.rand(b, 2, generator=g),
-        ("next", "reward"): -16.0 * torch.rand(b, 1, generator=g),
-        ("next", "done"): torch.zeros(b, 1, dtype=torch.bool),
-        ("next", "terminated"): torch.zeros(b, 1, dtype=torch.bool),
-        ("next", "truncated"): torch.zeros(b, 1, dtype=torch.bool),
-    }
-    if k is not None:
-        data[("next", "observation_samples")] = low + (high - low) * torch.rand(b, k, 2, generator=g)
-        data[("next", "reward_samples")] = -16.0 * torch.rand(b, k, 1, generator=g)
-    return TensorDict(data, [b])
 
 
 def _mapped_reward(batch: TensorDict, key: str = "reward") -> torch.Tensor:
