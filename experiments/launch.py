@@ -254,6 +254,14 @@ _PRESETS: list[tuple[str, Preset]] = [
         "issue 13 item 4: the paper's Pendulum rows rerun with the defaults chosen on 3 seeds (Polyak 0.005, "
         "angle features, closed-form TV target, floor over S), on the study's artefacts; merge with "
         "merge.py pendulum i13_defaults_soft --keep-old-as unrepaired")),
+    # issue 13, MVR+FQI within 10 % of FQI on Pendulum (not met: -581.7 against -143.1, seed 1 at -1198): the
+    # chain's two model-data methods with every backup's V(s') projected onto [0, 1 / (1 - gamma)]
+    ("i13_value_clip_pendulum", _p("pendulum", "i13_value_clip_pendulum", [
+        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.target_update=soft",
+        "algo.tau=0.005", "algo.mvr_fqi.value_clip=true", "algo.mvr_rfqi.value_clip=true",
+        "algo.mvr_fqi.tag=value-clip", "algo.mvr_rfqi.tag=value-clip"],
+        "issue 13: MVR+FQI 2000 x 100 and MVR+RFQI (rho 0.3) with value_clip (V(s') projected onto "
+        "[0, 1 / (1 - gamma)] in every backup), on the study's artefacts; compare with i13_defaults_soft's rows")),
     ("i13_mvr_rfqi_price", _p("pendulum", "i13_mvr_rfqi_price", [
         I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.radius_rule=price",
         "algo.mvr_rfqi.radius_grid=[0.02,0.05,0.1,0.3]"],
