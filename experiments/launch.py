@@ -262,6 +262,14 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_fqi.tag=value-clip", "algo.mvr_rfqi.tag=value-clip"],
         "issue 13: MVR+FQI 2000 x 100 and MVR+RFQI (rho 0.3) with value_clip (V(s') projected onto "
         "[0, 1 / (1 - gamma)] in every backup), on the study's artefacts; compare with i13_defaults_soft's rows")),
+    # the same goal: at the appendix's 2000 updates with Polyak 0.005 the critic gets about N * tau = 10 target
+    # refreshes, a 10-step horizon of gamma's 100 (final Q 8.5-8.9, the study's prediction); H-step backups
+    # through f_hat's mean propagate H steps per refresh, and H = 10 makes 10 refreshes span 1 / (1 - gamma)
+    ("i13_mvr_fqi_horizon_pendulum", _p("pendulum", "i13_mvr_fqi_horizon_pendulum", [
+        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=soft", "algo.tau=0.005",
+        "algo.mvr_fqi.model_horizon=10", "algo.mvr_fqi.tag=horizon-10"],
+        "issue 13: MVR+FQI 2000 x 100 with 10-step backups through f_hat's mean (model_horizon=10), on the "
+        "study's artefacts; compare with i13_defaults_soft's MVR+FQI rows and FQI")),
     ("i13_mvr_rfqi_price", _p("pendulum", "i13_mvr_rfqi_price", [
         I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.radius_rule=price",
         "algo.mvr_rfqi.radius_grid=[0.02,0.05,0.1,0.3]"],

@@ -228,3 +228,19 @@ def test_model_std_scale_sets_the_epistemic_spread(trained):
         GPModelEnv(model, sim, include_model_std=True, model_std_scale=-1.0)
     with pytest.raises(ValueError, match="only enters with include_model_std=True"):
         GPModelEnv(model, sim, model_std_scale=2.0)
+
+
+@pytest.mark.parametrize("project", [False, True])
+def test_mean_transition_is_the_mean_step_as_a_function(trained, project):
+    sim, model = trained["cartpole"]
+    env = GPModelEnv(model, sim, mode="mean", seed=2, batch_size=[16], project_to_state_box=project)
+    td = env.reset()
+    td["action"] = torch.rand(16, 1, generator=torch.Generator().manual_seed(0)) * 4 - 2  # partly outside the box
+    out = env.step(td.clone())
+    nxt, reward = env.mean_transition(td["observation"], td["action"])
+    assert torch.equal(nxt, out["next", "observation"]) and torch.equal(reward, out["next", "reward"][:, 0])
+    # any batch shape, no step counts
+    nxt2, reward2 = env.mean_transition(td["observation"].view(4, 4, -1), td["action"].view(4, 4, -1))
+    assert torch.equal(nxt2.view(16, -1), nxt) and torch.equal(reward2.view(16), reward)
+    with pytest.raises(ValueError, match="action"):
+        env.mean_transition(td["observation"], td["action"].expand(16, 3))

@@ -274,6 +274,12 @@ class MethodConfig:
         value_clip: project V(s') onto the value range [0, 1 / (1 - gamma)] in every backup
             (``FQILoss(value_clip=True)``): on Cartpole the unprojected MVR+FQI critic ended at
             Q = 218-422, above the valid 100. Off by default; left out of the artefact key when off.
+        model_horizon: H, the steps of each FQI backup (``FQILoss(model_horizon=H)``): H > 1 rolls
+            f_hat's mean forward H - 1 steps from the data's s' with the target networks' greedy
+            action, so that each refresh of the target networks propagates value H steps (model-based
+            value expansion). Non-robust methods on ``data: model`` only (the data's own model; the
+            robust targets are one-step operators). 1 (default) is the paper's one-step backup and is
+            left out of the artefact key.
         num_target_actions_per_sample: decoded candidate actions per next-state atom in the
             K-sample target (None: the loss's ``num_target_actions``, 10). Fewer bias V(s'_k) low.
         radius_rule: how rho is chosen, with no true-environment query (robust methods on
@@ -305,6 +311,7 @@ class MethodConfig:
     tv_floor_every: int = 100
     tv_floor_clip: bool = True
     value_clip: bool = False
+    model_horizon: int = 1
     num_target_actions_per_sample: Optional[int] = None
     radius_rule: str = "fixed"
     radius_grid: List[float] = field(default_factory=lambda: [0.02, 0.05, 0.1, 0.2, 0.5])
@@ -328,7 +335,7 @@ def offline_method_key(method: Mapping[str, Any]) -> Dict[str, Any]:
     Returns:
         The settings, without :data:`RADIUS_RULE_FIELDS` when ``radius_rule`` is ``fixed`` (or absent),
         without ``tv_floor_clip`` when it is off or has no effect, without ``value_clip`` when it is
-        off, and without ``tag`` (a label).
+        off, without ``model_horizon`` when it is 1, and without ``tag`` (a label).
     """
     drop = set(RADIUS_RULE_FIELDS) if method.get("radius_rule", "fixed") == "fixed" else set()
     drop.add("tag")  # a label only: the trained method does not depend on it
@@ -338,6 +345,8 @@ def offline_method_key(method: Mapping[str, Any]) -> Dict[str, Any]:
         drop.add("tv_floor_clip")  # the behaviour of every key written before the option existed
     if not method.get("value_clip", False):
         drop.add("value_clip")  # likewise
+    if int(method.get("model_horizon", 1)) == 1:
+        drop.add("model_horizon")  # likewise
     return {k: v for k, v in method.items() if k not in drop}
 
 
@@ -1189,6 +1198,13 @@ def validate_offline_targets(cfg: Any) -> None:
                 f"algo.{key}.tv_floor_states={m.tv_floor_states!r} and tv_floor_every={m.tv_floor_every!r} must be >= 1"
             )
         _validate_radius_rule(f"algo.{key}", m)
+        if isinstance(m.model_horizon, bool) or int(m.model_horizon) != m.model_horizon or m.model_horizon < 1:
+            raise ValueError(f"algo.{key}.model_horizon={m.model_horizon!r} must be an integer >= 1")
+        if m.model_horizon > 1 and (m.robust or m.data != "model" or m.k_samples > 0):
+            raise ValueError(
+                f"algo.{key}.model_horizon={m.model_horizon} expands the non-robust single-sample backup through "
+                f"f_hat's mean: it needs robust=false, data=model and k_samples=0, got robust={m.robust}, "
+                f"data={m.data!r}, k_samples={m.k_samples}")
         if m.num_target_actions_per_sample is not None and m.num_target_actions_per_sample < 1:
             raise ValueError(
                 f"algo.{key}.num_target_actions_per_sample={m.num_target_actions_per_sample!r} must be >= 1 (or null)"

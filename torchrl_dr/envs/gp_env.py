@@ -257,6 +257,35 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
                "step_count": step_count, **self._flags(step_count)}
         return TensorDict(out, batch_size=tensordict.batch_size, device=self.device)
 
+    @torch.no_grad()
+    def mean_transition(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The mean-mode step of a batch as a plain function: ŝ' = f̂_n's mean and r(s, a, ŝ').
+
+        The same maths as :meth:`step` in ``mode="mean"`` (actions clipped to the GP's action box,
+        ŝ' projected onto S when the env projects, the simulator's reward of ŝ'), for any batch
+        shape and without step counts or flags: what a loss needs to roll f̂'s mean forward inside
+        its own targets (``FQILoss(model_horizon=H)``).
+
+        Args:
+            state: [..., d_s] states in simulator units.
+            action: [..., d_a] actions in the action box.
+
+        Returns:
+            ``(next_state, reward)``: [..., d_s] and [...], in the simulator's dtype.
+
+        Raises:
+            ValueError: the world model is not a GP (the general path predicts through TensorDicts),
+                or the shapes do not match.
+        """
+        if not self.is_gp:
+            raise ValueError(f"mean_transition needs a GP world model, got {type(self.world_model).__name__}")
+        m, dtype = self.world_model, self.simulator.dtype
+        state = self.simulator.validate_tensor(state, "state", m.state_dim)
+        action = self._clip_action(self.simulator.validate_tensor(action, "action", m.action_dim))
+        mean, _ = m.posterior(m.normalize_input(state, action), return_var=False)
+        next_state = self._project(m.denormalize_delta(state.to(torch.float64), mean).to(dtype))
+        return next_state, self.simulator.reward(state.to(dtype), action.to(dtype), next_state)
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not self.is_gp:
             return self._step_general(tensordict)

@@ -18,7 +18,7 @@ Data (docs/CONTRACTS.md, "Offline transition data"): ``observation`` [B, d_s], `
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -119,6 +119,18 @@ class FQILoss(LossModule):
             Cartpole the unprojected MVR+FQI critic ended at Q = 218-422, above the valid 100).
             The share of projected values of each minibatch is the ``value_clip_fraction``
             output. Needs ``reward_bounds``; off by default.
+        model_horizon: H, the steps of each backup (single-sample FQI only). H = 1 is the one-step
+            backup. H > 1 rolls f̂'s mean forward from the data's s' with the greedy action of
+            the target networks (the argmax of V's decoded candidates) and backs up
+            y = r̃_0 + sum_{h=1}^{H-1} gamma^h r̃_h + gamma^H V(s_H) (model-based value expansion).
+            Each refresh of the target networks then propagates value H steps instead of one: at
+            the appendix's Pendulum budget (2000 updates, Polyak 0.005, so about 10 refreshes) the
+            one-step critic sees a 10-step horizon of gamma's 100. On model data the rollout adds
+            no model beyond the one that generated D. Needs ``model_step`` and ``reward_bounds``.
+        model_step: ``(state, action) -> (next_state, reward)`` in simulator units, batched: f̂'s
+            mean transition (``GPModelEnv.mean_transition``). Used only when ``model_horizon > 1``;
+            it may be set after construction (``loss.model_step = env.mean_transition``), as
+            rebuilding a trained loss for its policy needs no model.
         seed: seed of the loss's generator (VAE noise, decoder latents).
     """
 
@@ -180,6 +192,8 @@ class FQILoss(LossModule):
         num_target_actions_per_sample: int | None = None,
         target_bf16: bool = False,
         value_clip: bool = False,
+        model_horizon: int = 1,
+        model_step: Callable[[Tensor, Tensor], tuple[Tensor, Tensor]] | None = None,
         seed: int = 0,
     ) -> None:
         super().__init__()
@@ -235,6 +249,19 @@ class FQILoss(LossModule):
                              "for rewards mapped to [0, 1]")
         self.value_clip = bool(value_clip)
         self._value_clip_fraction: Tensor | None = None
+        if isinstance(model_horizon, bool) or int(model_horizon) != model_horizon or model_horizon < 1:
+            raise ValueError(f"model_horizon must be an integer >= 1, got {model_horizon!r}")
+        if model_horizon > 1 and sample_mode != "single":
+            raise ValueError(f"model_horizon={model_horizon} expands single-sample backups only, got "
+                             f"sample_mode={sample_mode!r}")
+        if model_horizon > 1 and self.reward_bounds is None:
+            raise ValueError(f"model_horizon={model_horizon} needs reward_bounds: the model's rewards are mapped "
+                             "to [0, 1] like the data's")
+        if model_step is not None and not callable(model_step):
+            raise ValueError(f"model_step must be callable (state, action) -> (next_state, reward), "
+                             f"got {type(model_step).__name__}")
+        self.model_horizon = int(model_horizon)
+        self.model_step = model_step
 
         self.generator = torch.Generator().manual_seed(int(seed))
         fd = self.feature_dim
@@ -392,8 +419,12 @@ class FQILoss(LossModule):
                     f"expected reward and terminated of shape [B, 1] = {[*td.batch_size, 1]}, "
                     f"got {tuple(reward.shape)} and {tuple(term.shape)}"
                 )
+            alive = (~term.squeeze(-1).bool()).to(next_obs.dtype)
+            if self.model_horizon > 1:
+                raw_next = self._get_finite(td, ("next", k.observation), "next observations")
+                return self._expanded_backups(raw_next, reward.squeeze(-1), alive)
             value = self._clipped(self._next_state_value(next_obs, self.num_target_actions))
-            return reward.squeeze(-1) + self.gamma * (~term.squeeze(-1).bool()).to(value.dtype) * value
+            return reward.squeeze(-1) + self.gamma * alive.to(value.dtype) * value
         next_obs = self._obs(self._get_finite(td, ("next", k.observation_samples), "K next-state samples"))
         reward = self._map_reward(self._get(td, ("next", k.reward_samples), "K reward samples"), "reward_samples")
         if next_obs.ndim != 3 or reward.shape != (*next_obs.shape[:2], 1):
@@ -417,15 +448,43 @@ class FQILoss(LossModule):
         return clipped
 
     @torch.no_grad()
-    def _next_state_value(self, next_obs: Tensor, n: int, latents: Tensor | None = None) -> Tensor:
+    def _expanded_backups(self, next_state: Tensor, reward: Tensor, alive: Tensor) -> Tensor:
+        """H-step backups through ``model_step`` (``model_horizon`` = H > 1). [B].
+
+        From the data's s' = s_1 the greedy action a_h of the target networks (the argmax of
+        :meth:`_next_state_value`'s candidates) is stepped through f̂'s mean for h = 1 .. H - 1;
+        the result is r̃_0 + sum_h gamma^h r̃_h + gamma^H V(s_H), with every term after r̃_0
+        dropped where the data's transition terminated. The model's rollouts do not terminate.
+        """
+        if self.model_step is None:
+            raise ValueError(f"model_horizon={self.model_horizon} needs model_step (f̂'s mean transition), "
+                             "set loss.model_step = env.mean_transition")
+        y, disc, state = reward, self.gamma * alive, next_state
+        for _ in range(1, self.model_horizon):
+            _, action = self._next_state_value(self._obs(state), self.num_target_actions, return_action=True)
+            nxt, r = self.model_step(state, self.action_box.unnormalize(action))
+            if nxt.shape != state.shape or r.reshape(-1).shape != reward.shape:
+                raise ValueError(f"model_step returned next states {tuple(nxt.shape)} and rewards {tuple(r.shape)}; "
+                                 f"expected {tuple(state.shape)} and {tuple(reward.shape)}")
+            r = self._map_reward(r.reshape(reward.shape).to(reward.dtype), "model_step reward")
+            y = y + disc * r
+            disc = disc * self.gamma
+            state = nxt.to(next_state.dtype)
+        value = self._clipped(self._next_state_value(self._obs(state), self.num_target_actions))
+        return y + disc.to(value.dtype) * value
+
+    @torch.no_grad()
+    def _next_state_value(self, next_obs: Tensor, n: int, latents: Tensor | None = None,
+                          return_action: bool = False) -> Tensor | tuple[Tensor, Tensor]:
         """V(s') = max over n decoded, perturbed actions of the target critics' lmbda-mix. [N].
 
         ``next_obs`` are state features [N, feature_dim]; ``latents`` ([N * n, latent_dim], optional)
-        replace the decoder latents drawn from the loss's generator.
+        replace the decoder latents drawn from the loss's generator. With ``return_action`` also
+        the maximising candidate (normalised action, [N, d_a]).
         """
         rep = next_obs.repeat_interleave(n, 0)
         z = self.vae_network.sample_latent((rep.shape[0],), self.generator, rep) if latents is None else latents
-        mixed = []
+        mixed, actions = [], []
         # Row blocks keep the 750-wide activations in cache (same numbers as one block).
         autocast = torch.autocast(rep.device.type, dtype=torch.bfloat16, enabled=self.target_bf16)
         with self.target_actor_network_params.to_module(self.actor_network), autocast:
@@ -434,7 +493,13 @@ class FQILoss(LossModule):
                     a = self.actor_network(s_blk, self.vae_network.decode(s_blk, z_blk))
                     q = self.qvalue_network(s_blk, a).to(next_obs.dtype)
                     mixed.append(self.lmbda * q.min(-1).values + (1.0 - self.lmbda) * q.max(-1).values)
-        return torch.cat(mixed).view(-1, n).max(-1).values
+                    if return_action:
+                        actions.append(a.to(next_obs.dtype))
+        if not return_action:
+            return torch.cat(mixed).view(-1, n).max(-1).values
+        best = torch.cat(mixed).view(-1, n).max(-1)
+        cand = torch.cat(actions).view(best.values.shape[0], n, -1)
+        return best.values, cand.gather(1, best.indices[:, None, None].expand(-1, 1, cand.shape[-1])).squeeze(1)
 
     def _target(self, td: TensorDictBase, obs: Tensor, action: Tensor) -> tuple[Tensor, dict]:
         """Nominal target: the backup (single) or its mean over the K atoms."""

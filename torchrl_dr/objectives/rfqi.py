@@ -200,6 +200,9 @@ class RFQILoss(FQILoss):
             raise ValueError(f"floor_quantile must lie in [0, 1), got {floor_quantile}")
         if int(floor_states) < 1 or int(floor_every) < 1:
             raise ValueError(f"floor_states and floor_every must be >= 1, got {floor_states} and {floor_every}")
+        if int(kwargs.get("model_horizon", 1)) != 1:
+            raise ValueError(f"model_horizon={kwargs['model_horizon']} is FQI's (non-robust) H-step backup; the robust "
+                             "targets are one-step operators, expected model_horizon=1")
         super().__init__(observation_dim, action_dim, reward_bounds=reward_bounds, sample_mode=sample_mode, **kwargs)
         if tv_floor == "state_sample" and self.observation_box is None:
             raise ValueError("tv_floor='state_sample' needs observation_bounds or a bounded observation_spec "

@@ -107,6 +107,8 @@ def stack_blocker(req: OfflineRequest) -> str | None:
         return f"radius_rule={m.radius_rule} (the stacked trainer has a fixed rho per run)"
     if int(m.k_samples) > 0:
         return f"k_samples={m.k_samples} (the stacked trainer has the single-sample target only)"
+    if int(m.model_horizon) != 1:
+        return f"model_horizon={m.model_horizon} (the stacked trainer has the one-step backup only)"
     if m.robust and m.divergence != "tv":
         return f"divergence={m.divergence} (the stacked trainer has the single-sample TV target only)"
     if req.logger_backend not in STACKABLE_LOGGERS:

@@ -127,6 +127,10 @@ class VectorizedOfflineTrainer:
         if log_dirs is not None and len(log_dirs) != S:
             raise ValueError(f"need one log dir per run: {S} losses, {len(log_dirs)} log dirs")
         first = losses[0]
+        for i, l in enumerate(losses):
+            if getattr(l, "model_horizon", 1) != 1:
+                raise ValueError(f"loss {i} has model_horizon={l.model_horizon}: the stacked trainer has the one-step "
+                                 "backup only (train it with OfflineTrainer)")
         self.losses, self.num_runs, self.batch_size, self.tau = losses, S, int(batch_size), float(tau)
         self.robust = isinstance(first, RFQILoss)
         self.value_clip = first.value_clip

@@ -131,6 +131,8 @@ def build_loss(method: MethodLike, algo: Union[AlgoConfig, Mapping[str, Any]], e
         kwargs["angle_dims"] = tuple(sim.angle_dims)
     if method.get("value_clip", False):
         kwargs["value_clip"] = True
+    if int(method.get("model_horizon", 1)) != 1:
+        kwargs["model_horizon"] = int(method["model_horizon"])  # its model_step is set by the stage
     if method.get("num_target_actions_per_sample") is not None:
         kwargs["num_target_actions_per_sample"] = int(method["num_target_actions_per_sample"])
     mode = "k_samples" if int(method["k_samples"]) > 0 else "single"
@@ -207,7 +209,7 @@ def offline_stage(dataset_path: Path, config: OfflineStageConfig,
             CSV logs to ``logs/price_<candidate>/``.
         model_env_factory: ``() -> (env, sim)``, the learned env on f_hat's mean with a fixed seed
             (never querying ``sim``); needed by the ``calibrated`` (its GP) and ``price`` (its
-            rollouts) radius rules.
+            rollouts) radius rules, and by ``model_horizon > 1`` (its ``mean_transition``).
 
     Returns:
         The stage function; ``meta`` holds ``queries`` (0), ``updates`` (summed over the price
@@ -215,19 +217,23 @@ def offline_stage(dataset_path: Path, config: OfflineStageConfig,
         ``calibrated`` or ``price`` rule, ``radius`` (what ``radius.json`` holds).
 
     Raises:
-        ValueError: a ``calibrated`` or ``price`` rule without ``model_env_factory``.
+        ValueError: a ``calibrated`` or ``price`` rule, or ``model_horizon > 1``, without ``model_env_factory``.
     """
     method, algo, seed = config.method, config.algo, config.seed
     method_rec, algo_rec, env_rec = as_record(method), algo_record(algo), as_record(config.env)
     rule = method.radius_rule if method.robust else "fixed"
     if rule != "fixed" and model_env_factory is None:
         raise ValueError(f"radius_rule={rule!r} needs model_env_factory (the learned env on f_hat)")
+    if method.model_horizon != 1 and model_env_factory is None:
+        raise ValueError(f"model_horizon={method.model_horizon} needs model_env_factory (f_hat's mean transition)")
 
     def train(record: Mapping[str, Any], rb: Any, work: Path, logger: Logger | None, log_dir: Path | None):
         from torchrl_dr.trainers import OfflineTrainer
 
         torch.manual_seed(seed)
         loss = build_loss(record, algo_rec, env_rec, seed)
+        if method.model_horizon != 1:  # the H-step backup rolls f_hat's mean (the data's own model)
+            loss.model_step = model_env_factory()[0].mean_transition
         device = torch.device(config.device)
         trainer = OfflineTrainer(
             loss, rb, total_updates=method.steps, batch_size=method.batch_size, lr=algo.lr,
