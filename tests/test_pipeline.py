@@ -106,6 +106,18 @@ def test_changed_setting_reruns_only_dependent_stages(smoke, tmp_path):
     assert ran == ["offline_fqi", "evaluation"]
 
 
+def test_model_horizon_trains_mvr_fqi_through_the_model_env(smoke, tmp_path):
+    run_dir, _ = smoke
+    proc = _run(["experiment=smoke", f"hydra.run.dir={tmp_path / 'run'}", f"artefact_dir={run_dir / 'artefacts'}",
+                 "algo.mvr_fqi.model_horizon=3", "algo.mvr_fqi.tag=horizon-3"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ran = [line.split()[2] for line in proc.stdout.splitlines() if line.startswith("[run ]")]
+    assert ran == ["offline_mvr_fqi", "evaluation"]
+    (art,) = [p for p in (run_dir / "artefacts").glob("offline_mvr_fqi-*")
+              if json.loads((p / "method.json").read_text())["method"].get("model_horizon") == 3]
+    assert {r["method"] for r in _rows(tmp_path / "run" / "results.csv")} >= {"MVR+FQI [horizon-3]"}
+
+
 def test_same_seed_same_results_csv(smoke, tmp_path):
     """A fresh run reproduces results.csv; it logs to TensorBoard, which changes no number."""
     run_dir, _ = smoke
