@@ -82,8 +82,8 @@ def test_fixed_rule_keeps_the_artefact_keys_of_earlier_versions() -> None:
     assert set(RADIUS_RULE_FIELDS) <= set(record)
     key = offline_method_key(record)
     assert not set(RADIUS_RULE_FIELDS) & set(key)  # the key a run made before the rules existed
-    # tag: a label, never in the key; value_clip: in the key only when on (the keys written before it existed)
-    expected = {k: v for k, v in record.items() if k not in ("tag", "value_clip")}
+    # tag: a label, never in the key; value_clip, model_horizon: in the key only off their defaults (older keys)
+    expected = {k: v for k, v in record.items() if k not in ("tag", "value_clip", "model_horizon")}
     assert offline_method_key({**record, "radius_rule": "price"}) == {**expected, "radius_rule": "price"}
 
 
