@@ -87,8 +87,9 @@ def select(artefact_dir: Path, max_file_mb: float) -> tuple[list[Path], list[str
         if big is None:
             left_out.append(f"{d.name}: empty {kind} directory")
         elif size > max_file_mb * 1e6:
+            then = "restarts that stage" if kind == "checkpoint" else "recomputes it"
             left_out.append(f"{d.name}: {big.relative_to(d)} is {size / 1e6:.3g} MB > {max_file_mb:g} MB "
-                            f"(the next run recomputes this {kind})")
+                            f"(the next run {then})")
         else:
             carried.append(d)
     return carried, left_out
