@@ -271,7 +271,8 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
             action: [..., d_a] actions in the action box.
 
         Returns:
-            ``(next_state, reward)``: [..., d_s] and [...], in the simulator's dtype.
+            ``(next_state, reward)``: [..., d_s] and [...], in the simulator's dtype, on ``state``'s
+            device (computed on the GP's).
 
         Raises:
             ValueError: the world model is not a GP (the general path predicts through TensorDicts),
@@ -280,11 +281,14 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         if not self.is_gp:
             raise ValueError(f"mean_transition needs a GP world model, got {type(self.world_model).__name__}")
         m, dtype = self.world_model, self.simulator.dtype
-        state = self.simulator.validate_tensor(state, "state", m.state_dim)
-        action = self._clip_action(self.simulator.validate_tensor(action, "action", m.action_dim))
+        # computed where the GP lives, returned where the inputs live (a loss on another device)
+        out_device, device = torch.as_tensor(state).device, m.state_low.device
+        state = self.simulator.validate_tensor(state, "state", m.state_dim).to(device)
+        action = self._clip_action(self.simulator.validate_tensor(action, "action", m.action_dim).to(device))
         mean, _ = m.posterior(m.normalize_input(state, action), return_var=False)
         next_state = self._project(m.denormalize_delta(state.to(torch.float64), mean).to(dtype))
-        return next_state, self.simulator.reward(state.to(dtype), action.to(dtype), next_state)
+        reward = self.simulator.reward(state.to(dtype), action.to(dtype), next_state)
+        return next_state.to(out_device), reward.to(out_device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not self.is_gp:
