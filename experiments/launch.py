@@ -58,6 +58,9 @@ class Preset:
         vectorized: all seeds in one ``vectorize=[seed]`` sweep (one command, one process: the
             stackable stages of the seeds train stacked), written to ``outputs/<name>/seed_<k>/``
             as separate runs would be; ``{seed}`` in the overrides becomes hydra's ``${seed}``.
+        seed_overrides: ``(seed, overrides)`` pairs: settings fixed per seed (e.g. the radius a rule
+            chose on that seed), put after ``overrides``. Such a preset runs only the seeds it lists,
+            and it cannot be vectorized (the stacked runs share one command).
     """
 
     experiment: str
@@ -69,6 +72,24 @@ class Preset:
     needs: str | None = None
     multirun: bool = False
     vectorized: bool = False
+    seed_overrides: tuple[tuple[int, tuple[str, ...]], ...] = ()
+
+    def __post_init__(self):
+        if self.seed_overrides and self.vectorized:
+            raise ValueError(f"preset {self.name!r}: seed_overrides cannot be vectorized (one command for all seeds)")
+        listed = [s for s, _ in self.seed_overrides]
+        if len(set(listed)) != len(listed):
+            raise ValueError(f"preset {self.name!r}: seed_overrides lists a seed twice: {listed}")
+
+    def overrides_for(self, seed: int) -> tuple[str, ...]:
+        """The preset's overrides for ``seed``: the shared ones, then that seed's own."""
+        if not self.seed_overrides:
+            return self.overrides
+        per_seed = dict(self.seed_overrides)
+        if seed not in per_seed:
+            raise SystemExit(f"preset {self.name!r} fixes settings per seed for seeds {sorted(per_seed)}; "
+                             f"seed {seed} has none")
+        return (*self.overrides, *per_seed[seed])
 
 
 def _p(experiment, name, overrides=(), doc="", **kw) -> Preset:
@@ -320,6 +341,15 @@ _PRESETS: list[tuple[str, Preset]] = [
         "eval.methods=[MVR+FQI]", "algo.mvr_fqi.value_clip=true", "algo.mvr_fqi.tag=value-clip"],
         "issue 13: MVR+FQI 50000 x 100 with value_clip (V(s') projected onto [0, 1 / (1 - gamma)] in every "
         "backup), on i13_defaults_cartpole's artefacts; compare with its MVR+FQI rows")),
+    # the robust twin of the preset above: MVR+RFQI 5000 x 500 with value_clip, at the radius the 10 % price
+    # rule chose on f_hat per seed for the unclipped learner (i13_mvr_rfqi_price_cartpole: 0.3 / 0.2 / 0.3)
+    ("i13_mvr_rfqi_value_clip_cartpole", _p("cartpole", "i13_mvr_rfqi_value_clip_cartpole", [
+        "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
+        "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.value_clip=true", "algo.mvr_rfqi.tag=value-clip-price-rho"],
+        "issue 13: MVR+RFQI 5000 x 500 with value_clip, at the per-seed radius the price rule (10 %) chose on "
+        "f_hat for the unclipped learner; compare with MVR+FQI [value-clip] and MVR+FQI",
+        seed_overrides=((0, ("algo.mvr_rfqi.rho=0.3",)), (1, ("algo.mvr_rfqi.rho=0.2",)),
+                        (2, ("algo.mvr_rfqi.rho=0.3",))))),
     # ---- issue 12: robust planning on the learned model, at the paper's MVR budgets (60 / 150 / 2000) ----
     ("planners_pendulum", _p("pendulum", "planners_pendulum", [PLANNERS], "MVR+RFVI / MVR+FVI, Pendulum length")),
     ("planners_pendulum_action", _p("pendulum_action", "planners_pendulum_action", [PLANNERS],
@@ -461,7 +491,7 @@ def run_dir(preset: Preset, seed: int) -> Path:
 
 def command(preset: Preset, seed: int, threads: int, extra: list[str] = ()) -> list[str]:
     """The ``python -m torchrl_dr.run`` command line of one seed of ``preset``."""
-    subst = [o.replace("{seed}", str(seed)) for o in (*preset.overrides, *extra)]
+    subst = [o.replace("{seed}", str(seed)) for o in (*preset.overrides_for(seed), *extra)]
     return [sys.executable, "-m", "torchrl_dr.run", *(["-m"] if preset.multirun else []),
             f"experiment={preset.experiment}", f"name={preset.name}", f"seed={seed}",
             f"num_threads={threads}", "progress=false", *subst]
@@ -510,6 +540,8 @@ def main(argv: list[str] | None = None) -> None:
     if threads < 1:
         raise SystemExit(f"--threads must be >= 1, got {threads}")
     seeds = list(preset.seeds) if args.seeds is None else args.seeds
+    for seed in seeds:
+        preset.overrides_for(seed)  # a seed the preset has no per-seed settings for is refused up front
     if not args.dry_run:
         problems = [m for m in (missing_input(preset, s) for s in seeds) if m]
         if problems:

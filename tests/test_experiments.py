@@ -82,11 +82,13 @@ def test_every_preset_dry_run_composes_and_validates(name, capsys, tmp_path, mon
                 if preset.needs:
                     assert cfg.artefact_dir == f"outputs/{preset.needs}/seed_{seed}/artefacts"
             first = (seed, jobs)
-        else:  # the other seeds' jobs are the first seed's with only the seed substituted
+        else:  # the other seeds' jobs are the first seed's with only the seed (and its own settings) substituted
             s0, jobs0 = first
-            back = [[f"seed={s0}" if o == f"seed={seed}" else o.replace(f"seed_{seed}/", f"seed_{s0}/") for o in job]
-                    for job in jobs]
+            own, own0 = dict(preset.seed_overrides).get(seed, ()), dict(preset.seed_overrides).get(s0, ())
+            back = [[f"seed={s0}" if o == f"seed={seed}" else o.replace(f"seed_{seed}/", f"seed_{s0}/")
+                     for o in job[:len(job) - len(own)]] + list(own0) for job in jobs]
             assert back == jobs0 and all(f"seed={seed}" in job for job in jobs)
+            assert all(tuple(job[len(job) - len(own):]) == own for job in jobs)
         n_jobs += len(jobs)
     assert n_jobs >= len(preset.seeds)
 
@@ -151,3 +153,29 @@ def test_unknown_preset_and_bad_threads_are_refused():
         launch.main(["no_such_preset", "--dry-run"])
     with pytest.raises(SystemExit, match="--threads must be >= 1"):
         launch.main(["planners_pendulum", "--threads", "0", "--dry-run"])
+
+
+def test_per_seed_settings_come_last_and_unlisted_seeds_are_refused(capsys):
+    preset = launch.PRESETS["i13_mvr_rfqi_value_clip_cartpole"]
+    per_seed = dict(preset.seed_overrides)
+    lines = _dry_run(capsys, preset.name)
+    assert len(lines) == 3
+    for seed, line in zip(preset.seeds, lines):
+        args = shlex.split(line)
+        assert args[-1] == per_seed[seed][-1] and f"seed={seed}" in args
+    # the rule's radii, per seed (i13_mvr_rfqi_price_cartpole chose 0.3 / 0.2 / 0.3)
+    assert [per_seed[s] for s in (0, 1, 2)] == [("algo.mvr_rfqi.rho=0.3",), ("algo.mvr_rfqi.rho=0.2",),
+                                                ("algo.mvr_rfqi.rho=0.3",)]
+    # an extra override still wins: it comes after the per-seed settings
+    args = shlex.split(_dry_run(capsys, preset.name, "--seeds", "1", "--", "algo.mvr_rfqi.rho=0.1")[0])
+    assert args[-2:] == ["algo.mvr_rfqi.rho=0.2", "algo.mvr_rfqi.rho=0.1"]
+    with pytest.raises(SystemExit, match="seed 5 has none"):
+        launch.main([preset.name, "--seeds", "0", "5", "--dry-run"])
+    assert capsys.readouterr().out == ""  # refused before any command is printed
+
+
+def test_per_seed_settings_are_checked_when_the_preset_is_defined():
+    with pytest.raises(ValueError, match="cannot be vectorized"):
+        launch.Preset("cartpole", "x", seed_overrides=((0, ("a=1",)),), vectorized=True)
+    with pytest.raises(ValueError, match="lists a seed twice"):
+        launch.Preset("cartpole", "x", seed_overrides=((0, ("a=1",)), (0, ("a=2",))))
