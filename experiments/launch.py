@@ -446,6 +446,12 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_rfvi.target=gain", "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.tag=actor-critic-40k-gain-0.5"],
         "MVR+RFVI on Cartpole by the actor-critic route, 4 x 10^4 updates, the actuator-gain set at rho 0.5, "
         "lean, seeds stacked", k=None),
+    # radius sensitivity (not a choice): the gain set at rho 0.75, the radius the price rule chose on f_hat
+    # for seed 1 of rfvi_gain_price_cartpole_ac40k (seed 0 chose 0.5), on all 3 seeds
+    _cartpole_ac40k_preset("rfvi_gain075_cartpole_ac40k", "mvr_rfvi", [
+        "algo.mvr_rfvi.target=gain", "algo.mvr_rfvi.rho=0.75", "algo.mvr_rfvi.tag=actor-critic-40k-gain-0.75"],
+        "MVR+RFVI on Cartpole by the actor-critic route, 4 x 10^4 updates, the actuator-gain set at rho 0.75 "
+        "(gains 0.25 / 1 / 1.75), lean, seeds stacked: the radius sensitivity beside gain-0.5", k=None),
     # the gain radius by the price rule on f_hat instead of carried over (the default 20 %; candidates
     # stacked within each run with the lean maths; no true-environment query chooses rho)
     ("rfvi_gain_price_cartpole_ac40k", _p("cartpole", "rfvi_gain_price_cartpole_ac40k", [
