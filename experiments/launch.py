@@ -538,8 +538,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.list or args.preset is None:
         for name, pr in sorted(PRESETS.items()):
             needs = f" [needs {pr.needs}]" if pr.needs else ""
+            per_seed = "".join(f"\n    seed {s}: {' '.join(o)}" for s, o in pr.seed_overrides)
             print(f"{name}: {pr.doc}{needs}\n    experiment={pr.experiment} name={pr.name} "
-                  f"seeds={list(pr.seeds)}{' -m' if pr.multirun else ''} {' '.join(pr.overrides)}")
+                  f"seeds={list(pr.seeds)}{' -m' if pr.multirun else ''} {' '.join(pr.overrides)}{per_seed}")
         return
     preset = PRESETS[args.preset]
     threads = preset.threads if args.threads is None else args.threads

@@ -169,6 +169,9 @@ def test_per_seed_settings_come_last_and_unlisted_seeds_are_refused(capsys):
     # an extra override still wins: it comes after the per-seed settings
     args = shlex.split(_dry_run(capsys, preset.name, "--seeds", "1", "--", "algo.mvr_rfqi.rho=0.1")[0])
     assert args[-2:] == ["algo.mvr_rfqi.rho=0.2", "algo.mvr_rfqi.rho=0.1"]
+    launch.main(["--list"])  # the listing shows each seed's own settings
+    listing = capsys.readouterr().out
+    assert all(f"    seed {s}: {' '.join(o)}" in listing for s, o in preset.seed_overrides)
     with pytest.raises(SystemExit, match="seed 5 has none"):
         launch.main([preset.name, "--seeds", "0", "5", "--dry-run"])
     assert capsys.readouterr().out == ""  # refused before any command is printed
