@@ -399,6 +399,12 @@ class ActorCriticConfig:
             :func:`~torchrl_dr.planners.actor_critic_stacked.fit_actor_critics_stacked`; the
             ``price`` rule's candidates are then trained stacked, in one batched update; CPU only).
             Left out of the planner's key at ``sacloss``.
+        history: actor and critics also see the previous action and the last state change
+            (an adaptive policy with memory; not with ``target=tv_s``). Left out of the key when off.
+        gain_randomization: each episode on f_hat holds one actuator gain c ~ U[1 - rho, 1 + rho] of
+            the gain set (``target=gain``, radius rule ``fixed`` or ``price``), and the critic target
+            is the nominal one under that gain: domain randomisation over the set (with ``history``,
+            a policy that infers the gain). Left out of the key when off.
     """
 
     hidden: List[int] = field(default_factory=lambda: [256, 256])
@@ -415,6 +421,8 @@ class ActorCriticConfig:
     log_every: int = 1000
     checkpoint_every: int = 2000
     update_impl: str = "sacloss"
+    history: bool = False
+    gain_randomization: bool = False
 
 
 @dataclass
@@ -1160,6 +1168,16 @@ def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
             raise ValueError(f"{k}.actor_critic.tau={ac.tau!r} must be in (0, 1]")
         if not 0.0 <= ac.uniform_start_fraction <= 1.0:
             raise ValueError(f"{k}.actor_critic.uniform_start_fraction={ac.uniform_start_fraction!r} must be in [0, 1]")
+        if p.route == "actor_critic" and ac.gain_randomization:
+            if not (p.robust and p.target == "gain"):
+                raise ValueError(f"{k}.actor_critic.gain_randomization=true draws a gain of the gain set per episode; it "
+                                 f"needs robust=true and target='gain', got robust={p.robust}, target={p.target!r}")
+            if p.radius_rule == "calibrated":
+                raise ValueError(f"{k}.actor_critic.gain_randomization=true needs one gain interval [1 - rho, 1 + rho]: "
+                                 f"radius_rule 'fixed' or 'price', got {p.radius_rule!r}")
+        if p.route == "actor_critic" and ac.history and p.robust and p.target == "tv_s":
+            raise ValueError(f"{k}.actor_critic.history=true is not supported with target='tv_s' "
+                             "(its floor min_S V is taken over states without a history)")
         if p.cem.scenario_rho is not None and not 0.0 < p.cem.scenario_rho <= 1.0:
             raise ValueError(f"{k}.cem.scenario_rho={p.cem.scenario_rho} must be null or lie in (0, 1]")
         if p.cem.top_k > p.cem.num_candidates:

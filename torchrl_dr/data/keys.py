@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["TRANSITION_KEYS", "K_SAMPLE_KEYS"]
+__all__ = ["TRANSITION_KEYS", "K_SAMPLE_KEYS", "HISTORY_KEYS"]
 
 #: the entries of one transition every dataset and replay buffer of the project holds.
 TRANSITION_KEYS: tuple[Any, ...] = (
@@ -19,3 +19,8 @@ TRANSITION_KEYS: tuple[Any, ...] = (
 
 #: keys of the K next-state samples a ``GPModelEnv(num_samples=K)`` writes every step.
 K_SAMPLE_KEYS: tuple[tuple[str, str], ...] = (("next", "observation_samples"), ("next", "reward_samples"))
+
+#: what a policy with memory reads besides ``observation`` (the evaluation harness writes them when a
+#: policy's ``in_keys`` name them): the previous state s_(t-1) and the action applied there a_(t-1);
+#: at t = 0 they are s_0 and the centre of the action box (the zero action).
+HISTORY_KEYS: tuple[str, str] = ("prev_observation", "prev_action")

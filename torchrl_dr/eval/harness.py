@@ -45,6 +45,7 @@ from torchrl.data import Bounded
 from torchrl.envs import Compose, DTypeCastTransform, EnvBase, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_dr.data.keys import HISTORY_KEYS
 from torchrl_dr.envs.simulator import Simulator
 
 __all__ = [
@@ -53,6 +54,7 @@ __all__ = [
     "Perturbation",
     "evaluation_sims",
     "rollout_returns",
+    "wants_history",
     "evaluate",
     "EnvSweep",
     "env_rollout_returns",
@@ -164,6 +166,13 @@ def _seed_for(*parts: Any) -> int:
 
 
 @torch.no_grad()
+def wants_history(policy: Any) -> bool:
+    """Whether ``policy`` reads the previous state and action (its ``in_keys`` hold
+    :data:`~torchrl_dr.data.keys.HISTORY_KEYS`)."""
+    keys = list(getattr(policy, "in_keys", None) or ())
+    return all(k in keys for k in HISTORY_KEYS)
+
+
 def rollout_returns(
     sim: Simulator,
     policy: Callable[[TensorDictBase], TensorDictBase],
@@ -183,7 +192,9 @@ def rollout_returns(
     Args:
         sim: the (perturbed) simulator.
         policy: TensorDict callable (``observation`` -> ``action``), run in deterministic
-            exploration mode.
+            exploration mode. A policy with memory (:func:`wants_history`) also gets
+            ``prev_observation`` (s_(t-1), s_0 at t = 0) and ``prev_action`` (the action applied at
+            t - 1, after any random-action replacement; the centre of the action box at t = 0).
         episodes: batch size B.
         generator: drives initial states and the random-action perturbation.
         random_action_prob: e, probability that the applied action is uniform in the box.
@@ -202,9 +213,15 @@ def rollout_returns(
     state = sim.sample_initial_state(episodes, generator=generator)
     returns = torch.zeros(episodes, dtype=torch.float64)
     diverged = torch.zeros(episodes, dtype=torch.bool)
+    memory = wants_history(policy)
+    prev_state = state.clone()
+    prev_action = ((low + high) / 2).to(state.dtype).expand(episodes, sim.action_dim).clone()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(sim.horizon):
             td = TensorDict({"observation": state}, batch_size=[episodes])
+            if memory:
+                td.set(HISTORY_KEYS[0], prev_state)
+                td.set(HISTORY_KEYS[1], prev_action)
             action = policy(td)["action"]
             if action.shape != (episodes, sim.action_dim):
                 raise ValueError(
@@ -222,7 +239,7 @@ def rollout_returns(
             next_state = torch.where(diverged[:, None], state, next_state)
             reward = sim.reward(state, action, next_state).double()
             returns += torch.where(diverged, torch.full_like(reward, r_min), reward)
-            state = next_state
+            prev_state, prev_action, state = state, action, next_state
     return (returns, diverged) if return_diverged else returns
 
 
@@ -390,6 +407,9 @@ def env_rollout_returns(
     """
     if episodes <= 0 or max_steps <= 0:
         raise ValueError(f"episodes and max_steps must be > 0, got {episodes} and {max_steps}")
+    if wants_history(policy):
+        raise ValueError(f"the policy reads {list(HISTORY_KEYS)} (a policy with memory); TorchRL env sweeps do not "
+                         "supply them: evaluate it on a Simulator (evaluate / rollout_returns)")
     if not isinstance(env, EnvBase):
         raise ValueError(f"env must be a TorchRL EnvBase, got {type(env).__name__}")
     batch = env.batch_size.numel() if env.batch_dims else 0

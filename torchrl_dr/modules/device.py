@@ -43,5 +43,8 @@ class OnDevice(TensorDictModuleBase):
 
 
 def on_device(module: nn.Module, device: str | torch.device) -> nn.Module:
-    """``module`` itself on the CPU (nothing changes), else :class:`OnDevice` around it."""
-    return module if torch.device(device).type == "cpu" else OnDevice(module, device)
+    """``module`` itself on the CPU (nothing changes), else :class:`OnDevice` around it (reading the
+    module's own ``in_keys`` when it has them)."""
+    if torch.device(device).type == "cpu":
+        return module
+    return OnDevice(module, device, in_keys=list(getattr(module, "in_keys", ["observation"])))

@@ -17,6 +17,18 @@ replaced by the exact robust target over K next-state atoms:
         gain:     min over the 3 actuator gains c of the action's effect of r~ + gamma V(s'_c)
         nominal:  E[r~ + gamma V]                                        (the non-robust control)
 
+Adaptive variant (beyond the robust-MDP set; ``history`` and ``gain_randomization``). A Markov
+policy cannot tell from (s) alone that its actions have stopped moving the system (a weaker
+actuator, a stiff spring against it). With ``history=True`` actor and critics see the augmented
+observation o_t = [s_t, a_(t-1), s_t - s_(t-1)] (the previous action and the last state change, the
+change modulo 2 pi on angles; at t = 0, a_(-1) = a_0 and the change is 0). With
+``gain_randomization=True`` (``gain`` target, a fixed radius) every model episode draws one actuator
+gain c ~ U[1 - rho, 1 + rho] of the gain set and holds it, s' = proj_S(mu_n(s, a_0) + c (mu_n(s, a) -
+mu_n(s, a_0))), and the critic target is the nominal one under the episode's gain (one atom):
+domain randomisation over the gain set, so that a history policy learns to infer the gain and act
+for it. The policy then reads ``observation``, ``prev_observation`` and ``prev_action``
+(:data:`~torchrl_dr.data.keys.HISTORY_KEYS`), which the evaluation harness supplies.
+
 Rewards are mapped to [0, 1] (the planner's ``reward01``) before any dual, as everywhere in the
 planners; with the epistemic widening (``epistemic_beta`` > 0, ``ksample`` only) the atoms are drawn
 from N(mu_n, Sigma + beta^2 sigma_n^2). The trajectory continues on the first atom (a draw of the
@@ -56,7 +68,9 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.objectives.sac import compute_rsample_log_prob
 
+from torchrl_dr.angles import wrap_angle
 from torchrl_dr.checkpointing import load_tensors, save_atomic, tensors_to
+from torchrl_dr.data.keys import HISTORY_KEYS
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.objectives.functional import worst_case_expectation
 from torchrl_dr.planners.fvi import RobustFittedValueIteration
@@ -155,6 +169,38 @@ class _DeterministicActor(nn.Module):
             return self.actor(td).get("action").to(observation.device, observation.dtype)
 
 
+class _HistoryActor(nn.Module):
+    """(observation, prev_observation, prev_action) -> the actor's mode (in the box), for evaluation.
+
+    Its ``in_keys`` tell a TensorDict wrapper (and the evaluation harness) what it reads.
+    """
+
+    in_keys = ["observation", *HISTORY_KEYS]
+    needs_history = True
+
+    def __init__(self, actor: ProbabilisticActor, angle_dims: Sequence[int]) -> None:
+        super().__init__()
+        self.actor = _DeterministicActor(actor)
+        self.angle_dims = list(angle_dims)
+
+    @torch.no_grad()
+    def forward(self, observation: torch.Tensor, prev_observation: torch.Tensor,
+                prev_action: torch.Tensor) -> torch.Tensor:
+        """Actions [..., da] (the observation's dtype and device)."""
+        obs = history_observation(observation, prev_observation, prev_action.to(observation.dtype), self.angle_dims)
+        return self.actor(obs)
+
+
+def history_observation(state: torch.Tensor, prev_state: torch.Tensor, prev_action: torch.Tensor,
+                        angle_dims: Sequence[int] = ()) -> torch.Tensor:
+    """The augmented observation o_t = [s_t, a_(t-1), s_t - s_(t-1)] (the change wrapped on angle dims)."""
+    change = state - prev_state
+    if angle_dims:
+        idx = list(angle_dims)
+        change[..., idx] = wrap_angle(change[..., idx])
+    return torch.cat([state, prev_action, change], -1)
+
+
 class RobustActorCritic:
     """Robust SAC on the learned model of a planner (see the module docstring); seeded and resumable.
 
@@ -178,13 +224,17 @@ class RobustActorCritic:
         log_every: updates between diagnostics rows (also the model-return evaluation).
         eval_episodes: episodes on f_hat per diagnostics row.
         seed: seed of everything random.
+        history: actor and critics see [s, a_(t-1), s - s_(t-1)] (see the module docstring).
+        gain_randomization: each model episode holds one gain c ~ U[1 - rho, 1 + rho] (``gain``
+            target with a fixed radius; the critic target is then the nominal one under that gain).
     """
 
     def __init__(self, planner: RobustFittedValueIteration, *, hidden: Sequence[int] = (256, 256),
                  num_envs: int = 16, updates: int = 20000, updates_per_round: int = 4, batch_size: int = 256,
                  buffer_size: int = 1_000_000, init_random_transitions: int = 2000, lr: float = 3e-4,
                  tau: float = 0.005, uniform_start_fraction: float = 0.0, floor_states: int = 4096,
-                 floor_every: int = 100, log_every: int = 1000, eval_episodes: int = 16, seed: int = 0) -> None:
+                 floor_every: int = 100, log_every: int = 1000, eval_episodes: int = 16, seed: int = 0,
+                 history: bool = False, gain_randomization: bool = False) -> None:
         for name, v in (("num_envs", num_envs), ("updates", updates), ("updates_per_round", updates_per_round),
                         ("batch_size", batch_size), ("buffer_size", buffer_size), ("floor_states", floor_states),
                         ("floor_every", floor_every), ("log_every", log_every), ("eval_episodes", eval_episodes)):
@@ -203,6 +253,17 @@ class RobustActorCritic:
             raise ValueError("the actor-critic route draws Gaussian atoms; a planner with fixed noise_atoms is not supported")
         if planner.initial_state_sampler is None or planner.horizon is None:
             raise ValueError("the actor-critic route needs the planner's initial_state_sampler and horizon")
+        if gain_randomization:
+            if planner.target != "gain":
+                raise ValueError(f"gain_randomization draws an actuator gain of the gain set per episode; it needs "
+                                 f"target='gain', got target={planner.target!r}")
+            if callable(planner.rho):
+                raise ValueError("gain_randomization needs a fixed radius (one gain interval [1 - rho, 1 + rho]), "
+                                 "got a radius per (s, a) (radius_rule=calibrated)")
+        if history and planner.target == "tv_s":
+            raise ValueError("history=True is not supported with target='tv_s' (its floor m = min_S V is taken over "
+                             "states without a history)")
+        self.history, self.gain_randomization = bool(history), bool(gain_randomization)
         self.planner = planner
         self.num_envs, self.updates, self.updates_per_round = int(num_envs), int(updates), int(updates_per_round)
         self.batch_size, self.buffer_size = int(batch_size), int(buffer_size)
@@ -219,11 +280,17 @@ class RobustActorCritic:
             raise ValueError("the actor-critic route needs the planner's state_bounds (the networks' box)")
         a_low, a_high = planner.actions.min(0).values, planner.actions.max(0).values
         self._a_low, self._a_high = a_low, a_high
+        ds, da = low_s.numel(), int(a_low.numel())
+        box = (low_s, high_s)
+        if self.history:  # the networks' box: the state box, the action box, the scale of a model step
+            scale = self._change_scale().to(low_s.device)
+            box = (torch.cat([low_s, a_low.to(low_s), -scale]), torch.cat([high_s, a_high.to(low_s), scale]))
+        #: width of what actor and critics see: d_s, or 2 d_s + d_a with ``history``
+        self.obs_dim = int(box[0].numel())
         with _fork_rng(self.device):
             torch.manual_seed(self.seed)
-            box, ds, da = (low_s, high_s), low_s.numel(), int(a_low.numel())
-            actor = make_sac_actor(ds, a_low, a_high, hidden, state_box=box, angle_dims=planner.angle_dims)
-            critic = make_sac_qvalue(ds, da, hidden, state_box=box, angle_dims=planner.angle_dims)
+            actor = make_sac_actor(self.obs_dim, a_low, a_high, hidden, state_box=box, angle_dims=planner.angle_dims)
+            critic = make_sac_qvalue(self.obs_dim, da, hidden, state_box=box, angle_dims=planner.angle_dims)
             if self.device.type != "cpu":  # initialised on the CPU (the same weights everywhere), then moved
                 actor, critic = actor.to(self.device), critic.to(self.device)
             spec = Bounded(low=a_low.float(), high=a_high.float(), shape=a_low.shape, dtype=torch.float32)
@@ -240,11 +307,24 @@ class RobustActorCritic:
         self.floor = 0.0
         self._floor_sample: torch.Tensor | None = None
 
+    def _change_scale(self) -> torch.Tensor:
+        """Per dim, the largest |mu_n(s, a) - s| over 4096 uniform (s, a) of the box (times 1 + rho
+        under ``gain_randomization``): the scale of the state change the history networks see."""
+        p = self.planner
+        gen = torch.Generator().manual_seed(self.seed + 3)
+        s = p.state_sampler(4096, gen).to(self.device, _DTYPE)
+        u = torch.rand(4096, self._a_low.numel(), generator=gen, dtype=_DTYPE).to(self.device)
+        a = self._a_low.to(self.device, _DTYPE) + (self._a_high - self._a_low).to(self.device, _DTYPE) * u
+        with torch.no_grad():
+            change = history_observation(p.dynamics(s, a).to(_DTYPE), s, a, p.angle_dims)[:, -s.shape[-1]:]
+        grow = 1.0 + float(p.rho) if self.gain_randomization else 1.0
+        return (change.abs().max(0).values * grow).clamp_min(1e-6).float()
+
     # ------------------------------------------------------------------ target
     def _target(self, reward: torch.Tensor, value: torch.Tensor, batch: TensorDict) -> torch.Tensor:
         p = self.planner
         r, v = reward.to(_DTYPE), value.to(_DTYPE)
-        if p.target == "nominal":
+        if p.target == "nominal" or self.gain_randomization:  # (the episode's own gain: one atom)
             return (r + p.gamma * v).mean(-1).float()
         if p.target in ("delta", "gain"):  # the atoms are the adversary's rescalings of the predicted change
             return (r + p.gamma * v).min(-1).values.float()
@@ -263,12 +343,13 @@ class RobustActorCritic:
         self.floor = float(self.loss.soft_value(self._floor_sample).min())
 
     # ------------------------------------------------------------------ model
-    def _atoms(self, s: torch.Tensor, a: torch.Tensor,
-               generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _atoms(self, s: torch.Tensor, a: torch.Tensor, generator: torch.Generator | None = None,
+               gain: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Next-state atoms [E, K, ds] of the nominal (or epistemic) model and their rewards [E, K].
 
         K = ``num_samples`` Gaussian atoms, the 2 ds + 3 rescalings of the predicted change (``delta``),
-        or the 3 actuator gains of the action's effect (``gain``).
+        the 3 actuator gains of the action's effect (``gain``), or under ``gain_randomization`` the
+        one atom of each episode's ``gain`` [E].
         The Gaussian noise comes from ``generator`` (default: torch's global generator, on the CPU).
         """
         p = self.planner
@@ -280,7 +361,10 @@ class RobustActorCritic:
             std = torch.sqrt(std**2 + p.epistemic_beta**2 * sig_n.to(_DTYPE) ** 2)[:, None, :]
         else:
             mean = p.dynamics(s, a).to(_DTYPE)
-        if p.target == "delta":
+        if self.gain_randomization:
+            passive = p.dynamics(s, p.passive_action.expand(*s.shape[:-1], -1)).to(_DTYPE)
+            nxt = p.scaled_step(passive, mean, gain.to(self.device, _DTYPE)[:, None])[:, None, :]  # [E, 1, ds]
+        elif p.target == "delta":
             nxt = p.delta_atoms(s, mean, p.radius(s, a))  # [E, 2 ds + 3, ds], no noise
         elif p.target == "gain":
             nxt = p.gain_atoms(s, mean, p.radius(s, a))  # [E, 3, ds], no noise
@@ -298,8 +382,46 @@ class RobustActorCritic:
             s0 = torch.where(coin[:, None], self.planner.state_sampler(n, gen).to(self.device, _DTYPE), s0)
         return s0
 
+    # ------------------------------------------------------------------ episodes on the model
+    def _reset(self, n: int, gen: torch.Generator) -> dict[str, torch.Tensor]:
+        """n fresh model episodes: s_0 (and the start of a history, and each episode's gain)."""
+        s0 = self._starts(n, gen)
+        gain = torch.ones(n, dtype=_DTYPE, device=self.device)
+        if self.gain_randomization:
+            rho = float(self.planner.rho)
+            gain = (1.0 - rho + 2.0 * rho * torch.rand(n, generator=gen, dtype=_DTYPE)).to(self.device)
+        a0 = self.planner.passive_action.to(self.device, _DTYPE).expand(n, -1).clone()
+        return {"state": s0, "prev_state": s0.clone(), "prev_action": a0, "gain": gain}
+
+    def _observe(self, env: dict[str, torch.Tensor]) -> torch.Tensor:
+        """What the networks see of the episodes ``env``: s, or [s, a_(t-1), s - s_(t-1)]."""
+        if not self.history:
+            return env["state"]
+        return history_observation(env["state"], env["prev_state"], env["prev_action"], self.planner.angle_dims)
+
+    def _next_observations(self, s: torch.Tensor, a: torch.Tensor, nxt: torch.Tensor) -> torch.Tensor:
+        """What the networks see at the next-state atoms nxt [E, K, ds] after (s, a)."""
+        if not self.history:
+            return nxt
+        k = nxt.shape[1]
+        return history_observation(nxt, s[:, None].expand(-1, k, -1), a[:, None].expand(-1, k, -1),
+                                   self.planner.angle_dims)
+
+    @staticmethod
+    def _advance(env: dict[str, torch.Tensor], action: torch.Tensor, nxt: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"state": nxt, "prev_state": env["state"], "prev_action": action, "gain": env["gain"]}
+
+    @staticmethod
+    def _restart(env: dict[str, torch.Tensor], over: torch.Tensor,
+                 fresh: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {k: torch.where(over.reshape(*over.shape, *([1] * (v.dim() - over.dim()))), fresh[k], v)
+                for k, v in env.items()}
+
     def policy(self) -> nn.Module:
-        """The deterministic acting policy (observation [..., ds] -> action [..., da], in the box)."""
+        """The deterministic acting policy, in the box: observation [..., ds] -> action [..., da], or
+        with ``history`` (observation, prev_observation, prev_action) -> action (``in_keys`` says which)."""
+        if self.history:
+            return _HistoryActor(self.loss.actor_network, self.planner.angle_dims)
         return _DeterministicActor(self.loss.actor_network)
 
     def model_return(self, episodes: int | None = None, seed: int | None = None) -> float:
@@ -307,8 +429,7 @@ class RobustActorCritic:
         n = self.eval_episodes if episodes is None else int(episodes)
         gen = torch.Generator().manual_seed(self.seed + 2 if seed is None else int(seed))
         init = self.planner.initial_state_sampler(n, gen).to(self.device, _DTYPE)
-        pol = self.policy()
-        _, ret = self.planner.rollout(lambda s: pol(s.float()).to(_DTYPE), init, int(self.planner.horizon))
+        _, ret = self.planner.rollout(self.policy(), init, int(self.planner.horizon))
         return float(ret.mean())
 
     # ------------------------------------------------------------------ state
@@ -347,7 +468,7 @@ class RobustActorCritic:
         on_cuda = self.device.type == "cuda"
         with _fork_rng(self.device):
             torch.manual_seed(self.seed)
-            state = self._starts(self.num_envs, gen)
+            env = self._reset(self.num_envs, gen)
             t = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
             if path is not None and path.exists():
                 ck = load_tensors(path, what="actor-critic checkpoint")
@@ -362,6 +483,9 @@ class RobustActorCritic:
                 if on_cuda and "cuda_rng" in ck:
                     torch.cuda.set_rng_state(ck["cuda_rng"], self.device)
                 state, t = ck["env_state"].to(self.device), ck["env_t"].to(self.device)
+                env = {"state": state, "prev_state": ck.get("env_prev_state", state).to(self.device),
+                       "prev_action": ck.get("env_prev_action", env["prev_action"]).to(self.device),
+                       "gain": ck.get("env_gain", env["gain"]).to(self.device)}
                 hist = ActorCriticHistory(**ck["history"])
                 done_updates, transitions, self.floor = int(ck["updates"]), int(ck["transitions"]), float(ck["floor"])
                 self._floor_sample = None
@@ -373,21 +497,23 @@ class RobustActorCritic:
                 if transitions < self.init_random_transitions:
                     u = torch.rand(self.num_envs, self._a_low.numel(), dtype=_DTYPE).to(self.device)
                     action = self._a_low + (self._a_high - self._a_low) * u
-                else:
-                    td = TensorDict({"observation": state.float()}, batch_size=[self.num_envs])
+                obs = self._observe(env)
+                if transitions >= self.init_random_transitions:
+                    td = TensorDict({"observation": obs.float()}, batch_size=[self.num_envs])
                     with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
                         action = self.loss.actor_network(td).get("action").to(_DTYPE)
-                nxt, r01 = self._atoms(state, action)
-                step = TensorDict({"observation": state.float(), "action": action.float(),
-                                   "next": TensorDict({"observation": nxt.float(), "reward": r01.float()},
+                nxt, r01 = self._atoms(env["state"], action, gain=env["gain"])
+                next_obs = self._next_observations(env["state"], action, nxt)
+                step = TensorDict({"observation": obs.float(), "action": action.float(),
+                                   "next": TensorDict({"observation": next_obs.float(), "reward": r01.float()},
                                                       batch_size=[self.num_envs])},
                                   batch_size=[self.num_envs])
                 rb.extend(step.cpu() if off_cpu else step)
                 transitions += self.num_envs
-                state, t = nxt[:, 0], t + 1
+                env, t = self._advance(env, action, nxt[:, 0]), t + 1
                 over = t >= int(p.horizon)
                 if over.any():
-                    state = torch.where(over[:, None], self._starts(self.num_envs, gen), state)
+                    env = self._restart(env, over, self._reset(self.num_envs, gen))
                     t = torch.where(over, torch.zeros_like(t), t)
                 if transitions < min(self.init_random_transitions, self.buffer_size) or len(rb) < self.batch_size:
                     continue
@@ -431,7 +557,9 @@ class RobustActorCritic:
                             "optim": {k: o.state_dict() for k, o in self.optimizers.items()},
                             "buffer": rb.storage._storage[:n].clone().to_dict(), "buffer_len": n,
                             "cursor": int(rb.writer._cursor), "generator": gen.get_state(),
-                            "torch_rng": torch.get_rng_state(), "env_state": state, "env_t": t,
+                            "torch_rng": torch.get_rng_state(), "env_state": env["state"], "env_t": t,
+                            "env_prev_state": env["prev_state"], "env_prev_action": env["prev_action"],
+                            "env_gain": env["gain"],
                             "history": asdict(hist), "updates": done_updates, "transitions": transitions,
                             "floor": self.floor,
                             **({"cuda_rng": torch.cuda.get_rng_state(self.device)} if on_cuda else {}),

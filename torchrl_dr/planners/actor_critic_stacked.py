@@ -56,6 +56,8 @@ def _state_dim(ac: RobustActorCritic) -> int:
 
 def _atom_count(ac: RobustActorCritic) -> int:
     target = ac.planner.target
+    if ac.gain_randomization:
+        return 1
     return 2 * _state_dim(ac) + 3 if target == "delta" else 3 if target == "gain" else int(ac.planner.num_samples)
 
 
@@ -66,12 +68,16 @@ def stack_signature(ac: RobustActorCritic) -> dict[str, Any]:
     the number of next-state atoms is the same (``delta`` has 2 d_s + 3, ``gain`` 3, the others K).
     """
     p = ac.planner
-    return {
+    sig = {
         **{k: getattr(ac, k) for k in _SCHEDULE},
         "horizon": int(p.horizon), "state_dim": _state_dim(ac), "atoms": _atom_count(ac),
         "action_low": ac._a_low.tolist(), "action_high": ac._a_high.tolist(),
         "networks": {k: tuple(v.shape) for k, v in ac.loss.state_dict().items()},
     }
+    for k in ("history", "gain_randomization"):  # named only when on (the signatures of earlier runs stay)
+        if getattr(ac, k):
+            sig[k] = True
+    return sig
 
 
 def _check(acs: Sequence[RobustActorCritic]) -> dict[str, Any]:
@@ -131,7 +137,7 @@ def fit_actor_critics_stacked(acs: Sequence[RobustActorCritic], checkpoint_path:
         raise ValueError(f"checkpoint_every must be >= 0, got {checkpoint_every}")
     S, ac0 = len(acs), acs[0]
     E, B, K = ac0.num_envs, ac0.batch_size, sig["atoms"]
-    ds, da = sig["state_dim"], ac0._a_low.numel()
+    ds, da, do = sig["state_dim"], ac0._a_low.numel(), ac0.obs_dim
     low, high = ac0._a_low, ac0._a_high
     planners = [ac.planner for ac in acs]
     tv_runs = [s for s, p in enumerate(planners) if p.target == "tv_s"]
@@ -140,12 +146,12 @@ def fit_actor_critics_stacked(acs: Sequence[RobustActorCritic], checkpoint_path:
     stacked = StackedSAC.from_losses([ac.loss for ac in acs], streams, gamma=[p.gamma for p in planners],
                                      tau=ac0.tau, lr=ac0.lr)
     cap = _capacity(ac0)
-    buf = {"observation": torch.zeros(S, cap, ds), "action": torch.zeros(S, cap, da),
-           "next_observation": torch.zeros(S, cap, K, ds), "reward": torch.zeros(S, cap, K)}
+    buf = {"observation": torch.zeros(S, cap, do), "action": torch.zeros(S, cap, da),
+           "next_observation": torch.zeros(S, cap, K, do), "reward": torch.zeros(S, cap, K)}
     cursor = count = 0
     hists = [ActorCriticHistory() for _ in acs]
     done_updates = transitions = 0
-    state = torch.stack([ac._starts(E, g) for ac, g in zip(acs, start_gens)])  # [S, E, ds]
+    envs = [ac._reset(E, g) for ac, g in zip(acs, start_gens)]  # per run: s [E, ds] (and its history, gains)
     t = torch.zeros(E, dtype=torch.long)  # every run steps in lock step
     settings = {"signature": {k: (list(v) if isinstance(v, tuple) else v) for k, v in sig.items() if k != "networks"},
                 "seeds": [ac.seed for ac in acs], "targets": [p.target for p in planners]}
@@ -166,7 +172,11 @@ def fit_actor_critics_stacked(acs: Sequence[RobustActorCritic], checkpoint_path:
             g.set_state(st)
         for g, st in zip(start_gens, ck["start_gens"]):
             g.set_state(st)
-        state, t = ck["state"], ck["t"]
+        t = ck["t"]
+        for s, env in enumerate(envs):
+            env["state"] = ck["state"][s]
+            for k, v in ck.get("history_env", {}).items():
+                env[k] = v[s]
         hists = [ActorCriticHistory(**h) for h in ck["histories"]]
         done_updates, transitions = int(ck["updates"]), int(ck["transitions"])
         for ac, f in zip(acs, ck["floors"]):
@@ -190,22 +200,25 @@ def fit_actor_critics_stacked(acs: Sequence[RobustActorCritic], checkpoint_path:
             if transitions < ac0.init_random_transitions:
                 action = torch.stack([low + (high - low) * torch.rand(E, da, dtype=_DTYPE, generator=g)
                                       for g in streams])
-            else:
-                action = stacked.act(state.float()).to(_DTYPE)
-            atoms = [ac._atoms(state[s], action[s], generator=streams[s]) for s, ac in enumerate(acs)]
-            nxt = torch.stack([a[0] for a in atoms])  # [S, E, K, ds]
+            obs = torch.stack([ac._observe(env) for ac, env in zip(acs, envs)])  # [S, E, do]
+            if transitions >= ac0.init_random_transitions:
+                action = stacked.act(obs.float()).to(_DTYPE)
+            atoms = [ac._atoms(env["state"], action[s], generator=streams[s], gain=env["gain"])
+                     for s, (ac, env) in enumerate(zip(acs, envs))]
             slots = (cursor + torch.arange(E)) % cap
-            buf["observation"][:, slots] = state.float()
+            buf["observation"][:, slots] = obs.float()
             buf["action"][:, slots] = action.float()
-            buf["next_observation"][:, slots] = nxt.float()
+            buf["next_observation"][:, slots] = torch.stack([  # [S, E, K, do]
+                ac._next_observations(env["state"], action[s], atoms[s][0]) for s, (ac, env) in enumerate(zip(acs, envs))
+            ]).float()
             buf["reward"][:, slots] = torch.stack([a[1] for a in atoms]).float()
             cursor, count = (cursor + E) % cap, min(count + E, cap)
             transitions += E
-            state, t = nxt[:, :, 0], t + 1
+            envs = [ac._advance(env, action[s], atoms[s][0][:, 0]) for s, (ac, env) in enumerate(zip(acs, envs))]
+            t = t + 1
             over = t >= sig["horizon"]
             if over.any():
-                fresh = torch.stack([ac._starts(E, g) for ac, g in zip(acs, start_gens)])
-                state = torch.where(over[None, :, None], fresh, state)
+                envs = [ac._restart(env, over, ac._reset(E, g)) for ac, env, g in zip(acs, envs, start_gens)]
                 t = torch.where(over, torch.zeros_like(t), t)
             if transitions < min(ac0.init_random_transitions, ac0.buffer_size) or count < B:
                 continue
@@ -214,7 +227,7 @@ def fit_actor_critics_stacked(acs: Sequence[RobustActorCritic], checkpoint_path:
                     update_floors()
                 idx = torch.stack([torch.randint(0, count, (B,), generator=g) for g in streams])  # RandomSampler's draw
                 obs, act = buf["observation"][run_index, idx], buf["action"][run_index, idx]
-                nxt_b, rew = buf["next_observation"][run_index, idx].reshape(S, B * K, ds), buf["reward"][run_index, idx]
+                nxt_b, rew = buf["next_observation"][run_index, idx].reshape(S, B * K, do), buf["reward"][run_index, idx]
                 batches = [TensorDict({"observation": obs[s], "action": act[s]}, batch_size=[B]) for s in range(S)]
 
                 def robust_target() -> torch.Tensor:  # [S, B]: each run's exact robust target over its atoms
@@ -250,7 +263,11 @@ def fit_actor_critics_stacked(acs: Sequence[RobustActorCritic], checkpoint_path:
                         "settings": settings, "stacked": stacked.full_state(),
                         "buffer": {k: v[:, :count].clone() for k, v in buf.items()},
                         "cursor": cursor, "count": count, "streams": [g.get_state() for g in streams],
-                        "start_gens": [g.get_state() for g in start_gens], "state": state, "t": t,
+                        "start_gens": [g.get_state() for g in start_gens],
+                        "state": torch.stack([env["state"] for env in envs]), "t": t,
+                        **({"history_env": {k: torch.stack([env[k] for env in envs])
+                                            for k in ("prev_state", "prev_action", "gain")}}
+                           if any(ac.history or ac.gain_randomization for ac in acs) else {}),
                         "histories": [asdict(h) for h in hists], "updates": done_updates,
                         "transitions": transitions, "floors": [ac.floor for ac in acs],
                     }, path)

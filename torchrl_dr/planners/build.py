@@ -99,7 +99,8 @@ def planner_key(settings: Mapping[str, Any]) -> dict[str, Any]:
         key["cem"] = {k: v for k, v in key["cem"].items() if k != "scenario_rho"}
     if settings["route"] == "actor_critic":
         key["actor_critic"] = {k: v for k, v in settings["actor_critic"].items() if k != "checkpoint_every"
-                               and not (k == "update_impl" and v == "sacloss")}  # the published keys at the default
+                               and not (k == "update_impl" and v == "sacloss")  # the published keys at the default
+                               and not (k in ("history", "gain_randomization") and not v)}
     return key
 
 
@@ -178,7 +179,10 @@ def _actor_critic(planner: RobustFittedValueIteration, settings: Mapping[str, An
         buffer_size=int(ac["buffer_size"]), init_random_transitions=int(ac["init_random_transitions"]),
         lr=float(ac["lr"]), tau=float(ac["tau"]), uniform_start_fraction=float(ac["uniform_start_fraction"]),
         floor_states=int(settings["floor_states"]), floor_every=int(ac["floor_every"]),
-        log_every=int(ac["log_every"]), eval_episodes=int(settings["price_episodes"]), seed=_seed(seed, "ac", tag))
+        log_every=int(ac["log_every"]), eval_episodes=int(settings["price_episodes"]), seed=_seed(seed, "ac", tag),
+        history=bool(ac.get("history", False)),
+        # the price rule's reference planner (rho -> 0, the nominal target) runs without the gain draws
+        gain_randomization=bool(ac.get("gain_randomization", False)) and planner.target == "gain")
 
 
 def _model_return(planner: RobustFittedValueIteration, sim: Any, settings: Mapping[str, Any], seed: int) -> float:

@@ -563,7 +563,9 @@ class RobustFittedValueIteration:
         """Rolls ``policy`` (states -> actions) on the nominal mean model.
 
         Args:
-            policy: maps states [B, ds] to actions [B, da] (given states on :attr:`device`).
+            policy: maps states [B, ds] to actions [B, da] (given states on :attr:`device`); a policy
+                with memory (``needs_history``, e.g. the actor-critic's with ``history``) maps
+                (s_t, s_(t-1), a_(t-1)) to actions, with s_(-1) = s_0 and a_(-1) = a_0.
             initial: s_0 [B, ds] (any device: moved to the planner's).
             horizon: steps.
 
@@ -573,12 +575,14 @@ class RobustFittedValueIteration:
         """
         s = initial.to(self.device, _DTYPE)
         visited, ret = [], torch.zeros(s.shape[0], dtype=_DTYPE, device=self.device)
+        memory = bool(getattr(policy, "needs_history", False))
+        prev_s, prev_a = s, self.passive_action.to(self.device, _DTYPE).expand(s.shape[0], -1)
         for _ in range(horizon):
             visited.append(s)
-            a = policy(s).to(self.device, _DTYPE)
+            a = (policy(s, prev_s, prev_a) if memory else policy(s)).to(self.device, _DTYPE)
             nxt, r01 = self.step_mean(s, a)
             ret += r01 * self.r_span + self.r_min
-            s = nxt
+            prev_s, prev_a, s = s, a, nxt
         return torch.stack(visited), ret
 
     def _fit_states(self, n: int, generator: torch.Generator, iteration: int) -> torch.Tensor:

@@ -166,5 +166,9 @@ class ModelCEMPolicy(nn.Module):
 
 
 def as_tensordict_policy(policy: nn.Module) -> TensorDictModule:
-    """Wraps an observation -> action module as a TorchRL policy (``observation`` -> ``action``)."""
-    return TensorDictModule(policy, in_keys=["observation"], out_keys=["action"])
+    """Wraps an observation -> action module as a TorchRL policy (``observation`` -> ``action``).
+
+    A module that declares ``in_keys`` (a policy with memory reads ``observation``,
+    ``prev_observation`` and ``prev_action``) is called with those entries, in that order.
+    """
+    return TensorDictModule(policy, in_keys=list(getattr(policy, "in_keys", ["observation"])), out_keys=["action"])

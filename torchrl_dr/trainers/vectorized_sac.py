@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import torch
 from tensordict import TensorDict
@@ -80,6 +81,34 @@ def _features_of(loss: SACLoss):
 def _same_features(a, b) -> bool:
     return (a.angle_dims == b.angle_dims and a.state_dim == b.state_dim
             and torch.equal(a.box.center, b.box.center) and torch.equal(a.box.half_width, b.box.half_width))
+
+
+class _RunBoxes:
+    """The boxes of S runs as one normaliser of [S, N, d] inputs (each run its own box)."""
+
+    def __init__(self, boxes: Sequence[Any]) -> None:
+        self.center = torch.stack([b.center for b in boxes])[:, None, :]
+        self.half_width = torch.stack([b.half_width for b in boxes])[:, None, :]
+        self.dim = int(self.center.shape[-1])
+
+    def normalize(self, x: Tensor) -> Tensor:
+        return (x - self.center) / self.half_width
+
+
+def _stacked_features(features: Sequence[Any]):
+    """One features map for S runs: the shared one, or the runs' boxes stacked when only they differ.
+
+    Raises:
+        ValueError: the runs' angles or state sizes differ (the networks' inputs would).
+    """
+    from torchrl_dr.modules.bcq import StateFeatures
+
+    first = features[0]
+    if all(_same_features(f, first) for f in features[1:]):
+        return first
+    if any(f.angle_dims != first.angle_dims or f.state_dim != first.state_dim for f in features):
+        raise ValueError("the stacked runs' networks must see the same state features (angles, state size)")
+    return StateFeatures(_RunBoxes([f.box for f in features]), first.angle_dims, first.state_dim)
 
 
 def _check_sac_loss(loss: SACLoss) -> None:
@@ -209,12 +238,12 @@ class StackedSAC(nn.Module):
         if not losses:
             raise ValueError("need at least one SACLoss")
         actors, critics, targets = [], [], []
-        features = _features_of(losses[0])
+        per_run = [_features_of(loss) for loss in losses]
+        if any((f is None) != (per_run[0] is None) for f in per_run):
+            raise ValueError("the stacked runs' networks must all see state features (FeatureMLP), or none")
+        features = None if per_run[0] is None else _stacked_features(per_run)  # boxes may differ per run
         for loss in losses:
             _check_sac_loss(loss)
-            f = _features_of(loss)
-            if (f is None) != (features is None) or (f is not None and not _same_features(f, features)):
-                raise ValueError("the stacked runs' networks must see the same state features (box, angles)")
             actors.append(_layers_of(loss.actor_network_params, loss.actor_network))
             for i in range(2):
                 critics.append(_layers_of(loss.qvalue_network_params[i], loss.qvalue_network))
