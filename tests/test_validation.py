@@ -63,6 +63,12 @@ BAD_CONFIGS = [
     (["+algo.loss_kwargs.lmbda=2.0"], "algo.loss_kwargs={'lmbda': 2.0} is not accepted"),
     (["behavior=mpc", "behavior.mpc.top_k=100"], "behavior.mpc.top_k=100 must lie in [1, behavior.mpc.num_candidates=30]"),
     (["model.hyperparameters=fit", "model.fit_points=0"], "model.fit_points=0 must be >= 1"),
+    (["algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.gain_randomization=true"],
+     "algo.mvr_rfvi.actor_critic.gain_randomization=true draws a gain of the gain set per episode; it needs "
+     "robust=true and target='gain'"),
+    (["algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.target=tv_s", "algo.mvr_rfvi.rho=0.2",
+      "algo.mvr_rfvi.actor_critic.history=true"], "algo.mvr_rfvi.actor_critic.history=true is not supported with "
+     "target='tv_s'"),
 ]
 
 

@@ -402,7 +402,7 @@ class ActorCriticConfig:
         history: actor and critics also see the previous action and the last state change
             (an adaptive policy with memory; not with ``target=tv_s``). Left out of the key when off.
         gain_randomization: each episode on f_hat holds one actuator gain c ~ U[1 - rho, 1 + rho] of
-            the gain set (``target=gain``, radius rule ``fixed`` or ``price``), and the critic target
+            the gain set (``target=gain``), and the critic target
             is the nominal one under that gain: domain randomisation over the set (with ``history``,
             a policy that infers the gain). Left out of the key when off.
     """
@@ -1172,9 +1172,6 @@ def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
             if not (p.robust and p.target == "gain"):
                 raise ValueError(f"{k}.actor_critic.gain_randomization=true draws a gain of the gain set per episode; it "
                                  f"needs robust=true and target='gain', got robust={p.robust}, target={p.target!r}")
-            if p.radius_rule == "calibrated":
-                raise ValueError(f"{k}.actor_critic.gain_randomization=true needs one gain interval [1 - rho, 1 + rho]: "
-                                 f"radius_rule 'fixed' or 'price', got {p.radius_rule!r}")
         if p.route == "actor_critic" and ac.history and p.robust and p.target == "tv_s":
             raise ValueError(f"{k}.actor_critic.history=true is not supported with target='tv_s' "
                              "(its floor min_S V is taken over states without a history)")
