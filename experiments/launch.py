@@ -460,6 +460,12 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_rfvi.actor_critic.gain_randomization=true", "algo.mvr_rfvi.tag=actor-critic-40k-gain-dr-history"],
         "MVR+RFVI on Cartpole by the actor-critic route, 4 x 10^4 lean updates, seeds stacked: an adaptive policy "
         "(last action and state change as input) trained on episodes of gains drawn from [0, 2]", k=None),
+    # its control without the history input (the same gain draws, a Markov policy): what the memory buys
+    _cartpole_ac40k_preset("rfvi_gain_dr_markov_cartpole_ac40k", "mvr_rfvi", [
+        "algo.mvr_rfvi.target=gain", "algo.mvr_rfvi.rho=1.0",
+        "algo.mvr_rfvi.actor_critic.gain_randomization=true", "algo.mvr_rfvi.tag=actor-critic-40k-gain-dr"],
+        "the control of rfvi_gain_dr_cartpole_ac40k without the history input (a Markov policy on the same "
+        "episodes of gains drawn from [0, 2])", k=None),
     # the gain radius by the price rule on f_hat instead of carried over (the default 20 %; candidates
     # stacked within each run with the lean maths; no true-environment query chooses rho)
     ("rfvi_gain_price_cartpole_ac40k", _p("cartpole", "rfvi_gain_price_cartpole_ac40k", [
@@ -494,6 +500,14 @@ _PRESETS: list[tuple[str, Preset]] = [
         "MVR+RFVI on Reacher by the actor-critic route, 4 x 10^4 lean updates, seeds stacked: an adaptive policy "
         "(last action and state change as input) trained on episodes of gains drawn from [0, 2]",
         needs="planners_reacher", vectorized=True)),
+    ("rfvi_gain_dr_markov_reacher_ac40k", _p("reacher", "rfvi_gain_dr_markov_reacher_ac40k", [
+        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
+        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=gain",
+        "algo.mvr_rfvi.rho=1.0", "algo.mvr_rfvi.actor_critic.update_impl=lean",
+        "algo.mvr_rfvi.actor_critic.gain_randomization=true", "algo.mvr_rfvi.tag=actor-critic-40k-gain-dr",
+        "eval.plot=false"],
+        "the control of rfvi_gain_dr_reacher_ac40k without the history input (a Markov policy on the same "
+        "episodes of gains drawn from [0, 2])", needs="planners_reacher", vectorized=True)),
     # robust (scenario) CEM: the delta-0.5 planner's V as terminal value, and every candidate sequence
     # scored by its worst rollout over the delta set at the same rho (the rollouts, not only V, are robust)
     ("rfvi_delta05_scenario_cartpole", _p("cartpole", "rfvi_delta05_scenario_cartpole", [
