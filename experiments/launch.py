@@ -466,6 +466,12 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_rfvi.actor_critic.gain_randomization=true", "algo.mvr_rfvi.tag=actor-critic-40k-gain-dr"],
         "the control of rfvi_gain_dr_cartpole_ac40k without the history input (a Markov policy on the same "
         "episodes of gains drawn from [0, 2])", k=None),
+    # and the history input without the gain draws (the nominal target on nominal episodes): the
+    # other corner of {Markov, history} x {nominal, gain draws}
+    _cartpole_ac40k_preset("history_cartpole_ac40k", "mvr_fvi", [
+        "algo.mvr_fvi.actor_critic.history=true", "algo.mvr_fvi.tag=actor-critic-40k-history"],
+        "MVR+FVI on Cartpole by the actor-critic route, 4 x 10^4 lean updates, K = 4, seeds stacked, with the "
+        "history input (last action and state change) on nominal episodes"),
     # the gain radius by the price rule on f_hat instead of carried over (the default 20 %; candidates
     # stacked within each run with the lean maths; no true-environment query chooses rho)
     ("rfvi_gain_price_cartpole_ac40k", _p("cartpole", "rfvi_gain_price_cartpole_ac40k", [
@@ -508,6 +514,13 @@ _PRESETS: list[tuple[str, Preset]] = [
         "eval.plot=false"],
         "the control of rfvi_gain_dr_reacher_ac40k without the history input (a Markov policy on the same "
         "episodes of gains drawn from [0, 2])", needs="planners_reacher", vectorized=True)),
+    ("history_reacher_ac40k", _p("reacher", "history_reacher_ac40k", [
+        "eval.methods=[MVR+FVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
+        "algo.mvr_fvi.route=actor_critic", "algo.mvr_fvi.actor_critic.updates=40000",
+        "algo.mvr_fvi.actor_critic.update_impl=lean", "algo.mvr_fvi.actor_critic.history=true",
+        "algo.mvr_fvi.tag=actor-critic-40k-history", "eval.plot=false"],
+        "MVR+FVI on Reacher by the actor-critic route, 4 x 10^4 lean updates, seeds stacked, with the history "
+        "input (last action and state change) on nominal episodes", needs="planners_reacher", vectorized=True)),
     # robust (scenario) CEM: the delta-0.5 planner's V as terminal value, and every candidate sequence
     # scored by its worst rollout over the delta set at the same rho (the rollouts, not only V, are robust)
     ("rfvi_delta05_scenario_cartpole", _p("cartpole", "rfvi_delta05_scenario_cartpole", [
