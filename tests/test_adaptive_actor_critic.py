@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import pytest
@@ -16,6 +17,30 @@ from torchrl_dr.eval.harness import env_rollout_returns, rollout_returns, wants_
 from torchrl_dr.planners import actor_critic as ac_mod
 from torchrl_dr.planners.actor_critic import RobustActorCritic, history_observation
 from torchrl_dr.planners.build import fit_planner, load_planner, make_planner, make_policy, planner_key, save_planner
+
+
+class _Killed(Exception):
+    pass
+
+
+@contextlib.contextmanager
+def _killed_at_second_checkpoint(module):
+    """Runs the block with ``module.save_atomic`` dying right after its second checkpoint (a kill)."""
+    real, calls = module.save_atomic, []
+
+    def dying_save(state, path):
+        real(state, path)
+        calls.append(path)
+        if len(calls) == 2:
+            raise _Killed
+
+    module.save_atomic = dying_save
+    try:
+        with pytest.raises(_Killed):
+            yield
+    finally:
+        module.save_atomic = real
+    assert len(calls) == 2
 
 
 def _dr_settings(history=True, gain_randomization=True, rho=1.0):
@@ -149,23 +174,8 @@ def test_killed_adaptive_fit_resumes_bit_identically(tmp_path):
     settings = _dr_settings()
     full, _ = fit_planner(gp, sim, settings, seed=1)
 
-    class Killed(Exception):
-        pass
-
-    real, calls = ac_mod.save_atomic, []
-
-    def dying_save(state, path):
-        real(state, path)
-        calls.append(path)
-        if len(calls) == 2:
-            raise Killed
-
-    ac_mod.save_atomic = dying_save
-    try:
-        with pytest.raises(Killed):
-            fit_planner(gp, sim, settings, seed=1, work_dir=tmp_path)
-    finally:
-        ac_mod.save_atomic = real
+    with _killed_at_second_checkpoint(ac_mod):
+        fit_planner(gp, sim, settings, seed=1, work_dir=tmp_path)
     resumed, _ = fit_planner(gp, sim, settings, seed=1, work_dir=tmp_path)
     for key, value in full.actor_critic.loss.state_dict().items():
         assert torch.equal(value, resumed.actor_critic.loss.state_dict()[key]), key
@@ -218,24 +228,9 @@ def test_stacked_adaptive_runs_track_their_sequential_fits_with_their_own_boxes(
         assert max(float((v - sb[k]).abs().max()) for k, v in sa.items()) < 1e-5
         torch.testing.assert_close(torch.tensor(h.model_return), torch.tensor(hr.model_return), rtol=1e-4, atol=1e-2)
 
-    class Killed(Exception):
-        pass
-
-    real, calls = stacked_mod.save_atomic, []
-
-    def dying_save(state, path):
-        real(state, path)
-        calls.append(path)
-        if len(calls) == 2:
-            raise Killed
-
     path = tmp_path / "ac.pt"
-    stacked_mod.save_atomic = dying_save
-    try:
-        with pytest.raises(Killed):
-            fit_actor_critics_stacked(acs(), checkpoint_path=path, checkpoint_every=8)
-    finally:
-        stacked_mod.save_atomic = real
+    with _killed_at_second_checkpoint(stacked_mod):
+        fit_actor_critics_stacked(acs(), checkpoint_path=path, checkpoint_every=8)
     resumed = acs()
     fit_actor_critics_stacked(resumed, checkpoint_path=path, checkpoint_every=8)
     for a, b in zip(stacked, resumed):
