@@ -45,7 +45,7 @@ from torchrl.data import Bounded
 from torchrl.envs import Compose, DTypeCastTransform, EnvBase, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_dr.data.keys import HISTORY_KEYS
+from torchrl_dr.data.keys import HISTORY_KEYS, wants_history
 from torchrl_dr.envs.simulator import Simulator
 
 __all__ = [
@@ -166,13 +166,6 @@ def _seed_for(*parts: Any) -> int:
 
 
 @torch.no_grad()
-def wants_history(policy: Any) -> bool:
-    """Whether ``policy`` reads the previous state and action (its ``in_keys`` hold
-    :data:`~torchrl_dr.data.keys.HISTORY_KEYS`)."""
-    keys = list(getattr(policy, "in_keys", None) or ())
-    return all(k in keys for k in HISTORY_KEYS)
-
-
 def rollout_returns(
     sim: Simulator,
     policy: Callable[[TensorDictBase], TensorDictBase],

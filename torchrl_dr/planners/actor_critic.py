@@ -176,7 +176,6 @@ class _HistoryActor(nn.Module):
     """
 
     in_keys = ["observation", *HISTORY_KEYS]
-    needs_history = True
 
     def __init__(self, actor: ProbabilisticActor, angle_dims: Sequence[int]) -> None:
         super().__init__()
@@ -494,11 +493,11 @@ class RobustActorCritic:
             targets: list[float] = []
             while done_updates < self.updates:
                 # one model step of every episode
+                obs = self._observe(env)
                 if transitions < self.init_random_transitions:
                     u = torch.rand(self.num_envs, self._a_low.numel(), dtype=_DTYPE).to(self.device)
                     action = self._a_low + (self._a_high - self._a_low) * u
-                obs = self._observe(env)
-                if transitions >= self.init_random_transitions:
+                else:
                     td = TensorDict({"observation": obs.float()}, batch_size=[self.num_envs])
                     with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
                         action = self.loss.actor_network(td).get("action").to(_DTYPE)

@@ -197,11 +197,11 @@ def fit_actor_critics_stacked(acs: Sequence[RobustActorCritic], checkpoint_path:
     moved0 = [list(p._projected) for p in planners]
     with torch.random.fork_rng(devices=[]):  # nothing here touches the caller's global stream
         while done_updates < ac0.updates:
+            obs = torch.stack([ac._observe(env) for ac, env in zip(acs, envs)])  # [S, E, do]
             if transitions < ac0.init_random_transitions:
                 action = torch.stack([low + (high - low) * torch.rand(E, da, dtype=_DTYPE, generator=g)
                                       for g in streams])
-            obs = torch.stack([ac._observe(env) for ac, env in zip(acs, envs)])  # [S, E, do]
-            if transitions >= ac0.init_random_transitions:
+            else:
                 action = stacked.act(obs.float()).to(_DTYPE)
             atoms = [ac._atoms(env["state"], action[s], generator=streams[s], gain=env["gain"])
                      for s, (ac, env) in enumerate(zip(acs, envs))]

@@ -87,6 +87,7 @@ import torch
 
 from torchrl_dr.angles import wrap_angle
 from torchrl_dr.checkpointing import load_tensors, save_atomic, tensors_to
+from torchrl_dr.data.keys import wants_history
 from torchrl_dr.objectives.functional import DIVERGENCES, check_rho, worst_case_expectation
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, ValueFunction
 
@@ -564,7 +565,8 @@ class RobustFittedValueIteration:
 
         Args:
             policy: maps states [B, ds] to actions [B, da] (given states on :attr:`device`); a policy
-                with memory (``needs_history``, e.g. the actor-critic's with ``history``) maps
+                with memory (its ``in_keys`` name ``prev_observation`` / ``prev_action``, e.g. the
+                actor-critic's with ``history``) maps
                 (s_t, s_(t-1), a_(t-1)) to actions, with s_(-1) = s_0 and a_(-1) = a_0.
             initial: s_0 [B, ds] (any device: moved to the planner's).
             horizon: steps.
@@ -575,7 +577,7 @@ class RobustFittedValueIteration:
         """
         s = initial.to(self.device, _DTYPE)
         visited, ret = [], torch.zeros(s.shape[0], dtype=_DTYPE, device=self.device)
-        memory = bool(getattr(policy, "needs_history", False))
+        memory = wants_history(policy)
         prev_s, prev_a = s, self.passive_action.to(self.device, _DTYPE).expand(s.shape[0], -1)
         for _ in range(horizon):
             visited.append(s)
