@@ -26,12 +26,11 @@ from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
-from tensordict import TensorDict
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_dr.data import generate_dataset
 from torchrl_dr.data.dataset import load_dataset
 from torchrl_dr.envs import SimulatorEnv
+from torchrl_dr.eval.harness import rollout_returns
 from torchrl_dr.modules import EpsilonGreedy
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.stages.behaviour import load_sac_actor
@@ -46,16 +45,8 @@ CELLS = [(2000, "soft", (0, 1, 2), (0, 100)), (5000, "hard", (1,), (0,))]
 
 
 def nominal_return(policy, sim) -> float:
-    g = torch.Generator().manual_seed(123)
-    s = sim.sample_initial_state(EPISODES, generator=g)
-    ret = torch.zeros(EPISODES, dtype=torch.float64)
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(int(sim.horizon)):
-            a = policy(TensorDict({"observation": s.float()}, [EPISODES]))["action"].to(s.dtype)
-            s2 = sim.query(s, a, generator=g)
-            ret += sim.reward(s, a, s2).double()
-            s = s2
-    return float(ret.mean())
+    """Mean return of ``policy`` over EPISODES nominal episodes of ``sim`` (the evaluation harness)."""
+    return float(rollout_returns(sim, policy, EPISODES, torch.Generator().manual_seed(123)).mean())
 
 
 def true_dataset(seed: int, cfg, names: dict, work: Path):
