@@ -22,6 +22,7 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
+from torchrl_dr.eval.harness import PAPER_TEXT
 from torchrl_dr.eval.report import make_report
 from torchrl_dr.eval.stats import mean_se, sort_methods
 
@@ -30,8 +31,19 @@ TOTAL = "TOTAL (run wall)"
 
 
 def read_csv(path: Path) -> list[dict]:
+    """The rows of a CSV; results rows written before the ``protocol`` column read as ``paper_text``."""
     with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+        reader = csv.DictReader(fh)
+        rows = list(reader)
+    if "episode" in (reader.fieldnames or []) and "protocol" not in (reader.fieldnames or []):
+        for r in rows:
+            r["protocol"] = PAPER_TEXT
+    return rows
+
+
+def row_key(r: dict) -> tuple[str, str, str]:
+    """(method, seed, protocol): the rows one run's evaluation of one method replaces."""
+    return r["method"], r["seed"], r.get("protocol") or PAPER_TEXT
 
 
 def write_csv(path: Path, rows: list[dict], columns: list[str] | None = None) -> None:

@@ -557,11 +557,51 @@ def vectorized_command(preset: Preset, seeds: list[int], threads: int, extra: li
             f"hydra.sweep.dir=outputs/{preset.name}", "hydra.sweep.subdir=seed_${seed}", *subst]
 
 
+#: the hydra ``eval`` group of each experiment's released-code protocol (``--protocol released``).
+RELEASED_EVAL: dict[str, str] = {"pendulum": "pendulum_released", "pendulum_action": "pendulum_action_released",
+                                 "cartpole": "cartpole_released", "reacher": "reacher_released"}
+
+
+def artefact_store(preset: Preset, seed: int) -> Path:
+    """The artefact directory ``preset`` uses for ``seed``: its ``artefact_dir`` override, else the run's own."""
+    given = [o.split("=", 1)[1] for o in preset.overrides_for(seed) if o.startswith("artefact_dir=")]
+    return Path(given[-1].replace("{seed}", str(seed))) if given else run_dir(preset, seed) / "artefacts"
+
+
+def released(preset: Preset) -> Preset:
+    """``preset`` evaluated under the authors' released protocol, on its own training artefacts.
+
+    The run is ``<name>_released``; its overrides are the preset's plus ``eval=<experiment>_released``
+    and, where the preset trains into its run directory, ``artefact_dir`` pointing there. Every
+    training stage is then found finished: only the evaluation (and the report) runs.
+
+    Raises:
+        SystemExit: the experiment has no released protocol, or the preset is a multirun without
+            an ``artefact_dir`` (its run directories are hydra's sweep points).
+    """
+    if preset.experiment not in RELEASED_EVAL:
+        raise SystemExit(f"preset {preset.name!r}: experiment {preset.experiment!r} has no released protocol; "
+                         f"expected one of {sorted(RELEASED_EVAL)}")
+    own = not any(o.startswith("artefact_dir=") for o in preset.overrides)
+    if own and preset.multirun:
+        raise SystemExit(f"preset {preset.name!r} is a multirun without artefact_dir: its artefacts live in hydra's "
+                         "sweep directories; rerun it with an artefact_dir first")
+    extra = [f"eval={RELEASED_EVAL[preset.experiment]}"]
+    if own:
+        extra.append(f"artefact_dir=outputs/{preset.name}/seed_{{seed}}/artefacts")
+    return Preset(preset.experiment, f"{preset.name}_released", (*preset.overrides, *extra),
+                  f"{preset.doc} [released-code protocol]", preset.seeds, preset.threads, preset.name, preset.multirun,
+                  preset.vectorized, preset.seed_overrides)
+
+
 def missing_input(preset: Preset, seed: int) -> str | None:
     """Why ``preset`` cannot run for ``seed`` (its ``needs`` artefacts are absent), or None."""
     if preset.needs is None:
         return None
-    store = run_dir(PRESETS[preset.needs] if preset.needs in PRESETS else Preset("", preset.needs), seed) / "artefacts"
+    if preset.needs == preset.name.removesuffix("_released") and any(o.startswith("artefact_dir=") for o in preset.overrides):
+        store = artefact_store(preset, seed)  # a protocol rerun: the store its training run wrote
+    else:
+        store = run_dir(PRESETS[preset.needs] if preset.needs in PRESETS else Preset("", preset.needs), seed) / "artefacts"
     if store.is_dir():
         return None
     return (f"preset {preset.name!r} trains on the artefacts of {preset.needs!r}, and {store} does not exist: "
@@ -580,6 +620,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=None, help="default: the preset's threads (usually 1)")
     p.add_argument("--dry-run", action="store_true", help="print the commands only")
     p.add_argument("--list", action="store_true", help="list the presets")
+    p.add_argument("--protocol", choices=["paper_text", "released"], default="paper_text",
+                   help="released: evaluate the preset's finished training artefacts under the authors' released "
+                        "protocol (eval=<experiment>_released) as run <name>_released; only the evaluation runs")
     args = p.parse_args(argv)
     if args.list or args.preset is None:
         for name, pr in sorted(PRESETS.items()):
@@ -589,6 +632,8 @@ def main(argv: list[str] | None = None) -> None:
                   f"seeds={list(pr.seeds)}{' -m' if pr.multirun else ''} {' '.join(pr.overrides)}{per_seed}")
         return
     preset = PRESETS[args.preset]
+    if args.protocol == "released":
+        preset = released(preset)
     threads = preset.threads if args.threads is None else args.threads
     if threads < 1:
         raise SystemExit(f"--threads must be >= 1, got {threads}")

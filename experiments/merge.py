@@ -8,8 +8,8 @@ overwritten, so merging again changes nothing).
 
 For every ``outputs/<run name>/seed_<k>/`` that finished (holds a results.csv):
 
-* its rows replace the rows of the same methods (and seed) in ``results/<env>/results.csv``; a
-  (method, seed) that several of the named runs hold (the zero-action reference) is taken once,
+* its rows replace the rows of the same methods (and seed, and evaluation protocol) in
+  ``results/<env>/results.csv``; a (method, seed) that several of the named runs hold (the zero-action reference) is taken once,
   after checking the copies agree;
 * its stage timings replace those of the same (run name, seed) in ``results/<env>/timings.csv``
   (rows of a new run are appended);
@@ -28,7 +28,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import archive  # noqa: E402
-from aggregate import finished_runs, read_csv, replace_rows, run_files, summarise, timing_rows  # noqa: E402
+from aggregate import finished_runs, read_csv, replace_rows, row_key, run_files, summarise, timing_rows  # noqa: E402
 
 
 def _episodes(rows: list[dict]) -> list[tuple]:
@@ -36,14 +36,14 @@ def _episodes(rows: list[dict]) -> list[tuple]:
 
 
 def _unseen(got: list[dict], seen: dict, run: Path) -> list[dict]:
-    """The rows of ``got`` whose (method, seed) no earlier run of this merge brought.
+    """The rows of ``got`` whose (method, seed, protocol) no earlier run of this merge brought.
 
     Runs that share a seed also share its reference rows (zero-action): they are taken once. The
     copies must agree episode by episode; a disagreement stops the merge.
     """
-    by_key: dict[tuple[str, str], list[dict]] = {}
+    by_key: dict[tuple[str, str, str], list[dict]] = {}
     for r in got:
-        by_key.setdefault((r["method"], r["seed"]), []).append(r)
+        by_key.setdefault(row_key(r), []).append(r)
     keep = []
     for key, group in by_key.items():
         if key in seen:
@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> None:
             files.update({f"{env}/{run.name}/{name}/{f}": data for f, data in run_files(run).items()})
     if keep_tag is not None:
         rows = rows + _kept_copies(rows, new, keep_tag)
-    merged = replace_rows(rows, new, key=lambda r: (r["method"], r["seed"]))
+    merged = replace_rows(rows, new, key=row_key)
     # timings of a rerun replace the old ones in place (the summary's stage order stays)
     fresh = {(t["run"], t["seed"]) for t in new_timing}
     kept = [t for t in timing if (t["run"], t["seed"]) not in fresh]

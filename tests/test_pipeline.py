@@ -106,6 +106,22 @@ def test_changed_setting_reruns_only_dependent_stages(smoke, tmp_path):
     assert ran == ["offline_fqi", "evaluation"]
 
 
+def test_protocol_switch_reruns_only_the_evaluation(smoke, tmp_path):
+    """Evaluating a finished run under another protocol reuses every training artefact."""
+    run_dir, _ = smoke
+    proc = _run(["experiment=smoke", f"hydra.run.dir={tmp_path / 'run'}", f"artefact_dir={run_dir / 'artefacts'}",
+                 "eval.protocol=released_code",
+                 "+eval.start={theta: {uniform: [-0.05, 0.05]}, theta_dot: {uniform: [-0.05, 0.05]}}"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ran = [line.split()[2] for line in proc.stdout.splitlines() if line.startswith("[run ]")]
+    assert ran == ["evaluation"]
+    assert proc.stdout.count("[skip]") >= 10
+    rows = _rows(tmp_path / "run" / "results.csv")
+    assert {r["protocol"] for r in rows} == {"released_code"}
+    assert {r["protocol"] for r in _rows(run_dir / "results.csv")} == {"paper_text"}
+    assert (tmp_path / "run" / "report.md").stat().st_size > 0
+
+
 def test_model_horizon_trains_mvr_fqi_through_the_model_env(smoke, tmp_path):
     run_dir, _ = smoke
     proc = _run(["experiment=smoke", f"hydra.run.dir={tmp_path / 'run'}", f"artefact_dir={run_dir / 'artefacts'}",

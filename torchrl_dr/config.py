@@ -46,6 +46,8 @@ __all__ = [
     "validate_device",
     "validate_offline_targets",
     "perturbation_configs",
+    "eval_key",
+    "eval_protocol",
     "METHOD_LABELS",
     "VECTORIZABLE_KEYS",
     "validate_vectorize",
@@ -594,6 +596,16 @@ class EvalConfig:
             results/REPORT.md for the measured difference).
         zero_action: also evaluate the do-nothing reference (the action at the centre of the
             action box, 0 queries), whatever ``methods`` holds.
+        protocol: the evaluation protocol's name, the CSV ``protocol`` column: ``paper_text`` (the
+            default: the system's own start distribution at the training nominal) or the name of
+            the protocol that ``start`` / ``nominal`` define (``released_code`` for the authors'
+            released evaluation, ``eval=<system>_released``).
+        start: an explicit start distribution of the episodes, one entry per state coordinate
+            (``Simulator.state_names``; derived ones excluded): ``{uniform: [low, high]}`` or
+            ``{normal: [mean, std]}``. Empty (the default): the system's own.
+        nominal: knobs of the evaluation's nominal model (e.g. Cartpole ``{pole_length: 0.5,
+            g: 9.8}``); relative perturbations are taken around it. Empty: the training nominal.
+            Training, data and MPC's planning model stay on ``env``.
     """
 
     episodes: int = 20
@@ -606,6 +618,41 @@ class EvalConfig:
     plot: bool = True
     policy_samples: int = 10
     zero_action: bool = True
+    protocol: str = "paper_text"
+    start: Dict[str, Any] = field(default_factory=dict)
+    nominal: Dict[str, float] = field(default_factory=dict)
+
+
+def eval_key(eval_cfg: Mapping[str, Any]) -> Dict[str, Any]:
+    """The record of ``eval`` that enters the evaluation's artefact key.
+
+    ``protocol``, ``start`` and ``nominal`` are left out at their defaults (so the keys of
+    evaluations made before they existed stay valid).
+    """
+    defaults = {"protocol": "paper_text", "start": {}, "nominal": {}}
+    return {k: v for k, v in eval_cfg.items() if not (k in defaults and v == defaults[k])}
+
+
+def eval_protocol(cfg: Any):
+    """The :class:`~torchrl_dr.eval.harness.EvalProtocol` of ``cfg.eval``.
+
+    Raises:
+        ValueError: naming the key, on a malformed protocol name, a start or nominal set under
+            ``paper_text``.
+    """
+    from omegaconf import OmegaConf
+
+    from torchrl_dr.eval.harness import EvalProtocol
+
+    def plain(node: Any) -> Any:
+        return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+    ev = cfg.eval
+    try:
+        return EvalProtocol(name=ev.get("protocol", "paper_text"), start=plain(ev.get("start", {})) or None,
+                            nominal=plain(ev.get("nominal", {})) or {})
+    except ValueError as err:
+        raise ValueError(f"eval.protocol={ev.get('protocol')!r}: {err}") from None
 
 
 @dataclass
@@ -1007,6 +1054,24 @@ def _validate_env(cfg: Any) -> None:
     _nominal_simulator(cfg)
 
 
+def _evaluation_simulator(cfg: Any):
+    """The evaluation's nominal simulator (``eval.nominal`` knobs and ``eval.start``), checked."""
+    protocol = eval_protocol(cfg)
+    sim = _nominal_simulator(cfg)
+    for k, v in protocol.nominal.items():
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            raise ValueError(f"eval.nominal.{k}={v!r}: expected a number")
+    try:
+        sim = sim.with_params(**{str(k): float(v) for k, v in protocol.nominal.items()})
+    except ValueError as err:
+        raise ValueError(f"eval.nominal={dict(protocol.nominal)!r} for env.name={cfg.env.name!r}: {err}") from None
+    try:
+        return sim.with_start(dict(protocol.start)) if protocol.start else sim
+    except ValueError as err:
+        msg = str(err)
+        raise ValueError(f"eval.{msg}" if msg.startswith("start") else f"eval.start: {msg}") from None
+
+
 def _validate_perturbations(cfg: Any) -> None:
     """Each sweep's mode, values, knob names and fixed keys, by building its simulators (no query)."""
     from torchrl_dr.eval.harness import Perturbation, evaluation_sims
@@ -1014,7 +1079,7 @@ def _validate_perturbations(cfg: Any) -> None:
     perts = perturbation_configs(cfg)
     if not perts:
         raise ValueError("eval.perturbations is empty; expected at least one sweep (name -> {knob, values})")
-    nominal = _nominal_simulator(cfg)
+    nominal = _evaluation_simulator(cfg)
     valid_knobs = sorted(nominal.params)
     for name, p in perts.items():
         key = f"eval.perturbations.{name}"

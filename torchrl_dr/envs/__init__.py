@@ -8,10 +8,12 @@ from torchrl_dr.envs.pendulum import PendulumSimulator
 from torchrl_dr.envs.planning_env import PlanningSimulatorEnv
 from torchrl_dr.envs.reacher import ReacherSimulator
 from torchrl_dr.envs.simulator import Simulator, wrap_angle
+from torchrl_dr.envs.start import StartDistribution
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
 
 __all__ = [
     "Simulator",
+    "StartDistribution",
     "PendulumSimulator",
     "CartpoleSimulator",
     "ReacherSimulator",
@@ -36,7 +38,8 @@ def make_simulator(name: str, **params: float) -> Simulator:
     Args:
         name: a registered simulator (:data:`torchrl_dr.registry.SYSTEMS`: ``"pendulum"``,
             ``"cartpole"``, ``"reacher"``).
-        **params: physical-constant overrides (knobs), plus ``noise_std`` and ``dtype``.
+        **params: physical-constant overrides (knobs), plus ``noise_std``, ``dtype`` and ``start``
+            (an explicit start distribution, :class:`StartDistribution` or its mapping form).
 
     Returns:
         The :class:`Simulator`.

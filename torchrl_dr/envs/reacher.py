@@ -35,8 +35,9 @@ from __future__ import annotations
 
 import importlib.resources
 import math
+from collections.abc import Mapping
 from functools import cache
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import mujoco
 import mujoco.rollout
@@ -44,6 +45,7 @@ import numpy as np
 import torch
 
 from torchrl_dr.envs.simulator import Simulator
+from torchrl_dr.envs.start import StartDistribution
 
 __all__ = ["ReacherSimulator", "reacher_xml_path"]
 
@@ -104,6 +106,8 @@ class ReacherSimulator(Simulator):
     nonnegative_params: ClassVar[frozenset[str]] = frozenset(
         {"stiffness0", "stiffness1", "damping0", "damping1", "armature0", "armature1"}
     )
+    #: fingertip - target: computed from the angles and the target (:meth:`complete_state`).
+    derived_dims: ClassVar[tuple[int, ...]] = (6, 7)
     #: radius of the disc the start distribution draws targets from.
     target_radius: ClassVar[float] = 0.2
     #: normalisation box of BARL's Reacher (Mehta et al. 2022): theta, target, omega, tip - target.
@@ -115,9 +119,10 @@ class ReacherSimulator(Simulator):
         noise_std: float = 0.0,
         dtype: torch.dtype = torch.float32,
         num_threads: int = 1,
+        start: StartDistribution | Mapping[str, Any] | None = None,
         **params: float,
     ) -> None:
-        super().__init__(noise_std=noise_std, dtype=dtype, **params)
+        super().__init__(noise_std=noise_std, dtype=dtype, start=start, **params)
         if not isinstance(num_threads, int) or num_threads < 1:
             raise ValueError(f"num_threads must be an int >= 1, got {num_threads!r}")
         self.num_threads = num_threads
@@ -141,6 +146,12 @@ class ReacherSimulator(Simulator):
 
     def _extra_init_kwargs(self) -> dict[str, object]:
         return {"num_threads": self.num_threads}
+
+    def complete_state(self, state: torch.Tensor) -> torch.Tensor:
+        """Recomputes fingertip - target (coordinates 6, 7) from the angles and the target."""
+        qpos = state[..., :4].detach().reshape(-1, 4).to("cpu", torch.float64).numpy()
+        diff = torch.from_numpy(self._tip_minus_target(qpos)).reshape(*state.shape[:-1], 2)
+        return torch.cat((state[..., :6], diff.to(device=state.device, dtype=state.dtype)), dim=-1)
 
     def _build_model(self) -> mujoco.MjModel:
         nominal = _nominal_model()

@@ -31,8 +31,9 @@ from typing import Any, ClassVar
 import torch
 
 from torchrl_dr.angles import wrap_angle
+from torchrl_dr.envs.start import StartDistribution
 
-__all__ = ["Simulator", "wrap_angle"]
+__all__ = ["Simulator", "StartDistribution", "wrap_angle"]
 
 
 class Simulator(abc.ABC):
@@ -53,6 +54,9 @@ class Simulator(abc.ABC):
             (default 0: the deterministic physics used in the paper's experiments).
         dtype: floating dtype of tensors the simulator creates (initial states, bounds).
             Queries keep the dtype of the ``state`` they are given.
+        start: an explicit start distribution of the episodes (:class:`StartDistribution`, or its
+            mapping form ``{coordinate: {uniform: [low, high]} | {normal: [mean, std]}}``) in place
+            of the system's own; None (the default) keeps the system's own.
         **params: overrides of the nominal physical constants (see :attr:`params`).
 
     Raises:
@@ -79,9 +83,12 @@ class Simulator(abc.ABC):
     positive_params: ClassVar[frozenset[str]] = frozenset()
     #: constants that must be >= 0 (friction, damping, stiffness, ...).
     nonnegative_params: ClassVar[frozenset[str]] = frozenset()
+    #: indices of state coordinates computed from the others (:meth:`complete_state`).
+    derived_dims: ClassVar[tuple[int, ...]] = ()
 
     def __init__(
-        self, *, noise_std: float = 0.0, dtype: torch.dtype = torch.float32, **params: float
+        self, *, noise_std: float = 0.0, dtype: torch.dtype = torch.float32,
+        start: StartDistribution | Mapping[str, Any] | None = None, **params: float
     ) -> None:
         if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
             raise ValueError(f"dtype must be a floating torch.dtype, got {dtype!r}")
@@ -93,6 +100,7 @@ class Simulator(abc.ABC):
         self.noise_std = noise_std
         self.dtype = dtype
         self.num_queries = 0
+        self.start = self._check_start(start)
 
     # ------------------------------------------------------------------ knobs
     @classmethod
@@ -145,8 +153,35 @@ class Simulator(abc.ABC):
         noise_std = overrides.pop("noise_std", self.noise_std)
         self._validate_params(overrides)
         return type(self)(
-            noise_std=noise_std, dtype=self.dtype, **self._extra_init_kwargs(), **{**self._params, **overrides}
+            noise_std=noise_std, dtype=self.dtype, start=self.start, **self._extra_init_kwargs(),
+            **{**self._params, **overrides}
         )
+
+    def with_start(self, start: StartDistribution | Mapping[str, Any] | None) -> Simulator:
+        """Returns a new simulator of the same system whose episodes start from ``start``.
+
+        Args:
+            start: the start distribution (or its mapping form); None restores the system's own.
+
+        Returns:
+            A new :class:`Simulator` with the same constants, ``noise_std`` and ``dtype``.
+
+        Raises:
+            ValueError: naming the coordinate, on a malformed distribution, an unknown or derived
+                coordinate, a missing one, or support outside the state box.
+        """
+        return type(self)(noise_std=self.noise_std, dtype=self.dtype, start=start, **self._extra_init_kwargs(),
+                          **self._params)
+
+    def _check_start(self, start: StartDistribution | Mapping[str, Any] | None) -> StartDistribution | None:
+        if start is None:
+            return None
+        if not isinstance(start, StartDistribution):
+            start = StartDistribution.from_mapping(start)
+        low, high = self._state_bounds()
+        free = [i for i in range(self.state_dim) if i not in self.derived_dims]
+        start.check(self.state_names, free, low, high, self.name)
+        return start
 
     def _extra_init_kwargs(self) -> dict[str, Any]:
         """Non-knob constructor arguments that :meth:`with_params` passes on (none here)."""
@@ -334,7 +369,8 @@ class Simulator(abc.ABC):
             generator: random generator (None uses torch's global generator).
 
         Returns:
-            Tensor of shape [n, state_dim] (or [*n, state_dim]) in :attr:`dtype`.
+            Tensor of shape [n, state_dim] (or [*n, state_dim]) in :attr:`dtype`, drawn from
+            :attr:`start` where one was given.
 
         Raises:
             ValueError: if ``n`` is not a non-negative int or tuple of them.
@@ -342,7 +378,23 @@ class Simulator(abc.ABC):
         shape = (n,) if isinstance(n, int) else tuple(n)
         if not all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in shape):
             raise ValueError(f"n must be a non-negative int or a tuple of them, got {n!r}")
-        return self._initial_state(torch.Size(shape), generator, self.dtype)
+        if self.start is None:
+            return self._initial_state(torch.Size(shape), generator, self.dtype)
+        state = self.start.sample(torch.Size(shape), self.state_names, self.state_dim, generator, torch.float64)
+        return self.complete_state(state).to(self.dtype)
+
+    def complete_state(self, state: torch.Tensor) -> torch.Tensor:
+        """Recomputes the derived coordinates (:attr:`derived_dims`) of ``state`` from the others.
+
+        Systems without derived coordinates return ``state`` unchanged.
+
+        Args:
+            state: tensor [..., state_dim].
+
+        Returns:
+            The state with consistent derived coordinates (a new tensor where any change).
+        """
+        return state
 
     def sample_state_space(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Draws n states spread over the state space S (for planners that fit V over S).

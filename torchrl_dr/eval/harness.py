@@ -50,7 +50,9 @@ from torchrl_dr.envs.simulator import Simulator
 
 __all__ = [
     "RESULT_COLUMNS",
+    "PAPER_TEXT",
     "EvalMethod",
+    "EvalProtocol",
     "Perturbation",
     "evaluation_sims",
     "rollout_returns",
@@ -66,10 +68,13 @@ __all__ = [
 #: columns of ``results.csv`` (one row per episode).
 RESULT_COLUMNS: tuple[str, ...] = (
     "method", "env", "perturbation", "value", "episode", "return", "seed", "queries",
-    "queries_per_step", "diverged",
+    "queries_per_step", "diverged", "protocol",
 )
 
 RANDOM_ACTION = "random_action"
+#: the evaluation protocol of the paper's text: the system's own start distribution at the training
+#: nominal (the ``protocol`` of rows that do not name one).
+PAPER_TEXT = "paper_text"
 
 
 @dataclass
@@ -123,6 +128,47 @@ class Perturbation:
             raise ValueError(
                 f"perturbation {self.name!r}: random-action probabilities must be in [0, 1], got {list(self.values)}"
             )
+
+
+@dataclass(frozen=True)
+class EvalProtocol:
+    """Where an evaluation's episodes start and which model is its nominal one.
+
+    The paper's text (:data:`PAPER_TEXT`, the default) starts every episode from the system's own
+    start distribution on the training nominal P^o. The authors' released code starts elsewhere
+    (Pendulum upright, Cartpole near upright) and evaluates Cartpole around another nominal
+    (l = 0.5, g = 9.8 against training's 0.6 and 9.82); relative perturbations are then taken
+    around that evaluation nominal.
+
+    Attributes:
+        name: the protocol's name (CSV ``protocol`` column).
+        start: an explicit start distribution, ``{coordinate: {uniform: [low, high]} |
+            {normal: [mean, std]}}`` (None or empty: the system's own).
+        nominal: knobs of the evaluation's nominal model (empty: the training nominal).
+    """
+
+    name: str = PAPER_TEXT
+    start: Mapping[str, Any] | None = None
+    nominal: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name or not all(c.isalnum() or c == "_" for c in self.name):
+            raise ValueError(f"protocol name {self.name!r}: expected a non-empty word of letters, digits and '_'")
+        if self.name == PAPER_TEXT and (self.start or self.nominal):
+            raise ValueError(f"protocol {PAPER_TEXT!r} evaluates from the system's own start at the training "
+                             f"nominal; got start={dict(self.start or {})!r}, nominal={dict(self.nominal)!r}: "
+                             "name the protocol that changes them")
+
+    def simulator(self, nominal: Simulator) -> Simulator:
+        """The evaluation's nominal simulator: ``nominal`` with this protocol's knobs and start.
+
+        Raises:
+            ValueError: naming the knob or coordinate, on an unknown knob, a non-physical value, or a
+                start distribution that does not fit the system (:meth:`Simulator.with_start`).
+        """
+        sim = nominal.with_params(**{str(k): float(v) for k, v in dict(self.nominal).items()}) if self.nominal \
+            else nominal
+        return sim.with_start(dict(self.start)) if self.start else sim
 
 
 def evaluation_sims(nominal: Simulator, pert: Perturbation) -> list[tuple[float, Simulator, float]]:
@@ -243,8 +289,12 @@ def evaluate(
     episodes: int = 20,
     seed: int = 0,
     progress: Callable[[str], None] | None = None,
+    protocol: str = PAPER_TEXT,
 ) -> list[dict[str, Any]]:
     """Evaluates every method on every perturbation value; one row per episode.
+
+    The episodes start from ``nominal``'s start distribution (its own, or the explicit one it was
+    built with: :meth:`~torchrl_dr.envs.simulator.Simulator.with_start`).
 
     Args:
         nominal: the nominal true simulator P^o.
@@ -253,6 +303,7 @@ def evaluate(
         episodes: episodes per point (20 in the paper).
         seed: seed of the evaluation streams (CSV ``seed`` column).
         progress: optional callable receiving one line per point.
+        protocol: the evaluation protocol's name (CSV ``protocol`` column).
 
     Returns:
         Rows with the keys :data:`RESULT_COLUMNS`.
@@ -278,7 +329,7 @@ def evaluate(
                         "method": method.label, "env": nominal.name, "perturbation": pert.name,
                         "value": value, "episode": i, "return": ret, "seed": seed,
                         "queries": method.queries + per_episode,
-                        "queries_per_step": per_step, "diverged": int(div),
+                        "queries_per_step": per_step, "diverged": int(div), "protocol": protocol,
                     })
                 if progress is not None:
                     progress(f"{method.label:>9s} {pert.name}={value:g}: mean return {returns.mean().item():.2f}")
@@ -449,8 +500,13 @@ def evaluate_env_sweeps(
     episodes: int = 20,
     seed: int = 0,
     progress: Callable[[str], None] | None = None,
+    protocol: str = PAPER_TEXT,
 ) -> list[dict[str, Any]]:
     """:func:`evaluate` for TorchRL envs built by knob factories; one row per episode.
+
+    The episodes start where each env's reset puts them; for the project's simulators an explicit
+    start distribution travels with the simulator the factory wraps (e.g.
+    ``lambda g: SimulatorEnv(sim.with_params(g=g))`` with ``sim = make_simulator(..., start=...)``).
 
     Every (method, value) point gets a fresh ``sweep.factory(value)`` seeded from (seed, sweep,
     value) only, so all methods see the same episodes (common random numbers). A return that is
@@ -464,6 +520,7 @@ def evaluate_env_sweeps(
         episodes: episodes per point.
         seed: seed of the evaluation streams (CSV ``seed`` column).
         progress: optional callable receiving one line per point.
+        protocol: the evaluation protocol's name (CSV ``protocol`` column).
 
     Returns:
         Rows with the keys :data:`RESULT_COLUMNS` (``queries_per_step`` per the cap H).
@@ -494,6 +551,7 @@ def evaluate_env_sweeps(
                         "value": value, "episode": i, "return": ret, "seed": seed,
                         "queries": method.queries + per_episode,
                         "queries_per_step": per_episode / max_steps, "diverged": int(not math.isfinite(ret)),
+                        "protocol": protocol,
                     })
                 if progress is not None:
                     progress(f"{method.label:>9s} {sweep.name}={value:g}: mean return {returns.mean().item():.2f}")
@@ -501,13 +559,17 @@ def evaluate_env_sweeps(
 
 
 def write_results(rows: Iterable[Mapping[str, Any]], path: Path | str) -> Path:
-    """Writes rows to ``results.csv`` (columns :data:`RESULT_COLUMNS`, floats with repr precision)."""
+    """Writes rows to ``results.csv`` (columns :data:`RESULT_COLUMNS`, floats with repr precision).
+
+    A row without ``protocol`` is written as :data:`PAPER_TEXT` (as :func:`read_results` reads it).
+    """
     path = Path(path)
     tmp = path.with_name(path.name + ".part")
     with open(tmp, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(RESULT_COLUMNS))
         writer.writeheader()
         for row in rows:
+            row = row if "protocol" in row else {**row, "protocol": PAPER_TEXT}
             missing = set(RESULT_COLUMNS) - set(row)
             if missing:
                 raise ValueError(f"result row lacks columns {sorted(missing)}")
@@ -519,12 +581,15 @@ def write_results(rows: Iterable[Mapping[str, Any]], path: Path | str) -> Path:
 def read_results(path: Path | str) -> list[dict[str, Any]]:
     """Reads ``results.csv`` back into typed rows.
 
+    Files written before a column existed read with its default: ``queries_per_step`` 0,
+    ``diverged`` 0, ``protocol`` :data:`PAPER_TEXT`.
+
     Raises:
         ValueError: if a required column is missing.
     """
     with open(path, newline="") as fh:
         reader = csv.DictReader(fh)
-        required = set(RESULT_COLUMNS) - {"queries_per_step", "diverged"}
+        required = set(RESULT_COLUMNS) - {"queries_per_step", "diverged", "protocol"}
         missing = required - set(reader.fieldnames or [])
         if missing:
             raise ValueError(f"{path}: missing columns {sorted(missing)}; expected {list(RESULT_COLUMNS)}")
@@ -536,5 +601,6 @@ def read_results(path: Path | str) -> list[dict[str, Any]]:
                 "seed": int(r["seed"]), "queries": int(r["queries"]),
                 "queries_per_step": float(r.get("queries_per_step") or 0.0),
                 "diverged": int(r.get("diverged") or 0),
+                "protocol": r.get("protocol") or PAPER_TEXT,
             })
     return rows

@@ -45,8 +45,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from torchrl_dr import registry
-from torchrl_dr.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, dataset_key, offline_method_key,
-                               perturbation_configs, validate)
+from torchrl_dr.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, dataset_key, eval_key,
+                               eval_protocol, offline_method_key, perturbation_configs, validate)
 from torchrl_dr.envs import PlanningSimulatorEnv, SimulatorEnv
 from torchrl_dr.eval.harness import EvalMethod, Perturbation
 from torchrl_dr.eval.report import make_report
@@ -424,11 +424,12 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     # ---------------------------------------------------------------- 6. evaluation + report
     perts = [Perturbation(name=k, knob=p.knob, values=list(p["values"]), mode=p.mode, fixed=dict(p.fixed))
              for k, p in perturbation_configs(cfg).items()]
-    eval_key = {"methods": [[e.label, e.queries] for e in methods],
-                "upstream": sorted(a["artefact"] for a in store.entries), "eval": _plain(cfg.eval), **common_key,
-                **on_dev, **({"acting": acting} if acting else {})}
-    ev = store.run("evaluation", eval_key, stages.evaluation_stage(
-        nominal, methods, perts, stages.EvaluationStageConfig.from_config(cfg), log))
+    evaluation_key = {"methods": [[e.label, e.queries] for e in methods],
+                      "upstream": sorted(a["artefact"] for a in store.entries), "eval": eval_key(_plain(cfg.eval)),
+                      **common_key, **on_dev, **({"acting": acting} if acting else {})}
+    # the protocol's nominal model and start (training, data and MPC's planning model stay on env)
+    ev = store.run("evaluation", evaluation_key, stages.evaluation_stage(
+        eval_protocol(cfg).simulator(nominal), methods, perts, stages.EvaluationStageConfig.from_config(cfg), log))
     results = run_dir / "results.csv"
     shutil.copyfile(ev.path / "results.csv", results)
     report = make_report(results, run_dir, plots=bool(cfg.eval.plot), echo=True)

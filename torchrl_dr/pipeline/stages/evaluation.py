@@ -17,7 +17,7 @@ from omegaconf import DictConfig
 from tensordict.nn import TensorDictModule
 
 from torchrl_dr.envs.simulator import Simulator
-from torchrl_dr.eval.harness import EvalMethod, Perturbation, evaluate, write_results
+from torchrl_dr.eval.harness import PAPER_TEXT, EvalMethod, Perturbation, evaluate, write_results
 from torchrl_dr.pipeline.stages.common import StageFn, stage_seed
 
 __all__ = ["EvaluationStageConfig", "evaluation_stage", "zero_action_policy"]
@@ -32,16 +32,19 @@ class EvaluationStageConfig:
         seed: master seed of the run (episodes' initial states; torch's global generator is
             seeded with ``stage_seed(seed, "eval")``).
         progress: send progress lines to the stage's ``log``.
+        protocol: the evaluation protocol's name (``eval.protocol``, the CSV ``protocol`` column).
     """
 
     episodes: int
     seed: int
     progress: bool = False
+    protocol: str = PAPER_TEXT
 
     @classmethod
     def from_config(cls, cfg: DictConfig) -> "EvaluationStageConfig":
         """The stage's settings from the root config."""
-        return cls(episodes=int(cfg.eval.episodes), seed=int(cfg.seed), progress=bool(cfg.progress))
+        return cls(episodes=int(cfg.eval.episodes), seed=int(cfg.seed), progress=bool(cfg.progress),
+                   protocol=str(cfg.eval.get("protocol", PAPER_TEXT)))
 
 
 def evaluation_stage(nominal: Simulator, methods: Sequence[EvalMethod], perturbations: Sequence[Perturbation],
@@ -49,7 +52,8 @@ def evaluation_stage(nominal: Simulator, methods: Sequence[EvalMethod], perturba
     """Stage: evaluates ``methods`` on every value of every perturbation; writes ``results.csv``.
 
     Args:
-        nominal: the nominal simulator P^o (the perturbations change its knobs).
+        nominal: the evaluation's nominal simulator (the perturbations change its knobs; its start
+            distribution starts the episodes).
         methods: the policies with their query counts.
         perturbations: the sweeps.
         config: the stage's settings.
@@ -62,7 +66,7 @@ def evaluation_stage(nominal: Simulator, methods: Sequence[EvalMethod], perturba
     def run(out: Path, work: Path) -> dict[str, Any]:
         torch.manual_seed(stage_seed(config.seed, "eval"))
         rows = evaluate(nominal, list(methods), list(perturbations), episodes=config.episodes, seed=config.seed,
-                        progress=log if config.progress else None)
+                        progress=log if config.progress else None, protocol=config.protocol)
         write_results(rows, out / "results.csv")
         return {"rows": len(rows)}
 
