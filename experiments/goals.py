@@ -3,7 +3,7 @@ the per-seed mean return at nominal, over the whole grid, and over the large per
 
 Usage: ``python experiments/goals.py <env> [<env> ...]`` (prints Markdown).
 
-Large perturbations (fixed before any run, as in results/REPORT.md): Pendulum lengths +60 %…+100 %;
+Large perturbations (fixed before any run; experiments/report.py holds the definition the report uses): Pendulum lengths +60 %…+100 %;
 Cartpole force +200/+250/+300 % and gravity -100/+75/+100 %; Reacher stiffness 80–100;
 Pendulum random action e >= 0.6.
 """
@@ -17,13 +17,12 @@ from collections import defaultdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from report import LARGE_PAPER_TEXT  # noqa: E402
 from torchrl_dr.eval.stats import mean_se, method_sort_key  # noqa: E402
 
 NOMINAL = {"length": 0.0, "force_mag": 0.0, "gravity": 0.0, "random_action": 0.0,
            "stiffness_springref50": 0.0, "stiffness_springref100": 0.0}
-LARGE = {"length": (0.6, 0.7, 0.8, 0.9, 1.0), "force_mag": (2.0, 2.5, 3.0), "gravity": (-1.0, 0.75, 1.0),
-         "random_action": (0.6, 0.7, 0.8, 0.9, 1.0),
-         "stiffness_springref50": (80.0, 90.0, 100.0), "stiffness_springref100": (80.0, 90.0, 100.0)}
+LARGE = LARGE_PAPER_TEXT
 
 
 def table(env: str) -> str:

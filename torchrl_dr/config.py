@@ -593,7 +593,7 @@ class EvalConfig:
         policy_samples: candidate actions the offline methods' BCQ policy decodes per state,
             perturbs and ranks by Q_1 (the argmax is the action). The released RFQI
             ``select_action`` uses 100; 10 here by default (10x cheaper evaluation, see
-            results/REPORT.md for the measured difference).
+            the research log, notes/2026-12-23-report-log.md, for the measured difference).
         zero_action: also evaluate the do-nothing reference (the action at the centre of the
             action box, 0 queries), whatever ``methods`` holds.
         protocol: the evaluation protocol's name, the CSV ``protocol`` column: ``paper_text`` (the

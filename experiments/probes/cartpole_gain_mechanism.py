@@ -7,7 +7,7 @@ Reloads both actor-critic planners of every seed and rolls them out from 20 own 
 seed 123) on the true Cartpole at force +0 %, +100 % and +200 %. Prints the mean return, the mean
 |action| (the fraction of the force magnitude used), the fraction of steps at the saturated
 action (|a| > 0.95), and the fraction of steps with the tip near upright (reward above -0.5).
-Numbers quoted in results/REPORT.md. The starts differ from the harness's, so the returns differ
+Numbers quoted in the research log (notes/2026-12-23-report-log.md). The starts differ from the harness's, so the returns differ
 from results.csv's.
 """
 import json

@@ -5,7 +5,7 @@ Usage: python experiments/probes/pendulum_delta_mechanism.py   (needs the finish
 
 Reloads both planners of every held-out seed and rolls them out from 20 own starts (generator
 seed 123) on the true pendulum at length +0 % and +100 %. Prints the mean return, the mean |torque|
-and the fraction of steps with cos(theta) > 0.95 (upright). Numbers quoted in results/REPORT.md.
+and the fraction of steps with cos(theta) > 0.95 (upright). Numbers quoted in the research log (notes/2026-12-23-report-log.md).
 The starts differ from the harness's, so the returns differ from results.csv's.
 """
 import glob
