@@ -6,7 +6,13 @@ object built from the run's own timing log (``timings.json``):
 
     {"experiment", "threads", "total_wall_s", "peak_rss_mb", "gradient_update_s",
      "outside_updates_fraction", "stages": {name: {"wall_s", "peak_rss_mb", "updates",
-     "updates_per_s", "queries"}}}
+     "updates_per_s", "queries"}},
+     "methods": {label: {"stages", "wall_s", "cpu_s", "peak_rss_mb", "true_queries", "lower_bound"}}}
+
+``methods`` is the cost table: per method of the run, the stages its result depends on
+(:func:`torchrl_dr.pipeline.costs.method_stages`), their summed wall and CPU seconds, the peak RSS
+among them and the true-simulator queries of its ``results.csv`` rows (training, data and, for
+MPC, planning while acting).
 
 ``outside_updates_fraction`` is the share of the stages' wall time not spent in gradient updates
 (MVR, data generation, evaluation, I/O). Usage:
@@ -25,6 +31,7 @@ the measurement, not instead of it.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import subprocess
@@ -32,13 +39,16 @@ import sys
 import tempfile
 from pathlib import Path
 from torchrl_dr.loggers import library_logs_to_stderr
+from torchrl_dr.pipeline.costs import method_costs
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def summarise(run_dir: Path) -> dict:
-    """The JSON summary of a finished run directory's ``timings.json``."""
+    """The JSON summary of a finished run directory's ``timings.json`` (and, per method, its ``results.csv``)."""
     t = json.loads((run_dir / "timings.json").read_text())
+    with open(run_dir / "results.csv", newline="") as fh:
+        methods = method_costs(t["stages"], csv.DictReader(fh))
     stages = {}
     for e in t["stages"]:
         entry = {"wall_s": round(e["wall_s"], 2), "cpu_s": round(e.get("cpu_s", 0.0), 2),
@@ -57,6 +67,7 @@ def summarise(run_dir: Path) -> dict:
         "gradient_update_s": round(t["gradient_update_s"], 1),
         "outside_updates_fraction": round(t["outside_updates_fraction"], 4),
         "stages": stages,
+        "methods": methods,
     }
 
 
@@ -87,8 +98,14 @@ def extrapolate(summary: dict, scale: float) -> dict:
         wall += e["wall_s"] * f
         cpu += e.get("cpu_s", 0.0) * f
         upd += e.get("update_s", 0.0) * f
+    by_stage = {e["artefact"]: e for e in json.loads((Path(summary["run_dir"]) / "timings.json").read_text())["stages"]}
+    scaled = {a: {**e, "wall_s": e["wall_s"] / scale, "cpu_s": e.get("cpu_s", 0.0) / scale}
+              if e["stage"].startswith(SCALED_STAGES) else e for a, e in by_stage.items()}
+    with open(Path(summary["run_dir"]) / "results.csv", newline="") as fh:
+        methods = method_costs(scaled.values(), csv.DictReader(fh))
     return {"stages_wall_s": round(wall, 1), "stages_cpu_s": round(cpu, 1), "gradient_update_s": round(upd, 1),
-            "outside_updates_fraction": round(1.0 - upd / wall, 4) if wall else None}
+            "outside_updates_fraction": round(1.0 - upd / wall, 4) if wall else None,
+            "methods": {m: {k: c[k] for k in ("wall_s", "cpu_s", "true_queries")} for m, c in methods.items()}}
 
 
 def main() -> None:

@@ -42,6 +42,7 @@ import archive  # noqa: E402
 from aggregate import read_csv  # noqa: E402
 
 from torchrl_dr.eval.stats import mean_se, method_sort_key  # noqa: E402
+from torchrl_dr.pipeline.costs import method_costs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 REPORT = ROOT / "results" / "REPORT.md"
@@ -148,47 +149,30 @@ def load(env: str) -> Scores:
 
 
 # ------------------------------------------------------------------ costs (from the archived timings)
-def chain(method: str) -> tuple[str, ...]:
-    """The stages (timings.json names) a method's result depends on."""
-    base = method.split(" [")[0]
-    return {"MVR+RFVI": ("mvr", "planner_mvr_rfvi"), "MVR+FVI": ("mvr", "planner_mvr_fvi"),
-            "MVR+RFQI": ("mvr", "behavior_model", "dataset_model", "offline_mvr_rfqi"),
-            "MVR+FQI": ("mvr", "behavior_model", "dataset_model", "offline_mvr_fqi"),
-            "RFQI": ("baseline_true", "dataset_simulator", "offline_rfqi"),
-            "FQI": ("baseline_true", "dataset_simulator", "offline_fqi"),
-            "SAC": ("baseline_true",)}.get(base, ())
-
-
 def cpu_costs(env: str) -> dict[str, tuple[float, bool]]:
-    """method -> (mean over its runs of the CPU seconds of its stages, whether some stage's cost is unknown).
+    """method -> (mean over its archived runs of the CPU seconds of its stages, whether it is a lower bound).
 
-    Each stage is counted at the CPU seconds of the run that computed it (a stacked group records
-    its whole cost in its first run, so the mean over seeds splits it). A stage computed by no
-    archived run is left out, and the cost is then a lower bound.
+    Each stage is counted at the CPU seconds of the run that computed it
+    (:func:`torchrl_dr.pipeline.costs.method_costs`); a stacked group records its whole cost in its
+    first run, so the mean over seeds splits it.
     """
     members = archive.read(ROOT / "results" / "archive" / f"{env}.tar.xz")
-    computed: dict[str, float] = {}
-    runs = []
-    for name, data in members.items():
+    runs, computed = [], {}
+    for name, data in sorted(members.items()):
         if name.endswith("timings.json"):
             stages = json.loads(data).get("stages", [])
-            for st in stages:
-                if not st.get("skipped") and st.get("artefact"):
-                    computed[st["artefact"]] = float(st["cpu_s"])
+            computed.update({e["artefact"]: e for e in stages if not e.get("skipped") and e.get("artefact")})
             results = name[: -len("timings.json")] + "results.csv"
             if results in members:
-                methods = {r["method"] for r in csv.DictReader(members[results].decode().splitlines())}
-                runs.append((methods, stages))
+                runs.append((stages, list(csv.DictReader(members[results].decode().splitlines()))))
     per: dict[str, list[float]] = defaultdict(list)
-    unknown: dict[str, bool] = defaultdict(bool)
-    for methods, stages in runs:
-        for m in methods:
-            want = chain(m)
-            arts = {st["artefact"] for st in stages if st.get("stage") in want and st.get("artefact")}
-            if want and arts:
-                per[m].append(math.fsum(computed.get(a, 0.0) for a in arts))
-                unknown[m] |= not all(a in computed for a in arts)
-    return {m: (math.fsum(v) / len(v), unknown[m]) for m, v in per.items()}
+    bound: dict[str, bool] = defaultdict(bool)
+    for stages, rows in runs:
+        for label, c in method_costs(stages, rows, computed).items():
+            if c["stages"]:
+                per[label].append(c["cpu_s"])
+                bound[label] |= c["lower_bound"]
+    return {m: (math.fsum(v) / len(v), bound[m]) for m, v in per.items()}
 
 
 # ------------------------------------------------------------------ formatting

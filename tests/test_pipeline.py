@@ -122,6 +122,22 @@ def test_protocol_switch_reruns_only_the_evaluation(smoke, tmp_path):
     assert (tmp_path / "run" / "report.md").stat().st_size > 0
 
 
+def test_cost_benchmark_prints_one_json_object_with_every_method(smoke):
+    run_dir, _ = smoke
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_pipeline.py"), "--from-run", str(run_dir)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout)  # exactly one JSON object: json.loads refuses trailing text
+    methods = {r["method"] for r in _rows(run_dir / "results.csv")}
+    assert set(out["methods"]) == methods
+    stage_cpu = {name: e["cpu_s"] for name, e in out["stages"].items()}
+    rfqi = out["methods"]["MVR+RFQI"]
+    assert rfqi["stages"] == ["behavior_model", "dataset_model", "mvr", "offline_mvr_rfqi"]
+    assert rfqi["true_queries"] == 20 and out["methods"]["SAC"]["true_queries"] == 100
+    assert rfqi["cpu_s"] >= stage_cpu["offline_mvr_rfqi"] > 0 and not rfqi["lower_bound"]
+    assert out["methods"]["zero-action"]["stages"] == [] and out["methods"]["zero-action"]["cpu_s"] == 0
+
+
 def test_model_horizon_trains_mvr_fqi_through_the_model_env(smoke, tmp_path):
     run_dir, _ = smoke
     proc = _run(["experiment=smoke", f"hydra.run.dir={tmp_path / 'run'}", f"artefact_dir={run_dir / 'artefacts'}",
