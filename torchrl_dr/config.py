@@ -183,6 +183,12 @@ class MPCConfig:
 
     Defaults: the iCEM settings the paper reused for Cartpole (30 samples, horizon 15,
     6 elites, 5 iterations: 30 * 5 * 15 = 2250 model queries per step).
+
+    Attributes:
+        num_candidates: action sequences sampled per CEM iteration.
+        planning_horizon: length of each sequence (steps).
+        top_k: elites the sampling distribution is refitted to.
+        optim_steps: CEM iterations per step.
     """
 
     num_candidates: int = 30
@@ -602,9 +608,11 @@ class EvalConfig:
             released evaluation, ``eval=<system>_released``).
         start: an explicit start distribution of the episodes, one entry per state coordinate
             (``Simulator.state_names``; derived ones excluded): ``{uniform: [low, high]}`` or
-            ``{normal: [mean, std]}``. Empty (the default): the system's own.
+            ``{normal: [mean, std]}``. Empty (the default): the system's own. On the command line a
+            whole mapping is given with ``+``: ``+eval.start={theta: {uniform: [-0.05, 0.05]}, ...}``.
         nominal: knobs of the evaluation's nominal model (e.g. Cartpole ``{pole_length: 0.5,
-            g: 9.8}``); relative perturbations are taken around it. Empty: the training nominal.
+            g: 9.8}``; ``+eval.nominal={...}`` on the command line); relative perturbations are taken
+            around it. Empty: the training nominal.
             Training, data and MPC's planning model stay on ``env``.
     """
 
