@@ -8,7 +8,7 @@ values, and evaluates every candidate set on ``--test-points`` held-out uniform 
 mean negative log predictive density (NLPD, noise included).
 
 Prints one JSON object with the metrics of ``shipped``, ``fit_from_shipped``, ``fit_from_ones`` and
-the fitted values (paste the better set into ``torchrl_dr/models/hyperparams.py``).
+the fitted values (paste the better set into ``torchrl_dr/gp_hyperparams.py``).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=0.05)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--init", nargs="+", default=["shipped", "ones"],
-                        help="starting points: shipped, ones, or a name in torchrl_dr.models.hyperparams "
+                        help="starting points: shipped, ones, or a name in torchrl_dr.gp_hyperparams "
                              "(e.g. REACHER_FIT)")
     parser.add_argument("--outputs", nargs="+", type=int, default=None,
                         help="fit only these outputs (the others keep the starting values)")
@@ -78,7 +78,7 @@ def main() -> None:
     out: dict = {"system": args.system, "fit_points": args.fit_points, "test_points": args.test_points,
                  "iterations": args.iterations, "outputs": args.outputs,
                  "shipped": evaluate(sim, shipped, train, test)}
-    from torchrl_dr.models import hyperparams as hp_module
+    from torchrl_dr import gp_hyperparams as hp_module
 
     do = ref.output_dim
     outs = list(range(do)) if args.outputs is None else args.outputs

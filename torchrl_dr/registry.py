@@ -8,7 +8,7 @@ simulators at import time: entries name their classes by dotted path and resolve
 
 Adding a simulator: one module ``torchrl_dr/envs/<name>.py`` with a
 :class:`~torchrl_dr.envs.Simulator` subclass, one :class:`System` entry in :data:`SYSTEMS` (its GP
-hyperparameters inline or as a key of :data:`torchrl_dr.models.hyperparams.HYPERPARAMS`), and its
+hyperparameters inline or as a key of :data:`torchrl_dr.gp_hyperparams.HYPERPARAMS`), and its
 conf files (``torchrl_dr/conf/env/<name>.yaml``, ``algo/``, ``eval/``, ``experiment/``); see
 docs/CONTRACTS.md, "Adding a simulator".
 
@@ -28,6 +28,8 @@ import importlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
+
+from torchrl_dr.gp_hyperparams import HYPERPARAMS
 
 __all__ = [
     "System",
@@ -70,7 +72,7 @@ class System:
         experiment: its conf ``experiment`` preset (``torchrl_dr/conf/experiment/<name>.yaml``).
         eval_configs: its conf ``eval`` groups (the paper's perturbation grids).
         hyperparams: its GP hyperparameters: a key of
-            :data:`torchrl_dr.models.hyperparams.HYPERPARAMS` ("" = ``name``), or the mapping itself
+            :data:`torchrl_dr.gp_hyperparams.HYPERPARAMS` ("" = ``name``), or the mapping itself
             (``lengthscales`` [ds][ds + da], ``signal_std`` [ds], ``noise_std``), so that a new
             system needs no other file.
     """
@@ -98,8 +100,6 @@ class System:
         if isinstance(self.hyperparams, Mapping):
             hp = self.hyperparams
         else:
-            from torchrl_dr.models.hyperparams import HYPERPARAMS
-
             hp = HYPERPARAMS[self.hyperparams or self.name]
         return {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in hp.items()}
 

@@ -3,7 +3,7 @@
 its hyperparameters and its composition as a TorchRL ``WorldModel``."""
 
 from torchrl_dr.models.gp import GPDynamicsModel, wrap_angle
-from torchrl_dr.models.hyperparams import HYPERPARAMS
+from torchrl_dr.gp_hyperparams import HYPERPARAMS
 from torchrl_dr.models.transition import DeltaTransitionModel
 from torchrl_dr.models.world_model import KnownReward, gp_world_model, identity_encoder
 
