@@ -14,7 +14,7 @@ their value estimator.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -24,10 +24,16 @@ from torch import Tensor, nn
 from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.objectives.value.advantages import ValueEstimatorBase
 
-if TYPE_CHECKING:
-    from torchrl_dr.objectives.fqi import FQILoss
+__all__ = ["resolve_spaces", "spec_bounds", "TensorDictCall", "as_network", "BackupEstimator", "BackupLoss"]
 
-__all__ = ["resolve_spaces", "spec_bounds", "TensorDictCall", "as_network", "BackupEstimator"]
+
+class BackupLoss(Protocol):
+    """What :class:`BackupEstimator` reads of its loss (``FQILoss`` and ``RFQILoss`` are such losses)."""
+
+    gamma: float
+
+    def backup_target(self, tensordict: TensorDictBase) -> Tensor:
+        """The loss's (robust) TD0 target of every transition, [*batch]."""
 
 
 def _leaf_spec(spec: TensorSpec, key: NestedKey, what: str) -> TensorSpec:
@@ -193,12 +199,12 @@ class BackupEstimator(ValueEstimatorBase):
     def value_network(self) -> None:  # the critics live in the loss
         return None
 
-    def __init__(self, loss: FQILoss) -> None:
+    def __init__(self, loss: BackupLoss) -> None:
         super().__init__(value_network=None)
         self.__dict__["_loss"] = loss  # not a submodule: the loss owns the estimator, not the reverse
 
     @property
-    def loss(self) -> FQILoss:
+    def loss(self) -> BackupLoss:
         """The loss whose backup this estimates."""
         return self.__dict__["_loss"]
 
