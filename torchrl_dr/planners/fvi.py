@@ -89,12 +89,13 @@ from torchrl_dr.angles import wrap_angle
 from torchrl_dr.checkpointing import load_tensors, save_atomic, tensors_to
 from torchrl_dr.data.keys import wants_history
 from torchrl_dr.objectives.functional import DIVERGENCES, check_rho, worst_case_expectation
+from torchrl_dr.planners.model_sets import delta_factors, gain_factors
+from torchrl_dr.planners.policies import RobustGreedyPolicy
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, ValueFunction
 
 if TYPE_CHECKING:
     from torchrl_dr.envs.simulator import Simulator
     from torchrl_dr.models.gp import GPDynamicsModel
-    from torchrl_dr.planners.policies import RobustGreedyPolicy
 
 __all__ = [
     "TARGETS",
@@ -134,42 +135,6 @@ def action_grid(low: Sequence[float] | torch.Tensor, high: Sequence[float] | tor
         raise ValueError(f"num must be >= 2, got {num}")
     axes = [torch.linspace(float(lo), float(hi), num, dtype=_DTYPE) for lo, hi in zip(low, high)]
     return torch.cartesian_prod(*axes).reshape(-1, low.numel())
-
-
-def delta_factors(ds: int, rho: float | torch.Tensor) -> torch.Tensor:
-    """The adversary's per-dimension factors of the ``"delta"`` target, [..., 2 ds + 3, ds].
-
-    The vertices {1, 1 + rho e_i, 1 - rho e_i (i < ds), 1 + rho 1, 1 - rho 1} of the box
-    [1 - rho, 1 + rho]^ds: the nominal change, each dimension alone scaled up / down, and all of
-    them together.
-
-    Args:
-        ds: state dimension (>= 1).
-        rho: the radius, a float or a tensor [...] of per-(s, a) radii, in (0, 1].
-
-    Returns:
-        The factors (float64); row 0 is the nominal (all ones).
-    """
-    if ds < 1:
-        raise ValueError(f"ds must be >= 1, got {ds}")
-    eye = torch.eye(ds, dtype=_DTYPE)
-    ones = torch.ones(1, ds, dtype=_DTYPE)
-    dirs = torch.cat([torch.zeros(1, ds, dtype=_DTYPE), eye, -eye, ones, -ones])  # [2 ds + 3, ds]
-    rho_t = torch.as_tensor(rho, dtype=_DTYPE)
-    return 1.0 + rho_t[..., None, None] * dirs
-
-
-def gain_factors(rho: float | torch.Tensor) -> torch.Tensor:
-    """The adversary's actuator gains of the ``"gain"`` target, [..., 3]: {1, 1 + rho, 1 - rho}.
-
-    Args:
-        rho: the radius, a float or a tensor [...] of per-(s, a) radii, in (0, 1].
-
-    Returns:
-        The gains (float64); entry 0 is the nominal (1).
-    """
-    rho_t = torch.as_tensor(rho, dtype=_DTYPE)
-    return 1.0 + rho_t[..., None] * torch.tensor([0.0, 1.0, -1.0], dtype=_DTYPE)
 
 
 def uniform_state_sampler(
@@ -593,8 +558,7 @@ class RobustFittedValueIteration:
         if n_pol == 0:
             return uniform
         if self._visited is None or iteration % self.policy_refresh_every == 0:
-            from torchrl_dr.planners.policies import RobustGreedyPolicy
-
+        
             greedy = RobustGreedyPolicy(self, seed=int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
             init = self.initial_state_sampler(self.policy_rollouts, generator).to(self.device, _DTYPE)
             self._visited = self.rollout(greedy, init, self.horizon)[0].reshape(-1, init.shape[-1])
@@ -669,8 +633,7 @@ class RobustFittedValueIteration:
 
     def policy(self, num_samples: int | None = None, seed: int = 0) -> RobustGreedyPolicy:
         """The greedy one-step robust lookahead policy pi(s) = argmax_a Q(s, a) on the model."""
-        from torchrl_dr.planners.policies import RobustGreedyPolicy
-
+    
         return RobustGreedyPolicy(self, num_samples=num_samples, seed=seed)
 
 

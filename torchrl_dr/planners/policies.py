@@ -24,15 +24,40 @@ planner elsewhere, :func:`torchrl_dr.modules.on_device` moves the TensorDict ent
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Protocol
+
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from torchrl_dr.planners.fvi import RobustFittedValueIteration, delta_factors
+from torchrl_dr.planners.model_sets import delta_factors
 
-__all__ = ["RobustGreedyPolicy", "ModelCEMPolicy", "as_tensordict_policy"]
+__all__ = ["RobustGreedyPolicy", "ModelCEMPolicy", "as_tensordict_policy", "FittedPlanner"]
 
 _DTYPE = torch.float64
+
+
+class FittedPlanner(Protocol):
+    """What the policies read of a fitted planner (:class:`~torchrl_dr.planners.fvi.RobustFittedValueIteration`
+    is one): its action set, model, rewards in [0, 1], value V and robust Q."""
+
+    device: torch.device
+    actions: torch.Tensor
+    num_samples: int
+    noise_atoms: torch.Tensor | None
+    gamma: float
+    value: Callable[[torch.Tensor], torch.Tensor]
+    dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+    def q_values(self, states: torch.Tensor, generator: torch.Generator | None = None,
+                 noise: torch.Tensor | None = None, actions: torch.Tensor | None = None) -> torch.Tensor: ...
+
+    def step_mean(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+    def scaled_step(self, state: torch.Tensor, mean: torch.Tensor, factors: torch.Tensor) -> torch.Tensor: ...
+
+    def reward01(self, state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor) -> torch.Tensor: ...
 
 
 class RobustGreedyPolicy(nn.Module):
@@ -44,7 +69,7 @@ class RobustGreedyPolicy(nn.Module):
         seed: seed of the standardised draws (fixed once: same state, same action).
     """
 
-    def __init__(self, planner: RobustFittedValueIteration, num_samples: int | None = None, seed: int = 0) -> None:
+    def __init__(self, planner: FittedPlanner, num_samples: int | None = None, seed: int = 0) -> None:
         super().__init__()
         self.planner = planner
         self._k = planner.num_samples if num_samples is None else int(num_samples)
@@ -90,13 +115,13 @@ class ModelCEMPolicy(nn.Module):
         min_std: floor of the sampling std, as a fraction of the half box width.
         scenario_rho: ``None`` (rollouts on the nominal mean), or the radius rho in (0, 1] of the
             scenario set: each sequence is rolled under every factor row d of
-            :func:`~torchrl_dr.planners.fvi.delta_factors` (s_{t+1} = proj_S(s_t + d * (mu_n(s_t, a_t) - s_t)),
+            :func:`~torchrl_dr.planners.model_sets.delta_factors` (s_{t+1} = proj_S(s_t + d * (mu_n(s_t, a_t) - s_t)),
             the same d at every step) and scored by the minimum over the 2 ds + 3 members. This is
             min over a finite model set of the return, the set of the ``"delta"`` target held fixed
             along the rollout; it costs 2 ds + 3 times the nominal rollouts.
     """
 
-    def __init__(self, planner: RobustFittedValueIteration, horizon: int = 15, num_candidates: int = 30,
+    def __init__(self, planner: FittedPlanner, horizon: int = 15, num_candidates: int = 30,
                  top_k: int = 6, iterations: int = 5, seed: int = 0, min_std: float = 0.05,
                  scenario_rho: float | None = None) -> None:
         super().__init__()
