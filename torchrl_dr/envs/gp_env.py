@@ -31,8 +31,8 @@ from torchrl.data.tensor_specs import Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
 from torchrl_dr.envs._stateless import StatelessSimulatorEnvMixin
+from torchrl_dr.envs.model_interface import GaussianDeltaModel
 from torchrl_dr.envs.simulator import Simulator
-from torchrl_dr.models.gp import GPDynamicsModel
 
 __all__ = ["GPModelEnv"]
 
@@ -42,8 +42,8 @@ _MODES = ("mean", "sample")
 class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
     """Stateless, batch-unlocked :class:`~torchrl.envs.model_based.ModelBasedEnvBase` on a learned model.
 
-    The world model is the GP (:class:`~torchrl_dr.models.GPDynamicsModel`, with the fast paths
-    below) or any TensorDict module that reads ``observation`` / ``action`` and writes
+    The world model is a :class:`~torchrl_dr.envs.model_interface.GaussianDeltaModel` such as the
+    GP (:class:`~torchrl_dr.models.GPDynamicsModel`, with the fast paths below) or any TensorDict module that reads ``observation`` / ``action`` and writes
     ``("next", "observation")``, e.g. a :class:`torchrl.modules.WorldModel` such as
     :func:`torchrl_dr.models.gp_world_model`; ``_step`` calls ``world_model(td)`` on it. Such a
     general world model is used as a deterministic model (``mode="mean"``, no K samples); its
@@ -90,7 +90,7 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
 
     def __init__(
         self,
-        model: GPDynamicsModel | TensorDictModuleBase,
+        model: GaussianDeltaModel | TensorDictModuleBase,
         simulator: Simulator,
         *,
         mode: str = "mean",
@@ -113,7 +113,7 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
             raise ValueError(f"model_std_scale={model_std_scale!r} scales sigma_n, which only enters with "
                              "include_model_std=True")
         self.model_std_scale = float(model_std_scale)
-        if not isinstance(model, GPDynamicsModel):
+        if not isinstance(model, GaussianDeltaModel):
             self._init_general(model, simulator, mode, num_samples, noise_std, include_model_std, project_to_state_box,
                                seed, device, batch_size)
             return
@@ -167,15 +167,15 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
     @property
     def is_gp(self) -> bool:
         """Whether the world model is the GP itself (the fast paths apply)."""
-        return isinstance(self.world_model, GPDynamicsModel)
+        return isinstance(self.world_model, GaussianDeltaModel)
 
     @classmethod
-    def from_simulator(cls, simulator: Simulator, model: GPDynamicsModel, **kwargs) -> "GPModelEnv":
+    def from_simulator(cls, simulator: Simulator, model: GaussianDeltaModel, **kwargs) -> "GPModelEnv":
         """Same as the constructor with the simulator first (for symmetry with the model's helper)."""
         return cls(model, simulator, **kwargs)
 
     @property
-    def model(self) -> GPDynamicsModel | TensorDictModuleBase:
+    def model(self) -> GaussianDeltaModel | TensorDictModuleBase:
         """The world model."""
         return self.world_model
 

@@ -25,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from torchrl_dr.envs.factory import make_simulator
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.registry import GYM_IDS, SYSTEMS
 
@@ -64,8 +65,6 @@ class SimulatorGymEnv(gym.Env):
         frameskip: int = 1,
         **params: Any,
     ) -> None:
-        from torchrl_dr.envs import make_simulator
-
         if render_mode is not None:
             raise ValueError(f"render_mode {render_mode!r} is not supported; expected None")
         if not isinstance(frameskip, int) or isinstance(frameskip, bool) or frameskip < 1:

@@ -42,6 +42,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 from torchrl_dr.angles import wrap_angle
+from torchrl_dr.envs.model_interface import GaussianDeltaModel
 from torchrl_dr.models.linalg import cholesky_with_jitter, solve_lower, solve_upper_t
 from torchrl_dr.models.transition import DTYPE as _DTYPE
 from torchrl_dr.models.transition import DeltaTransitionModel
@@ -56,7 +57,7 @@ if TYPE_CHECKING:
 __all__ = ["GPDynamicsModel", "wrap_angle", "solve_lower", "solve_upper_t", "cholesky_with_jitter"]
 
 
-class GPDynamicsModel(DeltaTransitionModel):
+class GPDynamicsModel(DeltaTransitionModel, GaussianDeltaModel):
     """Independent exact GPs per state dimension on the normalised state delta (f̂_n = μ_n).
 
     A :class:`tensordict.nn.TensorDictModuleBase`: reads ``in_keys`` (``observation`` [..., ds],
