@@ -27,6 +27,7 @@ from omegaconf import OmegaConf, open_dict
 from tensordict import TensorDict
 
 from torchrl_dr.config import METHOD_LABELS, RHO_RANGES, SINGLE_SAMPLE_DIVERGENCES, register_configs, validate
+from torchrl_dr.pipeline.stages import offline as _offline_stage  # noqa: F401  (adds the algo.loss_kwargs check to validate)
 
 CONF = str(Path(__file__).resolve().parent.parent / "torchrl_dr" / "conf")
 register_configs()

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from collections.abc import Mapping
+from collections.abc import Callable
 from typing import Any, Dict, List, Optional
 
 from torchrl_dr import registry
@@ -42,6 +43,7 @@ __all__ = [
     "LoggerConfig",
     "Config",
     "register_configs",
+    "register_check",
     "validate",
     "validate_device",
     "validate_offline_targets",
@@ -697,10 +699,8 @@ def register_configs() -> None:
         ("logger", LoggerConfig),
     ):
         cs.store(group=group, name=f"base_{group}", node=node)
-    # the default sweeper of config.yaml (also stored by its plugin module, hydra_plugins.torchrl_dr_sweeper)
-    from torchrl_dr.sweeps import VectorizedSweeperConf
-
-    cs.store(group="hydra/sweeper", name="vectorized", node=VectorizedSweeperConf, provider="torchrl_dr")
+    # the default sweeper of config.yaml, ``hydra/sweeper/vectorized``, is stored by the sweeper's
+    # side: torchrl_dr.sweeps.register_sweeper_config (called by torchrl_dr.conf and the plugin)
 
 
 # Values the stages check (kept next to the schema so the config test can see them).
@@ -752,7 +752,9 @@ def validate(cfg: Any) -> None:
       ``sim.params`` (plus ``random_action``), and every swept value giving a physical
       simulator (e.g. a relative length change p <= -1 is rejected);
     * ``eval.methods`` against the labels of the run, and that something is left to evaluate;
-    * ``algo.loss_kwargs`` against the loss constructors of the enabled methods;
+    * the checks higher layers add with :func:`register_check` (the offline stage,
+      :mod:`torchrl_dr.pipeline.stages.offline`, adds ``algo.loss_kwargs`` against the loss
+      constructors of the enabled methods);
     * ``device`` names a device torch can use here (:func:`validate_device`);
     * ``vectorize`` names keys of :data:`VECTORIZABLE_KEYS` only (:func:`validate_vectorize`).
 
@@ -777,7 +779,29 @@ def validate(cfg: Any) -> None:
     _validate_perturbations(cfg)
     _validate_eval_methods(cfg)
     validate_offline_targets(cfg)
-    _validate_loss_kwargs(cfg)
+    for check in _REGISTERED_CHECKS:
+        check(cfg)
+
+
+#: checks added to :func:`validate` by the layers above the schema (:func:`register_check`), run
+#: after the schema's own checks, in registration order.
+_REGISTERED_CHECKS: List[Callable[[Any], None]] = []
+
+
+def register_check(check: Callable[[Any], None]) -> None:
+    """Adds ``check(cfg)`` to :func:`validate` (once; registering it again changes nothing).
+
+    A check that needs code above the schema (building a loss, say) lives with that code and
+    registers itself when its module is imported, so this module imports nothing above it.
+
+    Args:
+        check: called with the composed config (a DictConfig); raises ``ValueError`` naming the
+            offending key, its value and what was expected.
+    """
+    if not callable(check):
+        raise ValueError(f"check must be callable, got {check!r}")
+    if check not in _REGISTERED_CHECKS:
+        _REGISTERED_CHECKS.append(check)
 
 
 #: keys a sweep may vectorize (``vectorize=[...]``): values that change no shape and no code
@@ -1065,35 +1089,6 @@ def _validate_eval_methods(cfg: Any) -> None:
     if not wanted & set(runnable) and not cfg.eval.zero_action:
         raise ValueError(f"eval.methods={sorted(wanted)} leaves no method to evaluate: enabled methods are "
                          f"{runnable}")
-
-
-def _validate_loss_kwargs(cfg: Any) -> None:
-    """Builds the loss of every method the run trains (cheap: small networks, no data)."""
-    from omegaconf import OmegaConf
-
-    from torchrl_dr.pipeline.stages.offline import build_loss
-
-    def plain(node: Any) -> Any:
-        return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
-
-    labels = [METHOD_LABELS[k] for k in METHOD_LABELS] + [_online_label(cfg)]
-    wanted = set(cfg.eval.methods) if len(cfg.eval.methods) > 0 else set(labels)
-    algo = {k: plain(v) for k, v in dict(plain(cfg.algo)).items() if k not in METHOD_LABELS and k not in PLANNER_LABELS}
-    env_cfg = plain(cfg.env)
-    built = set()
-    for key in METHOD_LABELS:
-        m = plain(getattr(cfg.algo, key))
-        if not (m["enabled"] and METHOD_LABELS[key] in wanted):
-            continue
-        kind = (bool(m["robust"]), m["divergence"], float(m["rho"]), int(m["k_samples"]) > 0) if m["robust"] else (False,)
-        if kind in built:
-            continue
-        built.add(kind)
-        try:
-            build_loss(m, algo, env_cfg, 0)
-        except (ValueError, TypeError) as err:
-            raise ValueError(f"algo.loss_kwargs={algo.get('loss_kwargs')!r} is not accepted by the loss of algo.{key} "
-                             f"(robust={m['robust']}): {err}") from None
 
 
 def _validate_planners(cfg: Any, choice: Any, positive: Any) -> None:

@@ -39,7 +39,8 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.utils import JobReturn
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-__all__ = ["VectorizedSweepMixin", "VectorizedSweeperConf", "encode_group", "decode_group", "group_members", "run_group_job"]
+__all__ = ["VectorizedSweepMixin", "VectorizedSweeperConf", "register_sweeper_config", "encode_group", "decode_group",
+           "group_members", "run_group_job"]
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +62,19 @@ class VectorizedSweeperConf:
     max_batch_size: Optional[int] = None
     params: Optional[Dict[str, str]] = None
     group: str = ""
+
+
+def register_sweeper_config() -> None:
+    """Stores :class:`VectorizedSweeperConf` in hydra's ``ConfigStore`` as ``hydra/sweeper/vectorized``.
+
+    Called by the plugin module (``hydra_plugins.torchrl_dr_sweeper``, which hydra imports on
+    start) and by :mod:`torchrl_dr.conf`, so the default sweeper of ``torchrl_dr/conf/config.yaml``
+    is known wherever the schemas are.
+    """
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(group="hydra/sweeper", name="vectorized", node=VectorizedSweeperConf,
+                                 provider="torchrl_dr")
 
 
 def _key(override: str) -> str:

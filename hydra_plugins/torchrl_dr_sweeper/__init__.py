@@ -6,9 +6,8 @@ torchrl_dr wheel) and instantiates plugin classes defined in that package only; 
 """
 
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-from hydra.core.config_store import ConfigStore
 
-from torchrl_dr.sweeps import VectorizedSweeperConf, VectorizedSweepMixin
+from torchrl_dr.sweeps import VectorizedSweeperConf, VectorizedSweepMixin, register_sweeper_config
 
 __all__ = ["VectorizedSweeper", "VectorizedSweeperConf"]
 
@@ -17,5 +16,4 @@ class VectorizedSweeper(VectorizedSweepMixin, BasicSweeper):
     """Hydra's basic sweeper; with ``vectorize=[...]`` the jobs differing only in those keys run as one job."""
 
 
-ConfigStore.instance().store(group="hydra/sweeper", name="vectorized", node=VectorizedSweeperConf,
-                             provider="torchrl_dr")
+register_sweeper_config()

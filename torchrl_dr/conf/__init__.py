@@ -1,8 +1,9 @@
 """The hydra configs of ``python -m torchrl_dr.run``, shipped inside the package.
 
 Importing this package registers the structured schemas (:func:`torchrl_dr.config.register_configs`:
-``base_config`` and ``<group>/base_<group>``) in hydra's ``ConfigStore``, which the yaml files
-extend. Hydra imports it when it reads ``pkg://torchrl_dr.conf``, so another project can use
+``base_config`` and ``<group>/base_<group>``) and the default sweeper
+(:func:`torchrl_dr.sweeps.register_sweeper_config`: ``hydra/sweeper/vectorized``) in hydra's
+``ConfigStore``, which the yaml files extend. Hydra imports it when it reads ``pkg://torchrl_dr.conf``, so another project can use
 these groups by adding the package to its search path::
 
     # my_project/conf/config.yaml
@@ -16,5 +17,7 @@ these groups by adding the package to its search path::
 """
 
 from torchrl_dr.config import register_configs
+from torchrl_dr.sweeps import register_sweeper_config
 
 register_configs()
+register_sweeper_config()

@@ -43,11 +43,13 @@ from torch import nn
 from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import load_tensors, save_atomic
-from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, AlgoConfig, EnvConfig, MethodConfig
+from torchrl_dr import registry
+from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, AlgoConfig, EnvConfig, MethodConfig, register_check
 from torchrl_dr.data import load_dataset
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, as_record, build_simulator
 
-__all__ = ["OfflineStageConfig", "algo_record", "build_loss", "offline_stage", "load_offline_policy", "policy_model_return"]
+__all__ = ["OfflineStageConfig", "algo_record", "build_loss", "validate_loss_kwargs", "offline_stage", "load_offline_policy",
+           "policy_model_return"]
 
 #: default number of candidate actions the BCQ evaluation policy decodes per state
 #: (``eval.policy_samples``; the released RFQI ``select_action`` decodes 100).
@@ -150,6 +152,46 @@ def build_loss(method: MethodLike, algo: Union[AlgoConfig, Mapping[str, Any]], e
         loss = FQILoss(sim.state_dim, sim.action_dim, sample_mode=mode, **kwargs)
     loss.make_value_estimator(gamma=float(algo["gamma"]))
     return loss
+
+
+def validate_loss_kwargs(cfg: Any) -> None:
+    """Checks ``algo.loss_kwargs`` by building the loss of every method the run trains.
+
+    Cheap (small networks, no data); one loss per kind (robust or not, divergence, rho, K-sample
+    or single-sample). Registered with :func:`torchrl_dr.config.register_check` when this module
+    is imported, so :func:`torchrl_dr.config.validate` runs it last.
+
+    Args:
+        cfg: the composed root config.
+
+    Raises:
+        ValueError: naming ``algo.loss_kwargs``, the method whose loss refuses it and why.
+    """
+
+    def plain(node: Any) -> Any:
+        return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+    labels = [METHOD_LABELS[k] for k in METHOD_LABELS] + [registry.online_label(cfg.behavior.kind)]
+    wanted = set(cfg.eval.methods) if len(cfg.eval.methods) > 0 else set(labels)
+    algo = {k: plain(v) for k, v in dict(plain(cfg.algo)).items() if k not in METHOD_LABELS and k not in PLANNER_LABELS}
+    env_cfg = plain(cfg.env)
+    built = set()
+    for key in METHOD_LABELS:
+        m = plain(getattr(cfg.algo, key))
+        if not (m["enabled"] and METHOD_LABELS[key] in wanted):
+            continue
+        kind = (bool(m["robust"]), m["divergence"], float(m["rho"]), int(m["k_samples"]) > 0) if m["robust"] else (False,)
+        if kind in built:
+            continue
+        built.add(kind)
+        try:
+            build_loss(m, algo, env_cfg, 0)
+        except (ValueError, TypeError) as err:
+            raise ValueError(f"algo.loss_kwargs={algo.get('loss_kwargs')!r} is not accepted by the loss of algo.{key} "
+                             f"(robust={m['robust']}): {err}") from None
+
+
+register_check(validate_loss_kwargs)
 
 
 @torch.no_grad()
