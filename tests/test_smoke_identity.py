@@ -34,7 +34,8 @@ def _sha256(path: Path) -> str:
 
 def run_smoke(run_dir: Path) -> None:
     """Run ``experiment=smoke`` into ``run_dir`` in a subprocess (one torch thread)."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0", "PYTHONPATH": str(ROOT)}
+    path = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0", "PYTHONPATH": path}
     proc = subprocess.run([sys.executable, "-m", "torchrl_dr.run", "experiment=smoke", f"hydra.run.dir={run_dir}"],
                           cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     if proc.returncode != 0:
