@@ -13,7 +13,7 @@ Prints one JSON object::
     {"incremental_s", "naive_s", "speedup", "queries", "same_picks", "incremental_2000_s",
      "incremental_2000_f64_s", ...}
 
-Goals (issue 3): speedup >= 30 for 500 queries; 2000 incremental queries < 60 s on 2 cores. The
+Goals: speedup >= 30 for 500 queries; 2000 incremental queries < 60 s on 2 cores. The
 machine is shared: the 1-minute load average before and after is reported.
 """
 

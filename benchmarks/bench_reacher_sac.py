@@ -1,6 +1,6 @@
 """Rate of the paper-scale Reacher SAC stages, extrapolated to 10^6 steps (one JSON object).
 
-Issue 15's goal: Reacher's SAC at the paper's budget (10^6 environment steps, one update per
+The goal: Reacher's SAC at the paper's budget (10^6 environment steps, one update per
 step) in <= 3 h per run on this machine. This times the pipeline's own ``train_sac`` with the
 ``experiment=reacher`` SAC settings (``behavior.sac``: envs, batch, network, update ratio), on
 

@@ -15,7 +15,7 @@ Per algorithm:
 * ``reference``: a plain-PyTorch (cleanrl / BCQ-author style) implementation of the same update,
   written below (separate ``nn.Linear`` layers, two critic modules, global RNG);
 * ``vectorized``: the per-run throughput with S runs stacked (``trainers.vectorized`` /
-  ``trainers.vectorized_sac``), S = 4, 8, counted as the issue's goal counts it: S × (stacked
+  ``trainers.vectorized_sac``), S = 4, 8, counted as the stacking goal counts it: S × (stacked
   steps/s), i.e. run-updates per second (8 runs cost 8 / (this / single) of one run);
   ``lean_single`` is S = 1 (the lean single-run path);
 * ``vectorized_bf16`` (reported apart, *other* maths): S = 8 with bfloat16 autocast, for FQI /

@@ -38,7 +38,7 @@ from torchrl_dr.theory import PAPER_SETTINGS, InformationGainEstimate, beta_n, p
 from torchrl_dr.loggers import library_logs_to_stderr
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from model_error import GRIDS, held_out  # noqa: E402  (the GP issue's benchmark: same n grids, same held-out set)
+from model_error import GRIDS, held_out  # noqa: E402  (the GP model-error benchmark: same n grids, same held-out set)
 
 
 def measure(name: str, strategy: str, grid: list[int], test: int, seed: int) -> list[dict]:

@@ -11,7 +11,7 @@ robust fitted value iteration on the GP (torchrl_dr.planners) for
 and evaluate each policy on the true simulator with the pole length perturbed by p (l = 1 + p).
 Prints one JSON object (mean return per method and perturbation, fit seconds, radii).
 
-    python examples/calibrated_radius.py --out notes/issue-7-calibrated.json
+    python examples/calibrated_radius.py --out calibrated_radius.json
 """
 
 from __future__ import annotations

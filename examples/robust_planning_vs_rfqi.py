@@ -6,8 +6,8 @@ evaluate it with the project's harness on the length sweep (same seeds as the pi
 evaluation), and, given the pipeline's run directory (``python -m torchrl_dr.run``), put the
 MVR+RFQI / MVR+FQI rows and the pipeline's stage wall times beside it. Prints one JSON object.
 
-    python -m torchrl_dr.run name=issue7_cmp
-    python examples/robust_planning_vs_rfqi.py --pipeline-dir outputs/issue7_cmp/seed_0
+    python -m torchrl_dr.run name=rfvi_vs_rfqi
+    python examples/robust_planning_vs_rfqi.py --pipeline-dir outputs/rfvi_vs_rfqi/seed_0
 """
 
 from __future__ import annotations

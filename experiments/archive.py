@@ -3,7 +3,7 @@
 The archive holds what ``results/<env>/`` no longer tracks file by file: per seed the run's own
 ``results.csv``, ``report.md``, resolved ``config.yaml``, hydra's config and overrides and
 ``timings.json``, the runs merged beside them (``<env>/seed_<k>/<run name>/``), and the
-superseded or side runs of that env (session 1's reduced runs, the ablation CSVs). Paths inside
+superseded or side runs of that env (the first reduced-budget runs, the ablation CSVs). Paths inside
 are relative to ``results/``, so ``tar -xJf results/archive/<env>.tar.xz -C results`` restores
 the former layout. PNG plots are not archived: ``python -m torchrl_dr.eval.report <csv>``
 rebuilds them from the archived CSV.

@@ -1,9 +1,10 @@
 """Carries a run's small stage artefacts and resumable checkpoints to the next machine, through a commit.
 
-Each session here starts on a fresh machine, and only commits survive it. A run that needs
-several sessions (issue 15's ``reacher_paper``: two SAC stages of about 2 h each, then hours of
-offline fits) must therefore commit what each session finished, and the next session must put it
-back where the pipeline looks for it.
+A run may outlive the machine it started on: when the work runs on fresh machines, one after
+another, and only commits survive each of them, a run that needs several machines in a row (the
+``reacher_paper`` preset: two SAC stages of about 2 h each, then hours of offline fits) must
+commit what each machine finished, and the next machine must put it back where the pipeline
+looks for it.
 
 ``save`` packs, from one artefact directory, every finished artefact (``<stage>-<hash>/`` whose
 ``meta.json`` verifies) and every resumable checkpoint directory (``<stage>-<hash>.work/``) whose

@@ -1,4 +1,4 @@
-"""The issue-12 goal table from ``results/<env>/results.csv``: per method, the mean over seeds of
+"""The robust-planning goal table from ``results/<env>/results.csv``: per method, the mean over seeds of
 the per-seed mean return at nominal, over the whole grid, and over the large perturbations.
 
 Usage: ``python experiments/goals.py <env> [<env> ...]`` (prints Markdown).

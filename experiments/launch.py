@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 PLANNERS = "eval.methods=[MVR+RFVI,MVR+FVI]"
-# the budgets of session 1's reduced Pendulum runs (results/archive/pendulum.tar.xz: session1_reduced/)
+# the budgets of the first reduced-budget Pendulum runs (results/archive/pendulum.tar.xz: session1_reduced/)
 PENDULUM_R = ["behavior.sac.model_steps=3000", "behavior.sac.true_steps=3000"]
 PAPER_ARTEFACTS = "artefact_dir=outputs/pendulum_paper/seed_{seed}/artefacts"
 I13_ARTEFACTS = "artefact_dir=outputs/i13/artefacts"
@@ -159,10 +159,10 @@ _PRESETS: list[tuple[str, Preset]] = [
         f"Cartpole paper settings, {m} only, into the shared artefact store of cartpole_paper "
         f"(the four methods train in parallel processes; was run_cartpole_paper.sh <seed> <threads> {m})")))
       for m in ("MVR+RFQI", "MVR+FQI", "RFQI", "FQI")],
-    # ---- session 2's 3-seed runs at reduced budgets ----
+    # ---- the 3-seed runs at reduced budgets ----
     ("cartpole_3s", _p("cartpole", "cartpole_3s", [
         "algo.mvr_rfqi.steps=1000", "algo.mvr_fqi.steps=3000", "algo.rfqi.steps=3000", "algo.fqi.steps=3000"], (
-        "Cartpole, session 2's reduced offline updates (MVR+RFQI 1000 x 500, the others 3000 x 100; "
+        "Cartpole, 3 seeds at reduced offline updates (MVR+RFQI 1000 x 500, the others 3000 x 100; "
         "results/archive/cartpole.tar.xz: cartpole_reduced_updates/; was run_cartpole_3seeds.sh)"))),
     ("reacher_3s", _p("reacher", "reacher_3s", [
         "behavior.sac.model_steps=10000", "behavior.sac.true_steps=10000", "behavior.dataset.num_transitions=100000",
@@ -173,14 +173,14 @@ _PRESETS: list[tuple[str, Preset]] = [
         "every offline method 1000 x 100 (results/reacher/; was run_reacher_3seeds.sh)"))),
     ("reacher_paper", _p("reacher", "reacher_paper", [
         "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts", "behavior.sac.update_impl=lean"], (
-        "Reacher at the paper's budgets (issue 15): SAC 10^6 steps on f_hat and on P^o (the lean SAC maths, "
+        "Reacher at the paper's budgets: SAC 10^6 steps on f_hat and on P^o (the lean SAC maths, "
         "benchmarks/bench_reacher_sac.py), 10^6-transition datasets, the appendix's offline budgets; on "
         "planners_reacher's MVR model. Most of a day of one core per seed here: it checkpoints every stage and "
         "resumes where it stopped when relaunched"), seeds=(0,))),
-    # ---- session 1's reduced-budget runs (results/archive/<env>.tar.xz: session1_reduced/) ----
+    # ---- the first reduced-budget runs (results/archive/<env>.tar.xz: session1_reduced/) ----
     ("pendulum_r", _p("pendulum", "pendulum_r", [
         *PENDULUM_R, "algo.mvr_rfqi.steps=2000", "algo.mvr_fqi.steps=1000", "algo.fqi.steps=1000",
-        "algo.fqi.batch_size=100"], "Pendulum at session 1's reduced budgets (was run_pendulum.sh)")),
+        "algo.fqi.batch_size=100"], "Pendulum at the first reduced budgets (was run_pendulum.sh)")),
     ("pendulum_r_helper", _p("pendulum", "pendulum_r_helper", [
         "artefact_dir=outputs/pendulum_r/seed_{seed}/artefacts", *PENDULUM_R, "algo.mvr_rfqi.steps=2000",
         "algo.fqi.steps=2000", "algo.fqi.batch_size=100", "eval.methods=[RFQI,FQI]"], (
@@ -189,7 +189,7 @@ _PRESETS: list[tuple[str, Preset]] = [
     ("pendulum_random", _p("pendulum", "pendulum_random", [
         "collector=random", "collector.budget=60", *PENDULUM_R, "algo.mvr_rfqi.steps=2000", "algo.fqi.steps=2000",
         "algo.fqi.batch_size=100", "eval.methods=[MVR+RFQI]"], (
-        "uniform random queries instead of MVR at budget 60, session 1 budgets, MVR+RFQI only "
+        "uniform random queries instead of MVR at budget 60, the first reduced budgets, MVR+RFQI only "
         "(was run_pendulum_random.sh)"))),
     ("pendulum_tau005", _p("pendulum", "pendulum_tau005", [
         "artefact_dir=outputs/pendulum_r/seed_{seed}/artefacts", *PENDULUM_R, "algo.mvr_rfqi.steps=2000",
@@ -204,12 +204,12 @@ _PRESETS: list[tuple[str, Preset]] = [
     ("cartpole_r", _p("cartpole", "cartpole_r", [
         "behavior.dataset.num_transitions=5000", "behavior.dataset.num_envs=200", "algo.mvr_rfqi.steps=1000",
         "algo.mvr_rfqi.batch_size=100", "algo.mvr_fqi.steps=1000", "algo.rfqi.steps=1000", "algo.fqi.steps=1000",
-        "eval.episodes=5"], "Cartpole at session 1's reduced budgets (was run_cartpole.sh)", seeds=(0,))),
+        "eval.episodes=5"], "Cartpole at the first reduced budgets (was run_cartpole.sh)", seeds=(0,))),
     ("reacher_r", _p("reacher", "reacher_r", [
         "behavior.sac.model_steps=3000", "behavior.sac.true_steps=3000", "behavior.dataset.num_transitions=100000",
         "algo.mvr_rfqi.steps=500", "algo.mvr_fqi.steps=500", "algo.rfqi.steps=500", "algo.fqi.steps=500",
         "algo.mvr_rfqi.batch_size=100", "algo.mvr_fqi.batch_size=100", "algo.rfqi.batch_size=100",
-        "algo.fqi.batch_size=100", "eval.episodes=10"], "Reacher at session 1's reduced budgets (was run_reacher.sh)",
+        "algo.fqi.batch_size=100", "eval.episodes=10"], "Reacher at the first reduced budgets (was run_reacher.sh)",
         seeds=(0,))),
     # ---- ablations on the Pendulum paper runs' artefacts (REPORT "Additional comparisons") ----
     ("pendulum_div", _p("pendulum", "pendulum_div", [
@@ -244,44 +244,44 @@ _PRESETS: list[tuple[str, Preset]] = [
         "collector=random", "collector.budget=60", "eval.methods=[MVR+RFQI]"], (
         "uniform random queries instead of MVR at budget 60, paper settings, MVR+RFQI only "
         "(was run_pendulum_random_paper.sh)"), seeds=(0, 1))),
-    # ---- issue 13's measured study (one seed, on one shared store; was ablations/issue13/run_study.sh) ----
+    # ---- the offline-chain study (one seed, on one shared store; was the study's run_study.sh) ----
     *[(f"i13_mvr_fqi_soft{tau}", _p("pendulum", f"i13_mvr_fqi_soft{tau}", [
         I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=soft", f"algo.tau={tau}"],
-        f"issue 13: MVR+FQI 2000 x 100 with a Polyak target, tau {tau}", seeds=(0,)))
+        f"offline-chain study: MVR+FQI 2000 x 100 with a Polyak target, tau {tau}", seeds=(0,)))
       for tau in ("0.005", "0.02", "0.05")],
     *[(f"i13_mvr_fqi_hard{m}", _p("pendulum", f"i13_mvr_fqi_hard{m}", [
         I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=hard",
-        f"algo.target_update_period={m}"], f"issue 13: MVR+FQI 2000 x 100, hard target copy every {m} updates",
+        f"algo.target_update_period={m}"], f"offline-chain study: MVR+FQI 2000 x 100, hard target copy every {m} updates",
         seeds=(0,))) for m in (50, 200)],
     ("i13_mvr_fqi_5000x100_hard200", _p("pendulum", "i13_mvr_fqi_5000x100_hard200", [
         I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.mvr_fqi.steps=5000", *HARD200],
-        "issue 13: MVR+FQI 5000 x 100, hard target copy every 200 updates", seeds=(0,))),
+        "offline-chain study: MVR+FQI 5000 x 100, hard target copy every 200 updates", seeds=(0,))),
     ("i13_fqi_5000x100_algo.target_update-hard_algo.target_update_period-200", _p(
         "pendulum", "i13_fqi_5000x100_algo.target_update-hard_algo.target_update_period-200", [
             I13_ARTEFACTS, "eval.plot=false", "eval.methods=[FQI]", "algo.fqi.batch_size=100", *HARD200],
-        "issue 13: FQI 5000 x 100, hard target copy every 200 updates", seeds=(0,))),
+        "offline-chain study: FQI 5000 x 100, hard target copy every 200 updates", seeds=(0,))),
     *[(f"i13_mvr_rfqi_rho{rho}_algo.target_update-hard_algo.target_update_period-200", _p(
         "pendulum", f"i13_mvr_rfqi_rho{rho}_algo.target_update-hard_algo.target_update_period-200", [
             I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI]", f"algo.mvr_rfqi.rho={rho}", *HARD200],
-        f"issue 13: MVR+RFQI 5000 x 100 at rho {rho} with the repaired target, hard copy every 200", seeds=(0,)))
+        f"offline-chain study: MVR+RFQI 5000 x 100 at rho {rho} with the repaired target, hard copy every 200", seeds=(0,)))
       for rho in ("0.02", "0.05", "0.1")],
     ("i13_rfqi_rho0.9_algo.target_update-hard_algo.target_update_period-200", _p(
         "pendulum", "i13_rfqi_rho0.9_algo.target_update-hard_algo.target_update_period-200", [
             I13_ARTEFACTS, "eval.plot=false", "eval.methods=[RFQI]", *HARD200],
-        "issue 13: RFQI 2000 x 100 at rho 0.9, hard target copy every 200", seeds=(0,))),
+        "offline-chain study: RFQI 2000 x 100 at rho 0.9, hard target copy every 200", seeds=(0,))),
     ("i13_defaults_soft", _p("pendulum", "i13_defaults_soft", [
         I13_ARTEFACTS, "eval.plot=false", "eval.methods=[SAC,MVR+RFQI,MVR+FQI,RFQI,FQI]",
         "algo.target_update=soft", "algo.tau=0.005"],
-        "issue 13 item 4: the paper's Pendulum rows rerun with the defaults chosen on 3 seeds (Polyak 0.005, "
+        "offline-chain study: the paper's Pendulum rows rerun with the defaults chosen on 3 seeds (Polyak 0.005, "
         "angle features, closed-form TV target, floor over S), on the study's artefacts; merge with "
         "merge.py pendulum i13_defaults_soft --keep-old-as unrepaired")),
-    # issue 13, MVR+FQI within 10 % of FQI on Pendulum (not met: -581.7 against -143.1, seed 1 at -1198): the
+    # the study's goal, MVR+FQI within 10 % of FQI on Pendulum (not met: -581.7 against -143.1, seed 1 at -1198): the
     # chain's two model-data methods with every backup's V(s') projected onto [0, 1 / (1 - gamma)]
     ("i13_value_clip_pendulum", _p("pendulum", "i13_value_clip_pendulum", [
         I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.target_update=soft",
         "algo.tau=0.005", "algo.mvr_fqi.value_clip=true", "algo.mvr_rfqi.value_clip=true",
         "algo.mvr_fqi.tag=value-clip", "algo.mvr_rfqi.tag=value-clip"],
-        "issue 13: MVR+FQI 2000 x 100 and MVR+RFQI (rho 0.3) with value_clip (V(s') projected onto "
+        "offline-chain study: MVR+FQI 2000 x 100 and MVR+RFQI (rho 0.3) with value_clip (V(s') projected onto "
         "[0, 1 / (1 - gamma)] in every backup), on the study's artefacts; compare with i13_defaults_soft's rows")),
     # the same goal: at the appendix's 2000 updates with Polyak 0.005 the critic gets about N * tau = 10 target
     # refreshes, a 10-step horizon of gamma's 100 (final Q 8.5-8.9, the study's prediction); H-step backups
@@ -289,14 +289,14 @@ _PRESETS: list[tuple[str, Preset]] = [
     ("i13_mvr_fqi_horizon_pendulum", _p("pendulum", "i13_mvr_fqi_horizon_pendulum", [
         I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=soft", "algo.tau=0.005",
         "algo.mvr_fqi.model_horizon=10", "algo.mvr_fqi.tag=horizon-10"],
-        "issue 13: MVR+FQI 2000 x 100 with 10-step backups through f_hat's mean (model_horizon=10), on the "
+        "offline-chain study: MVR+FQI 2000 x 100 with 10-step backups through f_hat's mean (model_horizon=10), on the "
         "study's artefacts; compare with i13_defaults_soft's MVR+FQI rows and FQI")),
     ("i13_mvr_rfqi_price", _p("pendulum", "i13_mvr_rfqi_price", [
         I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.radius_rule=price",
         "algo.mvr_rfqi.radius_grid=[0.02,0.05,0.1,0.3]"],
-        "issue 13 item 3: MVR+RFQI 5000 x 100 at the radius the price-of-robustness rule chooses on f_hat "
-        "(20 %; nominal = the same budget at rho -> 0), main's defaults, on the study's artefacts", seeds=(0,))),
-    # issue 13 item 5: the K-sample ablation without its two confounds: 10 decoded candidates per atom (the
+        "offline-chain study: MVR+RFQI 5000 x 100 at the radius the price-of-robustness rule chooses on f_hat "
+        "(20 %; nominal = the same budget at rho -> 0), the repaired defaults, on the study's artefacts", seeds=(0,))),
+    # the K-sample ablation without its two confounds: 10 decoded candidates per atom (the
     # default; pendulum_div used 3) and the non-robust control on the same K = 8 atoms, at beta 0 (atoms
     # from N(mu_n, sigma^2) only) and beta 3 (N(mu_n, sigma^2 + 9 sigma_n^2), the epistemic spread);
     # KL at pendulum_div's rho 0.3, 2000 x 100 for both methods, on the study's MVR models and behaviour SACs
@@ -304,7 +304,7 @@ _PRESETS: list[tuple[str, Preset]] = [
         I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.mvr_rfqi.k_samples=8",
         "algo.mvr_fqi.k_samples=8", "algo.mvr_rfqi.divergence=kl", "algo.mvr_rfqi.rho=0.3", "algo.mvr_rfqi.steps=2000",
         *([] if b == 0 else ["behavior.dataset.include_model_std=true", f"behavior.dataset.model_std_scale={b}"])],
-        f"issue 13: K = 8-sample KL MVR+RFQI (rho 0.3) against the K-sample MVR+FQI control on the same atoms, "
+        f"offline-chain study: K = 8-sample KL MVR+RFQI (rho 0.3) against the K-sample MVR+FQI control on the same atoms, "
         f"10 candidates per atom, atom spread beta = {b}", seeds=(0, 1)))
       for b in (0, 3)],
     # the single-sample control on the same K = 8 datasets: MVR+FQI with k_samples = 0 reads only
@@ -316,41 +316,41 @@ _PRESETS: list[tuple[str, Preset]] = [
         I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.mvr_rfqi.k_samples=8",
         "algo.mvr_fqi.k_samples=0", "algo.mvr_rfqi.divergence=kl", "algo.mvr_rfqi.rho=0.3", "algo.mvr_rfqi.steps=2000",
         *([] if b == 0 else ["behavior.dataset.include_model_std=true", f"behavior.dataset.model_std_scale={b}"])],
-        f"issue 13: the single-sample MVR+FQI control (k_samples 0) on the K = 8 datasets of i13_ksample_beta{b}, "
+        f"offline-chain study: the single-sample MVR+FQI control (k_samples 0) on the K = 8 datasets of i13_ksample_beta{b}, "
         f"beside its K-sample KL MVR+RFQI (shared store: not retrained)", seeds=(0, 1, 2)))
       for b in (0, 3)],
     ("i13_defaults_cartpole", _p("cartpole", "i13_defaults_cartpole", [
         "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+RFQI,MVR+FQI,RFQI,FQI]"],
-        "issue 13 item 4: the paper's Cartpole offline rows rerun with main's defaults (Polyak 0.005, angle "
+        "offline-chain study: the paper's Cartpole offline rows rerun with the repaired defaults (Polyak 0.005, angle "
         "features, closed-form TV target, floor over S); MPC is unchanged; merge with "
         "merge.py cartpole i13_defaults_cartpole --keep-old-as unrepaired")),
-    # issue 13 item 3 on Cartpole: MVR+RFQI at the radius the price rule chooses on f_hat, with the goal's
-    # 10 % as the allowed price (no true-environment query chooses rho), on item 4's artefacts (MVR
+    # on Cartpole: MVR+RFQI at the radius the price rule chooses on f_hat, with the goal's
+    # 10 % as the allowed price (no true-environment query chooses rho), on i13_defaults_cartpole's artefacts (MVR
     # models and datasets); compare with the fixed rho = 0.5 rows of i13_defaults_cartpole
     ("i13_mvr_rfqi_price_cartpole", _p("cartpole", "i13_mvr_rfqi_price_cartpole", [
         "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.radius_rule=price", "algo.mvr_rfqi.radius_grid=[0.1,0.2,0.3,0.5]",
         "algo.mvr_rfqi.price_fraction=0.1", "algo.mvr_rfqi.tag=price-0.1"],
-        "issue 13 item 3 on Cartpole: MVR+RFQI 5000 x 500 at the radius the price-of-robustness rule chooses "
-        "on f_hat (10 % of the return at rho -> 0), main's defaults, on i13_defaults_cartpole's artefacts")),
-    # issue 13, left from item 4: MVR+FQI's Cartpole critic ended at Q = 218-422, above the valid 1 / (1 - gamma)
-    # = 100; the same method with every backup's V(s') projected onto [0, 100], on item 4's artefacts
+        "offline-chain study on Cartpole: MVR+RFQI 5000 x 500 at the radius the price-of-robustness rule chooses "
+        "on f_hat (10 % of the return at rho -> 0), the repaired defaults, on i13_defaults_cartpole's artefacts")),
+    # left from the Cartpole rerun: MVR+FQI's Cartpole critic ended at Q = 218-422, above the valid 1 / (1 - gamma)
+    # = 100; the same method with every backup's V(s') projected onto [0, 100], on i13_defaults_cartpole's artefacts
     ("i13_mvr_fqi_value_clip_cartpole", _p("cartpole", "i13_mvr_fqi_value_clip_cartpole", [
         "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+FQI]", "algo.mvr_fqi.value_clip=true", "algo.mvr_fqi.tag=value-clip"],
-        "issue 13: MVR+FQI 50000 x 100 with value_clip (V(s') projected onto [0, 1 / (1 - gamma)] in every "
+        "offline-chain study: MVR+FQI 50000 x 100 with value_clip (V(s') projected onto [0, 1 / (1 - gamma)] in every "
         "backup), on i13_defaults_cartpole's artefacts; compare with its MVR+FQI rows")),
     # the robust twin of the preset above: MVR+RFQI 5000 x 500 with value_clip, at the radius the 10 % price
     # rule chose on f_hat per seed for the unclipped learner (i13_mvr_rfqi_price_cartpole: 0.3 / 0.2 / 0.3)
     ("i13_mvr_rfqi_value_clip_cartpole", _p("cartpole", "i13_mvr_rfqi_value_clip_cartpole", [
         "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.value_clip=true", "algo.mvr_rfqi.tag=value-clip-price-rho"],
-        "issue 13: MVR+RFQI 5000 x 500 with value_clip, at the per-seed radius the price rule (10 %) chose on "
+        "offline-chain study: MVR+RFQI 5000 x 500 with value_clip, at the per-seed radius the price rule (10 %) chose on "
         "f_hat for the unclipped learner; compare with MVR+FQI [value-clip] and MVR+FQI",
         seed_overrides=((0, ("algo.mvr_rfqi.rho=0.3",)), (1, ("algo.mvr_rfqi.rho=0.2",)),
                         (2, ("algo.mvr_rfqi.rho=0.3",))))),
-    # ---- issue 12: robust planning on the learned model, at the paper's MVR budgets (60 / 150 / 2000) ----
+    # ---- robust planning on the learned model, at the paper's MVR budgets (60 / 150 / 2000) ----
     ("planners_pendulum", _p("pendulum", "planners_pendulum", [PLANNERS], "MVR+RFVI / MVR+FVI, Pendulum length")),
     ("planners_pendulum_action", _p("pendulum_action", "planners_pendulum_action", [PLANNERS],
                                     "MVR+RFVI / MVR+FVI, Pendulum random action")),
@@ -388,7 +388,7 @@ _PRESETS: list[tuple[str, Preset]] = [
                        methods="MVR+FVI,MVR+RFVI", seeds=(3, 4, 5, 6, 7, 8, 9)),
     _robust_set_preset("cartpole", "delta", "fixed", 0.5),  # Pendulum's radius carried over, not re-chosen
     *[_delta_actor_critic_preset(env) for env in ("reacher", "cartpole")],
-    # the actuator-gain set (session 10): the action's effect scaled by the worst gain of {1, 1 +- rho},
+    # the actuator-gain set: the action's effect scaled by the worst gain of {1, 1 +- rho},
     # at the delta set's rho 0.5 (carried over, not re-chosen) and by the price rule on f_hat
     *[_robust_set_preset(exp, "gain", rule, 0.5 if rule == "fixed" else 0.1) for exp in ("pendulum", "pendulum_action")
       for rule in ("fixed", "price")],
@@ -423,7 +423,7 @@ _PRESETS: list[tuple[str, Preset]] = [
         "MVR+FVI on Reacher by the actor-critic route with 4 x 10^4 updates, tagged [actor-critic-40k]",
         needs="planners_reacher", seeds=(0,))),
     # Cartpole's actor-critic with 4x the updates (the Reacher lesson), K = 4 atoms, lean maths, the
-    # 3 seeds stacked in one vectorized sweep (session 9); and its robust twin with the epistemic KL
+    # 3 seeds stacked in one vectorized sweep; and its robust twin with the epistemic KL
     # set at Pendulum's beta 3, rho 0.3 (carried over, not re-chosen)
     _cartpole_ac40k_preset("planners_cartpole_ac40k", "mvr_fvi", ["algo.mvr_fvi.tag=actor-critic-40k"],
                            "MVR+FVI on Cartpole by the actor-critic route, 4 x 10^4 updates, K = 4, lean, seeds "

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Non-editable install check (issue 14): build the wheel, install it (no deps) into a fresh venv
+# Non-editable install check: build the wheel, install it (no deps) into a fresh venv
 # that reuses an existing environment's packages, and run `python -m torchrl_dr.run
 # experiment=smoke` from a directory outside the repository. Offline; about 2-3 minutes on 2 cores
 # (the smoke pipeline itself). The fast part of this check runs in the test suite

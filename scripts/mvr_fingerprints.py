@@ -4,8 +4,8 @@ Usage: ``PYTHONPATH=<checkout> python scripts/mvr_fingerprints.py out.json`` for
 then ``cmp`` the two JSON files. Covers MVR in float32 / float64, with refinement, batch mode,
 random strategy, pool refresh and Reacher; per run: the max-sigma trace, inputs, Cholesky factor,
 state-dict bytes, posterior mean / variance (direct and tiled), predict mean / std, the tracked
-candidate variances and the queried observations. Used for the issue-14 models split
-(notes/issue-14-models14.md).
+candidate variances and the queried observations. Used to check that splitting the GP
+module (models/linalg.py, models/transition.py) changed no number.
 """
 import hashlib, io, json, sys
 import torch

@@ -1,4 +1,4 @@
-"""generate_dataset warns when its parallel episodes are shorter than the horizon (issue 6 defect 1)."""
+"""generate_dataset warns when its parallel episodes are shorter than the horizon."""
 
 import warnings
 

@@ -1,4 +1,4 @@
-"""Issue 13 item 6: the radius rules (fixed / calibrated / price of robustness on f_hat) for RFQI on model data.
+"""The radius rules (fixed / calibrated / price of robustness on f_hat) for RFQI on model data.
 
 Two tiny pipeline runs (experiment=smoke, MVR+RFQI only) exercise the ``price`` and ``calibrated``
 rules end to end; the rule itself, the config checks and the artefact keys are checked directly.

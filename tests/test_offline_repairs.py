@@ -1,4 +1,4 @@
-"""Issue 13 repairs of the offline chain: TV target and floor, angle features, target schedule, K-sample control."""
+"""The repairs of the offline chain: TV target and floor, angle features, target schedule, K-sample control."""
 
 from __future__ import annotations
 
@@ -70,7 +70,7 @@ def _rfqi(tv_target: str, tv_floor: str = "batch", gamma: float = 0.001, **kw) -
 # ------------------------------------------------------------------------------------ 1. TV target
 @pytest.mark.parametrize("tv_floor", ["batch", "zero", "state_sample"])
 def test_tv_target_is_never_below_the_floor_for_an_adversarial_eta(tv_floor: str) -> None:
-    # rewards in [0, 1], gamma ~ 0, eta = 1000 far above every backup (the issue's example: the
+    # rewards in [0, 1], gamma ~ 0, eta = 1000 far above every backup (the failure case: the
     # released target is about -499.5 there, every valid robust value is >= m >= 0).
     td = _batch(64)
     for tv_target in ("dual_clamped", "closed_form"):
@@ -317,7 +317,7 @@ def test_appendix_target_preset_composes() -> None:
     from torchrl_dr.config import validate
 
     default = _compose(["experiment=pendulum"]).algo
-    assert (default.target_update, default.tau) == ("soft", 0.005)  # chosen on 3 seeds (issue 13)
+    assert (default.target_update, default.tau) == ("soft", 0.005)  # chosen on 3 seeds (the offline-chain study)
     cfg = _compose(["experiment=pendulum", "+target=appendix"])
     validate(cfg)
     assert (cfg.algo.target_update, cfg.algo.tau) == ("soft", 0.005)

@@ -19,13 +19,14 @@ RESULTS = ROOT / "results"
 sys.path.insert(0, str(ROOT / "experiments"))
 import aggregate  # noqa: E402
 import archive  # noqa: E402
+import collect_offline_study  # noqa: E402
 import merge  # noqa: E402
 
 ENVS = ("pendulum", "pendulum_action", "cartpole", "reacher")
 KEPT = {"results.csv", "timings.csv", "summary.md", "report.md"}
-# issue 13's study tables, and the held-out seeds 3-9 of the delta set (length) and of the gain set
-# (random action) beside MVR+FVI (issue 12)
-EXTRA = {"pendulum": {"ablations.csv", "issue13_summary.csv", "heldout.csv"}, "pendulum_action": {"heldout.csv"}}
+# the offline-chain study's tables, and the held-out seeds 3-9 of the delta set (length) and of the gain
+# set (random action) beside MVR+FVI
+EXTRA = {"pendulum": {"ablations.csv", collect_offline_study.SUMMARY, "heldout.csv"}, "pendulum_action": {"heldout.csv"}}
 
 
 def test_results_holds_only_report_tables_plots_and_archives():

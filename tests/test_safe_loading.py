@@ -47,7 +47,7 @@ def _plant(path: Path, marker: Path) -> None:
 
 
 def test_payload_would_run_with_unsafe_loading(tmp_path):
-    """The planted file is a real payload: the unsafe load this issue removed runs it."""
+    """The planted file is a real payload: the unsafe load the safe loaders replaced runs it."""
     marker = tmp_path / "ran"
     _plant(tmp_path / "x.pt", marker)
     torch.load(tmp_path / "x.pt", weights_only=False)

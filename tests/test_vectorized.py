@@ -97,7 +97,7 @@ def test_stacked_runs_follow_sequential_runs(tmp_path: Path, robust: bool) -> No
         for key, value in a.items():
             if isinstance(value, torch.Tensor) and value.is_floating_point():
                 # atol: Adam turns the batched matmuls' rounding into ~1e-6 steps where a gradient is
-                # near 0 (1.2e-6 on one of 1024 VAE weights on session 14's host); the weights move ~7e-3
+                # near 0 (1.2e-6 on one of 1024 VAE weights on one host); the weights move ~7e-3
                 assert torch.allclose(value, b[key], rtol=1e-4, atol=1e-5), key
         assert torch.equal(seq.generator.get_state(), stacked.generator.get_state())
     # the runs differ, as sequential runs do: same spread of the final critic losses

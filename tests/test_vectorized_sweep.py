@@ -55,7 +55,7 @@ WEIGHT_ATOL = 1e-4
 #: stacked vs sequential offline weights, as a share of the largest weight difference between the two
 #: seeds' sequential runs. Batched matmuls round differently, the datasets come from those SAC
 #: policies, and Adam amplifies it where a gradient is near 0, so the absolute gap depends on the host:
-#: <= 1.4e-5 after 20 updates on session 13's machine, up to 6.1e-3 on session 14's, where two seeds' weights
+#: <= 1.4e-5 after 20 updates on one machine, up to 6.1e-3 on another, where two seeds' weights
 #: differ by O(0.1-1). A run that followed another seed's stream would sit at a share near 1.
 OFFLINE_SHARE = 0.05
 #: returns of the evaluated policies built from those weights: measured <= 2e-5 relative here

@@ -521,7 +521,7 @@ class AlgoConfig:
         tau: Polyak coefficient of target networks (``target_update: soft``).
         target_update: ``soft`` (Polyak ``tau`` every update: about N tau backups in N updates) or
             ``hard`` (copy every ``target_update_period`` updates: N / M backups). Default: the
-            appendix's Polyak 0.005, chosen by the issue-13 study on 3 seeds (notes/issue-13.md):
+            appendix's Polyak 0.005, chosen by the offline-chain study on 3 seeds (lab notes):
             against hard copies every 200 updates (the same 10 backups in 2000 updates) MVR+FQI
             ties at nominal (mean -582 vs -579) and is better on the grid and the large lengths
             on all three seeds; 4x more backups was much worse. The presets ``+target=appendix``

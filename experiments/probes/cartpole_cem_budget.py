@@ -11,7 +11,7 @@ with several budgets (H, candidates, elites, iterations) acts on:
 - the learned model f_hat (the planner's nominal-mean rollouts from 32 draws of s_0): the return a
   budget would be *chosen* by, with no true-environment query;
 - the true nominal simulator (20 episodes, seed 123): reported only, never used to choose.
-Prints one JSON line per budget. Numbers quoted in results/REPORT.md (issue 12, Cartpole).
+Prints one JSON line per budget. Numbers quoted in results/REPORT.md (robust planning, Cartpole).
 """
 import json
 import os

@@ -17,7 +17,7 @@ matched control, 5000 x 100 with a hard copy every 200 updates, on seed 1 (where
 -720.6 against FQI's -179.3 on the true behaviour's data). Every policy is scored on the nominal
 true pendulum over 32 episodes (starts from generator seed 123). If the
 ``true`` rows fail as the ``model`` rows do, the model's errors are not what holds MVR+FQI below
-FQI at this budget. Numbers quoted in notes/issue-13.md (session 17).
+FQI at this budget. Numbers quoted in the lab notes of the offline-chain study.
 """
 import json
 import sys

@@ -5,7 +5,7 @@ Usage: python experiments/probes/reacher_cem.py true H N K I
        with the fitted MVR+FVI value as terminal value when use_v=1; needs outputs/planners_reacher/seed_0)
 
 Prints the nominal mean return over 20 episodes (one batch, seed 123) and the CPU seconds.
-Numbers quoted in results/REPORT.md (issue 12, Reacher).
+Numbers quoted in results/REPORT.md (robust planning, Reacher).
 """
 import sys, time, torch
 from pathlib import Path

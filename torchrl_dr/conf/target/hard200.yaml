@@ -1,7 +1,7 @@
 # @package algo
 # Hard target copies every 200 updates (N / 200 backups: 10 in 2000 updates, like Polyak 0.005).
-# The issue-13 study's first default (seed 0's best MVR+FQI nominal), kept as a preset; the
-# default schedule is the appendix's Polyak 0.005 (3 seeds, notes/issue-13.md).
+# The offline-chain study's first default (seed 0's best MVR+FQI nominal), kept as a preset; the
+# default schedule is the appendix's Polyak 0.005 (chosen on 3 seeds).
 # Select it with `+target=hard200`.
 target_update: hard
 target_update_period: 200

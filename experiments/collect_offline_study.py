@@ -1,12 +1,12 @@
-"""Aggregates the issue-13 study runs (the ``i13_*`` presets of experiments/launch.py) into results/pendulum/.
+"""Aggregates the offline-chain study's runs (the ``i13_*`` presets of experiments/launch.py) into results/pendulum/.
 
-Usage: python experiments/issue13_collect.py [OUTPUTS [ARTEFACTS]]
+Usage: python experiments/collect_offline_study.py [OUTPUTS [ARTEFACTS]]
     (defaults: ``outputs`` and ``outputs/i13/artefacts``, where ``python experiments/launch.py i13_<name>``
-    writes; the study of issue 13 ran as ``RUNS/outputs`` and ``RUNS/artefacts``)
+    writes; the published study ran as ``RUNS/outputs`` and ``RUNS/artefacts``)
 
 For every run directory OUTPUTS/i13_<name>/seed_<s>/ its per-episode ``results.csv`` rows replace
-those of run ``issue13/<name>_seed<s>`` in ``results/pendulum/ablations.csv`` (the ``run`` column),
-and its row replaces that of (run, seed) in ``results/pendulum/issue13_summary.csv``: the
+those of run ``<RUN_PREFIX>/<name>_seed<s>`` in ``results/pendulum/ablations.csv`` (the ``run`` column),
+and its row replaces that of (run, seed) in ``results/pendulum/<SUMMARY>``: the
 method's return at nominal, over the grid and on the large third of the grid (as
 experiments/ablation.py), the offline stage's final critic Q (``pred_value``, mean over its minibatch
 at the last log row), target and TV floor, and the backup-count prediction of the reference notes
@@ -28,6 +28,10 @@ from ablation import seed_stats  # noqa: E402
 from aggregate import read_csv, replace_rows, write_csv  # noqa: E402
 
 DST = Path("results") / "pendulum"
+#: the published names of the study's rows (``run`` column of ablations.csv: ``<RUN_PREFIX>/<name>_seed<s>``)
+#: and of its summary table; they stay as published, so that a rerun replaces its rows
+RUN_PREFIX = "issue13"
+SUMMARY = "issue13_summary.csv"
 
 
 def _reward_bounds(env: str) -> tuple[float, float]:
@@ -52,7 +56,7 @@ def main(argv: list[str] | None = None) -> None:
         entries = json.loads(timings.read_text())["stages"]
         offline = [e for e in entries if e["stage"].startswith("offline_")]
         episodes = read_csv(results)
-        episodes_all += [{"run": f"issue13/{name}_seed{seed}", **r} for r in episodes]
+        episodes_all += [{"run": f"{RUN_PREFIX}/{name}_seed{seed}", **r} for r in episodes]
         r_min, r_max = _reward_bounds(cfg["env"]["name"])
         for e in offline:
             key = e["stage"][len("offline_"):]
@@ -86,7 +90,7 @@ def main(argv: list[str] | None = None) -> None:
             })
     if not rows:
         raise SystemExit(f"no finished i13_* runs under {outputs}")
-    summary = DST / "issue13_summary.csv"
+    summary = DST / SUMMARY
     old = read_csv(summary) if summary.exists() else []
     write_csv(summary, replace_rows(old, [{k: str(v) for k, v in r.items()} for r in rows],
                                     key=lambda r: (r["run"], str(r["seed"]))), list(rows[0]))
