@@ -10,6 +10,10 @@ addmm + exp + mv, see ``GPDynamicsModel._posterior_mean_tiled``) against the dir
 contraction K(x, X) w it replaces, and measures the error a float32 evaluation of the same tiles
 would make, relative to each output's training-target std (the reason the path stays float64).
 
+``--device cuda`` puts the GP, and so the learned env and the mean paths, on the GPU (the true
+simulator's env stays on the CPU, as in the pipeline); it is refused up front without CUDA. The
+JSON names the device (and the GPU's name off the CPU).
+
 Prints one JSON object::
 
     {"model_env_tps", "model_env_sample_tps", "model_env_k8_tps", "simulator_tps",
@@ -27,19 +31,31 @@ import time
 import torch
 from tensordict import TensorDict
 
+from torchrl_dr.config import validate_device
 from torchrl_dr.envs import GPModelEnv, SimulatorEnv, make_simulator
 from torchrl_dr.models import GPDynamicsModel
 from torchrl_dr.loggers import library_logs_to_stderr
+
+
+_ON_CUDA = {"device": None}  # set by main for --device cuda
+
+
+def _sync() -> None:
+    """Waits for queued GPU work (a no-op on the CPU), so that wall times are the work's."""
+    if _ON_CUDA["device"] is not None:
+        torch.cuda.synchronize(_ON_CUDA["device"])
 
 
 def _tps(step, batch: int, min_time: float, repeats: int) -> float:
     step()  # warm-up
     best = 0.0
     for _ in range(repeats):
+        _sync()
         calls, t0 = 0, time.perf_counter()
         while True:
             step()
             calls += 1
+            _sync()
             el = time.perf_counter() - t0
             if el >= min_time:
                 break
@@ -56,9 +72,11 @@ def _mean_paths(model: GPDynamicsModel, x: torch.Tensor, min_time: float) -> dic
 
     def ms(fn) -> float:
         fn()
+        _sync()
         calls, t0 = 0, time.perf_counter()
         while time.perf_counter() - t0 < min_time:
             fn()
+            _sync()
             calls += 1
         return round(1e3 * (time.perf_counter() - t0) / max(calls, 1), 2)
 
@@ -82,7 +100,9 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=1024)
     parser.add_argument("--min-time", type=float, default=2.0)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--device", default="cpu", help="where the GP and the learned env compute (cpu, cuda, ...)")
     args = parser.parse_args()
+    device = validate_device(args.device, "--device")  # refused before any work when absent
     load_before = os.getloadavg()[0]
     sim = make_simulator("reacher")
     g = torch.Generator().manual_seed(0)
@@ -92,15 +112,21 @@ def main() -> None:
     a = alo + (ahi - alo) * torch.rand(args.train, sim.action_dim, generator=g)
     model = GPDynamicsModel.from_simulator(sim, hyperparams="reacher")
     model.add_transitions(s, a, sim.query(s, a))
+    if device.type != "cpu":
+        model = model.to(device)  # the learned env then steps there (GPModelEnv's device: the GP's)
     init = sim.sample_initial_state(args.batch, generator=g)
     act = alo + (ahi - alo) * torch.rand(args.batch, sim.action_dim, generator=g)
     td = TensorDict({"observation": init, "action": act, "step_count": torch.zeros(args.batch, 1, dtype=torch.int64)},
                     [args.batch])
-    res: dict[str, object] = {"train_points": args.train, "batch": args.batch}
+    td_model = td if device.type == "cpu" else td.to(device)
+    res: dict[str, object] = {"train_points": args.train, "batch": args.batch, "device": str(device)}
+    if device.type == "cuda":
+        res["gpu"] = torch.cuda.get_device_name(device)
+        _ON_CUDA["device"] = device
     for key, kw in (("model_env_tps", dict(mode="mean")), ("model_env_sample_tps", dict(mode="sample")),
                     ("model_env_k8_tps", dict(mode="mean", num_samples=8))):
         env = GPModelEnv(model, sim, seed=0, **kw)
-        res[key] = round(_tps(lambda env=env: env.step(td.clone()), args.batch, args.min_time, args.repeats), 1)
+        res[key] = round(_tps(lambda env=env: env.step(td_model.clone()), args.batch, args.min_time, args.repeats), 1)
     senv = SimulatorEnv(sim, seed=0)
     res["simulator_tps"] = round(_tps(lambda: senv.step(td.clone()), args.batch, args.min_time, args.repeats), 1)
 
@@ -111,7 +137,7 @@ def main() -> None:
     res["simulator_query_tps"] = round(_tps(raw, args.batch, args.min_time, args.repeats), 1)
     res["model_env_over_simulator"] = round(res["model_env_tps"] / res["simulator_tps"], 3)
     res["goal_model_env_ge_simulator"] = res["model_env_tps"] >= res["simulator_tps"]
-    res.update(_mean_paths(model, model.normalize_input(init, act), args.min_time))
+    res.update(_mean_paths(model, model.normalize_input(init.to(device), act.to(device)), args.min_time))
     res["load_avg_1min_before_after"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     res["torch_threads"] = torch.get_num_threads()
     print(json.dumps(res))
