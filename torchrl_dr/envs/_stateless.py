@@ -111,6 +111,8 @@ class StatelessSimulatorEnvMixin:
         self.set_seed(seed)
 
     def _set_seed(self, seed: int | None) -> None:
-        rng = torch.Generator(device=self.device if self.device is not None else "cpu")
+        # a CPU generator on every device: the simulator draws s_0 on the CPU with it (the state is
+        # then moved to the env's device), so every device starts from the same states
+        rng = torch.Generator()
         rng.manual_seed(int(seed) if seed is not None else 0)
         self.rng = rng

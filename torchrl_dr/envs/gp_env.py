@@ -75,7 +75,10 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
             predictions are counted in :attr:`num_projected`.
         seed: seed of the env's own generator (initial states and samples); None draws one from
             torch's global generator.
-        device: device of specs and tensors (CPU).
+        device: device of specs and tensors. For a GP world model it must be the GP's device
+            (None, the default: the GP's): the env steps there, its observations and actions must
+            be there, and its own generator stays on the CPU (draws are moved), so every device
+            draws the same initial states and noise. A general world model defaults to the CPU.
         batch_size: default batch shape (default ``[]``: taken from the input tensordict).
 
     Example:
@@ -100,7 +103,7 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         model_std_scale: float = 1.0,
         project_to_state_box: bool = False,
         seed: int | None = None,
-        device: torch.device | str | None = "cpu",
+        device: torch.device | str | None = None,
         batch_size: torch.Size | tuple[int, ...] | None = None,
     ) -> None:
         if mode not in _MODES:
@@ -115,8 +118,13 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         self.model_std_scale = float(model_std_scale)
         if not isinstance(model, GPDynamicsModel):
             self._init_general(model, simulator, mode, num_samples, noise_std, include_model_std, project_to_state_box,
-                               seed, device, batch_size)
+                               seed, "cpu" if device is None else device, batch_size)
             return
+        if device is None:
+            device = model.device
+        elif torch.empty(0, device=device).device != model.device:  # "cuda" -> "cuda:0"
+            raise ValueError(f"GPModelEnv device={str(device)!r} is not the GP's device {str(model.device)!r}; "
+                             "build the env on the GP's device (device=None) or move the GP there first")
         if (model.state_dim, model.action_dim) != (simulator.state_dim, simulator.action_dim):
             raise ValueError(
                 f"model dims (ds={model.state_dim}, da={model.action_dim}) do not match the simulator's "
@@ -137,7 +145,7 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         ns = ns.flatten().expand(model.state_dim).clone() if ns.numel() == 1 else ns.flatten()
         if ns.shape != (model.state_dim,) or not torch.isfinite(ns).all() or bool((ns < 0).any()):
             raise ValueError(f"noise_std must be finite, >= 0, scalar or [{model.state_dim}], got {ns.tolist()}")
-        self.noise_std = ns.to(torch.float64)
+        self.noise_std = ns.to(model.device, torch.float64)  # a setting: it lives beside the GP
         self._make_specs()
         self._init_rng(seed)
 
@@ -213,7 +221,8 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
 
     def _draw(self, mean: torch.Tensor, std: torch.Tensor, extra: tuple[int, ...] = ()) -> torch.Tensor:
         shape = (*mean.shape[:-1], *extra, mean.shape[-1])
-        eps = torch.randn(shape, generator=self.rng, dtype=torch.float64, device=mean.device)
+        # the env's generator is a CPU one on every device: draw there, then move (the CPU: no copy)
+        eps = torch.randn(shape, generator=self.rng, dtype=torch.float64).to(mean.device)
         if extra:
             mean, std = mean.unsqueeze(-2), std.unsqueeze(-2)
         return mean + std * eps
@@ -297,6 +306,9 @@ class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):
         dtype = self.simulator.dtype
         state = self.simulator.validate_tensor(tensordict.get("observation"), "observation", m.state_dim)
         action = self.simulator.validate_tensor(tensordict.get("action"), "action", m.action_dim)
+        if state.device != m.device or action.device != m.device:
+            raise ValueError(f"GPModelEnv steps on the GP's device {m.device}, got observation on {state.device}, "
+                             f"action on {action.device}; move them there (the env's device is {self.device})")
         action = self._clip_action(action)
         x = m.normalize_input(state, action)
         need_std = self.mode == "sample" or self.num_samples > 0

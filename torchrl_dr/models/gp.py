@@ -46,6 +46,7 @@ from torchrl_dr.models.linalg import cholesky_with_jitter, solve_lower, solve_up
 from torchrl_dr.models.transition import DTYPE as _DTYPE
 from torchrl_dr.models.transition import DeltaTransitionModel
 from torchrl_dr.models.transition import as_vector as _as_vector
+from torchrl_dr.models.transition import check_device as _check_device
 from torchrl_dr.models.transition import check_finite as _check_finite
 
 if TYPE_CHECKING:
@@ -299,11 +300,13 @@ class GPDynamicsModel(DeltaTransitionModel):
 
     def _check_xy(self, x: torch.Tensor, y: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
         self._check_dim(x, self.input_dim, "x")
-        x = x.to(self._x.device, _DTYPE).reshape(-1, self.input_dim)
-        _check_finite(x, "training inputs")
         if y is not None:
             self._check_dim(y, self.output_dim, "y")
-            y = y.to(self._x.device, _DTYPE).reshape(-1, self.output_dim)
+        _check_device(self.device, "GPDynamicsModel (training data)", x=x, y=y)
+        x = x.to(_DTYPE).reshape(-1, self.input_dim)
+        _check_finite(x, "training inputs")
+        if y is not None:
+            y = y.to(_DTYPE).reshape(-1, self.output_dim)
             if y.shape[0] != x.shape[0]:
                 raise ValueError(f"x and y must hold as many points, got {x.shape[0]} and {y.shape[0]}")
             _check_finite(y, "training targets")
@@ -369,6 +372,7 @@ class GPDynamicsModel(DeltaTransitionModel):
         if cross_rows is None or n == 0:
             given = given[:0]
         else:
+            _check_device(self.device, "GPDynamicsModel.add_data", cross_rows=cross_rows)
             cross_rows = cross_rows.to(_DTYPE)
             if cross_rows.shape != (len(given), q, n):
                 raise ValueError(f"cross_rows must have shape {(len(given), q, n)}, got {tuple(cross_rows.shape)}")
@@ -377,7 +381,7 @@ class GPDynamicsModel(DeltaTransitionModel):
         given = given.to(dev)
         cross = torch.empty(do, q, n, dtype=_DTYPE, device=dev)
         if len(given):
-            cross[given] = cross_rows.to(dev)
+            cross[given] = cross_rows
         missing = torch.ones(do, dtype=torch.bool, device=dev)
         missing[given] = False
         if n > 0 and bool(missing.any()):
@@ -411,7 +415,8 @@ class GPDynamicsModel(DeltaTransitionModel):
             y: normalised delta targets [num_pending, do].
         """
         self._check_dim(y, self.output_dim, "y")
-        y = y.to(self._y.device, _DTYPE).reshape(-1, self.output_dim)
+        _check_device(self.device, "GPDynamicsModel.set_pending_targets", y=y)
+        y = y.to(_DTYPE).reshape(-1, self.output_dim)
         if y.shape[0] != self._n_pending:
             raise ValueError(f"expected targets for {self._n_pending} pending inputs, got {y.shape[0]}")
         _check_finite(y, "training targets")
@@ -547,6 +552,7 @@ class GPDynamicsModel(DeltaTransitionModel):
             the prior: mean 0, var α².
         """
         self._check_dim(x, self.input_dim, "x")
+        _check_device(self.device, "GPDynamicsModel.posterior", x=x)
         lead = x.shape[:-1]
         xf = x.to(_DTYPE).reshape(-1, self.input_dim)
         n = self._n
@@ -594,6 +600,7 @@ class GPDynamicsModel(DeltaTransitionModel):
             σ²_n [b, do] float64.
         """
         self._check_dim(x, self.input_dim, "x")
+        _check_device(self.device, "GPDynamicsModel.posterior_var", x=x)
         prior = (self.signal_std**2)[None].expand(x.shape[0], -1)
         n = self._n
         if n == 0:
@@ -649,7 +656,10 @@ class GPDynamicsModel(DeltaTransitionModel):
             raise ValueError("pass exactly one of x (normalised candidates) or scaled (their scale_inputs)")
         if scaled is None:
             self._check_dim(x, self.input_dim, "x")
+            _check_device(self.device, "GPDynamicsModel.whitened_cross_covariance", x=x)
             scaled = self.scale_inputs(x)
+        else:
+            _check_device(self.device, "GPDynamicsModel.whitened_cross_covariance", scaled=scaled[0])
         idx = self._output_index(outputs)
         k = self.kernel_scaled(self.scale_inputs(self.train_inputs), scaled)
         if idx is None:
@@ -694,6 +704,7 @@ class GPDynamicsModel(DeltaTransitionModel):
         Returns:
             p [k] float64.
         """
+        _check_device(self.device, "GPDynamicsModel.cholesky_pivot", variance=variance)
         idx = self._output_index(outputs)
         lam = self.noise_var if idx is None else self.noise_var[idx]
         alpha = self.signal_std if idx is None else self.signal_std[idx]
@@ -728,6 +739,8 @@ class GPDynamicsModel(DeltaTransitionModel):
             ValueError: shapes of ``row`` and ``whitened`` that do not match.
         """
         l, p = row
+        _check_device(self.device, "GPDynamicsModel.whitened_row_update", x_new=x_new, l=l, p=p, whitened=whitened,
+                      scaled=scaled[0])
         n = whitened.shape[1]
         if l.shape != (whitened.shape[0], n) or p.shape != (whitened.shape[0],):
             raise ValueError(

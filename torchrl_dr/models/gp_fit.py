@@ -57,7 +57,7 @@ def make_gpytorch_model(
     lik = gpytorch.likelihoods.GaussianLikelihood(
         batch_shape=batch, noise_constraint=gpytorch.constraints.GreaterThan(1e-10)
     ).double()
-    model = _BatchGP(xb, yb, lik).double()
+    model = _BatchGP(xb, yb, lik).double().to(xb.device)  # the data's device (the likelihood is a submodule)
     lik.noise = (noise_std.to(torch.float64) ** 2).clamp_min(2e-10).unsqueeze(-1)
     return model, lik
 
@@ -97,9 +97,14 @@ def fit_exact_gp_hyperparameters(
     if not (torch.isfinite(x).all() and torch.isfinite(y).all()):
         raise ValueError("x and y must be finite to fit hyperparameters")
     do, di = y.shape[1], x.shape[1]
-    ls = torch.ones(do, di, dtype=torch.float64) if lengthscales is None else lengthscales.to(torch.float64)
-    alpha = torch.ones(do, dtype=torch.float64) if signal_std is None else signal_std.to(torch.float64)
-    noise = torch.as_tensor(noise_std, dtype=torch.float64).flatten().expand(do).clone()
+    dev = x.device  # the fit runs where the data lives; the starting values must be there too
+    for name, value in (("y", y), ("lengthscales", lengthscales), ("signal_std", signal_std), ("noise_std", noise_std)):
+        if isinstance(value, torch.Tensor) and value.device != dev:
+            raise ValueError(f"fit_exact_gp_hyperparameters: {name} is on {value.device}, x on {dev}; "
+                             "expected every tensor on x's device")
+    ls = torch.ones(do, di, dtype=torch.float64, device=dev) if lengthscales is None else lengthscales.to(torch.float64)
+    alpha = torch.ones(do, dtype=torch.float64, device=dev) if signal_std is None else signal_std.to(torch.float64)
+    noise = torch.as_tensor(noise_std, dtype=torch.float64, device=dev).flatten().expand(do).clone()
     model, lik = make_gpytorch_model(x, y, ls, alpha, noise)
     model.train()
     lik.train()

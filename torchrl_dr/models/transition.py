@@ -32,7 +32,8 @@ from tensordict.utils import NestedKey
 
 from torchrl_dr.angles import wrap_angle
 
-__all__ = ["DeltaTransitionModel", "box_to_unit", "unit_to_box", "as_vector", "check_finite", "check_dim"]
+__all__ = ["DeltaTransitionModel", "box_to_unit", "unit_to_box", "as_vector", "check_finite", "check_dim",
+           "check_device"]
 
 DTYPE = torch.float64
 
@@ -66,6 +67,29 @@ def check_dim(t: torch.Tensor, dim: int, name: str) -> None:
         raise ValueError(f"{name} must be a tensor, got {type(t).__name__}")
     if t.ndim == 0 or t.shape[-1] != dim:
         raise ValueError(f"{name} must have trailing dim {dim}, got shape {tuple(t.shape)}")
+
+
+def check_device(device: torch.device, where: str, **tensors: torch.Tensor | None) -> None:
+    """Raises ``ValueError`` naming every tensor of ``tensors`` that is not on ``device``.
+
+    The models, the collector, the learned env, the planners and the radius rules compute where
+    their own buffers live and never move a caller's tensors silently: a CPU tensor given to a
+    model on CUDA (or the reverse) is refused here, before any work, instead of failing deep in a
+    kernel (or being copied behind the caller's back). Non-tensors (``None``, floats) are skipped.
+
+    Args:
+        device: where the tensors must be (the callee's device).
+        where: the callee, for the message (e.g. ``"GPDynamicsModel.posterior"``).
+        **tensors: the tensors by argument name.
+
+    Raises:
+        ValueError: some tensor is on another device; the message names each one and its device.
+    """
+    wrong = [f"{name} on {t.device}" for name, t in tensors.items()
+             if isinstance(t, torch.Tensor) and t.device != device]
+    if wrong:
+        raise ValueError(f"{where} computes on {device}, got {', '.join(wrong)}; move the inputs there "
+                         f"(tensor.to({str(device)!r})) or the model to theirs")
 
 
 def box_to_unit(x: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
@@ -184,6 +208,7 @@ class DeltaTransitionModel(TensorDictModuleBase):
         """
         check_dim(state, self.state_dim, "state")
         check_dim(action, self.action_dim, "action")
+        check_device(self.device, f"{type(self).__name__}.normalize_input", state=state, action=action)
         check_finite(state, "state")
         check_finite(action, "action")
         s = box_to_unit(state, self.state_low, self.state_high)
@@ -201,6 +226,7 @@ class DeltaTransitionModel(TensorDictModuleBase):
             ``(state, action)`` in float64.
         """
         check_dim(x, self.input_dim, "x")
+        check_device(self.device, f"{type(self).__name__}.denormalize_input", x=x)
         x = x.to(DTYPE)
         s = unit_to_box(x[..., : self.state_dim], self.state_low, self.state_high)
         a = unit_to_box(x[..., self.state_dim :], self.action_low, self.action_high)
@@ -218,6 +244,7 @@ class DeltaTransitionModel(TensorDictModuleBase):
         """
         check_dim(state, self.state_dim, "state")
         check_dim(next_state, self.state_dim, "next_state")
+        check_device(self.device, f"{type(self).__name__}.normalize_delta", state=state, next_state=next_state)
         delta = next_state.to(DTYPE) - state.to(DTYPE)
         delta = torch.where(self.angle_mask, wrap_angle(delta), delta)
         return 2 * delta / (self.state_high - self.state_low)
@@ -232,6 +259,7 @@ class DeltaTransitionModel(TensorDictModuleBase):
         Returns:
             next state [..., ds] float64.
         """
+        check_device(self.device, f"{type(self).__name__}.denormalize_delta", state=state, y=y)
         nxt = state.to(DTYPE) + y.to(DTYPE) * (self.state_high - self.state_low) / 2
         return torch.where(self.angle_mask, wrap_angle(nxt), nxt)
 

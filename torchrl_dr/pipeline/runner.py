@@ -278,8 +278,9 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         """The ``logger`` config's TorchRL logger of one training stage (CSV: in its artefact)."""
         return lambda out: make_logger(logger_cfg, stage, out / "logs", run_dir)
 
-    def model_env(mode: str = "mean", tag: str = "env", num_samples: int = 0):
-        model = stages.load_gp_model(mvr.path, env_cfg)
+    def model_env(mode: str = "mean", tag: str = "env", num_samples: int = 0, on: str = "cpu"):
+        """The learned env f_hat; ``on``: the device its GP (and so the env) steps on."""
+        model = stages.load_gp_model(mvr.path, env_cfg, on)
         sim = stages.build_simulator(env_cfg)  # the model env never queries it: its counter stays 0
         env = stages.make_model_env(model, sim, mode, stages.stage_seed(seed, "model_env", tag), num_samples,
                                     bool(cfg.behavior.dataset.include_model_std),
@@ -303,7 +304,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
             sac_requests.append(SACRequest(
                 "behavior_model",
                 {"mvr": mvr.key_hash, "sac": sac_common, "steps": sac_cfg["model_steps"], "seed": seed, **on_dev},
-                lambda: model_env("mean", "sac"),
+                lambda: model_env("mean", "sac", on=device),  # SAC on f_hat: the learned env on the device too
                 stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.model_steps,
                                                   stages.stage_seed(seed, "sac", "model")),
                 backend, logger_for("behavior_model"), log))

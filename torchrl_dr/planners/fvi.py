@@ -504,8 +504,13 @@ class RobustFittedValueIteration:
             raise ValueError(f"states must be a tensor [M, ds], got {getattr(states, 'shape', type(states).__name__)}")
         if not torch.isfinite(states).all():
             raise ValueError("states contain NaN or inf; expected finite states")
-        acts = self.actions if actions is None else actions.to(self.device, _DTYPE)
-        states = states.to(self.device, _DTYPE)
+        wrong = [f"{name} on {t.device}" for name, t in (("states", states), ("actions", actions), ("noise", noise))
+                 if t is not None and t.device != self.device]
+        if wrong:  # no silent copy: the policies move their observations here once, on purpose
+            raise ValueError(f"q_values computes on the planner's device {self.device}, got {', '.join(wrong)}; "
+                             "move them there (or call a policy, which does)")
+        acts = self.actions if actions is None else actions.to(_DTYPE)
+        states = states.to(_DTYPE)
         m, ds = states.shape
         j = acts.shape[0]
         if noise is not None and (noise.ndim != 4 or noise.shape[:2] != (m, j) or noise.shape[-1] != ds):
@@ -536,7 +541,7 @@ class RobustFittedValueIteration:
                 out.append((r01 + self.gamma * self.value(nxt)).min(-1).values)
                 continue
             z = self._noise(b, j, ds, generator) if noise is None else noise[start : start + b]
-            z = z.to(self.device, _DTYPE)
+            z = z.to(_DTYPE)
             nxt = self.project(mean[:, :, None, :] + std * z)  # [b, J, K, ds]
             k = nxt.shape[2]
             r01 = self.reward01(s_rep[:, :, None].expand(b, j, k, ds), a_rep[:, :, None].expand(b, j, k, -1), nxt)

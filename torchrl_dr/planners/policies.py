@@ -125,8 +125,10 @@ class ModelCEMPolicy(nn.Module):
         """Scores [B, N] of action sequences [B, N, H, da] from states [B, ds]."""
         p = self.planner
         b, n = sequences.shape[:2]
-        s = states.to(p.device, _DTYPE)[:, None, :].expand(b, n, -1)
-        sequences = sequences.to(p.device)
+        if states.device != p.device or sequences.device != p.device:  # forward moves observations, once
+            raise ValueError(f"ModelCEMPolicy.scores computes on the planner's device {p.device}, got states on "
+                             f"{states.device}, sequences on {sequences.device}; move them there")
+        s = states.to(_DTYPE)[:, None, :].expand(b, n, -1)
         if self.scenario_rho is None:
             total = torch.zeros(b, n, dtype=_DTYPE, device=p.device)
             for t in range(self.horizon):

@@ -156,7 +156,14 @@ class GridValueFunction:
         return (idx * self.strides).sum(-1), w
 
     def __call__(self, states: torch.Tensor) -> torch.Tensor:
-        """V(s) for states [..., ds], shape [...] (float64)."""
+        """V(s) for states [..., ds], shape [...] (float64).
+
+        Raises:
+            ValueError: ``states`` on another device than the node values.
+        """
+        if states.device != self.values.device:
+            raise ValueError(f"GridValueFunction computes on {self.values.device}, got states on {states.device}; "
+                             "move them there")
         lead = states.shape[:-1]
         flat, w = self._weights(states)
         return (self.values[flat] * w).sum(-1).reshape(lead)
@@ -248,7 +255,14 @@ class MLPValueFunction(nn.Module):
         return torch.cat([norm[..., ~self.angle_mask], ang.cos(), ang.sin()], -1)
 
     def forward(self, states: torch.Tensor) -> torch.Tensor:
-        """V(s) for states [..., ds], shape [...] (float64)."""
+        """V(s) for states [..., ds], shape [...] (float64).
+
+        Raises:
+            ValueError: ``states`` on another device than the network.
+        """
+        if states.device != self.low.device:
+            raise ValueError(f"MLPValueFunction computes on {self.low.device}, got states on {states.device}; "
+                             "move them there")
         with torch.no_grad():
             return self.net(self.features(states))[..., 0].to(_DTYPE)
 

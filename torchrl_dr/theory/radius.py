@@ -66,6 +66,9 @@ def _check_divergence(divergence: str) -> None:
 
 
 def _noise(noise_var: torch.Tensor | float, like: torch.Tensor) -> torch.Tensor:
+    if isinstance(noise_var, torch.Tensor) and noise_var.device != like.device:
+        raise ValueError(f"noise_var is on {noise_var.device}, the posterior variance / means on {like.device}; "
+                         "expected both on one device")
     nv = torch.as_tensor(noise_var, dtype=like.dtype, device=like.device)
     if not torch.isfinite(nv).all() or (nv <= 0).any():
         raise ValueError(f"noise_var must be finite and > 0 (transition noise sigma^2), got {nv.tolist()}")
@@ -95,6 +98,8 @@ def gaussian_divergence(
         The divergence, shape [...].
     """
     _check_divergence(divergence)
+    if mean_p.device != mean_q.device:
+        raise ValueError(f"mean_p is on {mean_p.device}, mean_q on {mean_q.device}; expected both on one device")
     if mean_p.shape[-1:] != mean_q.shape[-1:]:
         raise ValueError(f"mean_p and mean_q need the same trailing dim, got {tuple(mean_p.shape)}, {tuple(mean_q.shape)}")
     if not (torch.isfinite(mean_p).all() and torch.isfinite(mean_q).all()):
@@ -180,7 +185,9 @@ def radius_coverage(
             does not broadcast to the batch shape.
     """
     d = gaussian_divergence(true_mean, model_mean, noise_var, divergence)
-    rho_t = torch.as_tensor(rho, dtype=d.dtype)
+    if isinstance(rho, torch.Tensor) and rho.ndim > 0 and rho.device != d.device:
+        raise ValueError(f"rho is on {rho.device}, the means on {d.device}; expected a per-point rho on their device")
+    rho_t = torch.as_tensor(rho, dtype=d.dtype, device=d.device)
     if torch.isnan(rho_t).any() or bool((rho_t < 0).any()):
         raise ValueError(f"rho must be >= 0 (and not NaN), got values in [{rho_t.min().item()}, {rho_t.max().item()}]")
     try:
@@ -228,7 +235,8 @@ class CalibratedRadius:
         self.beta = float(beta)
         self.divergence = divergence
         std = model.noise_std if noise_std is None else torch.as_tensor(noise_std, dtype=torch.float64)
-        self.noise_var = torch.as_tensor(std, dtype=torch.float64) ** 2
+        # sigma^2 is a setting of the rule: it lives on the model's device (where rho(s, a) is computed)
+        self.noise_var = torch.as_tensor(std, dtype=torch.float64).to(model.noise_std.device) ** 2
         if not torch.isfinite(self.noise_var).all() or (self.noise_var <= 0).any():
             raise ValueError(f"noise_std must be finite and > 0 to calibrate a radius, got {std}")
 

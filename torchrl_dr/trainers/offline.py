@@ -28,7 +28,7 @@ from torchrl.record.loggers import Logger
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
-from torchrl_dr.checkpointing import check_int_args, load_checkpoint_dict, save_atomic
+from torchrl_dr.checkpointing import check_int_args, load_checkpoint_dict, save_atomic, tensors_to
 
 __all__ = ["OfflineTrainer", "memmap_replay_buffer", "make_adam", "TARGET_UPDATES"]
 
@@ -299,11 +299,16 @@ class OfflineTrainer:
         self.last_metrics = dict(state["last_metrics"])
 
     def save_checkpoint(self, path: str | Path | None = None) -> Path:
-        """Write the trainer state atomically (temp file + rename); returns the path."""
+        """Write the trainer state atomically (temp file + rename); returns the path.
+
+        The file is device-free: a trainer on another device writes CPU copies (on the CPU the
+        state is written as it is), and :meth:`load_checkpoint` copies them back where the loss
+        and the optimiser live.
+        """
         path = Path(path) if path is not None else self.checkpoint_path
         if path is None:
             raise ValueError("no checkpoint path: pass one or set checkpoint_dir")
-        return save_atomic(self.state_dict(), path)
+        return save_atomic(tensors_to(self.state_dict(), "cpu"), path)
 
     def load_checkpoint(self, path: str | Path) -> None:
         """Restore the trainer state and drop CSV rows logged after the checkpoint's update.

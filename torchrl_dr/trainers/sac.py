@@ -37,7 +37,7 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.record.loggers import Logger
 
-from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic, tensordict_from_plain, tensordict_to_plain
+from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic, tensordict_from_plain, tensordict_to_plain, tensors_to
 from torchrl_dr.data.keys import TRANSITION_KEYS
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
@@ -139,7 +139,9 @@ def train_sac(
             Reacher sizes, benchmarks/bench_vectorized.py; the weights are copied back into the
             actor after every update block).
         device: device of the networks, the loss, the optimiser and the update batches. The env
-            stays where it is: observations go to ``device`` for acting and actions come back.
+            stays where it is: observations go to ``device`` for acting and actions come back (an
+            env on ``device``, e.g. the learned env on a GP there, is acted on directly). The
+            replay buffer and the checkpoints hold CPU tensors whatever the devices.
             The random warm-up actions are drawn on the CPU either way. ``"cpu"`` keeps every
             checkpoint entry of earlier versions (a CPU run resumes their checkpoints); another
             device adds ``device`` to the checkpoint's settings and the CUDA generator's state.
@@ -173,6 +175,8 @@ def train_sac(
 
     steps_per_block = max(1, math.ceil(frames_per_batch / num_envs))
     td = env.reset(TensorDict({}, batch_size=[num_envs]))
+    cpu = torch.device("cpu")
+    env_device = td.device or cpu  # a learned env may step on the device of its model
     steps = updates = 0
     update_s = 0.0
     ep_return = torch.zeros(num_envs)
@@ -202,6 +206,8 @@ def train_sac(
             lean.load_full_state(ck["lean"])
         rb.load_state_dict(ck["replay_buffer"])
         td = tensordict_from_plain(ck["td"], f"td of SAC checkpoint {checkpoint_path}")
+        if env_device.type != "cpu":  # the checkpoint is device-free: the env's tensordict goes back to its device
+            td = td.to(env_device)
         steps, updates, update_s = int(ck["steps"]), int(ck["updates"]), float(ck["update_s"])
         ep_return, finished, next_report = ck["ep_return"], list(ck["finished"]), float(ck["next_report"])
         torch.set_rng_state(ck["torch_rng"])
@@ -215,7 +221,7 @@ def train_sac(
     next_checkpoint = (steps // checkpoint_every + 1) * checkpoint_every
     while steps < total_steps:
         if checkpoint_path is not None and steps >= next_checkpoint:
-            save_atomic({
+            save_atomic(tensors_to({  # device-free (on the CPU: as it is)
                 "settings": settings, "steps": steps, "updates": updates, "update_s": update_s,
                 "ep_return": ep_return, "finished": finished, "next_report": next_report, "td": tensordict_to_plain(td),
                 "loss": loss.state_dict(), "optim": optim.state_dict(), "replay_buffer": rb.state_dict(),
@@ -224,14 +230,15 @@ def train_sac(
                 "queries": getattr(sim, "num_queries", 0) - queries_at_start,
                 **({"lean": lean.full_state()} if lean is not None else {}),
                 **({"cuda_rng": torch.cuda.get_rng_state(device)} if on_cuda else {}),
-            }, checkpoint_path)
+            }, "cpu"), checkpoint_path)
             next_checkpoint += checkpoint_every
         for _ in range(steps_per_block):
             if steps >= total_steps:
                 break
             with torch.no_grad():
                 if steps < init_random_steps:
-                    td.set("action", low + (high - low) * torch.rand(num_envs, low.numel()))
+                    # drawn on the CPU (torch's global generator, the same numbers on every device)
+                    td.set("action", low + (high - low) * torch.rand(num_envs, low.numel()).to(low.device))
                 elif (td.device or torch.device("cpu")) == device:
                     with set_exploration_type(ExplorationType.RANDOM):
                         actor(td)
@@ -240,9 +247,10 @@ def train_sac(
                         acted = actor(td.select("observation").to(device))
                     td.set("action", acted.get("action").to(td.device))
             td, next_td = env.step_and_maybe_reset(td)
-            rb.extend(td.select(*TRANSITION_KEYS).to_tensordict())
-            ep_return += td.get(("next", "reward")).reshape(num_envs).float()
-            done = td.get(("next", "done")).reshape(num_envs)
+            step_td = td.select(*TRANSITION_KEYS).to_tensordict()
+            rb.extend(step_td if env_device.type == "cpu" else step_td.to(cpu))  # the buffer lives on the CPU
+            ep_return += td.get(("next", "reward")).reshape(num_envs).float().to(cpu)
+            done = td.get(("next", "done")).reshape(num_envs).to(cpu)
             if done.any():
                 finished.extend(ep_return[done].tolist())
                 ep_return[done] = 0.0

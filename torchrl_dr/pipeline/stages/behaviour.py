@@ -6,9 +6,10 @@ data of RFQI / FQI). A vectorized group trains the SAC stages of its runs togeth
 (:func:`torchrl_dr.pipeline.vectorize.run_stacked_sac`, the same files). CEM MPC needs no training: :func:`make_mpc_policy` plans in the env it is
 given.
 
-Device: SAC's networks, loss and updates run on ``device``; the env stays on the CPU and
-observations / actions cross at the boundary (:func:`torchrl_dr.modules.on_device`). CEM plans
-in its (CPU) env and runs on the CPU.
+Device: SAC's networks, loss and updates run on ``device``. The learned env of the behaviour
+policy steps on ``device`` too (the runner loads its GP there); P^o stays on the CPU and
+observations / actions cross at the boundary. The replay buffer stays on the CPU, and
+``actor.pt`` holds CPU tensors. CEM plans in its (CPU) env and runs on the CPU.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
-from torchrl_dr.checkpointing import load_tensors, save_atomic
+from torchrl_dr.checkpointing import load_tensors, save_atomic, tensors_to
 from torchrl_dr.config import MPCConfig, SACConfig
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.modules import MPCPolicy, make_sac_actor
@@ -90,7 +91,9 @@ def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], config: SACS
             progress=log if config.progress else None, checkpoint_path=work / "sac_checkpoint.pt",
             checkpoint_every=sac.checkpoint_every, logger=logger, update_impl=sac.update_impl, device=config.device,
         )
-        save_atomic({"state_dict": actor.state_dict(), "hidden": [int(h) for h in sac.hidden]}, out / "actor.pt")
+        # device-free: the CPU's state dict as it is, a device's copied to the CPU (loads on any machine)
+        save_atomic({"state_dict": tensors_to(actor.state_dict(), "cpu"), "hidden": [int(h) for h in sac.hidden]},
+                    out / "actor.pt")
         return {"queries": true_sim.num_queries - before, "projected_fraction": projected_fraction(env), **info}
 
     return run

@@ -163,7 +163,9 @@ def make_model_env(model: Any, sim: Simulator, mode: str, seed: int, num_samples
             ``sim.state_bounds``), see :class:`~torchrl_dr.envs.GPModelEnv`.
 
     Returns:
-        The ``GPModelEnv`` (on the CPU, beside the simulator whose reward it uses).
+        The ``GPModelEnv``, on the model's device (the simulator's reward is evaluated on tensors
+        of that device; the env's generator stays on the CPU, so every device draws the same
+        initial states and noise).
     """
     from torchrl_dr.envs import GPModelEnv
 

@@ -42,7 +42,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 from torchrl.record.loggers import Logger
 
-from torchrl_dr.checkpointing import load_tensors, save_atomic
+from torchrl_dr.checkpointing import load_tensors, save_atomic, tensors_to
 from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, AlgoConfig, EnvConfig, MethodConfig
 from torchrl_dr.data import load_dataset
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, as_record, build_simulator
@@ -247,7 +247,7 @@ def offline_stage(dataset_path: Path, config: OfflineStageConfig,
         return loss, trainer.updates, time.perf_counter() - t0, {k: float(v) for k, v in (final or {}).items()}
 
     def write(out: Path, loss: nn.Module, record: Mapping[str, Any]) -> None:
-        save_atomic(loss.state_dict(), out / "loss.pt")
+        save_atomic(tensors_to(loss.state_dict(), "cpu"), out / "loss.pt")  # device-free (the CPU's as it is)
         (out / "method.json").write_text(json.dumps(
             {"method": dict(record), "algo": algo_rec, "env": env_rec, "seed": seed}, default=str))
 
