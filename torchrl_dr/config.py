@@ -766,6 +766,7 @@ def validate(cfg: Any) -> None:
 
     if not OmegaConf.is_config(cfg):  # a Config dataclass instance
         cfg = OmegaConf.structured(cfg)
+    _validate_known_keys(cfg)
     validate_vectorize(cfg.vectorize if "vectorize" in cfg else [])
     validate_device(cfg.device if "device" in cfg else "cpu")
     _validate_choices(cfg)
@@ -851,6 +852,23 @@ def validate_device(value: Any, key: str = "device") -> Any:
         raise ValueError(f"{key}={value!r} needs Apple's MPS backend, which is not available on this machine; "
                          f"use {key}=cpu")
     return device
+
+
+def _validate_known_keys(node: Any, prefix: str = "") -> None:
+    """Refuses a key added to a group of the schema: hydra's ``+key=value`` adds one even to a
+    structured node (``+algo.nokey=1``), where it would change artefact keys and do nothing else."""
+    import dataclasses
+
+    from omegaconf import DictConfig, OmegaConf
+
+    schema = OmegaConf.get_type(node)
+    known = {f.name for f in dataclasses.fields(schema)} if dataclasses.is_dataclass(schema) else None
+    for key in node.keys():
+        if known is not None and key not in known:
+            raise ValueError(f"{prefix}{key} is not a key of {schema.__name__}; expected one of {sorted(known)}")
+        child = node._get_node(key)
+        if isinstance(child, DictConfig) and not child._is_none() and not child._is_missing():
+            _validate_known_keys(child, f"{prefix}{key}.")
 
 
 def _choice(key: str, value: Any, kind: Optional[str] = None) -> None:
