@@ -21,7 +21,9 @@ restoring state.
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import errno
 import hashlib
 import json
 import os
@@ -35,6 +37,7 @@ import torch
 __all__ = [
     "check_int_args",
     "check_plain",
+    "check_state_dict",
     "file_digest",
     "load_checkpoint_dict",
     "load_tensors",
@@ -148,11 +151,33 @@ def save_atomic(state: dict, path: str | os.PathLike) -> Path:
 
     Raises:
         TypeError: ``state`` holds another type (see :func:`check_plain`).
+        OSError: the write failed (a full or failing disk; torch.save's own write errors are
+            reported as EIO); the message names ``path``, the partial temporary file is removed and
+            ``path`` keeps the previous complete file (or stays absent).
     """
     check_plain(state, Path(path).name)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")
+    try:
+        _save_and_swap(state, path, tmp)
+    except (OSError, RuntimeError) as err:
+        # a full or failing disk: the partial temporary files go; ``path`` (and its record) are
+        # the previous, complete file or absent, never the partial one
+        for partial in (tmp, _sidecar(path).with_name(f"{_sidecar(path).name}.part{os.getpid()}")):
+            with contextlib.suppress(OSError):
+                partial.unlink()
+        if isinstance(err, RuntimeError) and "write" not in str(err) and "unexpected pos" not in str(err):
+            raise  # not a write failure of torch.save's zip writer
+        code = err.errno if isinstance(err, OSError) and err.errno else errno.EIO
+        reason = err.strerror if isinstance(err, OSError) and err.strerror else f"torch.save failed: {err}"
+        raise OSError(code, f"{reason} while writing {path.name} (the file there, if any, is the previous complete "
+                      "one)", str(path)) from err
+    return path
+
+
+def _save_and_swap(state: Any, path: Path, tmp: Path) -> None:
+    """``torch.save`` into ``tmp``, then the record-guarded rename onto ``path`` (see :func:`save_atomic`)."""
     torch.save(state, tmp)
     new = file_digest(tmp)
     side = _sidecar(path)
@@ -170,7 +195,6 @@ def save_atomic(state: dict, path: str | os.PathLike) -> Path:
         _write_json_atomic(side, {"accepted": [new]})
     os.replace(tmp, path)
     _write_json_atomic(side, {"accepted": [new]})
-    return path
 
 
 def load_tensors(path: str | os.PathLike, what: str = "file") -> Any:
@@ -283,6 +307,42 @@ def tensordict_from_plain(blob: Any, what: str = "entry") -> Any:
         return TensorDict(blob["data"], batch_size=list(blob["batch_size"]))
     except Exception as err:
         raise ValueError(f"{what} could not be rebuilt as a TensorDict: {err}") from err
+
+
+def check_state_dict(loaded: Any, module: torch.nn.Module, path: str | os.PathLike, what: str = "file") -> dict:
+    """Checks a loaded state dict against ``module``'s: the same entries, each tensor of the same shape and dtype.
+
+    ``load_state_dict`` casts a tensor of another dtype silently and names only the entry of a
+    wrong shape; a file planted in a shared artefact directory is refused here, naming the file.
+
+    Args:
+        loaded: what :func:`load_tensors` read.
+        module: the freshly built module the state is for (its tensors give the expected shapes).
+        path: the file, for error messages.
+        what: what the file is (e.g. ``"GP model artefact"``).
+
+    Returns:
+        ``loaded``.
+
+    Raises:
+        ValueError: ``loaded`` is not a dict, lacks or adds entries, or holds a tensor of another
+            shape or dtype; naming the file and the entry.
+    """
+    if not isinstance(loaded, Mapping):
+        raise ValueError(f"{what} {path} holds a {type(loaded).__name__}; expected a state dict")
+    want = module.state_dict()
+    missing, extra = sorted(set(want) - set(loaded)), sorted(set(loaded) - set(want))
+    if missing or extra:
+        raise ValueError(f"{what} {path} does not fit its module: missing entries {missing}, unexpected {extra}")
+    for key, ref in want.items():
+        got = loaded[key]
+        if isinstance(ref, torch.Tensor):
+            if not isinstance(got, torch.Tensor):
+                raise ValueError(f"{what} {path}: entry {key!r} is a {type(got).__name__}; expected a tensor")
+            if got.shape != ref.shape or got.dtype != ref.dtype:
+                raise ValueError(f"{what} {path}: entry {key!r} has shape {list(got.shape)} and dtype {got.dtype}; "
+                                 f"expected shape {list(ref.shape)} and dtype {ref.dtype}")
+    return loaded
 
 
 def load_checkpoint_dict(path: str | os.PathLike, required: Iterable[str], what: str = "checkpoint") -> dict:

@@ -18,16 +18,32 @@ dataset files, model / actor / loss files, logs) under ``files``, and its own ch
 truncated, altered or unexpected file, or a meta.json that is unreadable or does not match its
 checksum, is reported (``[corrupt]``), the directory is moved aside to ``<dir>.corrupt`` and
 the stage is recomputed: a damaged artefact is never silently reused.
+
+A shared directory that others can write into: an artefact is refused (:class:`UnsafeArtefactError`,
+naming the file) before anything of it is read when it is or holds a symbolic link or a special file,
+when its ``meta.json`` records a file outside it (``../``, an absolute path), or when its
+directory name is not ``<stage>-<hash of the key in its meta.json>``; a lock, a ``.tmp`` or a
+``.work`` entry that is a symbolic link is refused too, so nothing outside ``root`` is read or
+written through one. A lock file records its holder (pid, host, time); one left by a process that
+died is taken over (the kernel released its ``flock``), reported, and removed on release.
+
+Storage faults: an ``OSError`` of a full or failing disk (ENOSPC, EIO, EDQUOT, EROFS, EFBIG) while
+an artefact is written ends the run with an ``OSError`` naming the file (or the artefact); the
+partial ``<dir>.tmp`` never counts as finished, so the next run recomputes it.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import hashlib
 import json
 import os
 import shutil
+import socket
+import stat
+import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
@@ -37,7 +53,15 @@ from typing import Any
 from torchrl_dr.checkpointing import file_digest
 from torchrl_dr.pipeline.timing import StageTimer
 
-__all__ = ["Artefact", "ArtefactStore", "config_hash", "verify_artefact"]
+__all__ = ["Artefact", "ArtefactStore", "UnsafeArtefactError", "check_artefact_root", "config_hash", "verify_artefact"]
+
+#: errno values of a full or failing disk: a write that fails with one ends the run naming the file
+STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EIO, errno.EDQUOT, errno.EROFS, errno.EFBIG})
+
+
+class UnsafeArtefactError(ValueError):
+    """An entry of the artefact directory that is refused: it could make a run read or write outside it,
+    or it is not the artefact its name says (the message names the file and what was expected)."""
 
 
 def _canonical(obj: Any) -> Any:
@@ -113,13 +137,51 @@ class ArtefactStore:
 
     @contextlib.contextmanager
     def _lock(self, name: str) -> Iterator[None]:
+        """Holds ``.<name>.lock`` exclusively (``flock``); the file records the holder and is removed on release.
+
+        The file is opened without following a symbolic link and never truncated through one. After
+        the lock is taken the path must still be the locked file (a releasing holder unlinks it
+        first; then the lock is taken again on the new file). A file that still holds a record was
+        left by a holder that died (a live holder keeps its ``flock``): it is taken over and reported.
+        """
         lock_path = self.root / f".{name}.lock"
-        with open(lock_path, "w") as fh:
-            fcntl.flock(fh, fcntl.LOCK_EX)
+        while True:
             try:
-                yield
-            finally:
-                fcntl.flock(fh, fcntl.LOCK_UN)
+                fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0), 0o644)
+            except OSError as err:
+                what = "a symbolic link" if lock_path.is_symlink() else "not a lock file"
+                raise UnsafeArtefactError(
+                    f"lock file {lock_path} cannot be opened ({err.strerror}): it is {what}; expected a regular "
+                    "file (remove it)") from None
+            try:
+                if not stat.S_ISREG(os.fstat(fd).st_mode):
+                    raise UnsafeArtefactError(f"lock file {lock_path} is not a regular file; remove it")
+                fcntl.flock(fd, fcntl.LOCK_EX)
+                held = os.fstat(fd)
+                try:
+                    now = os.stat(lock_path, follow_symlinks=False)
+                except FileNotFoundError:
+                    now = None
+                if now is not None and (now.st_ino, now.st_dev) == (held.st_ino, held.st_dev):
+                    break
+            except BaseException:
+                os.close(fd)
+                raise
+            os.close(fd)  # the holder before us removed it on release: lock the new file
+        try:
+            left = os.pread(fd, 4096, 0)
+            if left.strip():
+                self.log(f"[lock] {lock_path.name}: taking over a lock left by a process that died "
+                         f"({_holder(left)}); it no longer holds it")
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                      "since": time.strftime("%Y-%m-%dT%H:%M:%S")}).encode(), 0)
+            yield
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(lock_path)  # before unlocking: a waiter then finds the path gone and retries
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
 
     def path_for(self, stage: str, key: Mapping[str, Any]) -> Path:
         """Directory of the artefact of ``stage`` with settings ``key``."""
@@ -146,6 +208,14 @@ class ArtefactStore:
         final = self.root / f"{stage}-{key_hash}"
         with self._lock(final.name):
             meta_path = final / "meta.json"
+            tmp = final.with_name(final.name + ".tmp")
+            work = final.with_name(final.name + ".work")
+            for entry in (tmp, work, final.with_name(final.name + ".corrupt")):
+                if entry.is_symlink():
+                    raise UnsafeArtefactError(f"{entry} is a symbolic link (to {os.readlink(entry)!r}); expected a "
+                                              "directory of this store (remove it)")
+            if final.is_symlink() or meta_path.is_symlink():
+                check_artefact_safe(final)  # refused: a link is never followed
             if meta_path.exists():
                 meta, problem = verify_artefact(final)
                 if problem == LEGACY:
@@ -168,24 +238,27 @@ class ArtefactStore:
                     shutil.rmtree(aside)
                 os.replace(final, aside)
                 self.corruptions.append({"stage": stage, "artefact": final.name, "problem": problem})
-            tmp = final.with_name(final.name + ".tmp")
-            work = final.with_name(final.name + ".work")
             if tmp.exists():
                 shutil.rmtree(tmp)
             tmp.mkdir(parents=True)
             work.mkdir(exist_ok=True)
             self.log(f"[run ] {stage} ({final.name})")
-            with StageTimer() as timer:
-                meta = dict(fn(tmp, work) or {})
-            meta.update(
-                key=_canonical(key), wall_s=timer.wall_s, cpu_s=timer.cpu_s, peak_rss_mb=timer.peak_rss_mb,
-                finished=time.strftime("%Y-%m-%dT%H:%M:%S"), files=_file_records(tmp),
-            )
-            meta["meta_sha256"] = _meta_checksum(meta)
-            _write_json_atomic(tmp / "meta.json", meta)
-            if final.exists():  # a stale directory without meta.json
-                shutil.rmtree(final)
-            os.replace(tmp, final)
+            try:
+                with StageTimer() as timer:
+                    meta = dict(fn(tmp, work) or {})
+                meta.update(
+                    key=_canonical(key), wall_s=timer.wall_s, cpu_s=timer.cpu_s, peak_rss_mb=timer.peak_rss_mb,
+                    finished=time.strftime("%Y-%m-%dT%H:%M:%S"), files=_file_records(tmp),
+                )
+                meta["meta_sha256"] = _meta_checksum(meta)
+                _write_json_atomic(tmp / "meta.json", meta)
+                if final.exists():  # a stale directory without meta.json
+                    shutil.rmtree(final)
+                os.replace(tmp, final)
+            except OSError as err:
+                if err.errno not in STORAGE_ERRNOS:
+                    raise
+                raise _storage_error(err, stage, tmp) from err
             shutil.rmtree(work, ignore_errors=True)
             self.log(f"[done] {stage}: {timer.wall_s:.1f} s, peak RSS {timer.peak_rss_mb:.0f} MB")
             self._record(stage, key_hash, final, skipped=False, wall_s=timer.wall_s,
@@ -204,6 +277,111 @@ class ArtefactStore:
         self.entries.append(entry)
         if self.timing_log is not None:
             _write_json_atomic(self.timing_log, {"stages": self.entries})
+
+
+def _holder(record: bytes) -> str:
+    """The holder a lock file records, in words."""
+    try:
+        rec = json.loads(record.decode())
+        return f"pid {int(rec['pid'])} on host {str(rec['host'])!r} since {str(rec['since'])}"
+    except (ValueError, KeyError, TypeError):
+        return f"an unreadable record {record[:60]!r}"
+
+
+def check_artefact_root(root: Path | str) -> Path:
+    """Makes sure ``root`` is (or can be made) a directory this process can write in; before any work.
+
+    ``os.access`` answers for the process's permissions; a probe file is then created and removed,
+    which also fails where ``os.access`` cannot tell (a read-only file system, root on a read-only
+    mount).
+
+    Args:
+        root: the artefact directory (created when missing).
+
+    Returns:
+        ``root`` as a ``Path``.
+
+    Raises:
+        ValueError: ``root`` (or a parent) is not a directory, or it is not writable; the message
+            names it.
+    """
+    root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise ValueError(f"artefact_dir={str(root)!r} is not a directory; expected a writable directory")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"artefact_dir={str(root)!r} cannot be created ({err.strerror}: {err.filename}); "
+                         "expected a writable directory") from None
+    if not os.access(root, os.W_OK | os.X_OK):
+        raise ValueError(f"artefact_dir={str(root)!r} is not writable (no write permission); expected a writable "
+                         "directory")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=root)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise ValueError(f"artefact_dir={str(root)!r} is not writable ({err.strerror}); expected a writable "
+                         "directory") from None
+    return root
+
+
+def _storage_error(err: OSError, stage: str, where: Path) -> OSError:
+    """``err`` (a full / failing disk) as an ``OSError`` of the same errno that names the file."""
+    path = err.filename or where
+    return OSError(err.errno, f"{err.strerror or err} [stage {stage!r}: its partial output in {where.name} is never "
+                   "reused; the next run recomputes it]", str(path))
+
+
+def check_artefact_safe(path: Path | str) -> None:
+    """Refuses an artefact directory that is or holds a symbolic link or a special file.
+
+    Only ``lstat`` is used: nothing is read, and no link is followed.
+
+    Raises:
+        UnsafeArtefactError: naming the first such entry.
+    """
+    path = Path(path)
+    if path.is_symlink():
+        raise UnsafeArtefactError(f"artefact {path} is a symbolic link (to {os.readlink(path)!r}); expected a "
+                                  "directory (remove it)")
+    if not path.is_dir():
+        raise UnsafeArtefactError(f"artefact {path} is not a directory; remove it")
+    for dirpath, dirnames, filenames in os.walk(path, followlinks=False):
+        for name in sorted(dirnames + filenames):
+            entry = Path(dirpath) / name
+            mode = entry.lstat().st_mode
+            if stat.S_ISLNK(mode):
+                raise UnsafeArtefactError(
+                    f"artefact {path.name} holds a symbolic link {entry.relative_to(path)} (to {os.readlink(entry)!r}); "
+                    "an artefact holds regular files only (remove it)")
+            if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+                raise UnsafeArtefactError(
+                    f"artefact {path.name} holds {entry.relative_to(path)}, which is not a regular file; "
+                    "an artefact holds regular files only (remove it)")
+
+
+def _check_names_and_hash(path: Path, meta: Mapping[str, Any]) -> None:
+    """Refuses a meta.json that records a file outside its artefact, or whose key does not hash to its name."""
+    files = meta.get("files", {})
+    if not isinstance(files, Mapping):
+        raise UnsafeArtefactError(f"{path / 'meta.json'} records files as a {type(files).__name__}; expected an object")
+    for name in files:
+        rel = Path(str(name))
+        if rel.is_absolute() or ".." in rel.parts or str(name) in ("", "."):
+            raise UnsafeArtefactError(f"{path / 'meta.json'} records the file {str(name)!r}, which is outside its "
+                                      "artefact; expected paths relative to it (remove the artefact)")
+    stage, sep, digest = path.name.rpartition("-")
+    if not sep or "key" not in meta:
+        raise UnsafeArtefactError(f"{path / 'meta.json'} has no key to check the directory name {path.name!r} "
+                                  "against; expected <stage>-<hash of its key> (remove the artefact)")
+    try:
+        want = config_hash(meta["key"])
+    except (ValueError, TypeError):
+        want = None
+    if want != digest:
+        raise UnsafeArtefactError(f"{path / 'meta.json'} holds a key whose hash is {want}, but its directory is "
+                                  f"named {path.name!r}; expected {stage}-{want} (remove the artefact)")
 
 
 #: ``verify_artefact``'s problem for an artefact written before integrity records existed.
@@ -235,8 +413,14 @@ def verify_artefact(path: Path | str) -> tuple[dict[str, Any], str | None]:
         recorded file is present with its size and sha256, and no other file is there;
         otherwise a sentence naming the first damaged file. An artefact written before
         integrity records existed (no ``files`` entry) gives ``problem ==`` :data:`LEGACY`.
+
+    Raises:
+        UnsafeArtefactError: the directory is or holds a symbolic link or a special file, its
+            meta.json records a file outside it, or its name is not ``<stage>-<hash of its key>``
+            (checked before any recorded file is read).
     """
     path = Path(path)
+    check_artefact_safe(path)
     meta_path = path / "meta.json"
     try:
         meta = json.loads(meta_path.read_text())
@@ -244,6 +428,7 @@ def verify_artefact(path: Path | str) -> tuple[dict[str, Any], str | None]:
         return {}, f"meta.json is unreadable ({type(err).__name__}: {err})"
     if not isinstance(meta, dict):
         return {}, f"meta.json holds a {type(meta).__name__}, expected an object"
+    _check_names_and_hash(path, meta)
     if "files" not in meta or "meta_sha256" not in meta:
         return meta, LEGACY
     if meta["meta_sha256"] != _meta_checksum(meta):

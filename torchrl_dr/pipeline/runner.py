@@ -53,7 +53,7 @@ from torchrl_dr.eval.report import make_report
 from torchrl_dr.loggers import make_logger
 from torchrl_dr.modules import on_device
 from torchrl_dr.pipeline import stages
-from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore
+from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore, check_artefact_root
 from torchrl_dr.pipeline.timing import StageTimer, process_peak_rss_mb
 from torchrl_dr.pipeline.vectorize import (OfflineRequest, PlannerRequest, SACRequest, run_stacked_offline,
                                           run_stacked_planners, run_stacked_sac)
@@ -86,6 +86,15 @@ def _config_yaml(cfg: DictConfig) -> str:
     return OmegaConf.to_yaml(plain)
 
 
+def _artefact_root(cfg: DictConfig, run_dir: Path) -> Path:
+    """The run's artefact directory, refused before any work when it cannot be written
+    (:func:`~torchrl_dr.pipeline.artefacts.check_artefact_root`); the default one, in ``run_dir``,
+    is created with the store."""
+    if not cfg.artefact_dir:
+        return run_dir / "artefacts"
+    return check_artefact_root(Path(cfg.artefact_dir))
+
+
 class _Run:
     """One run: its config, directory, artefact store and the pipeline as a generator (:func:`_run`)."""
 
@@ -95,11 +104,11 @@ class _Run:
         validate(cfg)
         self.cfg, self.log = cfg, log
         self.run_dir = run_dir = Path(run_dir)
+        artefact_root = _artefact_root(cfg, run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         if cfg.num_threads > 0:
             torch.set_num_threads(int(cfg.num_threads))
         (run_dir / "config.yaml").write_text(_config_yaml(cfg))
-        artefact_root = Path(cfg.artefact_dir) if cfg.artefact_dir else run_dir / "artefacts"
         self.store = ArtefactStore(artefact_root, timing_log=run_dir / "timings.json", log=log)
         self.steps = _run(cfg, run_dir, self.store, log)
         self.summary: dict[str, Any] | None = None
@@ -197,6 +206,7 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
         raise ValueError(f"two runs of the group write the same directory: {[str(d) for d in run_dirs]}")
     for i, c in enumerate(cfgs):
         validate(as_config(c))  # every run's config fails here, before any run starts
+        _artefact_root(as_config(c), dirs[i])
     runs = []
     for c, d in zip(cfgs, run_dirs):
         runs.append(_Run(c, d, log))

@@ -23,7 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
-from torchrl_dr.checkpointing import load_tensors, save_atomic
+from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic
 from torchrl_dr.config import MPCConfig, SACConfig
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.modules import MPCPolicy, make_sac_actor
@@ -108,7 +108,8 @@ def load_sac_actor(path: Path | str, sim: Simulator, device: str | torch.device 
         The ``ProbabilisticActor`` (``observation`` -> ``action``).
 
     Raises:
-        ValueError: ``actor.pt`` is missing, corrupt, unsafe, or not a SAC actor record.
+        ValueError: ``actor.pt`` is missing, corrupt, unsafe, or not a SAC actor record (an entry of
+            another shape or dtype than the actor's).
     """
     blob = load_tensors(Path(path) / "actor.pt", "SAC actor artefact")
     if not (isinstance(blob, dict) and {"state_dict", "hidden"} <= set(blob)):
@@ -116,7 +117,8 @@ def load_sac_actor(path: Path | str, sim: Simulator, device: str | torch.device 
         raise ValueError(f"SAC actor artefact {Path(path) / 'actor.pt'} holds {got}; expected 'state_dict' and 'hidden'")
     low, high = sim.action_bounds
     actor = make_sac_actor(sim.state_dim, low.to(device), high.to(device), blob["hidden"]).to(device)
-    actor.load_state_dict(blob["state_dict"])
+    file = Path(path) / "actor.pt"
+    actor.load_state_dict(check_state_dict(blob["state_dict"], actor, file, "SAC actor artefact"))
     return actor
 
 

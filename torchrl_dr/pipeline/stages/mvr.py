@@ -26,7 +26,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import EnvBase
 
-from torchrl_dr.checkpointing import load_tensors, save_atomic
+from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic
 from torchrl_dr.config import CollectorConfig, EnvConfig, ModelConfig
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, build_simulator, stage_seed
@@ -136,13 +136,15 @@ def load_gp_model(path: Path | str, env_cfg: EnvLike, device: str | torch.device
         The ``GPDynamicsModel`` (on ``device``).
 
     Raises:
-        ValueError: ``model.pt`` is missing, corrupt, unsafe or of another system.
+        ValueError: ``model.pt`` is missing, corrupt, unsafe or of another system (an entry of another
+            shape or dtype than the model's).
     """
     from torchrl_dr.models import GPDynamicsModel
 
     sim = build_simulator(env_cfg)
     model = GPDynamicsModel.from_simulator(sim, hyperparams=sim.name)
-    model.load_state_dict(load_tensors(Path(path) / "model.pt", "GP model artefact"))
+    file = Path(path) / "model.pt"
+    model.load_state_dict(check_state_dict(load_tensors(file, "GP model artefact"), model, file, "GP model artefact"))
     return model if torch.device(device).type == "cpu" else model.to(device)
 
 

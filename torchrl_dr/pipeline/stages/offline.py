@@ -42,7 +42,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 from torchrl.record.loggers import Logger
 
-from torchrl_dr.checkpointing import load_tensors, save_atomic
+from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic
 from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, AlgoConfig, EnvConfig, MethodConfig
 from torchrl_dr.data import load_dataset
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, as_record, build_simulator
@@ -320,11 +320,14 @@ def load_offline_policy(path: Path, env_cfg: EnvLike, num_samples: int = POLICY_
         The policy (``TensorDictModule``).
 
     Raises:
-        ValueError: ``loss.pt`` is missing, corrupt or unsafe.
+        ValueError: ``loss.pt`` is missing, corrupt or unsafe, or holds an entry of another shape or
+            dtype than the method's loss.
     """
     spec = json.loads((Path(path) / "method.json").read_text())
     loss = build_loss(spec["method"], spec["algo"], env_cfg, int(spec["seed"]))
-    loss.load_state_dict(load_tensors(Path(path) / "loss.pt", "offline method artefact"))
+    file = Path(path) / "loss.pt"
+    loss.load_state_dict(check_state_dict(load_tensors(file, "offline method artefact"), loss, file,
+                                          "offline method artefact"))
     if torch.device(device).type != "cpu":
         loss.to(device)
     return loss.policy(num_samples=int(num_samples), seed=int(spec["seed"]))
