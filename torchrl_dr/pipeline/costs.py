@@ -3,8 +3,9 @@
 A run's ``timings.json`` lists its stages (``mvr``, ``behavior_model``, ``dataset_model``,
 ``offline_mvr_rfqi``, ``planner_mvr_fvi``, ...); a method's result depends on some of them
 (:func:`method_stages`). A stage that a run found finished (``skipped``) was computed by an earlier
-run; :func:`method_costs` counts it at the cost recorded where it was computed when that record is
-given, and flags the cost a lower bound otherwise.
+run, and its entry reports the cost that run recorded in the artefact's ``meta.json``
+(:class:`~torchrl_dr.pipeline.artefacts.ArtefactStore`); :func:`method_costs` counts each stage at
+that cost, or at the entry of the run that computed it where one is given.
 """
 
 from __future__ import annotations
@@ -48,16 +49,19 @@ def method_costs(stages: Iterable[Mapping[str, Any]], rows: Iterable[Mapping[str
         stages: the run's ``timings.json`` ``stages`` entries (``stage``, ``artefact``, ``wall_s``,
             ``cpu_s``, ``peak_rss_mb``, ``skipped``).
         rows: the run's ``results.csv`` rows (``method``, ``queries``).
-        computed: artefact -> the entry of the run that computed it (for the skipped stages); None:
-            only this run's own computed stages are known.
+        computed: artefact -> the entry of the run that computed it (preferred over a skipped entry's
+            own record); None: the entries' own records.
 
     Returns:
         ``label -> {"stages", "wall_s", "cpu_s", "peak_rss_mb", "true_queries", "lower_bound"}``;
-        ``lower_bound`` is true where a stage's cost was recorded by no given run.
+        ``lower_bound`` is true where a stage's entry records no CPU time (logs written before
+        ``cpu_s`` was recorded).
     """
     stages = list(stages)
+    known = {e["artefact"]: e for e in stages if e.get("artefact")}
+    known.update({a: e for a, e in (computed or {}).items() if a in known})
     own = {e["artefact"]: e for e in stages if not e.get("skipped") and e.get("artefact")}
-    known = {**(computed or {}), **own}
+    known.update(own)
     queries: dict[str, int] = {}
     for r in rows:
         queries[r["method"]] = max(queries.get(r["method"], 0), int(r["queries"]))
@@ -65,13 +69,13 @@ def method_costs(stages: Iterable[Mapping[str, Any]], rows: Iterable[Mapping[str
     for label in sorted(queries):
         want = method_stages(label)
         used = [e for e in stages if e.get("stage") in want and e.get("artefact")]
-        entries = [known[e["artefact"]] for e in used if e["artefact"] in known]
+        entries = [known[e["artefact"]] for e in used]
         out[label] = {
             "stages": sorted({e["stage"] for e in used}),
             "wall_s": round(math.fsum(float(e.get("wall_s", 0.0)) for e in entries), 2),
             "cpu_s": round(math.fsum(float(e.get("cpu_s", 0.0)) for e in entries), 2),
             "peak_rss_mb": round(max((float(e.get("peak_rss_mb") or 0.0) for e in entries), default=0.0), 1),
             "true_queries": queries[label],
-            "lower_bound": len(entries) < len(used),
+            "lower_bound": any("cpu_s" not in e for e in entries),
         }
     return out
