@@ -40,3 +40,13 @@ def test_an_undocumented_field_is_an_error():
 
     with pytest.raises(SystemExit, match="Bad.undocumented"):
         config_reference.sections(Bad)
+
+
+def test_readme_is_short_and_opens_with_the_two_commands():
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) <= 150
+    block = text.split("```bash", 1)[1].split("```", 1)[0].split("\n")
+    commands = [line.split("#")[0].strip() for line in block if line.strip()]
+    assert commands == ["bash scripts/run_default.sh", "bash scripts/test.sh"]
+    for path in ("results/REPORT.md", "docs/CONFIG.md", "docs/USAGE.md", "docs/CONTRACTS.md"):
+        assert path in text and (ROOT / path).exists(), path
