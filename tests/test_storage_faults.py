@@ -272,7 +272,7 @@ def test_artefact_dir_under_a_read_only_bind_mount_is_refused(tmp_path):
     try:
         if subprocess.run(["mount", "-o", "remount,bind,ro", str(ro)], capture_output=True).returncode != 0:
             pytest.skip("a read-only remount is not permitted here")
-        with pytest.raises(ValueError, match="Read-only file system"):
+        with pytest.raises(ValueError, match="is not writable \\(a read-only file system\\)"):
             check_artefact_root(ro)
         with pytest.raises(ValueError, match="cannot be created \\(Read-only file system"):
             check_artefact_root(ro / "art")

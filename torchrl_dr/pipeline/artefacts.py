@@ -27,6 +27,10 @@ directory name is not ``<stage>-<hash of the key in its meta.json>``; a lock, a 
 written through one. A lock file records its holder (pid, host, time); one left by a process that
 died is taken over (the kernel released its ``flock``), reported, and removed on release.
 
+The store appends one line per stage started (``run``) and finished (``done``) to
+``<root>/.stage_log.jsonl`` (:data:`STAGE_LOG`), so a sweep can check that no finished artefact was
+ever computed again.
+
 Storage faults: an ``OSError`` of a full or failing disk (ENOSPC, EIO, EDQUOT, EROFS, EFBIG) while
 an artefact is written ends the run with an ``OSError`` naming the file (or the artefact); the
 partial ``<dir>.tmp`` never counts as finished, so the next run recomputes it.
@@ -112,6 +116,10 @@ class Artefact:
     def queries(self) -> int:
         """True-simulator queries this stage made (0 for stages that never touch P^o)."""
         return int(self.meta.get("queries", 0))
+
+
+#: the append-only log (in the store's root) of every stage started and finished
+STAGE_LOG = ".stage_log.jsonl"
 
 
 class ArtefactStore:
@@ -243,6 +251,7 @@ class ArtefactStore:
             tmp.mkdir(parents=True)
             work.mkdir(exist_ok=True)
             self.log(f"[run ] {stage} ({final.name})")
+            self._stage_log("run", final.name)
             try:
                 with StageTimer() as timer:
                     meta = dict(fn(tmp, work) or {})
@@ -260,10 +269,29 @@ class ArtefactStore:
                     raise
                 raise _storage_error(err, stage, tmp) from err
             shutil.rmtree(work, ignore_errors=True)
+            self._stage_log("done", final.name)
             self.log(f"[done] {stage}: {timer.wall_s:.1f} s, peak RSS {timer.peak_rss_mb:.0f} MB")
             self._record(stage, key_hash, final, skipped=False, wall_s=timer.wall_s,
                          peak_rss_mb=timer.peak_rss_mb, meta=meta)
             return Artefact(stage, final, key_hash, meta, skipped=False)
+
+    def _stage_log(self, event: str, artefact: str) -> None:
+        """Appends ``{"event": "run" | "done", "artefact", "pid", "host", "time"}`` to :data:`STAGE_LOG` in
+        ``root`` (one ``O_APPEND`` write per line, under the artefact's lock): which process started and
+        finished which artefact, across runs and processes sharing ``root``."""
+        line = json.dumps({"event": event, "artefact": artefact, "pid": os.getpid(), "host": socket.gethostname(),
+                           "time": time.time()}) + "\n"
+        path = self.root / STAGE_LOG
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0),
+                         0o644)
+        except OSError as err:
+            raise UnsafeArtefactError(f"stage log {path} cannot be opened ({err.strerror}); expected a regular file "
+                                      "(remove it)") from None
+        try:
+            os.write(fd, line.encode())
+        finally:
+            os.close(fd)
 
     def _record(self, stage: str, key_hash: str, path: Path, *, skipped: bool, wall_s: float,
                 peak_rss_mb: float | None, meta: Mapping[str, Any]) -> None:
@@ -314,8 +342,8 @@ def check_artefact_root(root: Path | str) -> Path:
         raise ValueError(f"artefact_dir={str(root)!r} cannot be created ({err.strerror}: {err.filename}); "
                          "expected a writable directory") from None
     if not os.access(root, os.W_OK | os.X_OK):
-        raise ValueError(f"artefact_dir={str(root)!r} is not writable (no write permission); expected a writable "
-                         "directory")
+        why = "a read-only file system" if os.statvfs(root).f_flag & os.ST_RDONLY else "no write permission"
+        raise ValueError(f"artefact_dir={str(root)!r} is not writable ({why}); expected a writable directory")
     try:
         fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=root)
         os.close(fd)
