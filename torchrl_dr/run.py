@@ -105,8 +105,9 @@ def main(cfg: DictConfig) -> None:
     try:
         check_config(cfg)
     except ConfigError as err:
-        if hydra_cfg.mode != RunMode.RUN:
-            raise  # a job of a multirun: hydra reports it with the job's overrides
+        full = _FULL_ERROR[0] if _FULL_ERROR[0] is not None else os.environ.get("HYDRA_FULL_ERROR") == "1"
+        if hydra_cfg.mode != RunMode.RUN or full:
+            raise  # a job of a multirun: hydra reports it with the job's overrides; or the traceback was asked for
         print(config_error_line(err), file=sys.stderr, flush=True)
         raise SystemExit(2) from None
     if OmegaConf.select(hydra_cfg, "sweeper.group", default=""):
@@ -128,9 +129,14 @@ def main(cfg: DictConfig) -> None:
           f"peak RSS {summary['peak_rss_mb']:.0f} MB; timings: {run_dir / 'timings.json'}", flush=True)
 
 
+#: whether the user asked for full tracebacks (HYDRA_FULL_ERROR=1), as :func:`cli` found it (None: not run by cli)
+_FULL_ERROR: list = [None]
+
+
 def cli() -> None:
     """``python -m torchrl_dr.run``: :func:`main`, with a refused config reported on one line (exit 2)."""
     asked = os.environ.get("HYDRA_FULL_ERROR")
+    _FULL_ERROR[0] = asked == "1"
     os.environ["HYDRA_FULL_ERROR"] = "1"  # hydra re-raises what it would report: a config error becomes one line
     try:
         main()
