@@ -250,6 +250,30 @@ def test_lock_file_that_is_a_link_is_refused_and_its_target_untouched(tmp_path):
     assert victim.read_text() == "precious"  # not truncated, no record written into it
 
 
+def test_lock_file_hard_linked_to_a_file_elsewhere_is_refused(tmp_path):
+    store = ArtefactStore(tmp_path / "shared", log=lambda m: None)
+    victim = tmp_path / "outside.txt"
+    victim.write_text("precious")
+    os.link(victim, store.root / f".{store.path_for('mvr', KEY).name}.lock")
+    _refused(store, r"lock file .*\.lock is not a regular file of its own \(2 links\)")
+    assert victim.read_text() == "precious"
+
+
+@pytest.mark.parametrize("plant", ["fifo", "symlink"])
+def test_stage_log_that_is_a_fifo_or_a_link_is_refused_without_blocking(tmp_path, plant):
+    from torchrl_dr.pipeline.artefacts import STAGE_LOG
+
+    store = ArtefactStore(tmp_path / "shared", log=lambda m: None)
+    victim = tmp_path / "outside.txt"
+    victim.write_text("precious")
+    if plant == "fifo":
+        os.mkfifo(store.root / STAGE_LOG)  # opening it for writing would block until a reader came
+    else:
+        (store.root / STAGE_LOG).symlink_to(victim)
+    _refused(store, rf"stage log .*{STAGE_LOG} (cannot be opened|is not a regular file)")
+    assert victim.read_text() == "precious"
+
+
 # ---------------------------------------------------------------- tensors of the wrong shape or dtype
 
 

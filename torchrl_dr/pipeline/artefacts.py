@@ -162,8 +162,11 @@ class ArtefactStore:
                     f"lock file {lock_path} cannot be opened ({err.strerror}): it is {what}; expected a regular "
                     "file (remove it)") from None
             try:
-                if not stat.S_ISREG(os.fstat(fd).st_mode):
-                    raise UnsafeArtefactError(f"lock file {lock_path} is not a regular file; remove it")
+                st = os.fstat(fd)
+                if not stat.S_ISREG(st.st_mode) or st.st_nlink > 1:
+                    # a hard link would have the lock's record written into another file
+                    raise UnsafeArtefactError(f"lock file {lock_path} is not a regular file of its own "
+                                              f"({st.st_nlink} links); remove it")
                 fcntl.flock(fd, fcntl.LOCK_EX)
                 held = os.fstat(fd)
                 try:
@@ -282,13 +285,17 @@ class ArtefactStore:
         line = json.dumps({"event": event, "artefact": artefact, "pid": os.getpid(), "host": socket.gethostname(),
                            "time": time.time()}) + "\n"
         path = self.root / STAGE_LOG
+        flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
         try:
-            fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0),
-                         0o644)
+            fd = os.open(path, flags, 0o644)  # O_NONBLOCK: a FIFO planted there fails instead of blocking
         except OSError as err:
             raise UnsafeArtefactError(f"stage log {path} cannot be opened ({err.strerror}); expected a regular file "
                                       "(remove it)") from None
         try:
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode) or st.st_nlink > 1:
+                raise UnsafeArtefactError(f"stage log {path} is not a regular file of its own ({st.st_nlink} links); "
+                                          "remove it")
             os.write(fd, line.encode())
         finally:
             os.close(fd)
