@@ -4,14 +4,15 @@ The sweep is ``seed`` x ``algo.mvr_rfqi.rho`` on the tiny smoke pipeline (MVR+RF
 the joblib launcher (``hydra/launcher=local``) with ``--workers`` workers, plus one vectorized
 group (``vectorize=[seed]`` over ``--vectorized-seeds`` at the first radius: its runs' SAC stages
 are trained stacked), both pointed at one ``artefact_dir``. A launch runs the two multiruns one
-after the other. While a launch runs, at random moments, a random job (a worker process of the
-launcher) or, at least once, the launcher itself (its whole process group) is SIGKILLed; the
+after the other. While a launch runs, at a random moment (0 to ``--max-delay-s`` seconds after the 1st to 3rd
+stage it starts, from the store's stage log), the process computing a running stage (a worker of
+the launcher) or, at least once, the launcher itself (its whole process group) is SIGKILLed; the
 sweep is then relaunched, unchanged, until a launch completes. The same jobs are also run
 cleanly, one after the other (hydra's basic launcher), in a directory of their own.
 
 Prints one JSON object::
 
-    {"jobs", "kills", "kills_of_launcher", "kills_of_jobs", "relaunches", "complete",
+    {"jobs", "kills", "kills_of_launcher", "kills_of_jobs", "kills_inside_a_stage", "relaunches", "complete",
      "identical_to_clean", "stages_computed_twice", "stale_locks_left", "partial_left", "wall_s", ...}
 
 ``complete``: every job's ``results.csv`` is there; ``identical_to_clean``: each is byte-equal to
@@ -108,28 +109,57 @@ def _kill_group(proc: subprocess.Popen) -> None:
             pass
 
 
-def launch(cmds: list[list[str]], kill: dict[str, Any] | None, logfile: Path, timeout: float) -> dict[str, Any]:
-    """Runs the launch's multiruns in turn; with ``kill`` (``{"at_s", "target"}``) SIGKILLs the launcher or a job.
+def launch(cmds: list[list[str]], kill: dict[str, Any] | None, logfile: Path, timeout: float,
+           stage_log: Path | None = None) -> dict[str, Any]:
+    """Runs the launch's multiruns in turn; with ``kill`` SIGKILLs the launcher or a job inside the sweep's work.
+
+    ``kill`` is ``{"target": "launcher" | "job", "after_runs": k, "delay_s": d}``: once the store's
+    stage log (``stage_log``) shows the k-th stage started in this launch, the kill comes ``d``
+    seconds later: the launcher's whole process group, or the job process computing a running
+    stage (a random worker when none is running).
 
     Returns:
-        ``{"completed": bool, "killed": what was killed or None, "rc": [...]}``.
+        ``{"completed": bool, "killed": what was killed or None, "inside": the artefacts whose
+        stage was running at the kill, "rc": [...]}``.
     """
     t0 = time.perf_counter()
-    rcs, killed = [], None
+    rcs, killed, inside = [], None, []
+    offset = stage_log.stat().st_size if stage_log is not None and stage_log.exists() else 0
+    running: dict[str, int] = {}  # artefact -> pid of the stages started and not finished in this launch
+    started, deadline = 0, None
     with open(logfile, "a") as fh:
         for cmd in cmds:
             proc = subprocess.Popen(cmd, cwd=ROOT, env=_env(), stdout=fh, stderr=subprocess.STDOUT,
                                     start_new_session=True)
             while proc.poll() is None:
                 now = time.perf_counter() - t0
-                if kill is not None and killed is None and now >= kill["at_s"]:
-                    workers = sorted(p for p in _children(proc.pid) if _is_worker(p))
+                if kill is not None and killed is None and stage_log is not None and stage_log.exists():
+                    with open(stage_log, "rb") as log_fh:
+                        log_fh.seek(offset)
+                        chunk = log_fh.read()
+                    complete = chunk[: chunk.rfind(b"\n") + 1]
+                    offset += len(complete)
+                    for line in complete.decode().splitlines():
+                        entry = json.loads(line)
+                        if entry["event"] == "run":
+                            running[entry["artefact"]] = int(entry["pid"])
+                            started += 1
+                        else:
+                            running.pop(entry["artefact"], None)
+                    if deadline is None and started >= kill["after_runs"]:
+                        deadline = now + kill["delay_s"]
+                if deadline is not None and killed is None and now >= deadline:
+                    inside = sorted(running)
                     if kill["target"] == "launcher":
                         _kill_group(proc)
                         killed = "launcher"
-                    elif workers:  # a job's kill waits until the launcher has started its workers
-                        os.kill(random.Random(kill["at_s"]).choice(workers), signal.SIGKILL)
-                        killed = "job"
+                    else:
+                        family = set(_children(proc.pid))
+                        busy = sorted(pid for pid in running.values() if pid in family)
+                        workers = busy or sorted(p for p in family if _is_worker(p))
+                        if workers:  # a job's kill waits until the launcher has started its workers
+                            os.kill(random.Random(deadline).choice(workers), signal.SIGKILL)
+                            killed = "job"
                 if now > timeout:
                     _kill_group(proc)
                     raise TimeoutError(f"a launch ran past {timeout} s: {cmd}")
@@ -139,7 +169,8 @@ def launch(cmds: list[list[str]], kill: dict[str, Any] | None, logfile: Path, ti
                 # a killed job fails its multirun; whatever survived the launcher is ended too
                 _kill_group(proc)
                 break
-    return {"completed": len(rcs) == len(cmds) and all(rc == 0 for rc in rcs), "killed": killed, "rc": rcs}
+    return {"completed": len(rcs) == len(cmds) and all(rc == 0 for rc in rcs), "killed": killed,
+            "inside": inside, "rc": rcs}
 
 
 def _is_worker(pid: int) -> bool:
@@ -182,9 +213,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--workers", type=int, default=4, help="joblib workers")
     parser.add_argument("--kills", type=int, default=8, help="SIGKILLs in all (at least one of the launcher)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the kill moments and targets")
-    parser.add_argument("--max-kill-s", type=float, default=None,
-                        help="kill moments are uniform in [1 s, this] after a launch starts (default: 0.8 x the "
-                             "clean run's wall time)")
+    parser.add_argument("--max-delay-s", type=float, default=3.0,
+                        help="a kill comes uniformly 0 to this many seconds after the 1st to 3rd stage started "
+                             "in its launch")
     parser.add_argument("--timeout", type=float, default=1800, help="seconds a launch may take")
     parser.add_argument("--workdir", type=Path, default=None, help="keep everything here (default: a temp dir)")
     args = parser.parse_args(argv)
@@ -204,9 +235,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     clean_wall = time.perf_counter() - t0
     reference = results(work / "clean")
 
+    sys.path.insert(0, str(ROOT))  # this checkout's torchrl_dr, as the launched jobs use (PYTHONPATH)
+    from torchrl_dr.pipeline.artefacts import STAGE_LOG
+
+    stage_log = work / "chaos" / "artefacts" / STAGE_LOG
     chaos_cmds = sweeps(args, work / "chaos" / "artefacts", work / "chaos",
                         ["hydra/launcher=local", f"hydra.launcher.n_jobs={args.workers}"])
-    max_kill = args.max_kill_s or max(2.0, 0.8 * clean_wall)
     # the launcher at least once, a job at least once (when there are two kills or more), the rest at random
     targets = ["launcher", "job"][: args.kills]
     targets += ["job" if rng.random() < 0.75 else "launcher" for _ in range(args.kills - len(targets))]
@@ -215,10 +249,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     while True:
         kill = None
         if len(launches) < len(targets):
-            kill = {"at_s": rng.uniform(1.0, max_kill), "target": targets[len(launches)]}
-        log(f"[chaos] launch {len(launches) + 1}" + (f": SIGKILL the {kill['target']} at {kill['at_s']:.1f} s" if kill
-                                                    else ": no kill"))
-        got = launch(chaos_cmds, kill, work / "chaos.log", args.timeout)
+            kill = {"target": targets[len(launches)], "after_runs": rng.randint(1, 3),
+                    "delay_s": round(rng.uniform(0.0, args.max_delay_s), 2)}
+        log(f"[chaos] launch {len(launches) + 1}" + (
+            f": SIGKILL the {kill['target']} {kill['delay_s']:.1f} s after stage start {kill['after_runs']}" if kill
+            else ": no kill"))
+        got = launch(chaos_cmds, kill, work / "chaos.log", args.timeout, stage_log)
         launches.append({**(kill or {}), **got})
         if got["killed"]:
             kills[got["killed"]] += 1
@@ -237,6 +273,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "kills": sum(kills.values()),
         "kills_of_launcher": kills["launcher"],
         "kills_of_jobs": kills["job"],
+        "kills_inside_a_stage": sum(1 for launch_ in launches if launch_["killed"] and launch_["inside"]),
         "relaunches": len(launches) - 1,
         "complete": len(chaos) == job_count(args),
         "identical_to_clean": len(chaos) == job_count(args) and chaos == reference,
