@@ -241,13 +241,15 @@ def table_main(sc: Scores, env: str, proto: str) -> str:
     return "\n".join(lines)
 
 
-def table_studies(sc: Scores, proto: str = "paper_text") -> str:
-    methods = [m for m in sc.methods(proto) if m.split(" [")[0] in ("MVR+RFVI", "MVR+FVI", "MVR+RFQI", "MVR+FQI")
-               and " [" in m and not any(t in m for t in SUPERSEDED)]
-    lines = ["| method | seeds | nominal | large | average | worst |", "|---|---|---|---|---|---|"]
-    for m in methods:
-        cells = [fmt(sc.score(proto, m, w)) for w in ("nominal", "large", "average", "worst")]
-        lines.append(f"| {m} | {len(sc.seeds(proto, m))} | " + " | ".join(cells) + " |")
+def table_studies(sc: Scores) -> str:
+    """Every tagged model-based row, under each protocol it was evaluated in."""
+    lines = ["| method | protocol | seeds | nominal | large | average | worst |", "|---|---|---|---|---|---|---|"]
+    for proto in PROTOCOLS:
+        for m in sc.methods(proto):
+            if m.split(" [")[0] in ("MVR+RFVI", "MVR+FVI", "MVR+RFQI", "MVR+FQI") and " [" in m \
+                    and not any(t in m for t in SUPERSEDED):
+                cells = [fmt(sc.score(proto, m, w)) for w in ("nominal", "large", "average", "worst")]
+                lines.append(f"| {m} | {proto} | {len(sc.seeds(proto, m))} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
