@@ -22,6 +22,12 @@ Prints exactly one JSON object:
 
 Usage: ``python benchmarks/fault_injection.py --kills 4 [--seed 0] [--tiny] [--workdir DIR]``
 (``--tiny`` shrinks the smoke budgets further; the test suite uses it).
+
+At real sizes: ``--experiment reacher --targets mvr,planner_mvr_fvi --no-artefact-trial
+--no-checkpoint-trial -- algo.mvr_fvi.route=actor_critic eval.methods=[MVR+FVI] ...`` kills inside
+the named stages only (in turn) on that experiment with those overrides; ``--vectorize-seeds 0,1``
+runs each command as one vectorized group of those seeds (``-m seed=0,1 vectorize=[seed]``, the
+stackable stages trained stacked) and compares every seed's ``results.csv``.
 """
 
 from __future__ import annotations
@@ -60,11 +66,36 @@ def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+#: the experiment and the vectorized seeds of every command (set by ``main`` from the arguments)
+SETUP: dict[str, Any] = {"experiment": "smoke", "vectorize_seeds": None}
+
+
 def command(run_dir: Path, artefact_dir: Path | None, extra: list[str]) -> list[str]:
-    cmd = [sys.executable, "-m", "torchrl_dr.run", "experiment=smoke", f"hydra.run.dir={run_dir}", *extra]
+    seeds = SETUP["vectorize_seeds"]
+    if seeds:  # one vectorized group: hydra's sweep directory holds seed_<k>/ per run, one shared store
+        cmd = [sys.executable, "-m", "torchrl_dr.run", "-m", f"experiment={SETUP['experiment']}",
+               "seed=" + ",".join(str(k) for k in seeds), "vectorize=[seed]", f"hydra.sweep.dir={run_dir}",
+               "hydra.sweep.subdir=seed_${seed}", f"artefact_dir={artefact_dir or run_dir / 'artefacts'}", *extra]
+        return cmd
+    cmd = [sys.executable, "-m", "torchrl_dr.run", f"experiment={SETUP['experiment']}", f"hydra.run.dir={run_dir}",
+           *extra]
     if artefact_dir is not None:
         cmd.append(f"artefact_dir={artefact_dir}")
     return cmd
+
+
+def results_of(run_dir: Path) -> bytes | None:
+    """The run's ``results.csv`` bytes (a vectorized group's: every seed's, in seed order); None if missing."""
+    seeds = SETUP["vectorize_seeds"]
+    files = [run_dir / f"seed_{k}" / "results.csv" for k in seeds] if seeds else [run_dir / "results.csv"]
+    if not all(f.exists() for f in files):
+        return None
+    return b"".join(f.read_bytes() for f in files)
+
+
+def timing_log(run_dir: Path) -> Path:
+    seeds = SETUP["vectorize_seeds"]
+    return run_dir / f"seed_{seeds[0]}" / "timings.json" if seeds else run_dir / "timings.json"
 
 
 def run_to_end(cmd: list[str], timeout: float = 900) -> subprocess.CompletedProcess:
@@ -197,11 +228,22 @@ def main() -> None:
     parser.add_argument("--no-checkpoint-trial", action="store_true", help="skip the checkpoint corruptions")
     parser.add_argument("--no-artefact-trial", action="store_true", help="skip the artefact corruptions")
     parser.add_argument("--workdir", type=Path, default=None, help="keep the runs here (default: a temp dir)")
+    parser.add_argument("--experiment", default="smoke", help="the hydra experiment (default: smoke)")
+    parser.add_argument("--targets", default="", help="comma-separated stages to kill inside (default: every stage)")
+    parser.add_argument("--vectorize-seeds", default="", help="comma-separated seeds of one vectorized group")
+    parser.add_argument("overrides", nargs="*", help="hydra overrides after --")
     args = parser.parse_args()
     if args.kills < 0:
         parser.error(f"--kills must be >= 0, got {args.kills}")
+    if args.tiny and args.experiment != "smoke":
+        parser.error(f"--tiny shrinks the smoke experiment; got --experiment {args.experiment}")
+    seeds = [int(k) for k in args.vectorize_seeds.split(",") if k.strip()]
+    if args.vectorize_seeds and len(seeds) < 2:
+        parser.error(f"--vectorize-seeds needs at least two seeds, got {args.vectorize_seeds!r}")
+    SETUP.update(experiment=args.experiment, vectorize_seeds=seeds or None)
     rng = random.Random(args.seed)
-    extra = CHECKPOINTS + (TINY if args.tiny else [])
+    given = {o.split("=", 1)[0].lstrip("+~") for o in args.overrides}
+    extra = [c for c in CHECKPOINTS if c.split("=", 1)[0] not in given] + (TINY if args.tiny else []) + list(args.overrides)
     work = args.workdir or Path(tempfile.mkdtemp(prefix="fault_injection_"))
     work.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -211,18 +253,24 @@ def main() -> None:
     ref = run_to_end(command(work / "ref", None, extra))
     if ref.returncode != 0:
         raise SystemExit(f"reference run failed:\n{ref.stdout[-3000:]}\n{ref.stderr[-3000:]}")
-    reference = (work / "ref" / "results.csv").read_bytes()
-    timings = json.loads((work / "ref" / "timings.json").read_text())["stages"]
+    reference = results_of(work / "ref")
+    timings = json.loads(timing_log(work / "ref").read_text())["stages"]
     ref_wall = {e["artefact"].rsplit("-", 1)[0]: float(e["wall_s"]) for e in timings}
     stages_in_order = [e["artefact"].rsplit("-", 1)[0] for e in timings]
+    chosen = [t.strip() for t in args.targets.split(",") if t.strip()]
+    unknown = [t for t in chosen if t not in stages_in_order]
+    if unknown:
+        raise SystemExit(f"--targets names {unknown}, not stages of the reference run; its stages are {stages_in_order}")
 
     # 2. kills
-    # every stage is a target in turn (in a random order), alternately inside and right after it
-    targets = stages_in_order[:]
-    rng.shuffle(targets)
+    # every stage is a target in turn (in a random order), alternately inside and right after it;
+    # with --targets, inside each named stage in turn
+    targets = chosen or stages_in_order[:]
+    if not chosen:
+        rng.shuffle(targets)
     kill_trials = []
     for i in range(args.kills):
-        mode = "inside" if i % 2 == 0 else "between"
+        mode = "inside" if chosen or i % 2 == 0 else "between"
         target = targets[i % len(targets)]
         if mode == "between" and target == stages_in_order[-1]:
             mode = "inside"  # nothing runs after the last stage but the report
@@ -233,7 +281,7 @@ def main() -> None:
         trial.update(
             fraction=round(fraction, 3), resume_rc=resumed.returncode,
             skipped_on_resume=resumed.stdout.count("[skip]"),
-            identical=resumed.returncode == 0 and (run_dir / "results.csv").read_bytes() == reference,
+            identical=resumed.returncode == 0 and results_of(run_dir) == reference,
         )
         if resumed.returncode != 0:
             trial["resume_error"] = (resumed.stderr or resumed.stdout)[-800:]
@@ -259,7 +307,7 @@ def main() -> None:
         for name, what in planned:
             corruption_trials.append({"target": name, "damage": what, "detected": name in reported,
                                       "how": "recomputed" if name in reported else None})
-        recomputed_identical = rerun.returncode == 0 and (work / "corrupt" / "run" / "results.csv").read_bytes() == reference
+        recomputed_identical = rerun.returncode == 0 and results_of(work / "corrupt" / "run") == reference
         log(f"[fault] artefact corruptions: {len(reported)}/{len(planned)} reported, identical={recomputed_identical}")
 
     # 4. checkpoint corruptions: kill once the SAC stage wrote a checkpoint, damage it, resume
@@ -282,7 +330,7 @@ def main() -> None:
             ck.unlink()
             ck.with_name(ck.name + ".sha256").unlink()
             final = run_to_end(command(run_dir, None, extra))
-            trial["restart_identical"] = final.returncode == 0 and (run_dir / "results.csv").read_bytes() == reference
+            trial["restart_identical"] = final.returncode == 0 and results_of(run_dir) == reference
         log(f"[fault] checkpoint trial: {trial}")
         corruption_trials.append({"target": "behavior_model checkpoint run", "damage": None,
                                   "detected": None, "restart_identical": trial.get("restart_identical")})
@@ -299,6 +347,9 @@ def main() -> None:
         "corruptions_recomputed_identical": recomputed_identical,
         "payload_ran": marker.exists(),
         "tiny": args.tiny,
+        "experiment": args.experiment,
+        "vectorize_seeds": seeds,
+        "overrides": list(args.overrides),
         "reference_wall_s": round(sum(ref_wall.values()), 1),
         "wall_s": round(time.perf_counter() - t_start, 1),
         "kill_trials": kill_trials,
