@@ -23,13 +23,9 @@ import time
 import torch
 from tensordict.nn import TensorDictModule
 
-from torchrl_dr.collectors.mvr import MVRCollector
-from torchrl_dr.envs import make_simulator
-from torchrl_dr.eval.harness import rollout_returns
-from torchrl_dr.models import GPDynamicsModel
-from torchrl_dr.planners import GridValueFunction, planner_from_gp
-from torchrl_dr.theory.radius import CalibratedRadius, bayesian_beta
+from torchrl_dr import GPDynamicsModel, GridValueFunction, MVRCollector, make_simulator, planner_from_gp, rollout_returns
 from torchrl_dr.registry import DIVERGENCES
+from torchrl_dr.theory import CalibratedRadius, bayesian_beta
 
 
 def main() -> None:

@@ -19,9 +19,7 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModule
 
-from torchrl_dr.envs import make_simulator
-from torchrl_dr.eval.harness import EvalMethod, Perturbation, evaluate, write_results
-from torchrl_dr.eval.report import make_report
+from torchrl_dr import EvalMethod, Perturbation, evaluate, make_report, make_simulator, write_results
 
 
 class EnergySwingUp(torch.nn.Module):

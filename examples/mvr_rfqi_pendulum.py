@@ -18,17 +18,24 @@ from pathlib import Path
 
 import torch
 
-from torchrl_dr.modules import EpsilonGreedy
-from torchrl_dr.trainers import train_sac
-from torchrl_dr.collectors import MVRCollector
-from torchrl_dr.envs import make_simulator
-from torchrl_dr.eval.harness import EvalMethod, Perturbation, evaluate, write_results
-from torchrl_dr.eval.report import make_report
-from torchrl_dr.models import GPDynamicsModel
-from torchrl_dr.objectives import FQILoss, RFQILoss
-from torchrl_dr.data import generate_dataset, load_dataset
-from torchrl_dr.pipeline.stages import make_model_env
-from torchrl_dr.trainers import OfflineTrainer
+from torchrl_dr import (
+    EpsilonGreedy,
+    EvalMethod,
+    FQILoss,
+    GPDynamicsModel,
+    GPModelEnv,
+    MVRCollector,
+    OfflineTrainer,
+    Perturbation,
+    RFQILoss,
+    evaluate,
+    generate_dataset,
+    load_dataset,
+    make_report,
+    make_simulator,
+    train_sac,
+    write_results,
+)
 
 
 def main() -> None:
@@ -52,7 +59,7 @@ def main() -> None:
     model = GPDynamicsModel.from_simulator(sim)  # the paper's fixed GP hyperparameters
     MVRCollector(sim, model, budget=60, num_candidates=1000, seed=args.seed).run()
     print(f"MVR: {sim.num_queries} simulator queries")
-    model_env = make_model_env(model, sim, mode="mean", seed=args.seed)  # GPModelEnv, predictions kept in S
+    model_env = GPModelEnv(model, sim, mode="mean", seed=args.seed, project_to_state_box=True)  # predictions kept in S
 
     # --- behaviour policy and offline data, both on the learned model -------------------------
     actor, info = train_sac(model_env, sac_steps, batch_size=64 if args.tiny else 256, progress=print)

@@ -21,11 +21,17 @@ from collections import defaultdict
 import torch
 from tensordict.nn import TensorDictModule
 
-from torchrl_dr.collectors.mvr import MVRCollector
-from torchrl_dr.envs import make_simulator
-from torchrl_dr.eval.harness import EvalMethod, Perturbation, evaluate, read_results
-from torchrl_dr.models import GPDynamicsModel
-from torchrl_dr.planners import GridValueFunction, planner_from_gp
+from torchrl_dr import (
+    EvalMethod,
+    GPDynamicsModel,
+    GridValueFunction,
+    MVRCollector,
+    Perturbation,
+    evaluate,
+    make_simulator,
+    planner_from_gp,
+    read_results,
+)
 
 
 def main() -> None:

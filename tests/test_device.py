@@ -38,7 +38,7 @@ from torchrl_dr.modules import OnDevice, on_device
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import config_hash
 from torchrl_dr.pipeline.runner import run_pipeline
-from torchrl_dr.planners import planner_key
+from torchrl_dr.planners.build import planner_key
 
 from tests.test_robust_planning import _pendulum_gp, _settings
 

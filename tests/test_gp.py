@@ -8,7 +8,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_dr.models import GPDynamicsModel, wrap_angle
+from torchrl_dr.angles import wrap_angle
+from torchrl_dr.models import GPDynamicsModel
 from torchrl_dr.models.gp_fit import make_gpytorch_model
 
 

@@ -7,7 +7,8 @@ from torchrl.envs.utils import check_env_specs
 
 from torchrl_dr.collectors import MVRCollector
 from torchrl_dr.envs import GPModelEnv, make_simulator
-from torchrl_dr.models import GPDynamicsModel, wrap_angle
+from torchrl_dr.angles import wrap_angle
+from torchrl_dr.models import GPDynamicsModel
 
 
 @pytest.fixture(scope="module")

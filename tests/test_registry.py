@@ -55,13 +55,15 @@ def test_old_public_names_are_views_of_the_registry():
     from torchrl_dr.config import METHOD_LABELS, VALID_CHOICES
     from torchrl_dr.envs import GYM_IDS
     from torchrl_dr.eval.report import METHOD_ORDER
-    from torchrl_dr.objectives.functional import DIVERGENCES as LOSS_DIVERGENCES
-    from torchrl_dr.theory.bounds import DIVERGENCES as BOUND_DIVERGENCES
+    from torchrl_dr.objectives import functional
+    from torchrl_dr.theory import bounds
 
     assert METHOD_LABELS == {"mvr_rfqi": "MVR+RFQI", "mvr_fqi": "MVR+FQI", "rfqi": "RFQI", "fqi": "FQI"}
     assert VALID_CHOICES["env.name"] == registry.system_names()
     assert VALID_CHOICES["method.divergence"] == list(registry.DIVERGENCES)
-    assert LOSS_DIVERGENCES == BOUND_DIVERGENCES == registry.DIVERGENCES
+    # the divergences have one home, the registry: the losses and the bounds read it, export it not
+    assert functional.DIVERGENCES is bounds.DIVERGENCES is registry.DIVERGENCES
+    assert "DIVERGENCES" not in functional.__all__ and "DIVERGENCES" not in bounds.__all__
     assert GYM_IDS == registry.GYM_IDS
     assert list(METHOD_ORDER) == registry.method_order()
 

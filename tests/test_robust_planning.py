@@ -557,7 +557,7 @@ def test_actor_critic_critic_target_is_the_planners_exact_robust_target(kw):
 
 
 def test_actor_critic_settings_enter_the_key_only_on_their_route():
-    from torchrl_dr.planners import planner_key
+    from torchrl_dr.planners.build import planner_key
 
     greedy, ac = _settings(route="greedy"), _ac_settings()
     changed = dict(greedy, actor_critic=dict(greedy["actor_critic"], updates=7))

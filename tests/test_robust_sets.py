@@ -351,7 +351,8 @@ def test_scenario_cem_scores_are_the_worst_member_rollout():
 
 
 def test_scenario_cem_acts_in_the_box_deterministically_and_leaves_the_fit_key_alone():
-    from torchrl_dr.planners import fit_planner, make_policy, planner_key
+    from torchrl_dr.planners import fit_planner, make_policy
+    from torchrl_dr.planners.build import planner_key
     from torchrl_dr.planners.build import acting_key
 
     from tests.test_robust_planning import _pendulum_gp, _settings

@@ -108,9 +108,33 @@ def test_noise_uses_env_generator():
 
 
 # ----------------------------------------------------------------------------- gymnasium
+@pytest.fixture
+def gym_ids():
+    from torchrl_dr.envs import register_gym_envs
+
+    register_gym_envs()
+
+
+def test_importing_registers_no_gymnasium_id():
+    import subprocess
+    import sys
+
+    code = (
+        "import gymnasium as gym\n"
+        "import torchrl_dr, torchrl_dr.envs, torchrl_dr.envs.gym_envs\n"
+        "assert not [i for i in gym.registry if i.startswith('torchrl_dr/')], 'registered on import'\n"
+        "env = gym.make('torchrl_dr.envs.gym_registration:torchrl_dr/Pendulum-v0', l=1.5)\n"
+        "assert env.unwrapped.simulator.params['l'] == 1.5\n"
+        "torchrl_dr.register_gym_envs()\n"
+        "assert sorted(i for i in gym.registry if i.startswith('torchrl_dr/')) == sorted(torchrl_dr.envs.GYM_IDS)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
 @pytest.mark.filterwarnings("ignore::UserWarning")  # check_env's advice on unbounded boxes
 @pytest.mark.parametrize("env_id", ["torchrl_dr/Pendulum-v0", "torchrl_dr/Cartpole-v0", "torchrl_dr/Reacher-v0"])
-def test_gymnasium_ids(env_id):
+def test_gymnasium_ids(env_id, gym_ids):
     import gymnasium as gym
     from gymnasium.utils.env_checker import check_env
 
@@ -131,7 +155,7 @@ def test_gymnasium_ids(env_id):
     assert truncated and not terminated and steps == sim.horizon
 
 
-def test_gymnasium_knobs_state_reset_and_torchrl_wrapper():
+def test_gymnasium_knobs_state_reset_and_torchrl_wrapper(gym_ids):
     import gymnasium as gym
     from torchrl.envs import GymEnv
 

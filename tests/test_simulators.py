@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchrl_dr.envs import make_simulator, wrap_angle
+from torchrl_dr.angles import wrap_angle
+from torchrl_dr.envs import make_simulator
 from torchrl_dr.registry import system_names
 
 

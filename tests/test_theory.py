@@ -10,6 +10,7 @@ import sys
 import pytest
 import torch
 
+from torchrl_dr.models.kernels import make_ard_rbf_kernel
 from torchrl_dr.theory import bounds
 from torchrl_dr.theory.information_gain import (
     GREEDY_APPROX_FACTOR,
@@ -18,7 +19,6 @@ from torchrl_dr.theory.information_gain import (
     information_gain_brute_force,
     information_gain_of,
     information_gain_upper_bound,
-    make_ard_rbf_kernel,
     uniform_pool,
 )
 from torchrl_dr.theory.settings import PAPER_SETTINGS, paper_kernels

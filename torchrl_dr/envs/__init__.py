@@ -1,4 +1,7 @@
-"""Simulators (generative models) and environments of torchrl_dr."""
+"""Simulators (generative models) and environments of torchrl_dr.
+
+Importing this package registers nothing: call :func:`register_gym_envs` for the gymnasium ids.
+"""
 
 from torchrl_dr.envs.cartpole import CartpoleSimulator
 from torchrl_dr.envs.factory import SIMULATORS, make_simulator
@@ -7,7 +10,7 @@ from torchrl_dr.envs.gym_envs import GYM_IDS, SimulatorGymEnv, register_gym_envs
 from torchrl_dr.envs.pendulum import PendulumSimulator
 from torchrl_dr.envs.planning_env import PlanningSimulatorEnv
 from torchrl_dr.envs.reacher import ReacherSimulator
-from torchrl_dr.envs.simulator import Simulator, wrap_angle
+from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.envs.start import StartDistribution
 from torchrl_dr.envs.torchrl_env import SimulatorEnv
 
@@ -23,9 +26,6 @@ __all__ = [
     "SimulatorGymEnv",
     "make_simulator",
     "register_gym_envs",
-    "wrap_angle",
     "SIMULATORS",
     "GYM_IDS",
 ]
-
-register_gym_envs()

@@ -1,7 +1,10 @@
 """gymnasium view of the simulators, for users outside TorchRL.
 
-Registered ids (registration happens when :mod:`torchrl_dr.envs` is imported, or use
-gymnasium's ``"module:id"`` form, e.g. ``gym.make("torchrl_dr.envs:torchrl_dr/Pendulum-v0")``):
+Ids, registered by an explicit :func:`register_gym_envs` (importing the package registers
+nothing), or by gymnasium's ``"module:id"`` form, whose module
+:mod:`torchrl_dr.envs.gym_registration` registers them when imported, e.g.
+``gym.make("torchrl_dr.envs.gym_registration:torchrl_dr/Pendulum-v0")``. (gymnasium 1.x loads no
+``gymnasium.envs`` entry points, so a plugin entry point would never be read.)
 
 ===========================  =============  ========
 id                           simulator      horizon

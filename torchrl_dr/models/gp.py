@@ -55,7 +55,7 @@ if TYPE_CHECKING:
 
 # solve_lower / solve_upper_t / cholesky_with_jitter live in torchrl_dr.models.linalg; they stay
 # importable from here for existing callers.
-__all__ = ["GPDynamicsModel", "wrap_angle", "solve_lower", "solve_upper_t", "cholesky_with_jitter"]
+__all__ = ["GPDynamicsModel"]
 
 
 class GPDynamicsModel(DeltaTransitionModel, GaussianDeltaModel):

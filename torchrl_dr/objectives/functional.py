@@ -37,7 +37,7 @@ from torch import Tensor
 
 from torchrl_dr.registry import DIVERGENCES
 
-__all__ = ["worst_case_expectation", "check_rho", "DIVERGENCES"]
+__all__ = ["worst_case_expectation", "check_rho"]
 
 # Bisection on log(beta), beta = 1/alpha in units of the value range of each row. The bracket
 # [-30, 30] covers KL radii from ~1e-26 up to the point where the answer is the minimum; 40 halvings

@@ -10,21 +10,22 @@
   lean maths: one batched update of all S per step).
 * :mod:`~torchrl_dr.planners.build`: planners from plain settings, the radius rules (fixed,
   calibrated, price of robustness on f_hat), save / load.
+
+Internals of the pipeline (``planner_key``, ``fit_planners_stacked``, ``VALUES`` in
+:mod:`~torchrl_dr.planners.build`; ``stack_signature`` in
+:mod:`~torchrl_dr.planners.actor_critic_stacked`) are imported from their modules.
 """
 
 from torchrl_dr.planners.actor_critic import ActorCriticHistory, RobustActorCritic, RobustSACLoss
-from torchrl_dr.planners.actor_critic_stacked import fit_actor_critics_stacked, stack_signature
+from torchrl_dr.planners.actor_critic_stacked import fit_actor_critics_stacked
 from torchrl_dr.planners.build import (
     RADIUS_RULES,
     ROUTES,
-    VALUES,
     calibrated_rho,
     fit_planner,
-    fit_planners_stacked,
     load_planner,
     make_planner,
     make_policy,
-    planner_key,
     save_planner,
 )
 from torchrl_dr.planners.fvi import (
@@ -41,11 +42,11 @@ from torchrl_dr.planners.policies import ModelCEMPolicy, RobustGreedyPolicy, as_
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, ValueFunction
 
 __all__ = [
-    "RADIUS_RULES", "ROUTES", "VALUES", "TARGETS", "RobustActorCritic", "RobustSACLoss", "ActorCriticHistory",
+    "RADIUS_RULES", "ROUTES", "TARGETS", "RobustActorCritic", "RobustSACLoss", "ActorCriticHistory",
     "RobustFittedValueIteration", "FitHistory", "action_grid", "delta_factors", "gain_factors", "uniform_state_sampler",
     "planner_from_gp",
     "GridValueFunction", "MLPValueFunction", "ValueFunction",
     "RobustGreedyPolicy", "ModelCEMPolicy", "as_tensordict_policy",
-    "planner_key", "make_planner", "make_policy", "fit_planner", "save_planner", "load_planner", "calibrated_rho",
-    "fit_actor_critics_stacked", "stack_signature", "fit_planners_stacked",
+    "make_planner", "make_policy", "fit_planner", "save_planner", "load_planner", "calibrated_rho",
+    "fit_actor_critics_stacked",
 ]

@@ -13,7 +13,6 @@
 """
 
 from torchrl_dr.theory.bounds import (
-    DIVERGENCES,
     SampleComplexity,
     beta_fixed,
     beta_n,
@@ -31,7 +30,6 @@ from torchrl_dr.theory.information_gain import (
     information_gain_brute_force,
     information_gain_of,
     information_gain_upper_bound,
-    make_ard_rbf_kernel,
     uniform_pool,
 )
 from torchrl_dr.theory.radius import (
@@ -44,7 +42,6 @@ from torchrl_dr.theory.radius import (
 from torchrl_dr.theory.settings import PAPER_SETTINGS, PaperSetting, paper_kernels
 
 __all__ = [
-    "DIVERGENCES",
     "SampleComplexity",
     "beta_fixed",
     "beta_n",
@@ -60,7 +57,6 @@ __all__ = [
     "information_gain_brute_force",
     "information_gain_of",
     "information_gain_upper_bound",
-    "make_ard_rbf_kernel",
     "uniform_pool",
     "PAPER_SETTINGS",
     "PaperSetting",

@@ -61,7 +61,6 @@ __all__ = [
     "solve_sample_complexity",
     "SampleComplexity",
     "sample_complexity",
-    "DIVERGENCES",
 ]
 
 LEMMA1_CONSTANT = 2.0 * math.e

@@ -17,7 +17,8 @@ from collections.abc import Sequence
 
 import torch
 
-from torchrl_dr.theory.bounds import DIVERGENCES, LEMMA1_CONSTANT, beta_n, lemma1_model_error_bound, sample_complexity
+from torchrl_dr.registry import DIVERGENCES
+from torchrl_dr.theory.bounds import LEMMA1_CONSTANT, beta_n, lemma1_model_error_bound, sample_complexity
 from torchrl_dr.theory.information_gain import InformationGainEstimate, uniform_pool
 from torchrl_dr.theory.settings import PAPER_SETTINGS, paper_kernels
 

@@ -44,10 +44,8 @@ from dataclasses import dataclass
 import gpytorch
 import torch
 
-from torchrl_dr.models.kernels import make_ard_rbf_kernel as _ard_kernel
 
 __all__ = [
-    "make_ard_rbf_kernel",
     "pool_kernel_matrices",
     "information_gain_of",
     "greedy_information_gain",
@@ -66,26 +64,6 @@ GREEDY_APPROX_FACTOR = 1.0 - 1.0 / math.e
 def _check_finite_positive(name: str, value: float) -> None:
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"{name} must be a finite positive number, got {value!r}")
-
-
-def make_ard_rbf_kernel(lengthscale: Sequence[float], outputscale: float) -> gpytorch.kernels.ScaleKernel:
-    """Builds alpha^2 exp(-0.5 sum_j ((x_j - x'_j) / l_j)^2) as a float64 gpytorch kernel.
-
-    Args:
-        lengthscale: ARD length-scales l_j, one per input dimension (normalised units).
-        outputscale: the signal variance alpha^2 (not alpha) of the kernel.
-
-    Returns:
-        A ``ScaleKernel(RBFKernel(ard_num_dims=p))`` in float64 with the given hyperparameters.
-
-    Raises:
-        ValueError: on a non-positive or non-finite length-scale or output scale.
-    """
-    ls = torch.as_tensor(lengthscale, dtype=torch.float64).reshape(-1)
-    if ls.numel() == 0 or not torch.isfinite(ls).all() or (ls <= 0).any():
-        raise ValueError(f"lengthscale must be finite positive numbers, got {ls.tolist()}")
-    _check_finite_positive("outputscale", float(outputscale))
-    return _ard_kernel(ls, float(outputscale))
 
 
 def uniform_pool(num: int, dim: int, generator: torch.Generator) -> torch.Tensor:

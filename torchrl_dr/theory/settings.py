@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import gpytorch
 
 from torchrl_dr.registry import SYSTEMS
-from torchrl_dr.theory.information_gain import make_ard_rbf_kernel
+from torchrl_dr.models.kernels import make_ard_rbf_kernel
 
 __all__ = ["PaperSetting", "PAPER_SETTINGS", "paper_kernels"]
 
