@@ -46,7 +46,7 @@ class Preset:
     """One named experiment: ``python -m torchrl_dr.run experiment=<experiment> name=<name> ...``.
 
     Attributes:
-        experiment: the hydra experiment (``torchrl_dr/conf/experiment/<experiment>.yaml``).
+        experiment: the hydra experiment (``conf/experiment/<experiment>.yaml``).
         name: the run name, ``outputs/<name>/seed_<k>/``.
         overrides: hydra overrides; ``{seed}`` is replaced by each run's seed.
         doc: what the preset measures (and which former script it replaces).

@@ -16,7 +16,8 @@ trap 'rm -rf "$WORK"' EXIT
 # build from a copy of the sources (setuptools writes build/ and *.egg-info next to them)
 mkdir -p "$WORK/src"
 cp "$REPO/pyproject.toml" "$REPO/README.md" "$WORK/src/"
-cp -r "$REPO/torchrl_dr" "$WORK/src/torchrl_dr"
+cp -r "$REPO/torchrl_dr" "$WORK/src/torchrl_dr"   # torchrl_dr/conf: a link to ../conf, copied as a link
+cp -r "$REPO/conf" "$WORK/src/conf"               # the hydra groups, shipped as torchrl_dr.conf
 cp -r "$REPO/hydra_plugins" "$WORK/src/hydra_plugins"
 find "$WORK/src" -name __pycache__ -prune -exec rm -rf {} +
 "$PY" -m pip wheel -q --no-deps --no-build-isolation -w "$WORK/dist" "$WORK/src"

@@ -126,7 +126,7 @@ def test_update_impl_is_checked_up_front_naming_the_key():
     from torchrl_dr.config import register_configs, validate
 
     register_configs()
-    conf = str(Path(__file__).resolve().parent.parent / "torchrl_dr" / "conf")
+    conf = str(Path(__file__).resolve().parent.parent / "conf")
     with initialize_config_dir(config_dir=conf, version_base="1.3"):
         cfg = compose(config_name="config", overrides=["experiment=smoke", "algo.mvr_rfvi.route=actor_critic",
                                                        "algo.mvr_rfvi.actor_critic.update_impl=lean"])

@@ -43,7 +43,7 @@ from torchrl_dr.planners.build import planner_key
 from tests.test_robust_planning import _pendulum_gp, _settings
 
 ROOT = Path(__file__).resolve().parent.parent
-CONF = str(ROOT / "torchrl_dr" / "conf")
+CONF = str(ROOT / "conf")
 register_configs()
 NO_CUDA = not torch.cuda.is_available()
 

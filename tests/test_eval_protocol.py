@@ -25,7 +25,7 @@ from torchrl_dr.pipeline.runner import run_pipeline
 from torchrl_dr.pipeline.stages import build_simulator
 
 ROOT = Path(__file__).resolve().parent.parent
-CONF = str(ROOT / "torchrl_dr" / "conf")
+CONF = str(ROOT / "conf")
 register_configs()
 
 UPRIGHT = {"theta": {"uniform": [-0.05, 0.05]}, "theta_dot": {"uniform": [-0.05, 0.05]}}

@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_dir
 from torchrl_dr.config import register_configs, validate
 
 ROOT = Path(__file__).resolve().parent.parent
-CONF = str(ROOT / "torchrl_dr" / "conf")
+CONF = str(ROOT / "conf")
 sys.path.insert(0, str(ROOT / "experiments"))
 import launch  # noqa: E402
 

@@ -28,7 +28,7 @@ EXTRA = [*fi.CHECKPOINTS, *fi.TINY, "num_threads=1"]
 
 
 def _compose(overrides: list[str]):
-    with initialize_config_dir(config_dir=str(ROOT / "torchrl_dr" / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         return compose(config_name="config", overrides=["experiment=smoke", *overrides])
 
 

@@ -282,7 +282,7 @@ def _compose(overrides: list[str]):
     from torchrl_dr.config import register_configs
 
     register_configs()
-    conf = str(Path(__file__).resolve().parent.parent / "torchrl_dr" / "conf")
+    conf = str(Path(__file__).resolve().parent.parent / "conf")
     with initialize_config_dir(config_dir=conf, version_base="1.3"):
         return compose(config_name="config", overrides=overrides, return_hydra_config=False)
 

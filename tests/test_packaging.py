@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-CONF = ROOT / "torchrl_dr" / "conf"
+CONF = ROOT / "conf"  # the hydra groups; the wheel ships them as torchrl_dr.conf
 
 
 @pytest.fixture(scope="module")
@@ -27,8 +27,8 @@ def wheel(tmp_path_factory) -> Path:
     src = tmp_path_factory.mktemp("src")
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, src / name)
-    for package in ("torchrl_dr", "hydra_plugins"):
-        shutil.copytree(ROOT / package, src / package, ignore=shutil.ignore_patterns("__pycache__"))
+    for package in ("torchrl_dr", "hydra_plugins", "conf"):
+        shutil.copytree(ROOT / package, src / package, symlinks=True, ignore=shutil.ignore_patterns("__pycache__"))
     out = tmp_path_factory.mktemp("dist")
     proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
                            "-w", str(out), str(src)], capture_output=True, text=True)
@@ -43,6 +43,8 @@ def test_every_conf_file_is_in_the_wheel(wheel):
     assert len(expected) > 20
     assert expected <= names, sorted(expected - names)
     assert "torchrl_dr/conf/__init__.py" in names
+    # the package-dir mapping: nothing of the source tree's top-level conf/ lands under its own name
+    assert not [n for n in names if n.startswith("conf/")]
     # the vectorized sweeper's plugin module, in hydra's plugin namespace package
     assert "hydra_plugins/torchrl_dr_sweeper/__init__.py" in names
 

@@ -14,8 +14,9 @@ from torchrl_dr.eval.stats import mean_se, sort_methods
 
 @pytest.mark.parametrize("name", registry.system_names())
 def test_system_entry_matches_its_simulator(name):
-    from torchrl_dr.envs import SIMULATORS, make_simulator
+    from torchrl_dr.envs import SIMULATORS, make_simulator, register_gym_envs
 
+    register_gym_envs()
     system = registry.system(name)
     sim = make_simulator(name)
     assert SIMULATORS[name] is system.simulator_cls is type(sim)
@@ -89,7 +90,7 @@ def test_mean_se():
 def test_system_conf_files_exist():
     from importlib.resources import files
 
-    conf = files("torchrl_dr") / "conf"
+    conf = files("torchrl_dr.conf")
     for s in registry.SYSTEMS.values():
         assert (conf / "env" / f"{s.name}.yaml").is_file()
         assert (conf / "experiment" / f"{s.experiment}.yaml").is_file()

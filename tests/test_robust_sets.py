@@ -22,7 +22,7 @@ from torchrl_dr.planners import GridValueFunction, RobustFittedValueIteration, d
 GRID = np.linspace(-1.0, 1.0, 21)  # nodes 0.1 apart
 ACTIONS = np.array([-1.0, 0.0, 1.0])
 GAMMA = 0.9
-CONF = str(Path(__file__).resolve().parent.parent / "torchrl_dr" / "conf")
+CONF = str(Path(__file__).resolve().parent.parent / "conf")
 register_configs()
 
 

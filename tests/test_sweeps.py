@@ -73,7 +73,7 @@ def _overrides(job: Path) -> list[str]:
 
 def _alone(tmp_path: Path, job: Path) -> bytes:
     over = [o for o in _overrides(job) if not o.startswith(("artefact_dir=", "hydra/launcher=", "hydra.launcher."))]
-    with initialize_config_dir(config_dir=str(ROOT / "torchrl_dr" / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose(config_name="config", overrides=over)
     run_pipeline(cfg, tmp_path / "alone", log=lambda m: None)
     return (tmp_path / "alone" / "results.csv").read_bytes()

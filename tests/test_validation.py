@@ -19,7 +19,7 @@ from torchrl_dr.config import register_configs
 from torchrl_dr.pipeline.runner import run_pipeline
 
 ROOT = Path(__file__).resolve().parent.parent
-CONF = str(ROOT / "torchrl_dr" / "conf")
+CONF = str(ROOT / "conf")
 register_configs()
 
 #: (override(s), text the error must contain: the key and what was expected)

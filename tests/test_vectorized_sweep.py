@@ -232,7 +232,7 @@ def test_killed_stacked_sac_resumes_from_its_checkpoint(sweeps, tmp_path: Path) 
         if line.startswith("SAC 60/60") and "stacked runs" in line:
             raise Killed(line)
 
-    with initialize_config_dir(config_dir=str(ROOT / "torchrl_dr" / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfgs = [compose(config_name="config", overrides=TINY + [METHODS, f"seed={s}", "progress=true",
                                                                  "behavior.sac.checkpoint_every=20"]) for s in (0, 1)]
     dirs = [tmp_path / "s0", tmp_path / "s1"]
@@ -282,7 +282,7 @@ def test_invalid_vectorize_entry_fails_before_any_work(tmp_path: Path) -> None:
 def test_radius_group_stacks_rfqi_and_trains_a_shared_fqi_once(tmp_path: Path) -> None:
     """A radius sweep (``vectorize=[algo.rfqi.rho]``) with one artefact_dir: RFQI-TV (batch floor) is
     stacked over rho, FQI (the same in both runs) trained once; the upstream stages are shared."""
-    with initialize_config_dir(config_dir=str(ROOT / "torchrl_dr" / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfgs = [compose(config_name="config", overrides=TINY + [
             "eval.methods=[FQI,RFQI]", "algo.rfqi.tv_floor=batch", f"algo.rfqi.rho={rho}",
             f"artefact_dir={tmp_path / 'shared'}"]) for rho in (0.3, 0.6)]

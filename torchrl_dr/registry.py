@@ -9,7 +9,7 @@ simulators at import time: entries name their classes by dotted path and resolve
 Adding a simulator: one module ``torchrl_dr/envs/<name>.py`` with a
 :class:`~torchrl_dr.envs.Simulator` subclass, one :class:`System` entry in :data:`SYSTEMS` (its GP
 hyperparameters inline or as a key of :data:`torchrl_dr.gp_hyperparams.HYPERPARAMS`), and its
-conf files (``torchrl_dr/conf/env/<name>.yaml``, ``algo/``, ``eval/``, ``experiment/``); see
+conf files (``conf/env/<name>.yaml``, ``algo/``, ``eval/``, ``experiment/``); see
 docs/CONTRACTS.md, "Adding a simulator".
 
 Adding a method: one :class:`Method` entry in :data:`METHODS` (its label, its place in the order,
@@ -69,7 +69,7 @@ class System:
         angle_dims: state coordinates that are angles (wrapped to [-pi, pi)).
         budget: the paper's MVR budget n.
         behavior: the paper's behaviour policy / online baseline (``sac`` or ``mpc``).
-        experiment: its conf ``experiment`` preset (``torchrl_dr/conf/experiment/<name>.yaml``).
+        experiment: its conf ``experiment`` preset (``conf/experiment/<name>.yaml``).
         eval_configs: its conf ``eval`` groups (the paper's perturbation grids).
         hyperparams: its GP hyperparameters: a key of
             :data:`torchrl_dr.gp_hyperparams.HYPERPARAMS` ("" = ``name``), or the mapping itself

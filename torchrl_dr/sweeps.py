@@ -13,7 +13,7 @@ before; a ``vectorize`` entry that is not vectorizable fails before any job star
 ``vectorize`` the sweeper is hydra's basic sweeper, unchanged.
 
 It is a hydra plugin (``hydra_plugins.torchrl_dr_sweeper``, shipped in the wheel), registered
-as ``hydra/sweeper: vectorized`` and the default of ``torchrl_dr/conf/config.yaml``. The merged
+as ``hydra/sweeper: vectorized`` and the default of ``conf/config.yaml``. The merged
 job learns its runs from ``hydra.sweeper.group`` (set by the sweeper, not by users: the runs'
 overrides of the vectorized keys and their directories, JSON in urlsafe base64 so no override
 grammar applies to it).
@@ -68,7 +68,7 @@ def register_sweeper_config() -> None:
     """Stores :class:`VectorizedSweeperConf` in hydra's ``ConfigStore`` as ``hydra/sweeper/vectorized``.
 
     Called by the plugin module (``hydra_plugins.torchrl_dr_sweeper``, which hydra imports on
-    start) and by :mod:`torchrl_dr.conf`, so the default sweeper of ``torchrl_dr/conf/config.yaml``
+    start) and by :mod:`torchrl_dr.conf`, so the default sweeper of ``conf/config.yaml``
     is known wherever the schemas are.
     """
     from hydra.core.config_store import ConfigStore

@@ -1,4 +1,7 @@
-"""The hydra configs of ``python -m torchrl_dr.run``, shipped inside the package.
+"""The hydra configs of ``python -m torchrl_dr.run``: the package ``torchrl_dr.conf``.
+
+In the source tree they live in the top-level ``conf/`` (``torchrl_dr/conf`` links to it); the wheel
+ships them as ``torchrl_dr/conf/`` (``[tool.setuptools.package-dir]`` in pyproject.toml).
 
 Importing this package registers the structured schemas (:func:`torchrl_dr.config.register_configs`:
 ``base_config`` and ``<group>/base_<group>``) and the default sweeper
