@@ -52,7 +52,7 @@ PUBLIC_NAMES: dict[str, str] = {
     "RobustSACLoss": "torchrl_dr.planners.actor_critic",
     # robust planning on the world model
     "RobustFittedValueIteration": "torchrl_dr.planners.fvi",
-    "planner_from_gp": "torchrl_dr.planners.fvi",
+    "planner_from_gp": "torchrl_dr.planners.gp_planner",
     "GridValueFunction": "torchrl_dr.planners.values",
     "MLPValueFunction": "torchrl_dr.planners.values",
     "RobustGreedyPolicy": "torchrl_dr.planners.policies",
@@ -71,8 +71,8 @@ PUBLIC_NAMES: dict[str, str] = {
     "EvalProtocol": "torchrl_dr.eval.harness",
     "evaluate_env_sweeps": "torchrl_dr.eval.harness",
     "EnvSweep": "torchrl_dr.eval.harness",
-    "write_results": "torchrl_dr.eval.harness",
-    "read_results": "torchrl_dr.eval.harness",
+    "write_results": "torchrl_dr.eval.results",
+    "read_results": "torchrl_dr.eval.results",
     "make_report": "torchrl_dr.eval.report",
 }
 

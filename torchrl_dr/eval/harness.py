@@ -31,12 +31,10 @@ Glossary (code name -> paper symbol):
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -47,10 +45,11 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_dr.data.keys import HISTORY_KEYS, wants_history
 from torchrl_dr.envs.simulator import Simulator
+# the results.csv format (RESULT_COLUMNS, PAPER_TEXT, write_results, read_results) lives in
+# torchrl_dr.eval.results; imported here for the rows and the callers of the old path
+from torchrl_dr.eval.results import PAPER_TEXT, RESULT_COLUMNS, read_results, write_results  # noqa: F401
 
 __all__ = [
-    "RESULT_COLUMNS",
-    "PAPER_TEXT",
     "EvalMethod",
     "EvalProtocol",
     "Perturbation",
@@ -61,20 +60,18 @@ __all__ = [
     "EnvSweep",
     "env_rollout_returns",
     "evaluate_env_sweeps",
-    "write_results",
-    "read_results",
 ]
 
-#: columns of ``results.csv`` (one row per episode).
-RESULT_COLUMNS: tuple[str, ...] = (
-    "method", "env", "perturbation", "value", "episode", "return", "seed", "queries",
-    "queries_per_step", "diverged", "protocol",
-)
-
 RANDOM_ACTION = "random_action"
-#: the evaluation protocol of the paper's text: the system's own start distribution at the training
-#: nominal (the ``protocol`` of rows that do not name one).
-PAPER_TEXT = "paper_text"
+
+
+def _check_values(what: str, values: Sequence[float]) -> None:
+    """Checks the swept values of a perturbation or sweep: at least one, every one finite."""
+    if len(values) == 0:
+        raise ValueError(f"{what}: values is empty, expected at least one value")
+    for v in values:
+        if not math.isfinite(float(v)):
+            raise ValueError(f"{what}: value {v!r} is not finite")
 
 
 @dataclass
@@ -119,11 +116,7 @@ class Perturbation:
     def __post_init__(self) -> None:
         if self.mode not in ("relative", "absolute"):
             raise ValueError(f"perturbation {self.name!r}: mode={self.mode!r}, expected 'relative' or 'absolute'")
-        if len(self.values) == 0:
-            raise ValueError(f"perturbation {self.name!r}: values is empty, expected at least one value")
-        for v in self.values:
-            if not math.isfinite(float(v)):
-                raise ValueError(f"perturbation {self.name!r}: value {v!r} is not finite")
+        _check_values(f"perturbation {self.name!r}", self.values)
         if self.knob == RANDOM_ACTION and not all(0.0 <= float(v) <= 1.0 for v in self.values):
             raise ValueError(
                 f"perturbation {self.name!r}: random-action probabilities must be in [0, 1], got {list(self.values)}"
@@ -366,11 +359,7 @@ class EnvSweep:
     def __post_init__(self) -> None:
         if not callable(self.factory):
             raise ValueError(f"sweep {self.name!r}: factory must be a callable knob value -> EnvBase")
-        if len(self.values) == 0:
-            raise ValueError(f"sweep {self.name!r}: values is empty, expected at least one value")
-        for v in self.values:
-            if not math.isfinite(float(v)):
-                raise ValueError(f"sweep {self.name!r}: value {v!r} is not finite")
+        _check_values(f"sweep {self.name!r}", self.values)
         if self.random_action:
             if self.nominal is None:
                 raise ValueError(f"sweep {self.name!r}: a random-action sweep needs the nominal knob value")
@@ -557,50 +546,3 @@ def evaluate_env_sweeps(
                     progress(f"{method.label:>9s} {sweep.name}={value:g}: mean return {returns.mean().item():.2f}")
     return rows
 
-
-def write_results(rows: Iterable[Mapping[str, Any]], path: Path | str) -> Path:
-    """Writes rows to ``results.csv`` (columns :data:`RESULT_COLUMNS`, floats with repr precision).
-
-    A row without ``protocol`` is written as :data:`PAPER_TEXT` (as :func:`read_results` reads it).
-    """
-    path = Path(path)
-    tmp = path.with_name(path.name + ".part")
-    with open(tmp, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(RESULT_COLUMNS))
-        writer.writeheader()
-        for row in rows:
-            row = row if "protocol" in row else {**row, "protocol": PAPER_TEXT}
-            missing = set(RESULT_COLUMNS) - set(row)
-            if missing:
-                raise ValueError(f"result row lacks columns {sorted(missing)}")
-            writer.writerow({k: (repr(float(row[k])) if isinstance(row[k], float) else row[k]) for k in RESULT_COLUMNS})
-    tmp.replace(path)
-    return path
-
-
-def read_results(path: Path | str) -> list[dict[str, Any]]:
-    """Reads ``results.csv`` back into typed rows.
-
-    Files written before a column existed read with its default: ``queries_per_step`` 0,
-    ``diverged`` 0, ``protocol`` :data:`PAPER_TEXT`.
-
-    Raises:
-        ValueError: if a required column is missing.
-    """
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        required = set(RESULT_COLUMNS) - {"queries_per_step", "diverged", "protocol"}
-        missing = required - set(reader.fieldnames or [])
-        if missing:
-            raise ValueError(f"{path}: missing columns {sorted(missing)}; expected {list(RESULT_COLUMNS)}")
-        rows = []
-        for r in reader:
-            rows.append({
-                "method": r["method"], "env": r["env"], "perturbation": r["perturbation"],
-                "value": float(r["value"]), "episode": int(r["episode"]), "return": float(r["return"]),
-                "seed": int(r["seed"]), "queries": int(r["queries"]),
-                "queries_per_step": float(r.get("queries_per_step") or 0.0),
-                "diverged": int(r.get("diverged") or 0),
-                "protocol": r.get("protocol") or PAPER_TEXT,
-            })
-    return rows

@@ -19,7 +19,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from torchrl_dr.eval.harness import read_results
+from torchrl_dr.eval.results import read_results
 from torchrl_dr.eval.stats import mean_se, method_order, method_sort_key
 
 __all__ = ["aggregate", "queries_table", "results_tables", "plot_results", "make_report", "METHOD_ORDER"]

@@ -28,8 +28,10 @@ public face MVR uses instead of the factor itself.
 
 Layout: the triangular solves and the jittered Cholesky live in :mod:`torchrl_dr.models.linalg`,
 the box / delta / angle mapping and the TensorDict forward in :mod:`torchrl_dr.models.transition`
-(:class:`~torchrl_dr.models.transition.DeltaTransitionModel`, the base class); this module holds
-the exact GP itself.
+(:class:`~torchrl_dr.models.transition.DeltaTransitionModel`, a base class), holding and adding
+the data in :mod:`torchrl_dr.models.gp_data` (:class:`~torchrl_dr.models.gp_data.GPData`) and the
+incremental-variance API in :mod:`torchrl_dr.models.gp_variance`; this module holds the kernel,
+the posterior, the state dict and the ML-II fit of the exact GP itself.
 """
 
 from __future__ import annotations
@@ -38,12 +40,12 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import torch
-from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from torchrl_dr.angles import wrap_angle
 from torchrl_dr.envs.model_interface import GaussianDeltaModel
-from torchrl_dr.models.linalg import cholesky_with_jitter, solve_lower, solve_upper_t
+from torchrl_dr.models.gp_data import GPData
+from torchrl_dr.models.gp_variance import GPIncrementalVariance
+from torchrl_dr.models.linalg import solve_lower, solve_upper_t
 from torchrl_dr.models.transition import DTYPE as _DTYPE
 from torchrl_dr.models.transition import DeltaTransitionModel
 from torchrl_dr.models.transition import as_vector as _as_vector
@@ -53,12 +55,10 @@ from torchrl_dr.models.transition import check_finite as _check_finite
 if TYPE_CHECKING:
     from torchrl_dr.envs.simulator import Simulator
 
-# solve_lower / solve_upper_t / cholesky_with_jitter live in torchrl_dr.models.linalg; they stay
-# importable from here for existing callers.
 __all__ = ["GPDynamicsModel"]
 
 
-class GPDynamicsModel(DeltaTransitionModel, GaussianDeltaModel):
+class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, GaussianDeltaModel):
     """Independent exact GPs per state dimension on the normalised state delta (f̂_n = μ_n).
 
     A :class:`tensordict.nn.TensorDictModuleBase`: reads ``in_keys`` (``observation`` [..., ds],
@@ -75,11 +75,8 @@ class GPDynamicsModel(DeltaTransitionModel, GaussianDeltaModel):
     save a model moved back with ``.cpu()`` so its state dict loads on any machine.
 
     Args:
-        state_low: lower bounds of the state box [ds] (used to normalise to [-1, 1]).
-        state_high: upper bounds of the state box [ds].
-        action_low: lower bounds of the action box [da].
-        action_high: upper bounds of the action box [da].
-        angle_dims: state indices that are angles in [-π, π] (unwrapped in deltas, wrapped back).
+        state_low, state_high, action_low, action_high, angle_dims: the boxes and angle dims, as for
+            :class:`~torchrl_dr.models.transition.DeltaTransitionModel`.
         lengthscales: ARD length-scales ℓ [ds, ds + da] (or broadcastable); default all ones.
         signal_std: kernel amplitudes α [ds] (k = α² exp(...)); default ones.
         noise_std: observation-noise std √λ in normalised delta units, scalar or [ds]; paper 0.01.
@@ -98,10 +95,8 @@ class GPDynamicsModel(DeltaTransitionModel, GaussianDeltaModel):
 
     def __init__(
         self,
-        state_low: Sequence[float] | torch.Tensor,
-        state_high: Sequence[float] | torch.Tensor,
-        action_low: Sequence[float] | torch.Tensor,
-        action_high: Sequence[float] | torch.Tensor,
+        state_low: Sequence[float] | torch.Tensor, state_high: Sequence[float] | torch.Tensor,
+        action_low: Sequence[float] | torch.Tensor, action_high: Sequence[float] | torch.Tensor,
         angle_dims: Sequence[int] = (),
         lengthscales: Sequence | torch.Tensor | None = None,
         signal_std: Sequence[float] | torch.Tensor | float | None = None,
@@ -249,213 +244,6 @@ class GPDynamicsModel(DeltaTransitionModel, GaussianDeltaModel):
         out = torch.baddbmm(log_a2 - 0.5 * a2[:, :, None], a, b.mT)  # in place below: 4 passes
         out.add_(b2[:, None, :], alpha=-0.5)
         return out.clamp_max_(log_a2).exp_()
-
-    # ------------------------------------------------------------------ data
-    @property
-    def num_train(self) -> int:
-        """n: number of inputs held (including pending ones)."""
-        return self._n
-
-    @property
-    def num_pending(self) -> int:
-        """Number of trailing inputs whose targets are not set yet."""
-        return self._n_pending
-
-    @property
-    def train_inputs(self) -> torch.Tensor:
-        """Normalised inputs X [n, di] (a view)."""
-        return self._x[: self._n]
-
-    @property
-    def train_targets(self) -> torch.Tensor:
-        """Normalised delta targets Y [n, do] (a view; pending rows are NaN)."""
-        return self._y[: self._n]
-
-    @property
-    def cholesky(self) -> torch.Tensor:
-        """Cholesky factors L of K + λI (+ jitter) [do, n, n] (a strided view, do not modify)."""
-        return self._L[:, : self._n, : self._n]
-
-    def reserve(self, capacity: int) -> None:
-        """Pre-allocates room for ``capacity`` inputs so that adds do not reallocate.
-
-        Args:
-            capacity: total number of inputs to hold.
-        """
-        cap = self._x.shape[0]
-        if capacity <= cap:
-            return
-        n = self._n
-        dev = self._x.device
-        x = torch.zeros(capacity, self.input_dim, dtype=_DTYPE, device=dev)
-        y = torch.full((capacity, self.output_dim), float("nan"), dtype=_DTYPE, device=dev)
-        L = torch.zeros(self.output_dim, capacity, capacity, dtype=_DTYPE, device=dev)
-        j = torch.zeros(self.output_dim, capacity, dtype=_DTYPE, device=dev)
-        x[:n], y[:n], L[:, :n, :n], j[:, :n] = self._x[:n], self._y[:n], self._L[:, :n, :n], self._jitter[:, :n]
-        self._x, self._y, self._L, self._jitter = x, y, L, j
-
-    def _grow(self, extra: int) -> None:
-        need = self._n + extra
-        if need > self._x.shape[0]:
-            self.reserve(max(need, int(1.5 * self._x.shape[0]), 16))
-
-    def _check_xy(self, x: torch.Tensor, y: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
-        self._check_dim(x, self.input_dim, "x")
-        if y is not None:
-            self._check_dim(y, self.output_dim, "y")
-        _check_device(self.device, "GPDynamicsModel (training data)", x=x, y=y)
-        x = x.to(_DTYPE).reshape(-1, self.input_dim)
-        _check_finite(x, "training inputs")
-        if y is not None:
-            y = y.to(_DTYPE).reshape(-1, self.output_dim)
-            if y.shape[0] != x.shape[0]:
-                raise ValueError(f"x and y must hold as many points, got {x.shape[0]} and {y.shape[0]}")
-            _check_finite(y, "training targets")
-        return x, y
-
-    def set_data(self, x: torch.Tensor, y: torch.Tensor) -> None:
-        """Replaces the data with (X, Y) and factorises from scratch (a full refit).
-
-        Args:
-            x: normalised inputs [n, di].
-            y: normalised delta targets [n, do].
-
-        Raises:
-            ValueError: on non-finite data or mismatched shapes.
-        """
-        x, y = self._check_xy(x, y)
-        self._refactor(x, y, 0)
-
-    def _refactor(self, x: torch.Tensor, y: torch.Tensor, n_pending: int) -> None:
-        n = x.shape[0]
-        self._n, self._n_pending = 0, 0
-        self.reserve(n)
-        K = self.kernel(x, x) + torch.diag_embed(self.noise_var[:, None].expand(-1, n))
-        L, jit = cholesky_with_jitter(K, self.max_rel_jitter, "GP kernel matrix K + λI")
-        self._x[:n], self._y[:n] = x, y
-        self._L[:, :n, :n] = L
-        self._jitter[:, :n] = jit[:, None]
-        self._n, self._n_pending = n, n_pending
-        self._weights = None
-
-    def add_data(
-        self,
-        x: torch.Tensor,
-        y: torch.Tensor | None = None,
-        cross_rows: torch.Tensor | None = None,
-        cross_outputs: torch.Tensor | None = None,
-    ) -> None:
-        """Appends q points by an incremental block Cholesky update (no refit).
-
-        With L the current factor, the new rows are ``[L21, L22]`` where L21 = (L^{-1} k(X, x_new))ᵀ
-        and L22 = chol(k(x_new, x_new) + λI - L21 L21ᵀ): O(q·n²) per output, not O(n³).
-
-        Args:
-            x: normalised inputs [q, di].
-            y: normalised delta targets [q, do], or None to add *pending* inputs whose targets are
-                set later by :meth:`set_pending_targets` (the variance is usable meanwhile).
-            cross_rows: optional precomputed L21 [do, q, n] (e.g. columns of MVR's V = L^{-1}k(X, C));
-                computed by a triangular solve when None.
-            cross_outputs: indices of the outputs ``cross_rows`` holds (then [len, q, n]); the other
-                outputs' rows are computed by a triangular solve. None: all outputs.
-
-        Raises:
-            ValueError: on non-finite data, wrong shapes, or targets given while others are pending.
-        """
-        x, y = self._check_xy(x, y)
-        if y is not None and self._n_pending:
-            raise ValueError(f"{self._n_pending} pending targets must be set before adding data with targets")
-        q, n = x.shape[0], self._n
-        if q == 0:
-            return
-        do = self.output_dim
-        given = torch.arange(do) if cross_outputs is None else torch.as_tensor(cross_outputs).flatten()
-        if cross_rows is None or n == 0:
-            given = given[:0]
-        else:
-            _check_device(self.device, "GPDynamicsModel.add_data", cross_rows=cross_rows)
-            cross_rows = cross_rows.to(_DTYPE)
-            if cross_rows.shape != (len(given), q, n):
-                raise ValueError(f"cross_rows must have shape {(len(given), q, n)}, got {tuple(cross_rows.shape)}")
-            _check_finite(cross_rows, "cross_rows")
-        dev = self._x.device
-        given = given.to(dev)
-        cross = torch.empty(do, q, n, dtype=_DTYPE, device=dev)
-        if len(given):
-            cross[given] = cross_rows
-        missing = torch.ones(do, dtype=torch.bool, device=dev)
-        missing[given] = False
-        if n > 0 and bool(missing.any()):
-            rest = torch.nonzero(missing).flatten()
-            if len(rest) == do:
-                k_xn = self.kernel(self._x[:n], x)  # [do, n, q]
-                cross = solve_lower(self._L[:, :n, :n], k_xn).mT  # [do, q, n]
-            else:
-                k_xn = self.kernel(self._x[:n], x)[rest]
-                cross[rest] = solve_lower(self._L[rest, :n, :n], k_xn).mT
-        Kqq = self.kernel(x, x) + torch.diag_embed(self.noise_var[:, None].expand(-1, q))
-        S = Kqq - cross @ cross.mT
-        L22, jit = cholesky_with_jitter(
-            S, self.max_rel_jitter, "GP Schur complement of the new points", scale=Kqq.diagonal(dim1=-2, dim2=-1).mean(-1)
-        )
-        self._grow(q)
-        self._x[n : n + q] = x
-        self._y[n : n + q] = y if y is not None else float("nan")
-        self._L[:, n : n + q, :n] = cross
-        self._L[:, n : n + q, n : n + q] = L22
-        self._jitter[:, n : n + q] = jit[:, None]
-        self._n = n + q
-        if y is None:
-            self._n_pending += q
-        self._weights = None
-
-    def set_pending_targets(self, y: torch.Tensor) -> None:
-        """Sets the targets of all pending inputs (in the order they were added).
-
-        Args:
-            y: normalised delta targets [num_pending, do].
-        """
-        self._check_dim(y, self.output_dim, "y")
-        _check_device(self.device, "GPDynamicsModel.set_pending_targets", y=y)
-        y = y.to(_DTYPE).reshape(-1, self.output_dim)
-        if y.shape[0] != self._n_pending:
-            raise ValueError(f"expected targets for {self._n_pending} pending inputs, got {y.shape[0]}")
-        _check_finite(y, "training targets")
-        self._y[self._n - self._n_pending : self._n] = y
-        self._n_pending = 0
-        self._weights = None
-
-    def add_transitions(
-        self, state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor, incremental: bool = True
-    ) -> None:
-        """Adds transitions (s, a, s') given in simulator units.
-
-        Args:
-            state: [..., ds].
-            action: [..., da].
-            next_state: [..., ds].
-            incremental: block Cholesky update (True) or full refit on all data (False).
-        """
-        x = self.normalize_input(state, action).reshape(-1, self.input_dim)
-        y = self.normalize_delta(state, next_state).reshape(-1, self.output_dim)
-        if incremental:
-            self.add_data(x, y)
-        else:
-            self.set_data(torch.cat([self.train_inputs, x]), torch.cat([self.train_targets, y]))
-
-    def fit(self, data: TensorDictBase, incremental: bool = False) -> "GPDynamicsModel":
-        """Adds the transitions of a TensorDict (keys ``observation``, ``action``, ``("next", "observation")``).
-
-        Args:
-            data: transitions, any batch shape.
-            incremental: see :meth:`add_transitions`.
-
-        Returns:
-            self.
-        """
-        obs_key, act_key = self.in_keys
-        self.add_transitions(data.get(obs_key), data.get(act_key), data.get(("next", obs_key)), incremental)
-        return self
 
     # ------------------------------------------------------------------ posterior
     def _mean_weights(self) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor], torch.Tensor]:
@@ -608,153 +396,6 @@ class GPDynamicsModel(DeltaTransitionModel, GaussianDeltaModel):
             return prior.clone()
         v = solve_lower(self._L[:, :n, :n], self.kernel(self._x[:n], x))
         return prior - (v * v).sum(-2).mT
-
-    # ------------------------------------------------------------------ incremental variance (MVR)
-    # The posterior variance does not depend on the targets, and adding a point x_new changes the
-    # Cholesky factor L of K + λI only by one new row [l, p]: l = L^{-1} k(X, x_new) and
-    # p = √(k(x_new, x_new) + λ - ‖l‖²) = √(σ²_n(x_new) + λ). With V = L^{-1} k(X, C) kept for a
-    # fixed candidate set C, σ²_n(c) = α² - ‖V[:, c]‖², and x_new adds the row
-    # v = (k(x_new, C) - lᵀ V) / p to V, so every candidate's variance drops by v². These methods
-    # are that arithmetic; :class:`torchrl_dr.collectors.MVRCollector` keeps V and σ².
-
-    def _output_index(self, outputs: torch.Tensor | Sequence[int] | None) -> torch.Tensor | None:
-        if outputs is None:
-            return None
-        idx = torch.as_tensor(outputs, dtype=torch.long, device=self._L.device).flatten()
-        if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= self.output_dim):
-            raise ValueError(f"outputs must be indices in [0, {self.output_dim}), got {idx.tolist()}")
-        return idx
-
-    @property
-    def prior_variance(self) -> torch.Tensor:
-        """α² per output [do]: the prior variance σ²_0, and the posterior variance far from the data."""
-        return self.signal_std**2
-
-    def whitened_cross_covariance(
-        self,
-        x: torch.Tensor | None = None,
-        *,
-        scaled: tuple[torch.Tensor, torch.Tensor] | None = None,
-        outputs: torch.Tensor | Sequence[int] | None = None,
-    ) -> torch.Tensor:
-        """V = L^{-1} k(X, C) of candidates C: σ²_n(c, l) = α_l² - Σ_i V[l, i, c]².
-
-        Valid with pending inputs (it ignores the targets).
-
-        Args:
-            x: normalised candidates C [m, di] (or pass ``scaled``).
-            scaled: :meth:`scale_inputs` of the candidates, cached by the caller (instead of ``x``).
-            outputs: indices of the outputs to compute (default: all).
-
-        Returns:
-            V [k, n, m] float64, k = ``len(outputs)`` (or do); [k, 0, m] with no data.
-
-        Raises:
-            ValueError: neither or both of ``x`` / ``scaled``, a wrong trailing dimension, or an
-                output index out of range.
-        """
-        if (x is None) == (scaled is None):
-            raise ValueError("pass exactly one of x (normalised candidates) or scaled (their scale_inputs)")
-        if scaled is None:
-            self._check_dim(x, self.input_dim, "x")
-            _check_device(self.device, "GPDynamicsModel.whitened_cross_covariance", x=x)
-            scaled = self.scale_inputs(x)
-        else:
-            _check_device(self.device, "GPDynamicsModel.whitened_cross_covariance", scaled=scaled[0])
-        idx = self._output_index(outputs)
-        k = self.kernel_scaled(self.scale_inputs(self.train_inputs), scaled)
-        if idx is None:
-            return solve_lower(self.cholesky, k)
-        return solve_lower(self.cholesky[idx], k[idx])
-
-    def cholesky_row(
-        self, index: int, outputs: torch.Tensor | Sequence[int] | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Row ``index`` of the factor L, split as (l, p): l = (L^{-1} k(X_{<i}, x_i))ᵀ and the pivot p.
-
-        After :meth:`add_data` of one point at position i = n, this is the row [l, p] the point
-        added: l [k, i], p = √(σ²(x_i) + λ (+ jitter)) [k].
-
-        Args:
-            index: the row i, 0 <= i < n.
-            outputs: indices of the outputs (default: all).
-
-        Returns:
-            ``(l [k, index], p [k])`` float64 (views into the factor: do not modify).
-
-        Raises:
-            ValueError: ``index`` out of range or a bad output index.
-        """
-        if not isinstance(index, int) or not 0 <= index < self._n:
-            raise ValueError(f"index must be an int in [0, {self._n}), got {index!r}")
-        idx = self._output_index(outputs)
-        row = self.cholesky[:, index, : index + 1] if idx is None else self.cholesky[idx, index, : index + 1]
-        return row[:, :index], row[:, index]
-
-    def cholesky_pivot(
-        self, variance: torch.Tensor, outputs: torch.Tensor | Sequence[int] | None = None
-    ) -> torch.Tensor:
-        """The pivot p = √(σ² + λ) that a new point of posterior variance σ² adds to the factor.
-
-        σ² is clamped at 0 and p² at 1e-12 α² (a point on top of the data in a noise-free GP).
-
-        Args:
-            variance: σ²_n(x_new, l) [k] of the outputs ``outputs``.
-            outputs: indices of the outputs (default: all).
-
-        Returns:
-            p [k] float64.
-        """
-        _check_device(self.device, "GPDynamicsModel.cholesky_pivot", variance=variance)
-        idx = self._output_index(outputs)
-        lam = self.noise_var if idx is None else self.noise_var[idx]
-        alpha = self.signal_std if idx is None else self.signal_std[idx]
-        p2 = variance.clamp_min(0) + lam
-        return p2.clamp_min(1e-12 * alpha**2).sqrt()
-
-    def whitened_row_update(
-        self,
-        x_new: torch.Tensor,
-        row: tuple[torch.Tensor, torch.Tensor],
-        whitened: torch.Tensor,
-        scaled: tuple[torch.Tensor, torch.Tensor],
-        outputs: torch.Tensor | Sequence[int] | None = None,
-    ) -> torch.Tensor:
-        """The row v = (k(x_new, C) - lᵀ V) / p that adding x_new appends to V = L^{-1} k(X, C).
-
-        Every candidate's posterior variance then drops by v²: σ²_{n+1}(c) = σ²_n(c) - v_c².
-
-        Args:
-            x_new: the normalised point added [di].
-            row: its factor row (l [k, n], p [k]) (:meth:`cholesky_row`, or column c of V with
-                :meth:`cholesky_pivot` when x_new is the candidate c).
-            whitened: V [k, n, m] (any float dtype: l is cast to it for the product, which is then
-                taken back to float64).
-            scaled: :meth:`scale_inputs` of the candidates C.
-            outputs: indices of the outputs V holds (default: all).
-
-        Returns:
-            v [k, m] float64.
-
-        Raises:
-            ValueError: shapes of ``row`` and ``whitened`` that do not match.
-        """
-        l, p = row
-        _check_device(self.device, "GPDynamicsModel.whitened_row_update", x_new=x_new, l=l, p=p, whitened=whitened,
-                      scaled=scaled[0])
-        n = whitened.shape[1]
-        if l.shape != (whitened.shape[0], n) or p.shape != (whitened.shape[0],):
-            raise ValueError(
-                f"row (l, p) must have shapes {(whitened.shape[0], n)} and {(whitened.shape[0],)} to match V "
-                f"{tuple(whitened.shape)}, got {tuple(l.shape)} and {tuple(p.shape)}"
-            )
-        idx = self._output_index(outputs)
-        k_new = self.kernel_scaled(self.scale_inputs(x_new[None]), scaled)
-        k_new = k_new[:, 0] if idx is None else k_new[idx, 0]  # [k, m]
-        if n > 0:
-            proj = (l.to(whitened.dtype).unsqueeze(1) @ whitened).squeeze(1)
-            return (k_new - proj.to(_DTYPE)) / p[:, None]
-        return k_new / p[:, None]
 
     def _apply(self, fn, recurse: bool = True):
         """``nn.Module._apply`` (``.to``, ``.cuda``, ``.cpu``) that also drops the cached weights."""

@@ -7,6 +7,8 @@ their value estimator.
 * :class:`TensorDictCall` lets a user's :class:`tensordict.nn.TensorDictModuleBase` (e.g. a
   ``TensorDictModule`` around a ``torchrl.modules.MLP``) stand in for a network the losses call
   positionally as ``net(features, action)``.
+* :func:`as_bounds` reads a (low, high) box; :func:`clip_to_value_range` projects values onto
+  [0, 1 / (1 - gamma)], the range of every V with rewards in [0, 1].
 * :class:`BackupEstimator` is what ``loss.value_estimator`` returns: the loss's own one-step (TD0,
   possibly robust) backup as a TorchRL ``ValueEstimatorBase``.
 """
@@ -24,7 +26,32 @@ from torch import Tensor, nn
 from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.objectives.value.advantages import ValueEstimatorBase
 
-__all__ = ["resolve_spaces", "spec_bounds", "TensorDictCall", "as_network", "BackupEstimator", "BackupLoss"]
+__all__ = ["resolve_spaces", "spec_bounds", "as_bounds", "clip_to_value_range", "TensorDictCall", "as_network", "BackupEstimator",
+           "BackupLoss"]
+
+
+def clip_to_value_range(value: Tensor, gamma: float | Tensor) -> Tensor:
+    """Projects values onto [0, 1 / (1 - gamma)], the range of every V with rewards in [0, 1].
+
+    The ``value_clip`` of the backups (:class:`~torchrl_dr.objectives.fqi.FQILoss`,
+    :class:`~torchrl_dr.objectives.rfqi.RFQILoss`) and the ``floor_clip`` of RFQI's state-sample floor, in the losses and in the stacked trainer;
+    ``gamma`` may be a tensor broadcast against ``value`` (one discount per stacked run).
+    """
+    gamma = torch.as_tensor(gamma, dtype=value.dtype, device=value.device)
+    return torch.minimum(value.clamp_min(0.0), 1.0 / (1.0 - gamma))
+
+
+def as_bounds(bounds: Sequence | None, name: str) -> tuple[Tensor, Tensor]:
+    """A (low, high) pair as two flat float32 tensors (the boxes the losses normalise with).
+
+    Raises:
+        ValueError: when ``bounds`` is not a (low, high) pair.
+    """
+    if bounds is None or len(bounds) != 2:
+        raise ValueError(f"{name} must be a (low, high) pair, got {bounds!r}")
+    low = torch.as_tensor(bounds[0], dtype=torch.float32).flatten()
+    high = torch.as_tensor(bounds[1], dtype=torch.float32).flatten()
+    return low, high
 
 
 class BackupLoss(Protocol):

@@ -32,30 +32,12 @@ from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators
 
 from torchrl_dr.modules.bcq import ActionVAE, BCQPolicy, BoxNormalizer, PerturbationActor, StateFeatures, TwinCritic
-from torchrl_dr.objectives.construction import BackupEstimator, as_network, resolve_spaces
+from torchrl_dr.objectives.construction import BackupEstimator, as_network, clip_to_value_range, resolve_spaces
+from torchrl_dr.objectives.construction import as_bounds as _as_bounds
 
-__all__ = ["FQILoss", "clip_to_value_range"]
+__all__ = ["FQILoss"]
 
 SampleMode = Literal["single", "k_samples"]
-
-
-def clip_to_value_range(value: Tensor, gamma: float | Tensor) -> Tensor:
-    """Projects values onto [0, 1 / (1 - gamma)], the range of every V with rewards in [0, 1].
-
-    The ``value_clip`` of the backups (:class:`FQILoss`, :class:`~torchrl_dr.objectives.rfqi.RFQILoss`)
-    and the ``floor_clip`` of RFQI's state-sample floor, in the losses and in the stacked trainer;
-    ``gamma`` may be a tensor broadcast against ``value`` (one discount per stacked run).
-    """
-    gamma = torch.as_tensor(gamma, dtype=value.dtype, device=value.device)
-    return torch.minimum(value.clamp_min(0.0), 1.0 / (1.0 - gamma))
-
-
-def _as_bounds(bounds, name: str) -> tuple[Tensor, Tensor]:
-    if bounds is None or len(bounds) != 2:
-        raise ValueError(f"{name} must be a (low, high) pair, got {bounds!r}")
-    low = torch.as_tensor(bounds[0], dtype=torch.float32).flatten()
-    high = torch.as_tensor(bounds[1], dtype=torch.float32).flatten()
-    return low, high
 
 
 class FQILoss(LossModule):

@@ -72,10 +72,11 @@ from torch import Tensor, nn
 
 from torchrl_dr.modules.bcq import DualNetwork
 from torchrl_dr.objectives.construction import as_network
-from torchrl_dr.objectives.fqi import FQILoss, SampleMode, clip_to_value_range
+from torchrl_dr.objectives.construction import clip_to_value_range
+from torchrl_dr.objectives.fqi import FQILoss, SampleMode
 from torchrl_dr.objectives.functional import check_rho, worst_case_expectation
 
-__all__ = ["RFQILoss", "clip_to_value_range", "tv_sample_target", "TV_TARGETS", "TV_FLOORS"]
+__all__ = ["RFQILoss", "tv_sample_target", "TV_TARGETS", "TV_FLOORS"]
 
 #: per-sample TV targets of single-sample mode (see the module docstring).
 TV_TARGETS = ("closed_form", "dual_clamped", "dual")
@@ -207,14 +208,9 @@ class RFQILoss(FQILoss):
         if tv_floor == "state_sample" and self.observation_box is None:
             raise ValueError("tv_floor='state_sample' needs observation_bounds or a bounded observation_spec "
                              "(the state box S to sample)")
-        self.divergence = divergence
-        self.rho = rho
-        self.tv_target = tv_target
-        self.tv_floor = tv_floor
-        self.floor_quantile = float(floor_quantile)
-        self.floor_every = int(floor_every)
-        self.floor_clip = bool(floor_clip)
-        self.per_sample_rho = bool(per_sample_rho)
+        self.divergence, self.rho, self.tv_target, self.tv_floor = divergence, rho, tv_target, tv_floor
+        self.floor_quantile, self.floor_every = float(floor_quantile), int(floor_every)
+        self.floor_clip, self.per_sample_rho = bool(floor_clip), bool(per_sample_rho)
         uses_dual = sample_mode == "single" and tv_target != "closed_form"
         if uses_dual:
             self.dual_network = (

@@ -3,6 +3,10 @@
 * :mod:`~torchrl_dr.planners.values`: value approximators (grid averager, MLP with angle features).
 * :mod:`~torchrl_dr.planners.fvi`: robust fitted value iteration with exact K-sample KL / chi2 / TV
   targets (optionally epistemic), the closed-form TV-over-S target, and the nominal target.
+* :mod:`~torchrl_dr.planners.model_sets`: the adversary's finite model sets of the ``delta`` /
+  ``gain`` targets and their next-state atoms.
+* :mod:`~torchrl_dr.planners.gp_planner`: the action grid, the uniform state sampler and
+  :func:`planner_from_gp` (robust FVI on a learned GP for a simulator's task).
 * :mod:`~torchrl_dr.planners.policies`: greedy robust lookahead and CEM with a robust terminal value.
 * :mod:`~torchrl_dr.planners.actor_critic`: a robust soft actor-critic trained on the model with
   the same exact robust targets over K next-state atoms (multi-dimensional actions).
@@ -28,16 +32,9 @@ from torchrl_dr.planners.build import (
     make_policy,
     save_planner,
 )
-from torchrl_dr.planners.fvi import (
-    TARGETS,
-    FitHistory,
-    RobustFittedValueIteration,
-    action_grid,
-    delta_factors,
-    gain_factors,
-    planner_from_gp,
-    uniform_state_sampler,
-)
+from torchrl_dr.planners.fvi import TARGETS, FitHistory, RobustFittedValueIteration
+from torchrl_dr.planners.gp_planner import action_grid, planner_from_gp, uniform_state_sampler
+from torchrl_dr.planners.model_sets import delta_factors, gain_factors
 from torchrl_dr.planners.policies import ModelCEMPolicy, RobustGreedyPolicy, as_tensordict_policy
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, ValueFunction
 

@@ -38,7 +38,8 @@ import torch
 from torch import nn
 
 from torchrl_dr.checkpointing import load_tensors
-from torchrl_dr.planners.fvi import RobustFittedValueIteration, planner_from_gp
+from torchrl_dr.planners.fvi import RobustFittedValueIteration
+from torchrl_dr.planners.gp_planner import planner_from_gp
 from torchrl_dr.planners.policies import ModelCEMPolicy, RobustGreedyPolicy
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction
 

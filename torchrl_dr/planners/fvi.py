@@ -81,34 +81,21 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import torch
 
 from torchrl_dr.angles import wrap_angle
 from torchrl_dr.checkpointing import load_tensors, save_atomic, tensors_to
 from torchrl_dr.data.keys import wants_history
-from torchrl_dr.objectives.functional import DIVERGENCES, check_rho, worst_case_expectation
-from torchrl_dr.planners.model_sets import delta_factors, gain_factors
+from torchrl_dr.objectives.functional import check_rho, worst_case_expectation
+from torchrl_dr.planners.model_sets import ModelSetAtoms
 from torchrl_dr.planners.policies import RobustGreedyPolicy
-from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction, ValueFunction
+from torchrl_dr.planners.values import GridValueFunction, ValueFunction
+from torchrl_dr.registry import DIVERGENCES
 
-if TYPE_CHECKING:
-    from torchrl_dr.envs.simulator import Simulator
-    from torchrl_dr.models.gp import GPDynamicsModel
-
-__all__ = [
-    "TARGETS",
-    "RobustFittedValueIteration",
-    "FitHistory",
-    "action_grid",
-    "delta_factors",
-    "gain_factors",
-    "uniform_state_sampler",
-    "planner_from_gp",
-    "GridValueFunction",
-    "MLPValueFunction",
-]
+# the action grid, the state sampler and planner_from_gp: torchrl_dr.planners.gp_planner
+__all__ = ["TARGETS", "RobustFittedValueIteration", "FitHistory"]
 
 _DTYPE = torch.float64
 
@@ -116,38 +103,6 @@ _DTYPE = torch.float64
 TARGETS = ("ksample", "tv_s", "action", "delta", "gain", "nominal")
 
 Rho = float | Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-
-
-def action_grid(low: Sequence[float] | torch.Tensor, high: Sequence[float] | torch.Tensor, num: int) -> torch.Tensor:
-    """Regular grid of ``num`` points per action dimension over the action box, [num^da, da].
-
-    Args:
-        low: action lower bounds [da].
-        high: action upper bounds [da].
-        num: points per dimension (>= 2).
-
-    Returns:
-        The Cartesian-product grid (float64).
-    """
-    low = torch.as_tensor(low, dtype=_DTYPE).reshape(-1)
-    high = torch.as_tensor(high, dtype=_DTYPE).reshape(-1)
-    if num < 2:
-        raise ValueError(f"num must be >= 2, got {num}")
-    axes = [torch.linspace(float(lo), float(hi), num, dtype=_DTYPE) for lo, hi in zip(low, high)]
-    return torch.cartesian_prod(*axes).reshape(-1, low.numel())
-
-
-def uniform_state_sampler(
-    low: Sequence[float] | torch.Tensor, high: Sequence[float] | torch.Tensor
-) -> Callable[[int, torch.Generator], torch.Tensor]:
-    """A sampler of states uniform in the box [low, high] (float64)."""
-    low = torch.as_tensor(low, dtype=_DTYPE).reshape(-1)
-    high = torch.as_tensor(high, dtype=_DTYPE).reshape(-1)
-
-    def sample(n: int, generator: torch.Generator) -> torch.Tensor:
-        return low + (high - low) * torch.rand(n, low.numel(), generator=generator, dtype=_DTYPE)
-
-    return sample
 
 
 @dataclass
@@ -169,7 +124,7 @@ class FitHistory:
     seconds: float = 0.0
 
 
-class RobustFittedValueIteration:
+class RobustFittedValueIteration(ModelSetAtoms):
     """Robust fitted value iteration on a learned nominal model (see the module docstring).
 
     The tensors given are kept on the CPU (:attr:`device`); :meth:`to` moves the planner and its
@@ -183,8 +138,8 @@ class RobustFittedValueIteration:
         reward_bounds: (r_min, r_max), used to map rewards to [0, 1].
         state_sampler: (n, generator) -> states [n, ds] spread over S (uniform part of the fit
             states, and the floor sample).
-        actions: the finite action set [J, da] (e.g. :func:`action_grid`).
-        value_fn: the value function V (:class:`GridValueFunction`, :class:`MLPValueFunction`).
+        actions: the finite action set [J, da] (e.g. :func:`~torchrl_dr.planners.gp_planner.action_grid`).
+        value_fn: the value function V (:class:`~torchrl_dr.planners.values.GridValueFunction`, :class:`~torchrl_dr.planners.values.MLPValueFunction`).
         gamma: discount gamma in (0, 1).
         divergence: ``"kl"``, ``"chi2"`` or ``"tv"`` (``target="ksample"``).
         rho: radius, a float or a callable (state [M, J, ds], action [M, J, da]) -> [M, J].
@@ -364,63 +319,6 @@ class RobustFittedValueIteration:
     def radius(self, state: torch.Tensor, action: torch.Tensor) -> float | torch.Tensor:
         """rho at (s, a): the fixed radius, or the callable's per-pair radii [...] (float64)."""
         return self.rho(state, action).to(_DTYPE) if callable(self.rho) else self.rho
-
-    def delta_atoms(self, state: torch.Tensor, mean: torch.Tensor, rho: float | torch.Tensor) -> torch.Tensor:
-        """Next-state atoms of the ``"delta"`` target: proj_S(s + d * (mu_n(s, a) - s)) per factor row d.
-
-        Args:
-            state: s [..., ds].
-            mean: the nominal next state mu_n(s, a) [..., ds] (angle dims may be wrapped: the change
-                is taken modulo 2 pi on them).
-            rho: the radius, a float or a tensor [...] (per (s, a)).
-
-        Returns:
-            The atoms [..., 2 ds + 3, ds] (row 0: the projected nominal mean).
-        """
-        factors = delta_factors(state.shape[-1], rho).to(self.device)  # [(...,) D, ds]
-        return self.scaled_step(state[..., None, :], mean[..., None, :], factors)
-
-    def gain_atoms(self, state: torch.Tensor, mean: torch.Tensor, rho: float | torch.Tensor,
-                   passive: torch.Tensor | None = None) -> torch.Tensor:
-        """Next-state atoms of the ``"gain"`` target: proj_S(mu_n(s, a_0) + c (mu_n(s, a) - mu_n(s, a_0))).
-
-        Args:
-            state: s [..., ds].
-            mean: the nominal next state mu_n(s, a) [..., ds] (the action's effect is taken modulo
-                2 pi on angle dims).
-            rho: the radius, a float or a tensor [...] (per (s, a)).
-            passive: mu_n(s, a_0), broadcast against ``mean`` (default: computed from ``state``; pass
-                it to predict it once per state when ``state`` repeats s over an action set).
-
-        Returns:
-            The atoms [..., 3, ds] for the gains {1, 1 + rho, 1 - rho} (row 0: the projected nominal mean).
-        """
-        if passive is None:
-            passive = self.dynamics(state, self.passive_action.expand(*state.shape[:-1], -1))
-        passive = passive.to(_DTYPE)  # mu_n(s, a_0) [..., ds]
-        gains = gain_factors(rho).to(self.device)  # [(...,) 3]
-        return self.scaled_step(passive[..., None, :], mean[..., None, :], gains[..., None])
-
-    def scaled_step(self, state: torch.Tensor, mean: torch.Tensor, factors: torch.Tensor) -> torch.Tensor:
-        """proj_S(s + d * (mu - s)): the predicted change rescaled per dimension by the factors d.
-
-        The change is taken modulo 2 pi on angle dims. Shared by the ``"delta"`` and ``"gain"``
-        targets (for ``"gain"`` the base point is mu_n(s, a_0) instead of s) and the scenario CEM
-        (:class:`~torchrl_dr.planners.policies.ModelCEMPolicy` with ``scenario_rho``).
-
-        Args:
-            state: s [..., ds].
-            mean: mu_n(s, a) [..., ds] (broadcast against ``state``).
-            factors: d, broadcast against both (e.g. [D, ds] rows of :func:`delta_factors`).
-
-        Returns:
-            The projected next states (float64), of the broadcast shape.
-        """
-        change = mean.to(_DTYPE) - state.to(_DTYPE)
-        if self.angle_dims:
-            idx = list(self.angle_dims)
-            change[..., idx] = wrap_angle(change[..., idx])
-        return self.project(state.to(_DTYPE) + factors.to(change.device, _DTYPE) * change)
 
     def reward01(self, state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor) -> torch.Tensor:
         """The known reward mapped to [0, 1] by ``reward_bounds``."""
@@ -642,68 +540,3 @@ class RobustFittedValueIteration:
         return RobustGreedyPolicy(self, num_samples=num_samples, seed=seed)
 
 
-def planner_from_gp(
-    model: GPDynamicsModel,
-    sim: Simulator,
-    value_fn: ValueFunction,
-    num_actions: int = 11,
-    device: str | torch.device | None = None,
-    **kwargs: Any,
-) -> RobustFittedValueIteration:
-    """Robust FVI on a :class:`torchrl_dr.models.GPDynamicsModel` for a simulator's task.
-
-    The nominal model is N(mu_n(s, a), Sigma) with Sigma^{1/2} the GP noise std mapped to state
-    units (noise_std * (high - low) / 2); reward, reward bounds, angle dims, the state box (for the
-    projection), s_0 and the horizon come from the simulator; states over S are drawn by
-    ``sim.sample_state_space`` (uniform over the box, physically consistent for Reacher); the
-    action set is a regular grid. The simulator is never queried.
-
-    The planner (and ``value_fn``) is moved to ``device``, by default the GP's: the GP is called
-    with tensors of its own device, and the simulator's reward with tensors of that device too.
-
-    Args:
-        model: the learned GP (mu_n, sigma_n).
-        sim: the simulator (known reward, bounds, angle dims).
-        value_fn: the value function V.
-        num_actions: grid points per action dimension.
-        device: where the planner runs (None: ``model.device``; it must be the model's device).
-        **kwargs: further :class:`RobustFittedValueIteration` arguments (gamma, divergence, rho, ...).
-
-    Returns:
-        The planner, on ``device``.
-
-    Raises:
-        ValueError: ``device`` is not the model's device.
-    """
-    model_device = model.noise_std.device
-    dev = model_device if device is None else torch.empty(0, device=device).device  # "cuda" -> "cuda:0"
-    if dev != model_device:
-        raise ValueError(f"device={str(dev)!r} is not the GP's device {str(model_device)!r}; move the model there "
-                         "first (model.to(device)): the planner calls it with tensors of its own device")
-    s_low, s_high = sim.state_bounds
-    a_low, a_high = sim.action_bounds
-    half = (torch.as_tensor(s_high, dtype=_DTYPE) - torch.as_tensor(s_low, dtype=_DTYPE)) / 2
-    noise = model.noise_std.detach().to("cpu", _DTYPE) * half
-
-    def dynamics(s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        return model.predict(s, a, return_std=False)[0]
-
-    def epistemic_std(s: torch.Tensor, a: torch.Tensor, return_mean: bool = False):
-        mean, std = model.predict(s, a, return_std=True)
-        return (mean, std) if return_mean else std
-
-    def states_over_s(n: int, generator: torch.Generator) -> torch.Tensor:
-        return sim.sample_state_space(n, generator=generator).to(_DTYPE)
-
-    def initial(n: int, generator: torch.Generator) -> torch.Tensor:
-        return sim.sample_initial_state(n, generator=generator).to(_DTYPE)
-
-    kwargs.setdefault("angle_dims", tuple(sim.angle_dims))
-    kwargs.setdefault("state_bounds", (s_low, s_high))
-    kwargs.setdefault("epistemic_std", epistemic_std)
-    kwargs.setdefault("initial_state_sampler", initial)
-    kwargs.setdefault("horizon", int(sim.horizon))
-    return RobustFittedValueIteration(
-        dynamics, noise, sim.reward, tuple(sim.reward_bounds), states_over_s,
-        action_grid(a_low, a_high, num_actions), value_fn, **kwargs,
-    ).to(dev)

@@ -45,7 +45,8 @@ from torchrl.record.loggers.csv import CSVLogger
 from torchrl_dr.modules.batched import BatchedMLP, linears_of, stack_linears
 from torchrl_dr.modules.bcq import ActionVAE, DualNetwork, PerturbationActor, TwinCritic
 from torchrl_dr.objectives.fqi import FQILoss
-from torchrl_dr.objectives.rfqi import RFQILoss, clip_to_value_range, tv_sample_target
+from torchrl_dr.objectives.construction import clip_to_value_range
+from torchrl_dr.objectives.rfqi import RFQILoss, tv_sample_target
 from torchrl_dr.trainers.offline import make_adam
 
 __all__ = ["VectorizedOfflineTrainer"]
