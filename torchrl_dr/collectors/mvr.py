@@ -159,17 +159,10 @@ class MVRCollector:
     ) -> None:
         if strategy not in _STRATEGIES:
             raise ValueError(f"strategy must be one of {_STRATEGIES}, got {strategy!r}")
-        check_int_args(
-            (
-                ("budget", budget, 1),
-                ("queries_per_batch", queries_per_batch, 1),
-                ("num_candidates", num_candidates, 1),
-                ("refine_top", refine_top, 0),
-                ("refine_steps", refine_steps, 0),
-                ("checkpoint_every", checkpoint_every, 1),
-                ("model_sync_every", model_sync_every, 1),
-            )
-        )
+        check_int_args((("budget", budget, 1), ("queries_per_batch", queries_per_batch, 1),
+                        ("num_candidates", num_candidates, 1), ("refine_top", refine_top, 0),
+                        ("refine_steps", refine_steps, 0), ("checkpoint_every", checkpoint_every, 1),
+                        ("model_sync_every", model_sync_every, 1)))
         if pool_refresh_every is not None and (not isinstance(pool_refresh_every, int) or pool_refresh_every < 1):
             raise ValueError(f"pool_refresh_every must be None or an int >= 1, got {pool_refresh_every!r}")
         if pool_dtype not in (torch.float32, torch.float64):

@@ -127,10 +127,8 @@ class DeltaTransitionModel(TensorDictModuleBase):
 
     def __init__(
         self,
-        state_low: Sequence[float] | torch.Tensor,
-        state_high: Sequence[float] | torch.Tensor,
-        action_low: Sequence[float] | torch.Tensor,
-        action_high: Sequence[float] | torch.Tensor,
+        state_low: Sequence[float] | torch.Tensor, state_high: Sequence[float] | torch.Tensor,
+        action_low: Sequence[float] | torch.Tensor, action_high: Sequence[float] | torch.Tensor,
         angle_dims: Sequence[int] = (),
         in_keys: Sequence[NestedKey] = ("observation", "action"),
         out_keys: Sequence[NestedKey] = (("next", "observation"), ("next", "observation_std")),

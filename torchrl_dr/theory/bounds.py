@@ -99,16 +99,8 @@ def beta_fixed(delta: float, B: float, sigma: float, noise_var: float) -> float:
     return B + (sigma / noise_var) * math.sqrt(2.0 * math.log(2.0 / delta))
 
 
-def beta_n(
-    n: float,
-    delta: float,
-    B: float,
-    sigma: float,
-    noise_var: float,
-    input_dim: int,
-    state_dim: int = 1,
-    disc_constant: float = 1.0,
-) -> float:
+def beta_n(n: float, delta: float, B: float, sigma: float, noise_var: float, input_dim: int, state_dim: int = 1,
+           disc_constant: float = 1.0) -> float:
     """Uniform confidence parameter beta_n(delta) (paper's Lemma "confidence_single_output_discretized").
 
     beta_n(delta) = 2B + beta(delta / (3 C (B + sqrt(n) beta(2 delta / (3n)))^p n^{p/2} d)),
@@ -194,17 +186,8 @@ def _core(beta: float, state_dim: int, info_gain: float, sigma: float, lemma_con
 
 
 def kl_rhs(
-    beta: float,
-    state_dim: int,
-    info_gain: float,
-    *,
-    discount: float,
-    rho: float,
-    epsilon: float,
-    sigma: float,
-    alpha_kl: float | None = None,
-    constant: float = 1.0,
-    lemma_constant: float = LEMMA1_CONSTANT,
+    beta: float, state_dim: int, info_gain: float, *, discount: float, rho: float, epsilon: float, sigma: float,
+    alpha_kl: float | None = None, constant: float = 1.0, lemma_constant: float = LEMMA1_CONSTANT,
     kl_exponent: Literal["theorem", "proof"] = "theorem",
 ) -> float:
     """Theorem 1 (KL uncertainty set): right-hand side of N for given beta_N and Gamma_{Nd}.
@@ -252,16 +235,8 @@ def kl_rhs(
 
 
 def chi2_rhs(
-    beta: float,
-    state_dim: int,
-    info_gain: float,
-    *,
-    discount: float,
-    rho: float,
-    epsilon: float,
-    sigma: float,
-    constant: float = 1.0,
-    lemma_constant: float = LEMMA1_CONSTANT,
+    beta: float, state_dim: int, info_gain: float, *, discount: float, rho: float, epsilon: float, sigma: float,
+    constant: float = 1.0, lemma_constant: float = LEMMA1_CONSTANT,
 ) -> float:
     """Proposition 2 (chi^2 uncertainty set): right-hand side of N.
 
@@ -286,16 +261,8 @@ def chi2_rhs(
 
 
 def tv_rhs(
-    beta: float,
-    state_dim: int,
-    info_gain: float,
-    *,
-    discount: float,
-    rho: float,
-    epsilon: float,
-    sigma: float,
-    constant: float = 1.0,
-    lemma_constant: float = LEMMA1_CONSTANT,
+    beta: float, state_dim: int, info_gain: float, *, discount: float, rho: float, epsilon: float, sigma: float,
+    constant: float = 1.0, lemma_constant: float = LEMMA1_CONSTANT,
 ) -> float:
     """Proposition 3 (TV uncertainty set): right-hand side of N.
 

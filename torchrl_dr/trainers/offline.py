@@ -158,14 +158,8 @@ class OfflineTrainer:
     ) -> None:
         if not isinstance(loss_module, LossModule):
             raise ValueError(f"loss_module must be a torchrl LossModule, got {type(loss_module).__name__}")
-        check_int_args(
-            (
-                ("total_updates", total_updates, 0),
-                ("batch_size", batch_size, 1),
-                ("log_every", log_every, 0),
-                ("checkpoint_every", checkpoint_every, 0),
-            )
-        )
+        check_int_args((("total_updates", total_updates, 0), ("batch_size", batch_size, 1), ("log_every", log_every, 0),
+                        ("checkpoint_every", checkpoint_every, 0)))
         if not lr > 0:
             raise ValueError(f"lr must be > 0, got {lr}")
         if target_update not in TARGET_UPDATES:
