@@ -38,12 +38,12 @@ from torchrl_dr.modules import OnDevice, on_device
 from torchrl_dr.pipeline import stages
 from torchrl_dr.pipeline.artefacts import config_hash
 from torchrl_dr.pipeline.runner import run_pipeline
-from torchrl_dr.planners import planner_key
+from torchrl_dr.planners.build import planner_key
 
 from tests.test_robust_planning import _pendulum_gp, _settings
 
 ROOT = Path(__file__).resolve().parent.parent
-CONF = str(ROOT / "torchrl_dr" / "conf")
+CONF = str(ROOT / "conf")
 register_configs()
 NO_CUDA = not torch.cuda.is_available()
 

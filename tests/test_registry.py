@@ -14,8 +14,9 @@ from torchrl_dr.eval.stats import mean_se, sort_methods
 
 @pytest.mark.parametrize("name", registry.system_names())
 def test_system_entry_matches_its_simulator(name):
-    from torchrl_dr.envs import SIMULATORS, make_simulator
+    from torchrl_dr.envs import SIMULATORS, make_simulator, register_gym_envs
 
+    register_gym_envs()
     system = registry.system(name)
     sim = make_simulator(name)
     assert SIMULATORS[name] is system.simulator_cls is type(sim)
@@ -55,13 +56,15 @@ def test_old_public_names_are_views_of_the_registry():
     from torchrl_dr.config import METHOD_LABELS, VALID_CHOICES
     from torchrl_dr.envs import GYM_IDS
     from torchrl_dr.eval.report import METHOD_ORDER
-    from torchrl_dr.objectives.functional import DIVERGENCES as LOSS_DIVERGENCES
-    from torchrl_dr.theory.bounds import DIVERGENCES as BOUND_DIVERGENCES
+    from torchrl_dr.objectives import functional
+    from torchrl_dr.theory import bounds
 
     assert METHOD_LABELS == {"mvr_rfqi": "MVR+RFQI", "mvr_fqi": "MVR+FQI", "rfqi": "RFQI", "fqi": "FQI"}
     assert VALID_CHOICES["env.name"] == registry.system_names()
     assert VALID_CHOICES["method.divergence"] == list(registry.DIVERGENCES)
-    assert LOSS_DIVERGENCES == BOUND_DIVERGENCES == registry.DIVERGENCES
+    # the divergences have one home, the registry: the losses and the bounds read it, export it not
+    assert functional.DIVERGENCES is bounds.DIVERGENCES is registry.DIVERGENCES
+    assert "DIVERGENCES" not in functional.__all__ and "DIVERGENCES" not in bounds.__all__
     assert GYM_IDS == registry.GYM_IDS
     assert list(METHOD_ORDER) == registry.method_order()
 
@@ -87,7 +90,7 @@ def test_mean_se():
 def test_system_conf_files_exist():
     from importlib.resources import files
 
-    conf = files("torchrl_dr") / "conf"
+    conf = files("torchrl_dr.conf")
     for s in registry.SYSTEMS.values():
         assert (conf / "env" / f"{s.name}.yaml").is_file()
         assert (conf / "experiment" / f"{s.experiment}.yaml").is_file()

@@ -22,7 +22,7 @@ from torchrl_dr.planners import GridValueFunction, RobustFittedValueIteration, d
 GRID = np.linspace(-1.0, 1.0, 21)  # nodes 0.1 apart
 ACTIONS = np.array([-1.0, 0.0, 1.0])
 GAMMA = 0.9
-CONF = str(Path(__file__).resolve().parent.parent / "torchrl_dr" / "conf")
+CONF = str(Path(__file__).resolve().parent.parent / "conf")
 register_configs()
 
 
@@ -351,7 +351,8 @@ def test_scenario_cem_scores_are_the_worst_member_rollout():
 
 
 def test_scenario_cem_acts_in_the_box_deterministically_and_leaves_the_fit_key_alone():
-    from torchrl_dr.planners import fit_planner, make_policy, planner_key
+    from torchrl_dr.planners import fit_planner, make_policy
+    from torchrl_dr.planners.build import planner_key
     from torchrl_dr.planners.build import acting_key
 
     from tests.test_robust_planning import _pendulum_gp, _settings
