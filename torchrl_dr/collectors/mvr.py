@@ -53,7 +53,9 @@ __all__ = ["MVRCollector"]
 
 log = logging.getLogger(__name__)
 
-_STRATEGIES = ("mvr", "random")
+#: query rules of the collector (``collector.strategy``).
+STRATEGIES = ("mvr", "random")
+_STRATEGIES = STRATEGIES
 _CKPT_VERSION = 2  # 2: transitions stored as a plain dict (weights_only loading); 1 still resumes
 
 

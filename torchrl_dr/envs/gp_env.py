@@ -36,7 +36,9 @@ from torchrl_dr.envs.simulator import Simulator
 
 __all__ = ["GPModelEnv"]
 
-_MODES = ("mean", "sample")
+#: next-state rules of the learned env (``behavior.dataset.model_mode``).
+MODEL_MODES = ("mean", "sample")
+_MODES = MODEL_MODES
 
 
 class GPModelEnv(StatelessSimulatorEnvMixin, ModelBasedEnvBase):

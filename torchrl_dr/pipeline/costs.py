@@ -14,7 +14,7 @@ import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS
+from torchrl_dr.pipeline.config import METHOD_LABELS, PLANNER_LABELS
 
 __all__ = ["method_stages", "method_costs"]
 

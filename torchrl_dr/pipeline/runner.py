@@ -45,7 +45,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from torchrl_dr import registry
-from torchrl_dr.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, dataset_key, eval_key,
+from torchrl_dr.pipeline.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, dataset_key, eval_key,
                                eval_protocol, offline_method_key, perturbation_configs, validate)
 from torchrl_dr.envs import PlanningSimulatorEnv, SimulatorEnv
 from torchrl_dr.eval.harness import EvalMethod, Perturbation

@@ -42,7 +42,11 @@ from torchrl_dr.data.keys import TRANSITION_KEYS
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
 
-__all__ = ["train_sac", "build_sac_loss"]
+__all__ = ["train_sac", "build_sac_loss", "UPDATE_IMPLS"]
+
+#: implementations of the SAC update (``update_impl``): TorchRL's ``SACLoss`` + ``SoftUpdate``, or the lean
+#: hand-written update (CPU only).
+UPDATE_IMPLS = ("sacloss", "lean")
 
 
 def _env_dims(env: EnvBase) -> tuple[int, torch.Tensor, torch.Tensor]:
@@ -154,7 +158,7 @@ def train_sac(
         ValueError: on a non-positive step count or batch size, ``update_impl="lean"`` off the
             CPU, or a checkpoint that is corrupt or was written by a run with other settings.
     """
-    if update_impl not in ("sacloss", "lean"):
+    if update_impl not in UPDATE_IMPLS:
         raise ValueError(f"update_impl must be 'sacloss' or 'lean', got {update_impl!r}")
     device = torch.device(device)
     if update_impl == "lean" and device.type != "cpu":

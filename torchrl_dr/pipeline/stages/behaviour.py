@@ -25,7 +25,7 @@ from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic, tensors_to
-from torchrl_dr.config import MPCConfig, SACConfig
+from torchrl_dr.pipeline.config import MPCConfig, SACConfig
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.modules import MPCPolicy, make_sac_actor
 from torchrl_dr.pipeline.stages.common import StageFn, projected_fraction

@@ -18,7 +18,7 @@ from typing import Any, Union
 import torch
 from torchrl.envs import EnvBase
 
-from torchrl_dr.config import EnvConfig
+from torchrl_dr.pipeline.config import EnvConfig
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.envs.simulator import Simulator
 

@@ -21,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
-from torchrl_dr.config import DatasetConfig
+from torchrl_dr.pipeline.config import DatasetConfig
 from torchrl_dr.data import generate_dataset
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.modules import EpsilonGreedy

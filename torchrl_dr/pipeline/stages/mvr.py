@@ -27,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import EnvBase
 
 from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic
-from torchrl_dr.config import CollectorConfig, EnvConfig, ModelConfig
+from torchrl_dr.pipeline.config import CollectorConfig, EnvConfig, ModelConfig
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, build_simulator, stage_seed
 

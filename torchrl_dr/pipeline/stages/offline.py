@@ -44,7 +44,7 @@ from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic, tensors_to
 from torchrl_dr import registry
-from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS, AlgoConfig, EnvConfig, MethodConfig, register_check
+from torchrl_dr.pipeline.config import METHOD_LABELS, PLANNER_LABELS, AlgoConfig, EnvConfig, MethodConfig, register_check
 from torchrl_dr.data import load_dataset
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, as_record, build_simulator
 

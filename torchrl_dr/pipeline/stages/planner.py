@@ -22,7 +22,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_dr.config import EnvConfig, PlannerConfig
+from torchrl_dr.pipeline.config import EnvConfig, PlannerConfig
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, as_record, build_simulator
 from torchrl_dr.pipeline.stages.mvr import load_gp_model
 
