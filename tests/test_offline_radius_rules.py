@@ -105,12 +105,12 @@ def test_tag_is_a_label_only() -> None:
 
 
 def test_radius_rules_are_not_stacked() -> None:
-    from torchrl_dr.pipeline.vectorize import OfflineRequest, stack_blocker
+    from torchrl_dr.pipeline.vectorize import OfflineRequest, offline_stack_blocker
 
     cfg = as_config(Config())
     cfg.algo.mvr_rfqi.radius_rule = "price"
     req = OfflineRequest("mvr_rfqi", {}, None, stages.OfflineStageConfig.from_config(cfg, "mvr_rfqi", 0), "csv")
-    assert "radius_rule=price" in stack_blocker(req)
+    assert "radius_rule=price" in offline_stack_blocker(req)
 
 
 # ---------------------------------------------------------------------------- end to end

@@ -3,13 +3,15 @@
 The schema lives in the package :mod:`torchrl_dr.pipeline.config`, one module per domain (env, model,
 collector, behavior, methods, planner, algo, eval, logger, root), each with the checks of its keys.
 This module keeps the old import path working: every name of its former ``__all__`` and the other
-names callers import from it (``VALID_CHOICES``, ``RHO_RANGES``, ``dataset_key``, ...).
+names callers import from it (``VALID_CHOICES``, ``RHO_RANGES``, ...), and the artefact-key records
+(``dataset_key``, ``offline_method_key``, ``eval_key``) from :mod:`torchrl_dr.pipeline.keys`.
 """
 
 from __future__ import annotations
 
 from torchrl_dr.pipeline.config import *  # noqa: F401,F403
 from torchrl_dr.pipeline.config import register_configs  # noqa: F401
+from torchrl_dr.pipeline.keys import RADIUS_RULE_FIELDS, dataset_key, eval_key, offline_method_key  # noqa: F401
 from torchrl_dr.pipeline.config.root import _validate_choices  # noqa: F401  (tests call it directly)
 
 __all__ = [

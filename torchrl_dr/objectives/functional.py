@@ -37,7 +37,11 @@ from torch import Tensor
 
 from torchrl_dr.registry import DIVERGENCES
 
-__all__ = ["worst_case_expectation", "check_rho", "DIVERGENCES"]
+__all__ = ["worst_case_expectation", "check_rho", "rho_in_range", "RHO_RANGES", "DIVERGENCES"]
+
+#: the radius range (low, high] of each divergence's uncertainty set: tv (0, 1]; kl, chi2 (0, inf). The one
+#: home of the rule: :func:`check_rho` (the losses, the planners) and the config's checks read it.
+RHO_RANGES: dict[str, tuple[float, float]] = {"tv": (0.0, 1.0), "kl": (0.0, math.inf), "chi2": (0.0, math.inf)}
 
 # Bisection on log(beta), beta = 1/alpha in units of the value range of each row. The bracket
 # [-30, 30] covers KL radii from ~1e-26 up to the point where the answer is the minimum; 40 halvings
@@ -65,12 +69,26 @@ def check_rho(rho: float | Tensor, divergence: str, what: str = "rho") -> Tensor
     if divergence not in DIVERGENCES:
         raise ValueError(f"divergence must be one of {DIVERGENCES}, got {divergence!r}")
     rho_t = rho if isinstance(rho, Tensor) else torch.as_tensor(float(rho), dtype=torch.float64)
-    upper = 1.0 if divergence == "tv" else math.inf
-    if not torch.isfinite(rho_t).all() or bool((rho_t <= 0).any()) or bool((rho_t > upper).any()):
+    lower, upper = RHO_RANGES[divergence]
+    if not torch.isfinite(rho_t).all() or bool((rho_t <= lower).any()) or bool((rho_t > upper).any()):
         expected = "(0, 1]" if divergence == "tv" else "(0, inf)"
         got = rho_t.item() if rho_t.numel() == 1 else f"values in [{rho_t.min().item()}, {rho_t.max().item()}]"
         raise ValueError(f"{what} for {divergence!r} must be finite and lie in {expected}, got {got}")
     return rho_t
+
+
+def rho_in_range(rho: float, divergence: str) -> bool:
+    """Whether a scalar radius lies in :data:`RHO_RANGES` of ``divergence`` (finite, low < rho <= high).
+
+    Args:
+        rho: the radius.
+        divergence: a key of :data:`RHO_RANGES`.
+
+    Returns:
+        True when :func:`check_rho` accepts ``rho``.
+    """
+    low, high = RHO_RANGES[divergence]
+    return math.isfinite(float(rho)) and low < float(rho) <= high
 
 
 def _check_inputs(

@@ -45,19 +45,18 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from torchrl_dr import registry
-from torchrl_dr.pipeline.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, dataset_key, eval_key,
-                               eval_protocol, offline_method_key, perturbation_configs, validate)
+from torchrl_dr.pipeline.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, eval_protocol,
+                                        perturbation_configs, validate)
 from torchrl_dr.envs import PlanningSimulatorEnv, SimulatorEnv
 from torchrl_dr.eval.harness import EvalMethod, Perturbation
 from torchrl_dr.eval.report import make_report
 from torchrl_dr.loggers import make_logger
 from torchrl_dr.modules import on_device
-from torchrl_dr.pipeline import stages
+from torchrl_dr.pipeline import keys, stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore, check_artefact_root
 from torchrl_dr.pipeline.timing import StageTimer, process_peak_rss_mb
 from torchrl_dr.pipeline.vectorize import (OfflineRequest, PlannerRequest, SACRequest, run_stacked_offline,
                                           run_stacked_planners, run_stacked_sac)
-from torchrl_dr.planners.build import acting_key, planner_key
 
 __all__ = ["run_pipeline", "run_group", "as_config"]
 
@@ -256,11 +255,10 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     seed = int(cfg.seed)
     progress = bool(cfg.progress)
     device = str(cfg.device) if "device" in cfg else "cpu"
-    on_dev = stages.device_key(device)  # {} on the CPU: the keys (and hashes) of earlier versions
+    on_dev = keys.device_key(device)  # {} on the CPU: the keys (and hashes) of earlier versions
     nominal = stages.build_simulator(env_cfg)
     kind = cfg.behavior.kind
     online_label = registry.online_label(kind)
-    common_key = {"env": env_cfg, "seed": seed}
     all_labels = [METHOD_LABELS[k] for k in METHOD_LABELS] + [PLANNER_LABELS[k] for k in PLANNER_LABELS] + [
         online_label, ZERO_ACTION_LABEL]
     # a tagged planner variant ("MVR+RFVI [price]") is asked for by its method's label
@@ -278,7 +276,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     stage_log = log if progress else None
 
     # ---------------------------------------------------------------- 1. MVR model
-    mvr_key = {**common_key, "model": _plain(cfg.model), "collector": _plain(cfg.collector), **on_dev}
+    mvr_key = keys.mvr_stage_key(env_cfg, seed, _plain(cfg.model), _plain(cfg.collector), on_dev)
     mvr = store.run("mvr", mvr_key, stages.mvr_stage(stages.MVRStageConfig.from_config(cfg)))
 
     logger_cfg = _plain(cfg.logger) if "logger" in cfg else None
@@ -306,21 +304,17 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     sac_requests: list[SACRequest] = []
     if kind == "sac":
         sac_cfg = _plain(cfg.behavior.sac)
-        # checkpoint_every decides when checkpoints are written, not what is trained: not in the key
-        # update_impl is in the key only off its default (keys of runs made before it existed stay valid)
-        sac_common = {k: v for k, v in sac_cfg.items() if k not in ("model_steps", "true_steps", "checkpoint_every")
-                      and not (k == "update_impl" and v == "sacloss")}
         if need_model_policy:
             sac_requests.append(SACRequest(
                 "behavior_model",
-                {"mvr": mvr.key_hash, "sac": sac_common, "steps": sac_cfg["model_steps"], "seed": seed, **on_dev},
+                keys.behavior_model_stage_key(mvr.key_hash, sac_cfg, sac_cfg["model_steps"], seed, on_dev),
                 lambda: model_env("mean", "sac", on=device),  # SAC on f_hat: the learned env on the device too
                 stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.model_steps,
                                                   stages.stage_seed(seed, "sac", "model")),
                 backend, logger_for("behavior_model"), log))
         if need_true_policy:
             sac_requests.append(SACRequest(
-                "baseline_true", {**common_key, "sac": sac_common, "steps": sac_cfg["true_steps"], **on_dev},
+                "baseline_true", keys.baseline_true_stage_key(env_cfg, seed, sac_cfg, sac_cfg["true_steps"], on_dev),
                 lambda: true_env("sac"),
                 stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.true_steps,
                                                   stages.stage_seed(seed, "sac", "true")),
@@ -364,9 +358,8 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         needs[key] = max(needs.get(key, 0), int(m.k_samples))
     datasets: dict[tuple[str, float], Artefact] = {}
     for (source, eps), k in sorted(needs.items()):
-        key = {"source": source, "epsilon": eps, "k_samples": k, "dataset": dataset_key(dataset_cfg),
-               "behavior": behaviour_hash("model" if source == "model" else "true"),
-               "upstream": mvr.key_hash if source == "model" else None, **common_key}
+        key = keys.dataset_stage_key(source, eps, k, dataset_cfg, behaviour_hash("model" if source == "model" else "true"),
+                                     mvr.key_hash if source == "model" else None, env_cfg, seed)
         env_factory = (lambda k=k: model_env(cfg.behavior.dataset.model_mode, "data", k)) if source == "model" else (
             lambda: true_env("data"))
         policy_source = "model" if source == "model" else "true"
@@ -375,10 +368,9 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
             f"dataset_{source}", key, stages.dataset_stage(env_factory, behaviour_policy(policy_source), ds_config, log))
 
     # ---------------------------------------------------------------- 5. offline methods
-    algo_common = {k: v for k, v in _plain(cfg.algo).items() if k not in METHOD_LABELS and k not in PLANNER_LABELS}
+    algo_plain = _plain(cfg.algo)
     requests = [OfflineRequest(
-        name, {"dataset": datasets[(m.data, float(m.epsilon))].key_hash, "method": offline_method_key(_plain(m)), "algo": algo_common,
-               "seed": seed, **on_dev},
+        name, keys.offline_stage_key(datasets[(m.data, float(m.epsilon))].key_hash, _plain(m), algo_plain, seed, on_dev),
         datasets[(m.data, float(m.epsilon))],
         stages.OfflineStageConfig.from_config(cfg, name, stages.stage_seed(seed, "offline", name)), backend)
         for name, m in enabled.items()]
@@ -401,7 +393,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     # planning on the learned model (MVR+RFVI / MVR+FVI): no data, no query beyond MVR's
     acting: dict[str, Any] = {}  # acting settings outside the planner key (they decide the evaluation)
     planner_requests = [PlannerRequest(
-        name, {"mvr": mvr.key_hash, "planner": planner_key(_plain(p)), "seed": seed, **on_dev}, mvr,
+        name, keys.planner_stage_key(mvr.key_hash, _plain(p), seed, on_dev), mvr,
         stages.PlannerStageConfig.from_config(cfg, name, stages.stage_seed(seed, "planner", name)))
         for name, p in planners.items()]
     # a vectorized group (run_group) fits the stackable ones of all its runs together and sends
@@ -414,7 +406,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         if art is None:
             art = store.run(req.stage, req.key, stages.planner_stage(mvr.path, p_config, log))
         label = PLANNER_LABELS[name] + (f" [{p.tag}]" if p.tag else "")
-        if act := acting_key(pcfg):
+        if act := keys.acting_key(pcfg):
             acting[label] = act
         policy = stages.load_planner_policy(art.path, mvr.path, env_cfg, p_config.planner, p_config.seed, device)
         methods.append(EvalMethod(label, on_device(policy, device), queries=mvr.queries + art.queries))
@@ -435,9 +427,9 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
     # ---------------------------------------------------------------- 6. evaluation + report
     perts = [Perturbation(name=k, knob=p.knob, values=list(p["values"]), mode=p.mode, fixed=dict(p.fixed))
              for k, p in perturbation_configs(cfg).items()]
-    evaluation_key = {"methods": [[e.label, e.queries] for e in methods],
-                      "upstream": sorted(a["artefact"] for a in store.entries), "eval": eval_key(_plain(cfg.eval)),
-                      **common_key, **on_dev, **({"acting": acting} if acting else {})}
+    evaluation_key = keys.evaluation_stage_key([[e.label, e.queries] for e in methods],
+                                               sorted(a["artefact"] for a in store.entries), _plain(cfg.eval),
+                                               env_cfg, seed, on_dev, acting)
     # the protocol's nominal model and start (training, data and MPC's planning model stay on env)
     ev = store.run("evaluation", evaluation_key, stages.evaluation_stage(
         eval_protocol(cfg).simulator(nominal), methods, perts, stages.EvaluationStageConfig.from_config(cfg), log))

@@ -22,7 +22,7 @@ offline methods, evaluation) then has its own key too. A stacked SAC checkpoints
 per-run stage (every ``checkpoint_every`` steps, into the work directory of its first pending
 run): a killed group resumes it bit-identical.
 
-Offline stages. What can be stacked (:func:`stack_blocker` says why not, and the runner logs it
+Offline stages. What can be stacked (:func:`offline_stack_blocker` says why not, and the runner logs it
 and falls back to the ordinary per-run stage): FQI, and RFQI with the single-sample TV target (``k_samples = 0``,
 ``divergence = tv``, any ``tv_floor``), on the CPU, with the ``csv`` (or ``none``) logger and no
 ``algo.loss_kwargs``. K-sample targets, KL / χ² duals, other devices and other loggers run per
@@ -63,10 +63,11 @@ import torch
 
 from torchrl_dr.checkpointing import save_atomic
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore, config_hash, verify_artefact
+from torchrl_dr.pipeline.keys import stacked_key
 from torchrl_dr.pipeline.stages.common import as_record
 from torchrl_dr.pipeline.stages.offline import OfflineStageConfig, algo_record, build_loss
 
-__all__ = ["OfflineRequest", "stack_blocker", "stacked_key", "run_stacked_offline", "SACRequest", "sac_stack_blocker",
+__all__ = ["OfflineRequest", "offline_stack_blocker", "stacked_key", "run_stacked_offline", "SACRequest", "sac_stack_blocker",
            "run_stacked_sac", "PlannerRequest", "planner_stack_blocker", "run_stacked_planners"]
 
 #: logger backends whose logs the stacked trainer writes as the per-run stage would.
@@ -98,7 +99,7 @@ class OfflineRequest:
         return f"offline_{self.name}"
 
 
-def stack_blocker(req: OfflineRequest) -> str | None:
+def offline_stack_blocker(req: OfflineRequest) -> str | None:
     """Why ``req``'s stage cannot be trained by VectorizedOfflineTrainer (None: it can)."""
     m, algo = req.config.method, req.config.algo
     if torch.device(req.config.device).type != "cpu":
@@ -116,12 +117,6 @@ def stack_blocker(req: OfflineRequest) -> str | None:
     if dict(algo.loss_kwargs):
         return f"algo.loss_kwargs={dict(algo.loss_kwargs)} (not checked against the stacked maths)"
     return None
-
-
-def stacked_key(key: Mapping[str, Any]) -> dict[str, Any]:
-    """The content key of a stacked artefact: the sequential key marked ``"stacked": True``
-    (equal to the sequential result to float rounding only, see the module docstring)."""
-    return {**key, "stacked": True}
 
 
 def _signature(req: OfflineRequest) -> str:
@@ -188,7 +183,7 @@ def run_stacked_offline(requests: Sequence[Sequence[OfflineRequest]],
         :func:`stacked_key`; the runner runs the other stages per run, as usual.
     """
     done: list[dict[str, Artefact]] = [{} for _ in requests]
-    for _, group in _stackable_groups(requests, lambda r: r.stage, stack_blocker, _signature, log):
+    for _, group in _stackable_groups(requests, lambda r: r.stage, offline_stack_blocker, _signature, log):
         _run_group(group, done, log)
     return done
 

@@ -41,6 +41,7 @@ from torchrl_dr.checkpointing import load_tensors
 from torchrl_dr.planners.fvi import RobustFittedValueIteration, planner_from_gp
 from torchrl_dr.planners.policies import ModelCEMPolicy, RobustGreedyPolicy
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction
+from torchrl_dr.seeds import stage_seed as _seed  # the pipeline's per-stage seed rule: one home
 
 __all__ = ["RADIUS_RULES", "ROUTES", "VALUES", "planner_key", "make_planner", "make_policy", "fit_planner", "save_planner",
            "load_planner", "calibrated_rho", "stack_blocker", "fit_planners_stacked"]
@@ -50,13 +51,6 @@ ROUTES = ("greedy", "cem", "actor_critic")
 VALUES = ("grid", "mlp")
 #: smallest per-(s, a) calibrated radius: where sigma_n underflows to 0 the set is numerically a point
 _MIN_RHO = 1e-9
-
-
-def _seed(seed: int, *parts: Any) -> int:
-    import hashlib
-
-    blob = json.dumps([int(seed), *[str(p) for p in parts]]).encode()
-    return int.from_bytes(hashlib.sha256(blob).digest()[:4], "little") & 0x7FFFFFFF
 
 
 def _value_fn(sim: Any, settings: Mapping[str, Any], seed: int):

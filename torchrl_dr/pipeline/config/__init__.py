@@ -15,7 +15,7 @@ The schemas are registered in hydra's ``ConfigStore`` by :func:`register_configs
 :mod:`torchrl_dr.conf`), so an unknown key or a value of the wrong type fails with hydra's message
 before any stage runs. Nothing here imports hydra at import time: library code stays usable without
 it (``OmegaConf.structured(Config)`` builds the same schema). :mod:`torchrl_dr.config` re-exports
-these names.
+these names (and the artefact-key records, now in :mod:`torchrl_dr.pipeline.keys`).
 
 Glossary (config name -> paper symbol):
     collector.budget: n, the number of MVR queries of the true simulator (60 / 150 / 2000).
@@ -32,15 +32,15 @@ Glossary (config name -> paper symbol):
 from __future__ import annotations
 
 from torchrl_dr.pipeline.config.algo import AlgoConfig, validate_offline_targets
-from torchrl_dr.pipeline.config.behavior import BehaviorConfig, DatasetConfig, MPCConfig, SACConfig, dataset_key
+from torchrl_dr.pipeline.config.behavior import BehaviorConfig, DatasetConfig, MPCConfig, SACConfig
 from torchrl_dr.pipeline.config.checks import (METHOD_LABELS, PLANNER_LABELS, RHO_RANGES, SINGLE_SAMPLE_DIVERGENCES,
                                               VALID_CHOICES, ZERO_ACTION_LABEL)
 from torchrl_dr.pipeline.config.collector import CollectorConfig
 from torchrl_dr.pipeline.config.env import EnvConfig
-from torchrl_dr.pipeline.config.eval import (RANDOM_ACTION_KNOB, EvalConfig, PerturbationConfig, eval_key, eval_protocol,
+from torchrl_dr.pipeline.config.eval import (RANDOM_ACTION_KNOB, EvalConfig, PerturbationConfig, eval_protocol,
                                             perturbation_configs)
 from torchrl_dr.pipeline.config.logger import LoggerConfig
-from torchrl_dr.pipeline.config.methods import RADIUS_RULE_FIELDS, MethodConfig, offline_method_key
+from torchrl_dr.pipeline.config.methods import MethodConfig
 from torchrl_dr.pipeline.config.model import ModelConfig
 from torchrl_dr.pipeline.config.planner import ActorCriticConfig, CEMConfig, PlannerConfig
 from torchrl_dr.pipeline.config.root import (DEVICE_TYPES, VECTORIZABLE_KEYS, Config, register_check, validate,
@@ -70,9 +70,6 @@ __all__ = [
     "validate_vectorize",
     "validate_offline_targets",
     "perturbation_configs",
-    "dataset_key",
-    "offline_method_key",
-    "eval_key",
     "eval_protocol",
     "METHOD_LABELS",
     "PLANNER_LABELS",
@@ -81,7 +78,6 @@ __all__ = [
     "VALID_CHOICES",
     "RHO_RANGES",
     "SINGLE_SAMPLE_DIVERGENCES",
-    "RADIUS_RULE_FIELDS",
     "RANDOM_ACTION_KNOB",
     "DEVICE_TYPES",
 ]

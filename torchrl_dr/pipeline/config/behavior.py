@@ -4,13 +4,12 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Dict, List
+from typing import Any, List
 
 from torchrl_dr.pipeline.config.checks import at_least, choice, in_range, positive
 
-__all__ = ["SACConfig", "MPCConfig", "DatasetConfig", "BehaviorConfig", "dataset_key", "validate_behavior_choices", "validate_behavior_sizes"]
+__all__ = ["SACConfig", "MPCConfig", "DatasetConfig", "BehaviorConfig", "validate_behavior_choices", "validate_behavior_sizes"]
 
 
 @dataclass
@@ -98,15 +97,6 @@ class DatasetConfig:
     model_mode: str = "mean"
     include_model_std: bool = False
     model_std_scale: float = 1.0
-
-
-def dataset_key(dataset: Mapping[str, Any]) -> Dict[str, Any]:
-    """The record of ``behavior.dataset`` that enters a dataset's artefact key.
-
-    ``model_std_scale`` is left out at its default 1 (so the keys of datasets made before it existed
-    stay valid).
-    """
-    return {k: v for k, v in dataset.items() if not (k == "model_std_scale" and float(v) == 1.0)}
 
 
 @dataclass

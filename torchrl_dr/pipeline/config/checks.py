@@ -11,6 +11,7 @@ from torchrl_dr import registry
 from torchrl_dr.collectors.mvr import STRATEGIES
 from torchrl_dr.envs.gp_env import MODEL_MODES
 from torchrl_dr.loggers import LOGGER_BACKENDS
+from torchrl_dr.objectives.functional import RHO_RANGES
 from torchrl_dr.objectives.rfqi import TV_FLOORS, TV_TARGETS
 from torchrl_dr.planners.build import RADIUS_RULES, ROUTES, VALUES
 from torchrl_dr.planners.fvi import TARGETS
@@ -61,9 +62,6 @@ VALID_CHOICES: Dict[str, List[str]] = {
 }
 
 
-#: uncertainty-set radius range (low, high] per divergence, as ``objectives.functional.check_rho``
-#: enforces it (tv: (0, 1]; kl, chi2: (0, inf)).
-RHO_RANGES: Dict[str, tuple] = {"tv": (0.0, 1.0), "kl": (0.0, math.inf), "chi2": (0.0, math.inf)}
 
 
 #: divergences single-sample RFQI (``k_samples = 0``, a dual network eta(s, a)) supports, as

@@ -4,14 +4,13 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Dict, List
 
 from torchrl_dr.pipeline.config.checks import METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, at_least, choice
 from torchrl_dr.pipeline.config.env import nominal_simulator
 
-__all__ = ["PerturbationConfig", "EvalConfig", "eval_key", "eval_protocol", "perturbation_configs", "RANDOM_ACTION_KNOB", "evaluation_simulator", "validate_perturbations", "online_label", "validate_eval_methods", "validate_eval_sizes"]
+__all__ = ["PerturbationConfig", "EvalConfig", "eval_protocol", "perturbation_configs", "RANDOM_ACTION_KNOB", "evaluation_simulator", "validate_perturbations", "online_label", "validate_eval_methods", "validate_eval_sizes"]
 
 
 @dataclass
@@ -77,16 +76,6 @@ class EvalConfig:
     protocol: str = "paper_text"
     start: Dict[str, Any] = field(default_factory=dict)
     nominal: Dict[str, float] = field(default_factory=dict)
-
-
-def eval_key(eval_cfg: Mapping[str, Any]) -> Dict[str, Any]:
-    """The record of ``eval`` that enters the evaluation's artefact key.
-
-    ``protocol``, ``start`` and ``nominal`` are left out at their defaults (so the keys of
-    evaluations made before they existed stay valid).
-    """
-    defaults = {"protocol": "paper_text", "start": {}, "nominal": {}}
-    return {k: v for k, v in eval_cfg.items() if not (k in defaults and v == defaults[k])}
 
 
 def eval_protocol(cfg: Any):

@@ -4,14 +4,14 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional
+from typing import Any, List, Optional
 
+from torchrl_dr.objectives.functional import rho_in_range
 from torchrl_dr.pipeline.config.checks import (RHO_RANGES, SINGLE_SAMPLE_DIVERGENCES, VALID_CHOICES, at_least, check_tag,
                                               choice, in_range)
 
-__all__ = ["MethodConfig", "RADIUS_RULE_FIELDS", "offline_method_key", "validate_method", "validate_radius_rule"]
+__all__ = ["MethodConfig", "validate_method", "validate_radius_rule"]
 
 
 @dataclass
@@ -97,35 +97,6 @@ class MethodConfig:
     tag: str = ""
 
 
-#: the radius-rule fields of an offline method; left out of its artefact key under the ``fixed``
-#: rule, so the keys (and artefacts) of runs made before the rules existed stay valid
-RADIUS_RULE_FIELDS = ("radius_rule", "radius_grid", "price_fraction", "price_episodes", "calibration_delta")
-
-
-def offline_method_key(method: Mapping[str, Any]) -> Dict[str, Any]:
-    """The record of an offline method's settings that enters its artefact key.
-
-    Args:
-        method: the ``algo.<method>`` settings as a plain mapping.
-
-    Returns:
-        The settings, without :data:`RADIUS_RULE_FIELDS` when ``radius_rule`` is ``fixed`` (or absent),
-        without ``tv_floor_clip`` when it is off or has no effect, without ``value_clip`` when it is
-        off, without ``model_horizon`` when it is 1, and without ``tag`` (a label).
-    """
-    drop = set(RADIUS_RULE_FIELDS) if method.get("radius_rule", "fixed") == "fixed" else set()
-    drop.add("tag")  # a label only: the trained method does not depend on it
-    floor_used = (method.get("robust", False) and int(method.get("k_samples", 0)) == 0
-                  and method.get("tv_floor") == "state_sample")
-    if not (floor_used and method.get("tv_floor_clip", False)):
-        drop.add("tv_floor_clip")  # the behaviour of every key written before the option existed
-    if not method.get("value_clip", False):
-        drop.add("value_clip")  # likewise
-    if int(method.get("model_horizon", 1)) == 1:
-        drop.add("model_horizon")  # likewise
-    return {k: v for k, v in method.items() if k not in drop}
-
-
 def validate_method(prefix: str, m: Any) -> None:
     """One offline method: data source, counts, epsilon, and the robust set (rho, divergence, K)."""
     choice(f"{prefix}.data", m.data, "method.data")
@@ -143,7 +114,7 @@ def validate_method(prefix: str, m: Any) -> None:
     if not m.robust:
         return  # FQI: rho and divergence are not used
     low, high = RHO_RANGES[m.divergence]
-    if not (math.isfinite(float(m.rho)) and low < m.rho <= high):
+    if not rho_in_range(m.rho, m.divergence):
         raise ValueError(
             f"{prefix}.rho={m.rho!r} is out of range for divergence={m.divergence!r}: expected rho in "
             f"({low:g}, {high:g}]" + ("" if math.isfinite(high) else " (finite)")

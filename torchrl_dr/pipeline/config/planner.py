@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, List, Optional
 
+from torchrl_dr.objectives.functional import rho_in_range
 from torchrl_dr.pipeline.config.checks import PLANNER_LABELS, check_tag
 
 __all__ = ["CEMConfig", "ActorCriticConfig", "PlannerConfig", "validate_planners"]
@@ -186,7 +187,7 @@ def validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
         tv = p.target in ("tv_s", "action", "delta", "gain") or p.divergence == "tv"
         radii = [("rho", p.rho)] + [(f"radius_grid[{i}]", r) for i, r in enumerate(p.radius_grid)]
         for name, r in radii:
-            if not (math.isfinite(r) and r > 0 and (r <= 1.0 or not tv)):
+            if not rho_in_range(r, "tv" if tv else p.divergence):
                 raise ValueError(f"{k}.{name}={r!r} must be in {'(0, 1]' if tv else '(0, inf)'} "
                                  f"for target={p.target!r}, divergence={p.divergence!r}")
         if p.robust and p.target in ("delta", "gain") and p.radius_rule == "calibrated":

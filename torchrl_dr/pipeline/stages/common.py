@@ -9,18 +9,17 @@ counter (``sim.num_queries``), never computed from the config.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Union
 
-import torch
 from torchrl.envs import EnvBase
 
 from torchrl_dr.pipeline.config import EnvConfig
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.envs.simulator import Simulator
+from torchrl_dr.pipeline.keys import device_key
+from torchrl_dr.seeds import stage_seed
 
 __all__ = ["StageFn", "stage_seed", "device_key", "build_simulator", "as_record", "projected_fraction"]
 
@@ -28,34 +27,6 @@ __all__ = ["StageFn", "stage_seed", "device_key", "build_simulator", "as_record"
 StageFn = Callable[[Path, Path], dict[str, Any]]
 #: the ``env`` config, typed (``EnvConfig``) or as the plain mapping recorded in an artefact.
 EnvLike = Union[EnvConfig, Mapping[str, Any]]
-
-
-def stage_seed(seed: int, *parts: Any) -> int:
-    """A seed for one stage derived from the run's master seed and the stage's identity.
-
-    Args:
-        seed: master seed of the run.
-        *parts: names that identify the stage (e.g. ``"sac", "true"``).
-
-    Returns:
-        A non-negative int below 2**31.
-    """
-    blob = json.dumps([int(seed), *[str(p) for p in parts]]).encode()
-    return int.from_bytes(hashlib.sha256(blob).digest()[:4], "little") & 0x7FFFFFFF
-
-
-def device_key(device: str | torch.device) -> dict[str, str]:
-    """The device's entry in the artefact key of a stage that computes on it.
-
-    Args:
-        device: the ``device`` config value.
-
-    Returns:
-        ``{}`` for the CPU (CPU artefacts keep the keys, and so the hashes, they had before the
-        ``device`` setting existed), else ``{"device": str(torch.device(device))}``.
-    """
-    dev = torch.device(device)
-    return {} if dev.type == "cpu" else {"device": str(dev)}
 
 
 def as_record(cfg: Any) -> dict[str, Any]:
