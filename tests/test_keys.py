@@ -77,3 +77,27 @@ def test_one_seed_rule_for_the_stages_and_the_planners():
 
     expected = int.from_bytes(hashlib.sha256(json.dumps([3, "planner", "mvr_rfvi"]).encode()).digest()[:4], "little")
     assert leaf(3, "planner", "mvr_rfvi") == expected & 0x7FFFFFFF
+
+
+def test_sac_and_cem_defaults_have_one_home():
+    import inspect
+
+    from torchrl_dr.modules.mpc import CEM_DEFAULTS, MPCPolicy
+    from torchrl_dr.pipeline.config import CEMConfig, MPCConfig
+    from torchrl_dr.planners.policies import ModelCEMPolicy
+    from torchrl_dr.trainers.sac import SAC_DEFAULTS, train_sac
+    from torchrl_dr.trainers.sac_stacked import train_sac_stacked
+
+    sac = SACConfig()
+    for f in dataclasses.fields(SAC_DEFAULTS):
+        want = getattr(SAC_DEFAULTS, f.name)
+        assert getattr(sac, f.name) == (list(want) if f.name == "hidden" else want), f.name
+        assert inspect.signature(train_sac).parameters[f.name].default == want, f.name
+        if f.name != "update_impl":  # the stacked trainer has the lean update only
+            assert inspect.signature(train_sac_stacked).parameters[f.name].default == want, f.name
+    mpc, cem = MPCConfig(), CEMConfig()
+    assert (mpc.planning_horizon, mpc.num_candidates, mpc.top_k, mpc.optim_steps) == (
+        cem.horizon, cem.num_candidates, cem.top_k, cem.iterations) == (
+        CEM_DEFAULTS.horizon, CEM_DEFAULTS.num_candidates, CEM_DEFAULTS.top_k, CEM_DEFAULTS.iterations)
+    assert inspect.signature(MPCPolicy).parameters["planning_horizon"].default == CEM_DEFAULTS.horizon
+    assert inspect.signature(ModelCEMPolicy).parameters["iterations"].default == CEM_DEFAULTS.iterations

@@ -122,3 +122,33 @@ def test_radius_coverage_rejects_bad_rho():
         radius_coverage(f, m, 1.0, torch.tensor([0.1, -0.1, 0.1, 0.1, 0.1]))
     with pytest.raises(ValueError, match="does not broadcast"):
         radius_coverage(f, m, 1.0, torch.ones(3))
+
+
+def test_choose_radius_is_the_one_rule_of_the_offline_methods_and_the_planners():
+    from torchrl_dr.pipeline.config.checks import VALID_CHOICES
+    from torchrl_dr.planners import build
+    from torchrl_dr.theory.radius import RADIUS_RULES, choose_radius
+
+    assert build.RADIUS_RULES is RADIUS_RULES
+    assert VALID_CHOICES["method.radius_rule"] == VALID_CHOICES["planner.radius_rule"] == list(RADIUS_RULES)
+    assert choose_radius("fixed", rho=0.3).rho == 0.3 and choose_radius("calibrated").rho is None
+    calls = []
+    value = {0.05: -10.0, 0.1: -11.0, 0.5: -30.0}
+
+    def fit_nominal():
+        calls.append("nominal")
+        return -10.0
+
+    def fit_candidate(rho):
+        calls.append(rho)
+        return f"fit{rho}", value[rho]
+
+    choice = choose_radius("price", radius_grid=[0.5, 0.05, 0.1], price_fraction=0.2, fit_nominal=fit_nominal,
+                           fit_candidate=fit_candidate)
+    assert calls == ["nominal", 0.05, 0.1, 0.5]  # the nominal fit first, then the radii in increasing order
+    assert (choice.rho, choice.fitted, choice.threshold) == (0.1, "fit0.1", -12.0)
+    assert list(choice.returns) == [0.05, 0.1, 0.5] and choice.nominal_return == -10.0
+    with pytest.raises(ValueError, match="radius_rule='nope' is not valid"):
+        choose_radius("nope")
+    with pytest.raises(ValueError, match="needs a non-empty radius_grid"):
+        choose_radius("price", radius_grid=[], fit_nominal=fit_nominal, fit_candidate=fit_candidate)

@@ -11,13 +11,37 @@ generator), so the callers seed it (``torch.manual_seed``) at the start of each 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.modules import CEMPlanner
 
-__all__ = ["MPCPolicy"]
+__all__ = ["MPCPolicy", "CEMDefaults", "CEM_DEFAULTS"]
+
+
+@dataclass(frozen=True)
+class CEMDefaults:
+    """The one home of CEM's default settings, shared by the behaviour MPC (:class:`MPCPolicy`,
+    ``behavior.mpc``) and the planners' CEM route (:class:`~torchrl_dr.planners.policies.ModelCEMPolicy`,
+    ``algo.<planner>.cem``), whose config keys name them differently.
+
+    Attributes:
+        horizon: the planning horizon H (``behavior.mpc.planning_horizon``, ``cem.horizon``).
+        num_candidates: action sequences sampled per iteration.
+        top_k: elites kept per iteration.
+        iterations: CEM iterations (``behavior.mpc.optim_steps``, ``cem.iterations``).
+    """
+
+    horizon: int = 15
+    num_candidates: int = 30
+    top_k: int = 6
+    iterations: int = 5
+
+
+CEM_DEFAULTS = CEMDefaults()
 
 
 class MPCPolicy(nn.Module):
@@ -33,8 +57,9 @@ class MPCPolicy(nn.Module):
             and iterations.
     """
 
-    def __init__(self, env: EnvBase, num_candidates: int = 30, planning_horizon: int = 15, top_k: int = 6,
-                 optim_steps: int = 5) -> None:
+    def __init__(self, env: EnvBase, num_candidates: int = CEM_DEFAULTS.num_candidates,
+                 planning_horizon: int = CEM_DEFAULTS.horizon, top_k: int = CEM_DEFAULTS.top_k,
+                 optim_steps: int = CEM_DEFAULTS.iterations) -> None:
         super().__init__()
         if not 0 < top_k <= num_candidates:
             raise ValueError(f"top_k must be in [1, num_candidates={num_candidates}], got {top_k}")

@@ -41,12 +41,12 @@ from torchrl_dr.checkpointing import load_tensors
 from torchrl_dr.planners.fvi import RobustFittedValueIteration, planner_from_gp
 from torchrl_dr.planners.policies import ModelCEMPolicy, RobustGreedyPolicy
 from torchrl_dr.planners.values import GridValueFunction, MLPValueFunction
+from torchrl_dr.theory.radius import RADIUS_RULES, choose_radius
 from torchrl_dr.seeds import stage_seed as _seed  # the pipeline's per-stage seed rule: one home
 
 __all__ = ["RADIUS_RULES", "ROUTES", "VALUES", "planner_key", "make_planner", "make_policy", "fit_planner", "save_planner",
            "load_planner", "calibrated_rho", "stack_blocker", "fit_planners_stacked"]
 
-RADIUS_RULES = ("fixed", "calibrated", "price")
 ROUTES = ("greedy", "cem", "actor_critic")
 VALUES = ("grid", "mlp")
 #: smallest per-(s, a) calibrated radius: where sigma_n underflows to 0 the set is numerically a point
@@ -253,30 +253,31 @@ def fit_planner(model: Any, sim: Any, settings: Mapping[str, Any], seed: int, wo
     if not settings["robust"] or settings["radius_rule"] in ("fixed", "calibrated"):
         planner, hist = fit_one("main", None, bool(settings["robust"]))
         info["rho"] = float(settings["rho"]) if settings["robust"] and settings["radius_rule"] == "fixed" else None
-    else:  # price of robustness on f_hat
-        from torchrl_dr.theory.radius import price_of_robustness
-
+    else:  # price of robustness on f_hat: the largest rho within the price (or, if none is, the smallest)
         grid = sorted(float(r) for r in settings["radius_grid"])
-        returns, fitted = {}, {}
-        if lean:  # the nominal fit and every candidate radius in one stacked training
+        if lean:  # the nominal fit and every candidate radius in one stacked training, then their returns
             planners = [make_planner(model, sim, dict(settings, robust=False), seed)]
             planners += [make_planner(model, sim, dict(settings, robust=True), seed, rho=rho) for rho in grid]
             hists = fit_actor_critics(["nominal"] + [f"rho{rho!r}" for rho in grid], planners)
-            nominal = planners[0]
-            fitted = {rho: (p, h) for rho, p, h in zip(grid, planners[1:], hists[1:])}
-            r0 = _model_return(nominal, sim, settings, seed)
-            returns = {rho: _model_return(fitted[rho][0], sim, settings, seed) for rho in grid}
+            pre = {rho: (p, h) for rho, p, h in zip(grid, planners[1:], hists[1:])}
+
+            def fit_nominal() -> float:
+                return _model_return(planners[0], sim, settings, seed)
+
+            def fit_candidate(rho: float) -> tuple[tuple[RobustFittedValueIteration, Any], float]:
+                return pre[rho], _model_return(pre[rho][0], sim, settings, seed)
         else:
-            nominal, _ = fit_one("nominal", None, False)
-            r0 = _model_return(nominal, sim, settings, seed)
-            for rho in grid:
-                fitted[rho] = fit_one(f"rho{rho!r}", rho, True)
-                returns[rho] = _model_return(fitted[rho][0], sim, settings, seed)
-        # the largest rho within the price (or, if none is, the smallest)
-        chosen, threshold = price_of_robustness(r0, returns, float(settings["price_fraction"]))
-        planner, hist = fitted[chosen]
-        info.update(rho=chosen, nominal_model_return=r0, model_returns={repr(k): v for k, v in returns.items()},
-                    threshold=threshold)
+            def fit_nominal() -> float:
+                return _model_return(fit_one("nominal", None, False)[0], sim, settings, seed)
+
+            def fit_candidate(rho: float) -> tuple[tuple[RobustFittedValueIteration, Any], float]:
+                fitted = fit_one(f"rho{rho!r}", rho, True)
+                return fitted, _model_return(fitted[0], sim, settings, seed)
+        choice = choose_radius("price", radius_grid=grid, price_fraction=float(settings["price_fraction"]),
+                               fit_nominal=fit_nominal, fit_candidate=fit_candidate)
+        planner, hist = choice.fitted
+        info.update(rho=choice.rho, nominal_model_return=choice.nominal_return,
+                    model_returns={repr(k): v for k, v in choice.returns.items()}, threshold=choice.threshold)
     return planner, _fit_info(info, hist)
 
 

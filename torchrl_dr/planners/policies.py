@@ -31,6 +31,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from torchrl_dr.modules.mpc import CEM_DEFAULTS
 from torchrl_dr.planners.model_sets import delta_factors
 
 __all__ = ["RobustGreedyPolicy", "ModelCEMPolicy", "as_tensordict_policy", "FittedPlanner"]
@@ -121,8 +122,9 @@ class ModelCEMPolicy(nn.Module):
             along the rollout; it costs 2 ds + 3 times the nominal rollouts.
     """
 
-    def __init__(self, planner: FittedPlanner, horizon: int = 15, num_candidates: int = 30,
-                 top_k: int = 6, iterations: int = 5, seed: int = 0, min_std: float = 0.05,
+    def __init__(self, planner: FittedPlanner, horizon: int = CEM_DEFAULTS.horizon,
+                 num_candidates: int = CEM_DEFAULTS.num_candidates, top_k: int = CEM_DEFAULTS.top_k,
+                 iterations: int = CEM_DEFAULTS.iterations, seed: int = 0, min_std: float = 0.05,
                  scenario_rho: float | None = None) -> None:
         super().__init__()
         if scenario_rho is not None and not 0.0 < float(scenario_rho) <= 1.0:

@@ -39,8 +39,9 @@ Glossary (code name -> paper symbol):
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from typing import Literal, Protocol
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
 
 import torch
 
@@ -53,6 +54,10 @@ __all__ = [
     "radius_coverage",
     "CalibratedRadius",
     "RADIUS_DIVERGENCES",
+    "RADIUS_RULES",
+    "RadiusChoice",
+    "choose_radius",
+    "price_of_robustness",
 ]
 
 #: the divergences a calibrated radius exists for: every registered one.
@@ -294,3 +299,72 @@ def price_of_robustness(nominal_return: float, returns: Mapping[float, float], f
     radii = sorted(float(r) for r in returns)
     kept = [r for r in radii if float(returns[r]) >= threshold]
     return (kept[-1] if kept else radii[0]), threshold
+
+
+#: the rules that choose the uncertainty set's radius with no true-environment query (``radius_rule`` of
+#: the offline methods and the planners): ``fixed`` (the configured rho), ``calibrated`` (a per-(s, a)
+#: radius :class:`CalibratedRadius` of the GP posterior) and ``price`` (:func:`price_of_robustness` over a
+#: grid of radii, the returns measured on the learned model).
+RADIUS_RULES = ("fixed", "calibrated", "price")
+
+
+@dataclass(frozen=True)
+class RadiusChoice:
+    """What :func:`choose_radius` chose.
+
+    Attributes:
+        rule: the rule that chose it.
+        rho: the global radius (``fixed``, ``price``), or None (``calibrated``: rho(s, a) per transition).
+        fitted: under ``price``, what ``fit_candidate`` returned for the chosen radius; else None.
+        nominal_return: under ``price``, R(0); else None.
+        threshold: under ``price``, R(0) - fraction |R(0)|; else None.
+        returns: under ``price``, rho -> R(rho) of every candidate; else empty.
+    """
+
+    rule: str
+    rho: float | None
+    fitted: Any = None
+    nominal_return: float | None = None
+    threshold: float | None = None
+    returns: Mapping[float, float] = field(default_factory=dict)
+
+
+def choose_radius(rule: str, rho: float | None = None, radius_grid: Sequence[float] = (), price_fraction: float = 0.0,
+                  fit_nominal: Callable[[], float] | None = None,
+                  fit_candidate: Callable[[float], tuple[Any, float]] | None = None) -> RadiusChoice:
+    """Chooses the uncertainty set's radius by ``rule``: the one implementation the offline methods and
+    the planners share.
+
+    Under ``price`` the callbacks are called in this order: ``fit_nominal()`` (fits the non-robust
+    solution, returns R(0) on the learned model), then ``fit_candidate(rho)`` for each radius of the
+    grid in increasing order (fits the robust solution at rho, returns it and R(rho)); the chosen
+    radius is :func:`price_of_robustness`'s.
+
+    Args:
+        rule: one of :data:`RADIUS_RULES`.
+        rho: the configured radius (``fixed``).
+        radius_grid: the candidate radii (``price``; at least one).
+        price_fraction: the allowed relative loss of return (``price``).
+        fit_nominal, fit_candidate: the fits (``price`` only).
+
+    Returns:
+        The :class:`RadiusChoice`.
+
+    Raises:
+        ValueError: an unknown rule, or ``price`` without its grid or callbacks.
+    """
+    if rule not in RADIUS_RULES:
+        raise ValueError(f"radius_rule={rule!r} is not valid; expected one of {list(RADIUS_RULES)}")
+    if rule == "fixed":
+        return RadiusChoice("fixed", None if rho is None else float(rho))
+    if rule == "calibrated":
+        return RadiusChoice("calibrated", None)
+    if fit_nominal is None or fit_candidate is None or len(radius_grid) == 0:
+        raise ValueError("radius_rule='price' needs a non-empty radius_grid, fit_nominal and fit_candidate")
+    r0 = fit_nominal()
+    returns: dict[float, float] = {}
+    fitted: dict[float, Any] = {}
+    for r in sorted(float(x) for x in radius_grid):
+        fitted[r], returns[r] = fit_candidate(r)
+    chosen, threshold = price_of_robustness(r0, returns, float(price_fraction))
+    return RadiusChoice("price", chosen, fitted[chosen], r0, threshold, returns)

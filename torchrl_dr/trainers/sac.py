@@ -25,6 +25,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +43,34 @@ from torchrl_dr.data.keys import TRANSITION_KEYS
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
 
-__all__ = ["train_sac", "build_sac_loss", "UPDATE_IMPLS"]
+__all__ = ["train_sac", "build_sac_loss", "UPDATE_IMPLS", "SACDefaults", "SAC_DEFAULTS"]
+
+
+@dataclass(frozen=True)
+class SACDefaults:
+    """The one home of SAC's default settings: :func:`train_sac`, the stacked trainer
+    (:func:`~torchrl_dr.trainers.sac_stacked.train_sac_stacked`) and the ``behavior.sac`` config read them.
+
+    Attributes:
+        num_envs, init_random_steps, frames_per_batch, utd_ratio, batch_size, buffer_size, lr, hidden,
+            gamma, tau, checkpoint_every, update_impl: as for :func:`train_sac`.
+    """
+
+    num_envs: int = 1
+    init_random_steps: int = 100
+    frames_per_batch: int = 50
+    utd_ratio: float = 1.0
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    lr: float = 1e-3
+    hidden: tuple[int, ...] = (256, 256)
+    gamma: float = 0.99
+    tau: float = 0.005
+    checkpoint_every: int = 10_000
+    update_impl: str = "sacloss"
+
+
+SAC_DEFAULTS = SACDefaults()
 
 #: implementations of the SAC update (``update_impl``): TorchRL's ``SACLoss`` + ``SoftUpdate``, or the lean
 #: hand-written update (CPU only).
@@ -93,21 +121,21 @@ def train_sac(
     env: EnvBase,
     total_steps: int,
     *,
-    num_envs: int = 1,
-    init_random_steps: int = 100,
-    frames_per_batch: int = 50,
-    utd_ratio: float = 1.0,
-    batch_size: int = 256,
-    buffer_size: int = 1_000_000,
-    lr: float = 1e-3,
-    hidden: Sequence[int] = (256, 256),
-    gamma: float = 0.99,
-    tau: float = 0.005,
+    num_envs: int = SAC_DEFAULTS.num_envs,
+    init_random_steps: int = SAC_DEFAULTS.init_random_steps,
+    frames_per_batch: int = SAC_DEFAULTS.frames_per_batch,
+    utd_ratio: float = SAC_DEFAULTS.utd_ratio,
+    batch_size: int = SAC_DEFAULTS.batch_size,
+    buffer_size: int = SAC_DEFAULTS.buffer_size,
+    lr: float = SAC_DEFAULTS.lr,
+    hidden: Sequence[int] = SAC_DEFAULTS.hidden,
+    gamma: float = SAC_DEFAULTS.gamma,
+    tau: float = SAC_DEFAULTS.tau,
     progress: Callable[[str], None] | None = None,
     checkpoint_path: str | os.PathLike | None = None,
-    checkpoint_every: int = 10_000,
+    checkpoint_every: int = SAC_DEFAULTS.checkpoint_every,
     logger: Logger | None = None,
-    update_impl: str = "sacloss",
+    update_impl: str = SAC_DEFAULTS.update_impl,
     device: str | torch.device = "cpu",
 ) -> tuple[ProbabilisticActor, dict[str, Any]]:
     """Trains SAC (TorchRL ``SACLoss``, twin critics, learned temperature) on ``env``.

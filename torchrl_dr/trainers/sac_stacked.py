@@ -38,7 +38,7 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic, tensordict_from_plain, tensordict_to_plain
-from torchrl_dr.trainers.sac import _env_dims, build_sac_loss
+from torchrl_dr.trainers.sac import SAC_DEFAULTS, _env_dims, build_sac_loss
 from torchrl_dr.trainers.vectorized_sac import StackedSAC
 
 __all__ = ["train_sac_stacked"]
@@ -64,19 +64,19 @@ def train_sac_stacked(
     total_steps: int,
     *,
     seeds: Sequence[int],
-    num_envs: int = 1,
-    init_random_steps: int = 100,
-    frames_per_batch: int = 50,
-    utd_ratio: float = 1.0,
-    batch_size: int = 256,
-    buffer_size: int = 1_000_000,
-    lr: float = 1e-3,
-    hidden: Sequence[int] = (256, 256),
-    gamma: float = 0.99,
-    tau: float = 0.005,
+    num_envs: int = SAC_DEFAULTS.num_envs,
+    init_random_steps: int = SAC_DEFAULTS.init_random_steps,
+    frames_per_batch: int = SAC_DEFAULTS.frames_per_batch,
+    utd_ratio: float = SAC_DEFAULTS.utd_ratio,
+    batch_size: int = SAC_DEFAULTS.batch_size,
+    buffer_size: int = SAC_DEFAULTS.buffer_size,
+    lr: float = SAC_DEFAULTS.lr,
+    hidden: Sequence[int] = SAC_DEFAULTS.hidden,
+    gamma: float = SAC_DEFAULTS.gamma,
+    tau: float = SAC_DEFAULTS.tau,
     progress: Callable[[str], None] | None = None,
     checkpoint_path: str | os.PathLike | None = None,
-    checkpoint_every: int = 10_000,
+    checkpoint_every: int = SAC_DEFAULTS.checkpoint_every,
     loggers: Sequence[Logger | None] | None = None,
 ) -> list[tuple[ProbabilisticActor, dict[str, Any]]]:
     """Trains S SAC runs on ``envs`` (run s on ``envs[s]``, seeded ``seeds[s]``) with stacked updates.

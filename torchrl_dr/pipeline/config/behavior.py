@@ -7,7 +7,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, List
 
+from torchrl_dr.modules.mpc import CEM_DEFAULTS
 from torchrl_dr.pipeline.config.checks import at_least, choice, in_range, positive
+from torchrl_dr.trainers.sac import SAC_DEFAULTS
 
 __all__ = ["SACConfig", "MPCConfig", "DatasetConfig", "BehaviorConfig", "validate_behavior_choices", "validate_behavior_sizes"]
 
@@ -42,18 +44,18 @@ class SACConfig:
 
     model_steps: int = 20000
     true_steps: int = 10000
-    init_random_steps: int = 100
-    frames_per_batch: int = 50
-    utd_ratio: float = 1.0
-    batch_size: int = 256
-    buffer_size: int = 1000000
-    lr: float = 1e-3
-    hidden: List[int] = field(default_factory=lambda: [256, 256])
-    gamma: float = 0.99
-    tau: float = 0.005
-    checkpoint_every: int = 10000
-    num_envs: int = 1
-    update_impl: str = "sacloss"
+    init_random_steps: int = SAC_DEFAULTS.init_random_steps
+    frames_per_batch: int = SAC_DEFAULTS.frames_per_batch
+    utd_ratio: float = SAC_DEFAULTS.utd_ratio
+    batch_size: int = SAC_DEFAULTS.batch_size
+    buffer_size: int = SAC_DEFAULTS.buffer_size
+    lr: float = SAC_DEFAULTS.lr
+    hidden: List[int] = field(default_factory=lambda: list(SAC_DEFAULTS.hidden))
+    gamma: float = SAC_DEFAULTS.gamma
+    tau: float = SAC_DEFAULTS.tau
+    checkpoint_every: int = SAC_DEFAULTS.checkpoint_every
+    num_envs: int = SAC_DEFAULTS.num_envs
+    update_impl: str = SAC_DEFAULTS.update_impl
 
 
 @dataclass
@@ -70,10 +72,10 @@ class MPCConfig:
         optim_steps: CEM iterations per step.
     """
 
-    num_candidates: int = 30
-    planning_horizon: int = 15
-    top_k: int = 6
-    optim_steps: int = 5
+    num_candidates: int = CEM_DEFAULTS.num_candidates
+    planning_horizon: int = CEM_DEFAULTS.horizon
+    top_k: int = CEM_DEFAULTS.top_k
+    optim_steps: int = CEM_DEFAULTS.iterations
 
 
 @dataclass

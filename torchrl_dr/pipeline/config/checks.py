@@ -13,8 +13,9 @@ from torchrl_dr.envs.gp_env import MODEL_MODES
 from torchrl_dr.loggers import LOGGER_BACKENDS
 from torchrl_dr.objectives.functional import RHO_RANGES
 from torchrl_dr.objectives.rfqi import TV_FLOORS, TV_TARGETS
-from torchrl_dr.planners.build import RADIUS_RULES, ROUTES, VALUES
+from torchrl_dr.planners.build import ROUTES, VALUES
 from torchrl_dr.planners.fvi import TARGETS
+from torchrl_dr.theory.radius import RADIUS_RULES
 from torchrl_dr.trainers.offline import TARGET_UPDATES
 from torchrl_dr.trainers.sac import UPDATE_IMPLS
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, List, Optional
 
+from torchrl_dr.modules.mpc import CEM_DEFAULTS
 from torchrl_dr.objectives.functional import rho_in_range
 from torchrl_dr.pipeline.config.checks import PLANNER_LABELS, check_tag
 
@@ -28,10 +29,10 @@ class CEMConfig:
             held along the rollout). An acting setting: it does not change what the planner fits.
     """
 
-    horizon: int = 15
-    num_candidates: int = 30
-    top_k: int = 6
-    iterations: int = 5
+    horizon: int = CEM_DEFAULTS.horizon
+    num_candidates: int = CEM_DEFAULTS.num_candidates
+    top_k: int = CEM_DEFAULTS.top_k
+    iterations: int = CEM_DEFAULTS.iterations
     scenario_rho: Optional[float] = None
 
 

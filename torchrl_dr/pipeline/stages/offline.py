@@ -311,24 +311,29 @@ def offline_stage(dataset_path: Path, config: OfflineStageConfig,
         return _price_rule(out, work, rb, logger, train, write)
 
     def _price_rule(out: Path, work: Path, rb: Any, logger: Logger | None, train, write) -> dict[str, Any]:
-        from torchrl_dr.theory.radius import price_of_robustness
+        from torchrl_dr.theory.radius import choose_radius
 
-        def candidate(tag: str, record: Mapping[str, Any]) -> tuple[nn.Module, float, float, int, dict]:
+        cost = {"update_s": 0.0, "updates": 0}  # summed over the nominal fit and every candidate
+
+        def candidate(tag: str, record: Mapping[str, Any]) -> tuple[nn.Module, float, dict]:
             loss, updates, update_s, final = train(record, rb, work / tag, None, out / "logs" / f"price_{tag}")
+            cost["update_s"] += update_s
+            cost["updates"] += updates
             env, _ = model_env_factory()  # the same seed for every candidate: the same s_0
             policy = loss.policy(num_samples=POLICY_SAMPLES, seed=seed)
-            return loss, policy_model_return(policy, env, method.price_episodes), update_s, updates, final
+            return loss, policy_model_return(policy, env, method.price_episodes), final
 
-        nominal_rec = {**method_rec, "robust": False}
-        _, r0, total_s, total_updates, _ = candidate("nominal", nominal_rec)
-        returns, trained = {}, {}
-        for rho in sorted(float(r) for r in method.radius_grid):
+        def fit_candidate(rho: float) -> tuple[tuple[nn.Module, dict, dict], float]:
             record = {**method_rec, "rho": rho}
-            loss, ret, s_, n_, final = candidate(f"rho{rho!r}", record)
-            returns[rho], trained[rho] = ret, (loss, record, final)
-            total_s, total_updates = total_s + s_, total_updates + n_
-        chosen, threshold = price_of_robustness(r0, returns, float(method.price_fraction))
-        loss, record, final = trained[chosen]
+            loss, ret, final = candidate(f"rho{rho!r}", record)
+            return (loss, record, final), ret
+
+        choice = choose_radius("price", radius_grid=list(method.radius_grid), price_fraction=float(method.price_fraction),
+                               fit_nominal=lambda: candidate("nominal", {**method_rec, "robust": False})[1],
+                               fit_candidate=fit_candidate)
+        chosen, threshold, r0, returns = choice.rho, choice.threshold, choice.nominal_return, choice.returns
+        total_s, total_updates = cost["update_s"], cost["updates"]
+        loss, record, final = choice.fitted
         if logger is not None:  # the chosen candidate's final metrics, in the run's own logger
             for k, v in final.items():
                 logger.log_scalar(k, v, step=int(method.steps))
