@@ -193,3 +193,28 @@ def test_calibrated_rule_trains_on_the_gp_posterior_radius_per_transition(tmp_pa
     assert info["rho_stats"]["min"] < info["rho_stats"]["max"]  # the radius varies with (s, a)
     loss = stages.build_loss(spec["method"], spec["algo"], spec["env"], int(spec["seed"]))
     assert loss.per_sample_rho and "rho" in loss.in_keys
+
+
+@pytest.mark.parametrize("key", ["mvr_rfqi", "mvr_rfvi"])
+def test_the_offline_methods_and_the_planners_share_the_radius_rule_checks(key):
+    from omegaconf import OmegaConf
+
+    from torchrl_dr.pipeline.config.checks import at_least, choice
+    from torchrl_dr.pipeline.config.planner import validate_planners
+
+    def check(cfg):  # the part of validate() that checks algo.<key>
+        if key == "mvr_rfvi":
+            validate_planners(cfg, choice, lambda k, v, allow_zero=False: at_least(k, v, 0 if allow_zero else 1))
+        else:
+            validate_offline_targets(cfg)
+
+    check(OmegaConf.structured(Config))  # the defaults pass
+    for change, message in ((dict(radius_rule="price", radius_grid=[]), f"algo.{key}.radius_grid is empty; the price rule"),
+                            (dict(radius_rule="price", price_fraction=-0.5), f"algo.{key}.price_fraction=-0.5 must be >= 0"),
+                            (dict(radius_rule="calibrated", calibration_delta=1.5),
+                             f"algo.{key}.calibration_delta=1.5 must be in \\(0, 1\\)")):
+        cfg = OmegaConf.structured(Config)
+        for k, v in change.items():
+            setattr(cfg.algo[key], k, v)
+        with pytest.raises(ValueError, match=message):
+            check(cfg)

@@ -23,9 +23,10 @@ import torch
 from torchrl_dr.pipeline.config.checks import METHOD_LABELS, PLANNER_LABELS
 from torchrl_dr.planners.build import acting_key, planner_key
 
-__all__ = ["LeftOut", "MIGRATIONS", "RADIUS_RULE_FIELDS", "left_out", "device_key", "dataset_key", "offline_method_key",
-           "sac_key", "algo_key", "eval_key", "stacked_key", "planner_key", "acting_key", "mvr_stage_key",
-           "behavior_model_stage_key", "baseline_true_stage_key", "dataset_stage_key", "offline_stage_key", "planner_stage_key", "evaluation_stage_key"]
+__all__ = ["LeftOut", "MIGRATIONS", "RADIUS_RULE_FIELDS", "left_out", "device_key", "dataset_key",
+           "offline_method_key", "sac_key", "algo_key", "eval_key", "stacked_key", "planner_key", "acting_key",
+           "mvr_stage_key", "behavior_model_stage_key", "baseline_true_stage_key", "dataset_stage_key",
+           "offline_stage_key", "planner_stage_key", "evaluation_stage_key"]
 
 #: the radius-rule fields of an offline method; left out of its artefact key under the ``fixed``
 #: rule, so the keys (and artefacts) of runs made before the rules existed stay valid

@@ -11,7 +11,8 @@ from torchrl_dr.modules.mpc import CEM_DEFAULTS
 from torchrl_dr.pipeline.config.checks import at_least, choice, in_range, positive
 from torchrl_dr.trainers.sac import SAC_DEFAULTS
 
-__all__ = ["SACConfig", "MPCConfig", "DatasetConfig", "BehaviorConfig", "validate_behavior_choices", "validate_behavior_sizes"]
+__all__ = ["SACConfig", "MPCConfig", "DatasetConfig", "BehaviorConfig", "validate_behavior_choices",
+           "validate_behavior_sizes"]
 
 
 @dataclass

@@ -19,7 +19,9 @@ from torchrl_dr.theory.radius import RADIUS_RULES
 from torchrl_dr.trainers.offline import TARGET_UPDATES
 from torchrl_dr.trainers.sac import UPDATE_IMPLS
 
-__all__ = ["METHOD_LABELS", "PLANNER_LABELS", "ZERO_ACTION_LABEL", "VALID_CHOICES", "RHO_RANGES", "SINGLE_SAMPLE_DIVERGENCES", "choice", "at_least", "positive", "in_range", "check_tag"]
+__all__ = ["METHOD_LABELS", "PLANNER_LABELS", "ZERO_ACTION_LABEL", "VALID_CHOICES", "RHO_RANGES",
+           "SINGLE_SAMPLE_DIVERGENCES", "choice", "at_least", "positive", "in_range", "check_tag", "check_radius_grid",
+           "check_price_fraction", "check_calibration_delta"]
 
 
 #: config key of each offline method (``algo.<key>``) -> the label the paper uses (CSV ``method``
@@ -102,3 +104,21 @@ def check_tag(name: str, tag: str) -> None:
     """A variant tag becomes the ``[tag]`` of a CSV label: no commas, brackets or newlines."""
     if any(c in str(tag) for c in ",[]\n"):
         raise ValueError(f"{name}={tag!r} must not contain commas, brackets or newlines")
+
+
+def check_radius_grid(key: str, radius_grid: Any) -> None:
+    """The ``price`` radius rule's candidate radii (``radius_grid``) hold at least one radius."""
+    if len(radius_grid) == 0:
+        raise ValueError(f"{key}.radius_grid is empty; the price rule needs at least one radius")
+
+
+def check_price_fraction(key: str, fraction: Any) -> None:
+    """The ``price`` radius rule's allowed relative loss of return is >= 0."""
+    if not 0.0 <= fraction:
+        raise ValueError(f"{key}.price_fraction={fraction!r} must be >= 0")
+
+
+def check_calibration_delta(key: str, delta: Any) -> None:
+    """The ``calibrated`` radius rule's confidence level delta lies in (0, 1)."""
+    if not 0.0 < delta < 1.0:
+        raise ValueError(f"{key}.calibration_delta={delta!r} must be in (0, 1)")

@@ -10,7 +10,9 @@ from typing import Any, Dict, List
 from torchrl_dr.pipeline.config.checks import METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, at_least, choice
 from torchrl_dr.pipeline.config.env import nominal_simulator
 
-__all__ = ["PerturbationConfig", "EvalConfig", "eval_protocol", "perturbation_configs", "RANDOM_ACTION_KNOB", "evaluation_simulator", "validate_perturbations", "online_label", "validate_eval_methods", "validate_eval_sizes"]
+__all__ = ["PerturbationConfig", "EvalConfig", "eval_protocol", "perturbation_configs", "RANDOM_ACTION_KNOB",
+           "evaluation_simulator", "validate_perturbations", "online_label", "validate_eval_methods",
+           "validate_eval_sizes"]
 
 
 @dataclass

@@ -8,8 +8,9 @@ from dataclasses import dataclass, field
 from typing import Any, List, Optional
 
 from torchrl_dr.objectives.functional import rho_in_range
-from torchrl_dr.pipeline.config.checks import (RHO_RANGES, SINGLE_SAMPLE_DIVERGENCES, VALID_CHOICES, at_least, check_tag,
-                                              choice, in_range)
+from torchrl_dr.pipeline.config.checks import (RHO_RANGES, SINGLE_SAMPLE_DIVERGENCES, VALID_CHOICES, at_least,
+                                              check_calibration_delta, check_price_fraction, check_radius_grid,
+                                              check_tag, choice, in_range)
 
 __all__ = ["MethodConfig", "validate_method", "validate_radius_rule"]
 
@@ -140,16 +141,14 @@ def validate_radius_rule(k: str, m: Any) -> None:
         raise ValueError(f"{k}.radius_rule={m.radius_rule!r} needs a robust method on model data (it chooses rho "
                          f"from the GP f_hat), got robust={m.robust}, data={m.data!r}; use radius_rule=fixed")
     if m.radius_rule == "price":
-        if len(m.radius_grid) == 0:
-            raise ValueError(f"{k}.radius_grid is empty; the price rule needs at least one radius")
+        check_radius_grid(k, m.radius_grid)
         for i, r in enumerate(m.radius_grid):
             try:
                 check_rho(float(r), m.divergence, f"{k}.radius_grid[{i}]")
             except ValueError as err:
                 raise ValueError(f"{k}.radius_grid[{i}]={r!r} is not a valid {m.divergence} radius: {err}") from None
-        if not m.price_fraction >= 0.0:
-            raise ValueError(f"{k}.price_fraction={m.price_fraction!r} must be >= 0")
+        check_price_fraction(k, m.price_fraction)
         if m.price_episodes < 1:
             raise ValueError(f"{k}.price_episodes={m.price_episodes!r} must be >= 1")
-    if m.radius_rule == "calibrated" and not 0.0 < m.calibration_delta < 1.0:
-        raise ValueError(f"{k}.calibration_delta={m.calibration_delta!r} must be in (0, 1)")
+    if m.radius_rule == "calibrated":
+        check_calibration_delta(k, m.calibration_delta)

@@ -9,7 +9,8 @@ from typing import Any, List, Optional
 
 from torchrl_dr.modules.mpc import CEM_DEFAULTS
 from torchrl_dr.objectives.functional import rho_in_range
-from torchrl_dr.pipeline.config.checks import PLANNER_LABELS, check_tag
+from torchrl_dr.pipeline.config.checks import (PLANNER_LABELS, check_calibration_delta, check_price_fraction, check_radius_grid,
+                                              check_tag)
 
 __all__ = ["CEMConfig", "ActorCriticConfig", "PlannerConfig", "validate_planners"]
 
@@ -197,12 +198,10 @@ def validate_planners(cfg: Any, choice: Any, positive: Any) -> None:
         if p.robust and p.target == "action" and p.route == "actor_critic":
             raise ValueError(f"{k}.target='action' needs the Q of every action of the set; route='actor_critic' "
                              "supports targets ksample, tv_s, delta and gain (use route='greedy' or 'cem')")
-        if p.radius_rule == "price" and len(p.radius_grid) == 0:
-            raise ValueError(f"{k}.radius_grid is empty; the price rule needs at least one radius")
-        if not 0.0 <= p.price_fraction:
-            raise ValueError(f"{k}.price_fraction={p.price_fraction!r} must be >= 0")
-        if not 0.0 < p.calibration_delta < 1.0:
-            raise ValueError(f"{k}.calibration_delta={p.calibration_delta!r} must be in (0, 1)")
+        if p.radius_rule == "price":
+            check_radius_grid(k, p.radius_grid)
+        check_price_fraction(k, p.price_fraction)
+        check_calibration_delta(k, p.calibration_delta)
         if not (math.isfinite(p.epistemic_beta) and p.epistemic_beta >= 0):
             raise ValueError(f"{k}.epistemic_beta={p.epistemic_beta!r} must be finite and >= 0")
         if p.epistemic_beta > 0 and not (p.robust and p.target == "ksample"):

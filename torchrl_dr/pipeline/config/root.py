@@ -18,7 +18,8 @@ from torchrl_dr.pipeline.config.methods import validate_method
 from torchrl_dr.pipeline.config.model import ModelConfig, validate_model_choices, validate_model_sizes
 from torchrl_dr.pipeline.config.planner import validate_planners
 
-__all__ = ["Config", "validate", "register_check", "VECTORIZABLE_KEYS", "validate_vectorize", "DEVICE_TYPES", "validate_device"]
+__all__ = ["Config", "validate", "register_check", "VECTORIZABLE_KEYS", "validate_vectorize", "DEVICE_TYPES",
+           "validate_device"]
 
 
 @dataclass
@@ -75,7 +76,7 @@ def validate(cfg: Any) -> None:
     a directory or an artefact is written, so a bad value fails within seconds rather than after
     hours of upstream stages. Beyond single-key ranges it checks:
 
-    * per robust method, rho against its divergence (:data:`RHO_RANGES`), and that single-sample
+    * per robust method, rho against its divergence (:data:`torchrl_dr.objectives.functional.RHO_RANGES`), and that single-sample
       RFQI (``k_samples = 0``) uses a divergence in :data:`SINGLE_SAMPLE_DIVERGENCES` (KL and
       chi2 need ``k_samples > 0``, which needs ``data = model``);
     * budgets and step counts >= 1, non-empty perturbation sweeps and value grids;
