@@ -25,7 +25,8 @@ Usage: ``python benchmarks/fault_injection.py --kills 4 [--seed 0] [--tiny] [--w
 
 At real sizes: ``--experiment reacher --targets mvr,planner_mvr_fvi --no-artefact-trial
 --no-checkpoint-trial -- algo.mvr_fvi.route=actor_critic eval.methods=[MVR+FVI] ...`` kills inside
-the named stages only (in turn) on that experiment with those overrides; ``--vectorize-seeds 0,1``
+the named stages only (in turn, as soon as each has written its first checkpoint) on that experiment
+with those overrides; ``--vectorize-seeds 0,1``
 runs each command as one vectorized group of those seeds (``-m seed=0,1 vectorize=[seed]``, the
 stackable stages trained stacked) and compares every seed's ``results.csv``.
 """
@@ -276,7 +277,10 @@ def main() -> None:
             mode = "inside"  # nothing runs after the last stage but the report
         fraction = rng.uniform(0.05, 0.95)
         run_dir = work / f"kill_{i}"
-        trial = run_and_kill(command(run_dir, None, extra), target, mode, fraction, ref_wall)
+        # --targets: SIGKILL as soon as the stage has written its first checkpoint (a kill timed from
+        # the reference's wall time may land after the stage on a machine whose load changed)
+        wait = str(run_dir / "artefacts" / f"{target}-*.work" / "*.pt") if chosen else None
+        trial = run_and_kill(command(run_dir, None, extra), target, mode, fraction, ref_wall, wait_for=wait)
         resumed = run_to_end(command(run_dir, None, extra))
         trial.update(
             fraction=round(fraction, 3), resume_rc=resumed.returncode,

@@ -117,3 +117,39 @@ def test_sac_update_impl_is_checked(cfg):
     cfg.device = "cuda"
     with pytest.raises(ValueError, match="update_impl='lean' runs on the CPU only"):
         schema._validate_choices(cfg)  # validate() calls it; on a CPU-only machine its CUDA check fails first
+
+
+def test_mvr_stage_resumed_from_its_checkpoint_counts_every_query(cfg, tmp_path, monkeypatch):
+    """A run killed inside MVR resumes from the collector's checkpoint: the artefact records the whole
+    budget (not only the queries this process made) and equals the uninterrupted one."""
+    import torch
+
+    from torchrl_dr.collectors import MVRCollector
+
+    config = dataclasses.replace(stages.MVRStageConfig.from_config(cfg),
+                                 collector=dataclasses.replace(schema.CollectorConfig(), budget=60,
+                                                               num_candidates=128))
+    full = tmp_path / "full"
+    full.mkdir()
+    meta_full = stages.mvr_stage(config)(full, tmp_path / "full_work")
+
+    run = MVRCollector.run
+
+    def killed_after_30(self):  # "SIGKILL" once the checkpoint after 25 rounds is on disk
+        for i, _ in enumerate(self):
+            if i == 29:
+                raise KeyboardInterrupt
+        return run(self)
+
+    out, work = tmp_path / "out", tmp_path / "work"
+    out.mkdir()
+    work.mkdir()
+    monkeypatch.setattr(MVRCollector, "run", killed_after_30)
+    with pytest.raises(KeyboardInterrupt):
+        stages.mvr_stage(config)(out, work)
+    monkeypatch.setattr(MVRCollector, "run", run)
+    meta = stages.mvr_stage(config)(out, work)
+    assert meta["queries"] == meta["mvr_queries"] == meta_full["queries"] == 60
+    a = torch.load(full / "model.pt", weights_only=True)
+    b = torch.load(out / "model.pt", weights_only=True)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a if isinstance(a[k], torch.Tensor))

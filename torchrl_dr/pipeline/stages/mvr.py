@@ -27,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import EnvBase
 
 from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic
-from torchrl_dr.config import CollectorConfig, EnvConfig, ModelConfig
+from torchrl_dr.pipeline.config import CollectorConfig, EnvConfig, ModelConfig
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, build_simulator, stage_seed
 
@@ -116,7 +116,10 @@ def mvr_stage(config: MVRStageConfig) -> StageFn:
         save_atomic(model.state_dict(), out / "model.pt")
         save_atomic(collector.transitions.to_dict(), out / "transitions.pt")
         trace = [float(v) for v in collector.max_sigma_trace]
-        return {"queries": sim.num_queries, "fit_queries": fit_queries, "mvr_queries": sim.num_queries - fit_queries,
+        # the collector's count includes the queries a resumed run restored from its checkpoint (the
+        # simulator of this process counts only those made since)
+        mvr_queries = int(collector.num_queries)
+        return {"queries": fit_queries + mvr_queries, "fit_queries": fit_queries, "mvr_queries": mvr_queries,
                 "max_sigma_first": trace[0], "max_sigma_last": trace[-1], **hp_info}
 
     return run
