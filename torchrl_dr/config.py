@@ -14,33 +14,7 @@ from torchrl_dr.pipeline.config import register_configs  # noqa: F401
 from torchrl_dr.pipeline.keys import RADIUS_RULE_FIELDS, dataset_key, eval_key, offline_method_key  # noqa: F401
 from torchrl_dr.pipeline.config.root import _validate_choices  # noqa: F401  (tests call it directly)
 
-__all__ = [
-    "EnvConfig",
-    "ModelConfig",
-    "CollectorConfig",
-    "SACConfig",
-    "MPCConfig",
-    "DatasetConfig",
-    "BehaviorConfig",
-    "MethodConfig",
-    "AlgoConfig",
-    "PerturbationConfig",
-    "EvalConfig",
-    "LoggerConfig",
-    "Config",
-    "register_configs",
-    "register_check",
-    "validate",
-    "validate_device",
-    "validate_offline_targets",
-    "perturbation_configs",
-    "eval_key",
-    "eval_protocol",
-    "METHOD_LABELS",
-    "VECTORIZABLE_KEYS",
-    "validate_vectorize",
-    "PLANNER_LABELS",
-    "ZERO_ACTION_LABEL",
-    "CEMConfig",
-    "PlannerConfig",
-]
+from torchrl_dr.pipeline import config as _package  # noqa: E402
+
+#: the package's public names, and the key records this path has always exported
+__all__ = [*_package.__all__, *(n for n in ("eval_key",) if n not in _package.__all__)]
