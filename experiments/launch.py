@@ -92,8 +92,46 @@ class Preset:
         return (*self.overrides, *per_seed[seed])
 
 
-def _p(experiment, name, overrides=(), doc="", **kw) -> Preset:
-    return Preset(experiment, name, tuple(overrides), doc, **kw)
+#: the planner settings of the plain ``MVR+RFVI`` / ``MVR+FVI`` rows of ``experiment=<env>`` before the
+#: routes the report recommends became those experiments' defaults (``conf/algo/<env>.yaml``), with the
+#: tag their rows carry now. Every preset run with them keeps them (so its keys stay the same), put
+#: before its own overrides; the presets of the recommended routes do not (``default_route=True``).
+FORMER_PLANNER_ROUTES: dict[str, tuple[str, dict[str, dict[str, object]]]] = {
+    "cartpole": ("cem", {
+        "mvr_rfvi": {"route": "cem", "target": "ksample", "rho": 0.1},
+        "mvr_fvi": {"route": "cem", "num_samples": 16}}),
+    "reacher": ("greedy", {
+        "mvr_rfvi": {"route": "greedy", "target": "ksample", "rho": 0.1},
+        "mvr_fvi": {"route": "greedy"}}),
+}
+#: the actor-critic settings those former routes had (the schema's defaults)
+_FORMER_ACTOR_CRITIC = {"updates": 20000, "update_impl": "sacloss", "history": False, "gain_randomization": False}
+
+
+def former_route(experiment: str, overrides: tuple[str, ...] | list[str] = ()) -> list[str]:
+    """The overrides that put the planners a preset evaluates back on ``experiment``'s former default
+    route, tagged with the route's name (empty for an experiment whose default did not change)."""
+    if experiment not in FORMER_PLANNER_ROUTES:
+        return []
+    tag, planners = FORMER_PLANNER_ROUTES[experiment]
+    methods = next((o.partition("=")[2] for o in overrides if o.startswith("eval.methods=")), None)
+    labels = {"mvr_rfvi": "MVR+RFVI", "mvr_fvi": "MVR+FVI"}
+    out = []
+    for key, settings in planners.items():
+        if methods is not None and labels[key] not in {m.split(" [")[0] for m in methods.strip("[]").split(",")}:
+            continue  # a planner the preset does not evaluate is not trained: its settings do not matter
+        out += [f"algo.{key}.{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in settings.items()]
+        out += [f"algo.{key}.actor_critic.{k}={str(v).lower() if isinstance(v, bool) else v}"
+                for k, v in _FORMER_ACTOR_CRITIC.items()]
+        out.append(f"algo.{key}.tag={tag}")
+    return out
+
+
+def _p(experiment, name, overrides=(), doc="", default_route: bool = False, **kw) -> Preset:
+    """A preset; on an experiment of :data:`FORMER_PLANNER_ROUTES` its planners keep the former route
+    (:func:`former_route`) unless ``default_route``."""
+    former = [] if default_route else former_route(experiment, tuple(overrides))
+    return Preset(experiment, name, (*former, *overrides), doc, **kw)
 
 
 def _paper_ablation(name: str, methods: str, overrides: list[str], doc: str, **kw) -> Preset:
@@ -135,15 +173,18 @@ def _delta_actor_critic_preset(env: str) -> tuple[str, Preset]:
 
 
 def _cartpole_ac40k_preset(name: str, key: str, overrides: list[str], doc: str,
-                           k: int | None = 4) -> tuple[str, Preset]:
+                           k: int | None = 4, default_route: bool = False) -> tuple[str, Preset]:
     """A planner ``key`` on Cartpole by the actor-critic route, 4 x 10^4 lean updates, 3 seeds stacked,
-    on planners_cartpole's MVR models; ``k`` next-state atoms (None: the target's own atoms)."""
+    on planners_cartpole's MVR models; ``k`` next-state atoms (None: the target's own atoms);
+    ``default_route``: the experiment's default planner (the route is then its default)."""
     method = "MVR+FVI" if key == "mvr_fvi" else "MVR+RFVI"
+    route = [] if default_route else [
+        f"algo.{key}.route=actor_critic", f"algo.{key}.actor_critic.updates=40000",
+        *([f"algo.{key}.num_samples={k}"] if k is not None else []), f"algo.{key}.actor_critic.update_impl=lean"]
     return name, _p("cartpole", name, [
         f"eval.methods=[{method}]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
-        f"algo.{key}.route=actor_critic", f"algo.{key}.actor_critic.updates=40000",
-        *([f"algo.{key}.num_samples={k}"] if k is not None else []), f"algo.{key}.actor_critic.update_impl=lean",
-        *overrides, "eval.plot=false"], doc, needs="planners_cartpole", vectorized=True)
+        *route, *overrides, "eval.plot=false"], doc, needs="planners_cartpole", vectorized=True,
+        default_route=default_route)
 
 
 _PRESETS: list[tuple[str, Preset]] = [
@@ -455,11 +496,10 @@ _PRESETS: list[tuple[str, Preset]] = [
     # an adaptive policy over the gain set (beyond the robust MDP): each model episode holds one gain
     # c ~ U[0, 2] (rho 1: from a dead actuator to double, the whole set, fixed a priori), and the
     # networks see the last action and state change, so the policy can infer the gain and act for it
-    _cartpole_ac40k_preset("rfvi_gain_dr_cartpole_ac40k", "mvr_rfvi", [
-        "algo.mvr_rfvi.target=gain", "algo.mvr_rfvi.rho=1.0", "algo.mvr_rfvi.actor_critic.history=true",
-        "algo.mvr_rfvi.actor_critic.gain_randomization=true", "algo.mvr_rfvi.tag=actor-critic-40k-gain-dr-history"],
-        "MVR+RFVI on Cartpole by the actor-critic route, 4 x 10^4 lean updates, seeds stacked: an adaptive policy "
-        "(last action and state change as input) trained on episodes of gains drawn from [0, 2]", k=None),
+    _cartpole_ac40k_preset("rfvi_gain_dr_cartpole_ac40k", "mvr_rfvi", [],
+        "MVR+RFVI on Cartpole as experiment=cartpole's default: the actor-critic route, 4 x 10^4 lean updates, "
+        "seeds stacked, an adaptive policy (last action and state change as input) trained on episodes of gains "
+        "drawn from [0, 2] (formerly tagged [actor-critic-40k-gain-dr-history])", k=None, default_route=True),
     # its control without the history input (the same gain draws, a Markov policy): what the memory buys
     _cartpole_ac40k_preset("rfvi_gain_dr_markov_cartpole_ac40k", "mvr_rfvi", [
         "algo.mvr_rfvi.target=gain", "algo.mvr_rfvi.rho=1.0",
@@ -468,10 +508,10 @@ _PRESETS: list[tuple[str, Preset]] = [
         "episodes of gains drawn from [0, 2])", k=None),
     # and the history input without the gain draws (the nominal target on nominal episodes): the
     # other corner of {Markov, history} x {nominal, gain draws}
-    _cartpole_ac40k_preset("history_cartpole_ac40k", "mvr_fvi", [
-        "algo.mvr_fvi.actor_critic.history=true", "algo.mvr_fvi.tag=actor-critic-40k-history"],
-        "MVR+FVI on Cartpole by the actor-critic route, 4 x 10^4 lean updates, K = 4, seeds stacked, with the "
-        "history input (last action and state change) on nominal episodes"),
+    _cartpole_ac40k_preset("history_cartpole_ac40k", "mvr_fvi", [],
+        "MVR+FVI on Cartpole as experiment=cartpole's default: the actor-critic route, 4 x 10^4 lean updates, "
+        "K = 4, seeds stacked, with the history input (last action and state change) on nominal episodes "
+        "(formerly tagged [actor-critic-40k-history])", default_route=True),
     # the gain radius by the price rule on f_hat instead of carried over (the default 20 %; candidates
     # stacked within each run with the lean maths; no true-environment query chooses rho)
     ("rfvi_gain_price_cartpole_ac40k", _p("cartpole", "rfvi_gain_price_cartpole_ac40k", [
@@ -498,14 +538,11 @@ _PRESETS: list[tuple[str, Preset]] = [
     # the adaptive policy over the gain set on Reacher (as rfvi_gain_dr_cartpole_ac40k): can a policy
     # that sees its last action and state change learn to stop pushing where pushing does not move the arm?
     ("rfvi_gain_dr_reacher_ac40k", _p("reacher", "rfvi_gain_dr_reacher_ac40k", [
-        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
-        "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=gain",
-        "algo.mvr_rfvi.rho=1.0", "algo.mvr_rfvi.actor_critic.update_impl=lean",
-        "algo.mvr_rfvi.actor_critic.history=true", "algo.mvr_rfvi.actor_critic.gain_randomization=true",
-        "algo.mvr_rfvi.tag=actor-critic-40k-gain-dr-history", "eval.plot=false"],
-        "MVR+RFVI on Reacher by the actor-critic route, 4 x 10^4 lean updates, seeds stacked: an adaptive policy "
-        "(last action and state change as input) trained on episodes of gains drawn from [0, 2]",
-        needs="planners_reacher", vectorized=True)),
+        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts", "eval.plot=false"],
+        "MVR+RFVI on Reacher as experiment=reacher's default: the actor-critic route, 4 x 10^4 lean updates, seeds "
+        "stacked, an adaptive policy (last action and state change as input) trained on episodes of gains drawn "
+        "from [0, 2] (formerly tagged [actor-critic-40k-gain-dr-history])",
+        needs="planners_reacher", vectorized=True, default_route=True)),
     ("rfvi_gain_dr_markov_reacher_ac40k", _p("reacher", "rfvi_gain_dr_markov_reacher_ac40k", [
         "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
         "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=gain",
@@ -515,12 +552,10 @@ _PRESETS: list[tuple[str, Preset]] = [
         "the control of rfvi_gain_dr_reacher_ac40k without the history input (a Markov policy on the same "
         "episodes of gains drawn from [0, 2])", needs="planners_reacher", vectorized=True)),
     ("history_reacher_ac40k", _p("reacher", "history_reacher_ac40k", [
-        "eval.methods=[MVR+FVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
-        "algo.mvr_fvi.route=actor_critic", "algo.mvr_fvi.actor_critic.updates=40000",
-        "algo.mvr_fvi.actor_critic.update_impl=lean", "algo.mvr_fvi.actor_critic.history=true",
-        "algo.mvr_fvi.tag=actor-critic-40k-history", "eval.plot=false"],
-        "MVR+FVI on Reacher by the actor-critic route, 4 x 10^4 lean updates, seeds stacked, with the history "
-        "input (last action and state change) on nominal episodes", needs="planners_reacher", vectorized=True)),
+        "eval.methods=[MVR+FVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts", "eval.plot=false"],
+        "MVR+FVI on Reacher as experiment=reacher's default: the actor-critic route, 4 x 10^4 lean updates, seeds "
+        "stacked, with the history input (last action and state change) on nominal episodes (formerly tagged "
+        "[actor-critic-40k-history])", needs="planners_reacher", vectorized=True, default_route=True)),
     # robust (scenario) CEM: the delta-0.5 planner's V as terminal value, and every candidate sequence
     # scored by its worst rollout over the delta set at the same rho (the rollouts, not only V, are robust)
     ("rfvi_delta05_scenario_cartpole", _p("cartpole", "rfvi_delta05_scenario_cartpole", [

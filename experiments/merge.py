@@ -8,7 +8,7 @@ overwritten, so merging again changes nothing).
 
 For every ``outputs/<run name>/seed_<k>/`` that finished (holds a results.csv):
 
-* its rows replace the rows of the same methods (and seed, and evaluation protocol) in
+* its rows (plain planner rows of a former default route relabelled by ``labels.py``) replace the rows of the same methods (and seed, and evaluation protocol) in
   ``results/<env>/results.csv``; a (method, seed) that several of the named runs hold (the zero-action reference) is taken once,
   after checking the copies agree;
 * its stage timings replace those of the same (run name, seed) in ``results/<env>/timings.csv``
@@ -29,6 +29,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import archive  # noqa: E402
 from aggregate import finished_runs, read_csv, replace_rows, row_key, run_files, summarise, timing_rows  # noqa: E402
+from labels import relabel, run_config  # noqa: E402
 
 
 def _episodes(rows: list[dict]) -> list[tuple]:
@@ -110,7 +111,8 @@ def main(argv: list[str] | None = None) -> None:
         if not runs:
             raise SystemExit(f"no finished run under outputs/{name}")
         for run in runs:
-            got = read_csv(run / "results.csv")
+            # rows of the former default planner routes carry today's tagged labels (labels.py)
+            got = relabel(read_csv(run / "results.csv"), run_config(run))
             # results/pendulum_action holds env "pendulum" rows (the system; the directory names the protocol)
             expected = {r["env"] for r in rows} or {env}
             if not {r["env"] for r in got} <= expected:

@@ -36,10 +36,13 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+import yaml
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import archive  # noqa: E402
 from aggregate import read_csv  # noqa: E402
+from labels import relabel  # noqa: E402
 
 from torchrl_dr.eval.stats import mean_se, method_sort_key  # noqa: E402
 from torchrl_dr.pipeline.costs import method_costs  # noqa: E402
@@ -162,9 +165,10 @@ def cpu_costs(env: str) -> dict[str, tuple[float, bool]]:
         if name.endswith("timings.json"):
             stages = json.loads(data).get("stages", [])
             computed.update({e["artefact"]: e for e in stages if not e.get("skipped") and e.get("artefact")})
-            results = name[: -len("timings.json")] + "results.csv"
+            results, config = (name[: -len("timings.json")] + f for f in ("results.csv", "config.yaml"))
             if results in members:
-                runs.append((stages, list(csv.DictReader(members[results].decode().splitlines()))))
+                rows = list(csv.DictReader(members[results].decode().splitlines()))
+                runs.append((stages, relabel(rows, yaml.safe_load(members[config]) if config in members else {})))
     per: dict[str, list[float]] = defaultdict(list)
     bound: dict[str, bool] = defaultdict(bool)
     for stages, rows in runs:
