@@ -1,13 +1,13 @@
-"""Wall time of the SAC stages: a plain seed multirun against the same sweep with ``vectorize=[seed]``.
+"""Wall time of the SAC stages: a plain seed multirun against the same sweep with ``stack=[seed]``.
 
 Runs, side by side in one invocation, ``python -m torchrl_dr.run -m experiment=smoke seed=0,...``
-plainly (one job per seed, each SAC stage per run) and with ``vectorize=[seed]`` (one job, both
+plainly (one job per seed, each SAC stage per run) and with ``stack=[seed]`` (one job, both
 SAC stages stacked by :func:`torchrl_dr.trainers.sac_stacked.train_sac_stacked`), with
 ``behavior.sac.model_steps`` / ``true_steps`` raised to ``--steps``, ``OMP_NUM_THREADS=1`` and
 ``num_threads=1``, each sweep in a fresh directory. The SAC cost of a sweep is the sum over its
 runs of the ``wall_s`` of their ``behavior_model`` and ``baseline_true`` stages in
-``timings.json`` (in the vectorized job the first run's entry holds the whole stacked training;
-the others only save their artefacts). The plain and vectorized sweeps alternate ``--repeats``
+``timings.json`` (in the stacked job the first run's entry holds the whole stacked training;
+the others only save their artefacts). The plain and stacked sweeps alternate ``--repeats``
 times, so both see the same machine load.
 
 ``loops`` (in-process, the smoke SAC settings on P^o, ``--seeds`` runs of ``--steps`` steps,
@@ -16,7 +16,7 @@ per-run stage's path), ``train_sac(update_impl="lean")`` per run (the same maths
 update, one run at a time) and ``train_sac_stacked`` (all runs at once), in seconds for all runs.
 
 Usage: ``python benchmarks/bench_stacked_sac_sweep.py [--seeds 4] [--steps 2000] [--repeats 1] [--skip-sweeps]``.
-Prints one JSON object ``{"plain": ..., "vectorized": ..., "ratio": ..., "loops": ..., "setup": ...}``.
+Prints one JSON object ``{"plain": ..., "stacked": ..., "ratio": ..., "loops": ..., "setup": ...}``.
 """
 
 from __future__ import annotations
@@ -35,12 +35,12 @@ ROOT = Path(__file__).resolve().parent.parent
 SAC_STAGES = ("behavior_model", "baseline_true")
 
 
-def _sweep(out: Path, seeds: int, steps: int, methods: str, vectorize: bool) -> dict:
+def _sweep(out: Path, seeds: int, steps: int, methods: str, stack: bool) -> dict:
     cmd = [sys.executable, "-m", "torchrl_dr.run", "-m", "experiment=smoke", "num_threads=1", "eval.plot=false",
            f"behavior.sac.model_steps={steps}", f"behavior.sac.true_steps={steps}", f"eval.methods={methods}",
            "seed=" + ",".join(str(s) for s in range(seeds)), f"hydra.sweep.dir={out}"]
-    if vectorize:
-        cmd.append("vectorize=[seed]")
+    if stack:
+        cmd.append("stack=[seed]")
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"}
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
@@ -97,17 +97,17 @@ def main() -> None:
     parser.add_argument("--skip-sweeps", action="store_true", help="time the in-process loops only")
     parser.add_argument("--skip-loops", action="store_true", help="time the sweeps only")
     args = parser.parse_args()
-    results: dict[str, list[dict]] = {"plain": [], "vectorized": []}
+    results: dict[str, list[dict]] = {"plain": [], "stacked": []}
     if not args.skip_sweeps:
         with tempfile.TemporaryDirectory(prefix="bench-stacked-sac-") as tmp:
             for rep in range(args.repeats):
-                for name, vec in (("plain", False), ("vectorized", True)):
+                for name, vec in (("plain", False), ("stacked", True)):
                     results[name].append(_sweep(Path(tmp) / f"{name}{rep}", args.seeds, args.steps, args.methods, vec))
     med = {k: statistics.median(r["sac_wall_s"] for r in v) for k, v in results.items() if v}
     loops = None if args.skip_loops else _loops(args.seeds, args.steps, args.repeats)
     print(json.dumps({
         **results,
-        "ratio": med["plain"] / med["vectorized"] if med else None,
+        "ratio": med["plain"] / med["stacked"] if med else None,
         "loops": loops,
         "setup": {"seeds": args.seeds, "steps": args.steps, "repeats": args.repeats, "methods": args.methods,
                   "omp_num_threads": 1, "cpu_count": os.cpu_count(), "load_avg": os.getloadavg()},

@@ -1,8 +1,8 @@
 """Chaos sweep: a joblib multirun on one shared artefact_dir, its jobs and its launcher SIGKILLed at random, relaunched.
 
 The sweep is ``seed`` x ``algo.mvr_rfqi.rho`` on the tiny smoke pipeline (MVR+RFQI only), run by
-the joblib launcher (``hydra/launcher=local``) with ``--workers`` workers, plus one vectorized
-group (``vectorize=[seed]`` over ``--vectorized-seeds`` at the first radius: its runs' SAC stages
+the joblib launcher (``hydra/launcher=local``) with ``--workers`` workers, plus one stacked
+group (``stack=[seed]`` over ``--stacked-seeds`` at the first radius: its runs' SAC stages
 are trained stacked), both pointed at one ``artefact_dir``. A launch runs the two multiruns one
 after the other. While a launch runs, at a random moment (0 to ``--max-delay-s`` seconds after the 1st to 3rd
 stage it starts, from the store's stage log), the process computing a running stage (a worker of
@@ -22,8 +22,8 @@ was already finished (must be 0); ``stale_locks_left``: lock files left in the a
 after the sweep; ``partial_left``: ``.tmp`` directories left (a killed stage's partial output,
 which a rerun of that stage deletes).
 
-Small: ``python benchmarks/chaos_sweep.py --seeds 0 --radii 0.3,0.6 --vectorized-seeds 1,2 --kills 2``
-(4 jobs); the full run: ``--seeds 0,1,2 --radii 0.2,0.4,0.6,0.8,1.0 --vectorized-seeds 3,4 --kills 8``
+Small: ``python benchmarks/chaos_sweep.py --seeds 0 --radii 0.3,0.6 --stacked-seeds 1,2 --kills 2``
+(4 jobs); the full run: ``--seeds 0,1,2 --radii 0.2,0.4,0.6,0.8,1.0 --stacked-seeds 3,4 --kills 8``
 (17 jobs).
 """
 
@@ -58,20 +58,20 @@ def log(msg: str) -> None:
 
 
 def sweeps(args: argparse.Namespace, artefacts: Path, out: Path, launcher: list[str]) -> list[list[str]]:
-    """The multirun commands of one launch: the plain sweep, then the vectorized group."""
+    """The multirun commands of one launch: the plain sweep, then the stacked group."""
     base = [sys.executable, "-m", "torchrl_dr.run", "-m", *TINY, f"artefact_dir={artefacts}", *launcher]
     radii = args.radii.split(",")
     cmds = [[*base, f"seed={args.seeds}", f"algo.mvr_rfqi.rho={args.radii}", f"hydra.sweep.dir={out / 'plain'}",
              "hydra.sweep.subdir=${hydra.job.num}"]]
-    if args.vectorized_seeds:
-        cmds.append([*base, f"seed={args.vectorized_seeds}", f"algo.mvr_rfqi.rho={radii[0]}", "vectorize=[seed]",
-                     f"hydra.sweep.dir={out / 'vectorized'}", "hydra.sweep.subdir=${hydra.job.num}"])
+    if args.stacked_seeds:
+        cmds.append([*base, f"seed={args.stacked_seeds}", f"algo.mvr_rfqi.rho={radii[0]}", "stack=[seed]",
+                     f"hydra.sweep.dir={out / 'stacked'}", "hydra.sweep.subdir=${hydra.job.num}"])
     return cmds
 
 
 def job_count(args: argparse.Namespace) -> int:
     n = len(args.seeds.split(",")) * len(args.radii.split(","))
-    return n + (len(args.vectorized_seeds.split(",")) if args.vectorized_seeds else 0)
+    return n + (len(args.stacked_seeds.split(",")) if args.stacked_seeds else 0)
 
 
 def _env() -> dict[str, str]:
@@ -184,7 +184,7 @@ def _is_worker(pid: int) -> bool:
 def results(out: Path) -> dict[str, bytes]:
     """``results.csv`` of every job of the launch's sweep directories, by its path relative to ``out``."""
     return {str(p.parent.relative_to(out)): p.read_bytes()
-            for sweep in ("plain", "vectorized") for p in sorted((out / sweep).glob("*/results.csv"))}
+            for sweep in ("plain", "stacked") for p in sorted((out / sweep).glob("*/results.csv"))}
 
 
 def computed_twice(artefacts: Path) -> tuple[int, int]:
@@ -208,8 +208,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", default="0,1", help="seeds of the plain sweep (comma-separated)")
     parser.add_argument("--radii", default="0.2,0.4,0.6,0.8", help="algo.mvr_rfqi.rho values (comma-separated)")
-    parser.add_argument("--vectorized-seeds", default="2,3",
-                        help="seeds of the vectorized group at the first radius ('' for none)")
+    parser.add_argument("--stacked-seeds", default="2,3",
+                        help="seeds of the stacked group at the first radius ('' for none)")
     parser.add_argument("--workers", type=int, default=4, help="joblib workers")
     parser.add_argument("--kills", type=int, default=8, help="SIGKILLs in all (at least one of the launcher)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the kill moments and targets")

@@ -26,8 +26,8 @@ Usage: ``python benchmarks/fault_injection.py --kills 4 [--seed 0] [--tiny] [--w
 At real sizes: ``--experiment reacher --targets mvr,planner_mvr_fvi --no-artefact-trial
 --no-checkpoint-trial -- algo.mvr_fvi.route=actor_critic eval.methods=[MVR+FVI] ...`` kills inside
 the named stages only (in turn, as soon as each has written its first checkpoint) on that experiment
-with those overrides; ``--vectorize-seeds 0,1``
-runs each command as one vectorized group of those seeds (``-m seed=0,1 vectorize=[seed]``, the
+with those overrides; ``--stack-seeds 0,1``
+runs each command as one stacked group of those seeds (``-m seed=0,1 stack=[seed]``, the
 stackable stages trained stacked) and compares every seed's ``results.csv``.
 """
 
@@ -67,15 +67,15 @@ def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-#: the experiment and the vectorized seeds of every command (set by ``main`` from the arguments)
-SETUP: dict[str, Any] = {"experiment": "smoke", "vectorize_seeds": None}
+#: the experiment and the stacked seeds of every command (set by ``main`` from the arguments)
+SETUP: dict[str, Any] = {"experiment": "smoke", "stack_seeds": None}
 
 
 def command(run_dir: Path, artefact_dir: Path | None, extra: list[str]) -> list[str]:
-    seeds = SETUP["vectorize_seeds"]
-    if seeds:  # one vectorized group: hydra's sweep directory holds seed_<k>/ per run, one shared store
+    seeds = SETUP["stack_seeds"]
+    if seeds:  # one stacked group: hydra's sweep directory holds seed_<k>/ per run, one shared store
         cmd = [sys.executable, "-m", "torchrl_dr.run", "-m", f"experiment={SETUP['experiment']}",
-               "seed=" + ",".join(str(k) for k in seeds), "vectorize=[seed]", f"hydra.sweep.dir={run_dir}",
+               "seed=" + ",".join(str(k) for k in seeds), "stack=[seed]", f"hydra.sweep.dir={run_dir}",
                "hydra.sweep.subdir=seed_${seed}", f"artefact_dir={artefact_dir or run_dir / 'artefacts'}", *extra]
         return cmd
     cmd = [sys.executable, "-m", "torchrl_dr.run", f"experiment={SETUP['experiment']}", f"hydra.run.dir={run_dir}",
@@ -86,8 +86,8 @@ def command(run_dir: Path, artefact_dir: Path | None, extra: list[str]) -> list[
 
 
 def results_of(run_dir: Path) -> bytes | None:
-    """The run's ``results.csv`` bytes (a vectorized group's: every seed's, in seed order); None if missing."""
-    seeds = SETUP["vectorize_seeds"]
+    """The run's ``results.csv`` bytes (a stacked group's: every seed's, in seed order); None if missing."""
+    seeds = SETUP["stack_seeds"]
     files = [run_dir / f"seed_{k}" / "results.csv" for k in seeds] if seeds else [run_dir / "results.csv"]
     if not all(f.exists() for f in files):
         return None
@@ -95,7 +95,7 @@ def results_of(run_dir: Path) -> bytes | None:
 
 
 def timing_log(run_dir: Path) -> Path:
-    seeds = SETUP["vectorize_seeds"]
+    seeds = SETUP["stack_seeds"]
     return run_dir / f"seed_{seeds[0]}" / "timings.json" if seeds else run_dir / "timings.json"
 
 
@@ -231,17 +231,17 @@ def main() -> None:
     parser.add_argument("--workdir", type=Path, default=None, help="keep the runs here (default: a temp dir)")
     parser.add_argument("--experiment", default="smoke", help="the hydra experiment (default: smoke)")
     parser.add_argument("--targets", default="", help="comma-separated stages to kill inside (default: every stage)")
-    parser.add_argument("--vectorize-seeds", default="", help="comma-separated seeds of one vectorized group")
+    parser.add_argument("--stack-seeds", default="", help="comma-separated seeds of one stacked group")
     parser.add_argument("overrides", nargs="*", help="hydra overrides after --")
     args = parser.parse_args()
     if args.kills < 0:
         parser.error(f"--kills must be >= 0, got {args.kills}")
     if args.tiny and args.experiment != "smoke":
         parser.error(f"--tiny shrinks the smoke experiment; got --experiment {args.experiment}")
-    seeds = [int(k) for k in args.vectorize_seeds.split(",") if k.strip()]
-    if args.vectorize_seeds and len(seeds) < 2:
-        parser.error(f"--vectorize-seeds needs at least two seeds, got {args.vectorize_seeds!r}")
-    SETUP.update(experiment=args.experiment, vectorize_seeds=seeds or None)
+    seeds = [int(k) for k in args.stack_seeds.split(",") if k.strip()]
+    if args.stack_seeds and len(seeds) < 2:
+        parser.error(f"--stack-seeds needs at least two seeds, got {args.stack_seeds!r}")
+    SETUP.update(experiment=args.experiment, stack_seeds=seeds or None)
     rng = random.Random(args.seed)
     given = {o.split("=", 1)[0].lstrip("+~") for o in args.overrides}
     extra = [c for c in CHECKPOINTS if c.split("=", 1)[0] not in given] + (TINY if args.tiny else []) + list(args.overrides)
@@ -352,7 +352,7 @@ def main() -> None:
         "payload_ran": marker.exists(),
         "tiny": args.tiny,
         "experiment": args.experiment,
-        "vectorize_seeds": seeds,
+        "stack_seeds": seeds,
         "overrides": list(args.overrides),
         "reference_wall_s": round(sum(ref_wall.values()), 1),
         "wall_s": round(time.perf_counter() - t_start, 1),

@@ -5,7 +5,7 @@ ships them as ``torchrl_dr/conf/`` (``[tool.setuptools.package-dir]`` in pyproje
 
 Importing this package registers the structured schemas (:func:`torchrl_dr.config.register_configs`:
 ``base_config`` and ``<group>/base_<group>``) and the default sweeper
-(:func:`torchrl_dr.sweeps.register_sweeper_config`: ``hydra/sweeper/vectorized``) in hydra's
+(:func:`torchrl_dr.sweeps.register_sweeper_config`: ``hydra/sweeper/stacked``) in hydra's
 ``ConfigStore``, which the yaml files extend. Hydra imports it when it reads ``pkg://torchrl_dr.conf``, so another project can use
 these groups by adding the package to its search path::
 

@@ -11,9 +11,9 @@ defaults:
   - logger: csv
   - experiment: default
   - _self_
-  # hydra's basic sweeper, plus `vectorize=[seed]`: jobs differing only in vectorizable keys run
-  # as one job (torchrl_dr.sweeps); without `vectorize` it is the basic sweeper
-  - override hydra/sweeper: vectorized
+  # hydra's basic sweeper, plus `stack=[seed]`: jobs differing only in stackable keys run
+  # as one job (torchrl_dr.sweeps); without `stack` it is the basic sweeper
+  - override hydra/sweeper: stacked
 
 hydra:
   run:
@@ -29,4 +29,4 @@ hydra:
         kv_sep: "="
         item_sep: ","
         # shared settings of a sweep do not name its job directories
-        exclude_keys: [experiment, artefact_dir, eval.methods, hydra/launcher, num_threads, progress, logger, vectorize]
+        exclude_keys: [experiment, artefact_dir, eval.methods, hydra/launcher, num_threads, progress, logger, stack]

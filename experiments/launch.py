@@ -55,12 +55,12 @@ class Preset:
         needs: the run whose ``outputs/<needs>/seed_<k>/artefacts`` this preset trains on (it
             would silently recompute every upstream stage without them).
         multirun: a hydra sweep (``-m``; comma-separated values in the overrides).
-        vectorized: all seeds in one ``vectorize=[seed]`` sweep (one command, one process: the
+        stacked: all seeds in one ``stack=[seed]`` sweep (one command, one process: the
             stackable stages of the seeds train stacked), written to ``outputs/<name>/seed_<k>/``
             as separate runs would be; ``{seed}`` in the overrides becomes hydra's ``${seed}``.
         seed_overrides: ``(seed, overrides)`` pairs: settings fixed per seed (e.g. the radius a rule
             chose on that seed), put after ``overrides``. Such a preset runs only the seeds it lists,
-            and it cannot be vectorized (the stacked runs share one command).
+            and it cannot be stacked (the stacked runs share one command).
     """
 
     experiment: str
@@ -71,12 +71,12 @@ class Preset:
     threads: int = 1
     needs: str | None = None
     multirun: bool = False
-    vectorized: bool = False
+    stacked: bool = False
     seed_overrides: tuple[tuple[int, tuple[str, ...]], ...] = ()
 
     def __post_init__(self):
-        if self.seed_overrides and self.vectorized:
-            raise ValueError(f"preset {self.name!r}: seed_overrides cannot be vectorized (one command for all seeds)")
+        if self.seed_overrides and self.stacked:
+            raise ValueError(f"preset {self.name!r}: seed_overrides cannot be stacked (one command for all seeds)")
         listed = [s for s, _ in self.seed_overrides]
         if len(set(listed)) != len(listed):
             raise ValueError(f"preset {self.name!r}: seed_overrides lists a seed twice: {listed}")
@@ -143,7 +143,7 @@ def _cartpole_ac40k_preset(name: str, key: str, overrides: list[str], doc: str,
         f"eval.methods=[{method}]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
         f"algo.{key}.route=actor_critic", f"algo.{key}.actor_critic.updates=40000",
         *([f"algo.{key}.num_samples={k}"] if k is not None else []), f"algo.{key}.actor_critic.update_impl=lean",
-        *overrides, "eval.plot=false"], doc, needs="planners_cartpole", vectorized=True)
+        *overrides, "eval.plot=false"], doc, needs="planners_cartpole", stacked=True)
 
 
 _PRESETS: list[tuple[str, Preset]] = [
@@ -423,7 +423,7 @@ _PRESETS: list[tuple[str, Preset]] = [
         "MVR+FVI on Reacher by the actor-critic route with 4 x 10^4 updates, tagged [actor-critic-40k]",
         needs="planners_reacher", seeds=(0,))),
     # Cartpole's actor-critic with 4x the updates (the Reacher lesson), K = 4 atoms, lean maths, the
-    # 3 seeds stacked in one vectorized sweep; and its robust twin with the epistemic KL
+    # 3 seeds in one stacked sweep; and its robust twin with the epistemic KL
     # set at Pendulum's beta 3, rho 0.3 (carried over, not re-chosen)
     _cartpole_ac40k_preset("planners_cartpole_ac40k", "mvr_fvi", ["algo.mvr_fvi.tag=actor-critic-40k"],
                            "MVR+FVI on Cartpole by the actor-critic route, 4 x 10^4 updates, K = 4, lean, seeds "
@@ -494,7 +494,7 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_rfvi.tag=actor-critic-40k-gain-0.5", "eval.plot=false"],
         "MVR+RFVI on Reacher by the actor-critic route, 4 x 10^4 lean updates, the actuator-gain set at rho 0.5 "
         "(Cartpole's, carried over, not re-chosen), seeds stacked: does a gentler policy stop the flailing "
-        "under stiffness?", needs="planners_reacher", vectorized=True)),
+        "under stiffness?", needs="planners_reacher", stacked=True)),
     # the adaptive policy over the gain set on Reacher (as rfvi_gain_dr_cartpole_ac40k): can a policy
     # that sees its last action and state change learn to stop pushing where pushing does not move the arm?
     ("rfvi_gain_dr_reacher_ac40k", _p("reacher", "rfvi_gain_dr_reacher_ac40k", [
@@ -505,7 +505,7 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_rfvi.tag=actor-critic-40k-gain-dr-history", "eval.plot=false"],
         "MVR+RFVI on Reacher by the actor-critic route, 4 x 10^4 lean updates, seeds stacked: an adaptive policy "
         "(last action and state change as input) trained on episodes of gains drawn from [0, 2]",
-        needs="planners_reacher", vectorized=True)),
+        needs="planners_reacher", stacked=True)),
     ("rfvi_gain_dr_markov_reacher_ac40k", _p("reacher", "rfvi_gain_dr_markov_reacher_ac40k", [
         "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
         "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=gain",
@@ -513,14 +513,14 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_rfvi.actor_critic.gain_randomization=true", "algo.mvr_rfvi.tag=actor-critic-40k-gain-dr",
         "eval.plot=false"],
         "the control of rfvi_gain_dr_reacher_ac40k without the history input (a Markov policy on the same "
-        "episodes of gains drawn from [0, 2])", needs="planners_reacher", vectorized=True)),
+        "episodes of gains drawn from [0, 2])", needs="planners_reacher", stacked=True)),
     ("history_reacher_ac40k", _p("reacher", "history_reacher_ac40k", [
         "eval.methods=[MVR+FVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
         "algo.mvr_fvi.route=actor_critic", "algo.mvr_fvi.actor_critic.updates=40000",
         "algo.mvr_fvi.actor_critic.update_impl=lean", "algo.mvr_fvi.actor_critic.history=true",
         "algo.mvr_fvi.tag=actor-critic-40k-history", "eval.plot=false"],
         "MVR+FVI on Reacher by the actor-critic route, 4 x 10^4 lean updates, seeds stacked, with the history "
-        "input (last action and state change) on nominal episodes", needs="planners_reacher", vectorized=True)),
+        "input (last action and state change) on nominal episodes", needs="planners_reacher", stacked=True)),
     # robust (scenario) CEM: the delta-0.5 planner's V as terminal value, and every candidate sequence
     # scored by its worst rollout over the delta set at the same rho (the rollouts, not only V, are robust)
     ("rfvi_delta05_scenario_cartpole", _p("cartpole", "rfvi_delta05_scenario_cartpole", [
@@ -549,11 +549,11 @@ def command(preset: Preset, seed: int, threads: int, extra: list[str] = ()) -> l
             f"num_threads={threads}", "progress=false", *subst]
 
 
-def vectorized_command(preset: Preset, seeds: list[int], threads: int, extra: list[str] = ()) -> list[str]:
-    """The one ``python -m torchrl_dr.run -m ... vectorize=[seed]`` command of a vectorized preset's seeds."""
+def stacked_command(preset: Preset, seeds: list[int], threads: int, extra: list[str] = ()) -> list[str]:
+    """The one ``python -m torchrl_dr.run -m ... stack=[seed]`` command of a stacked preset's seeds."""
     subst = [o.replace("{seed}", "${seed}") for o in (*preset.overrides, *extra)]
     return [sys.executable, "-m", "torchrl_dr.run", "-m", f"experiment={preset.experiment}", f"name={preset.name}",
-            "seed=" + ",".join(str(s) for s in seeds), "vectorize=[seed]", f"num_threads={threads}", "progress=false",
+            "seed=" + ",".join(str(s) for s in seeds), "stack=[seed]", f"num_threads={threads}", "progress=false",
             f"hydra.sweep.dir=outputs/{preset.name}", "hydra.sweep.subdir=seed_${seed}", *subst]
 
 
@@ -591,7 +591,7 @@ def released(preset: Preset) -> Preset:
         extra.append(f"artefact_dir=outputs/{preset.name}/seed_{{seed}}/artefacts")
     return Preset(preset.experiment, f"{preset.name}_released", (*preset.overrides, *extra),
                   f"{preset.doc} [released-code protocol]", preset.seeds, preset.threads, preset.name, preset.multirun,
-                  preset.vectorized, preset.seed_overrides)
+                  preset.stacked, preset.seed_overrides)
 
 
 def missing_input(preset: Preset, seed: int) -> str | None:
@@ -645,7 +645,7 @@ def main(argv: list[str] | None = None) -> None:
         if problems:
             raise SystemExit("\n".join(problems))
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
-    cmds = ([vectorized_command(preset, seeds, threads, extra)] if preset.vectorized else
+    cmds = ([stacked_command(preset, seeds, threads, extra)] if preset.stacked else
             [command(preset, seed, threads, extra) for seed in seeds])
     for cmd in cmds:
         print(shlex.join(cmd), flush=True)  # quoted: ${seed} and brackets survive a copy into a shell

@@ -218,7 +218,7 @@ def test_stacked_adaptive_runs_track_their_sequential_fits_with_their_own_boxes(
     sequential = acs()
     seq_hist = [ac.fit() for ac in sequential]
     stacked = acs()
-    from torchrl_dr.trainers.vectorized_sac import _features_of
+    from torchrl_dr.trainers.sac_stacked_update import _features_of
 
     boxes = [_features_of(ac.loss).box.half_width for ac in stacked]
     assert not torch.equal(boxes[0], boxes[1])

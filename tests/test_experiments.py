@@ -60,8 +60,8 @@ def test_every_preset_dry_run_composes_and_validates(name, capsys, tmp_path, mon
     monkeypatch.chdir(tmp_path)  # no outputs/ here: a dry run neither checks inputs nor runs anything
     preset = launch.PRESETS[name]
     lines = _dry_run(capsys, name)
-    if preset.vectorized:
-        _check_vectorized(preset, lines)
+    if preset.stacked:
+        _check_stacked(preset, lines)
         return
     assert len(lines) == len(preset.seeds)
     assert not (tmp_path / "outputs").exists()
@@ -93,12 +93,12 @@ def test_every_preset_dry_run_composes_and_validates(name, capsys, tmp_path, mon
     assert n_jobs >= len(preset.seeds)
 
 
-def _check_vectorized(preset, lines):
-    """One ``-m seed=... vectorize=[seed]`` command; its jobs differ in the seed only; each run's
+def _check_stacked(preset, lines):
+    """One ``-m seed=... stack=[seed]`` command; its jobs differ in the seed only; each run's
     artefact_dir and output directory are its seed's."""
     assert len(lines) == 1
     jobs = _jobs(lines[0])
-    assert len(jobs) == len(preset.seeds) and all("vectorize=[seed]" in job for job in jobs)
+    assert len(jobs) == len(preset.seeds) and all("stack=[seed]" in job for job in jobs)
     assert "hydra.sweep.subdir=seed_${seed}" in jobs[0] and f"hydra.sweep.dir=outputs/{preset.name}" in jobs[0]
     for seed, job in zip(preset.seeds, jobs):
         assert f"seed={seed}" in job
@@ -107,7 +107,7 @@ def _check_vectorized(preset, lines):
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose(config_name="config", overrides=overrides)
     validate(cfg)
-    assert cfg.name == preset.name and cfg.seed == preset.seeds[0] and list(cfg.vectorize) == ["seed"]
+    assert cfg.name == preset.name and cfg.seed == preset.seeds[0] and list(cfg.stack) == ["seed"]
     if preset.needs:
         assert cfg.artefact_dir == f"outputs/{preset.needs}/seed_{preset.seeds[0]}/artefacts"
 
@@ -178,7 +178,7 @@ def test_per_seed_settings_come_last_and_unlisted_seeds_are_refused(capsys):
 
 
 def test_per_seed_settings_are_checked_when_the_preset_is_defined():
-    with pytest.raises(ValueError, match="cannot be vectorized"):
-        launch.Preset("cartpole", "x", seed_overrides=((0, ("a=1",)),), vectorized=True)
+    with pytest.raises(ValueError, match="cannot be stacked"):
+        launch.Preset("cartpole", "x", seed_overrides=((0, ("a=1",)),), stacked=True)
     with pytest.raises(ValueError, match="lists a seed twice"):
         launch.Preset("cartpole", "x", seed_overrides=((0, ("a=1",)), (0, ("a=2",))))

@@ -8,7 +8,7 @@ from tensordict import TensorDict
 
 from torchrl_dr.modules import ActionVAE, PerturbationActor, TwinCritic
 from torchrl_dr.objectives import FQILoss, RFQILoss
-from torchrl_dr.trainers import OfflineTrainer, VectorizedOfflineTrainer
+from torchrl_dr.trainers import OfflineTrainer, StackedOfflineTrainer
 from torchrl_dr.trainers.offline import memmap_replay_buffer
 
 # Pendulum's boxes, rewards in R_BOUNDS = [0, 1] (tests/ is on sys.path under pytest)
@@ -139,7 +139,7 @@ def test_robust_stacked_and_bad_model_are_refused(tmp_path) -> None:
     with pytest.raises(ValueError, match="model_step returned next states"):
         _loss(2, _bad_model).backup_target(_batch(8))
     with pytest.raises(ValueError, match="model_horizon=2: the stacked trainer has the one-step backup only"):
-        VectorizedOfflineTrainer([_loss(1), _loss(2, _shrink)], _batch(64), [0, 1], batch_size=16)
+        StackedOfflineTrainer([_loss(1), _loss(2, _shrink)], _batch(64), [0, 1], batch_size=16)
 
 
 def test_config_key_validation_and_stacking_rule() -> None:

@@ -105,7 +105,7 @@ def test_tag_is_a_label_only() -> None:
 
 
 def test_radius_rules_are_not_stacked() -> None:
-    from torchrl_dr.pipeline.vectorize import OfflineRequest, offline_stack_blocker
+    from torchrl_dr.pipeline.stacking import OfflineRequest, offline_stack_blocker
 
     cfg = as_config(Config())
     cfg.algo.mvr_rfqi.radius_rule = "price"

@@ -45,7 +45,7 @@ def test_every_conf_file_is_in_the_wheel(wheel):
     assert "torchrl_dr/conf/__init__.py" in names
     # the package-dir mapping: nothing of the source tree's top-level conf/ lands under its own name
     assert not [n for n in names if n.startswith("conf/")]
-    # the vectorized sweeper's plugin module, in hydra's plugin namespace package
+    # the stacked sweeper's plugin module, in hydra's plugin namespace package
     assert "hydra_plugins/torchrl_dr_sweeper/__init__.py" in names
 
 
@@ -77,15 +77,15 @@ def test_installed_package_runs_the_hydra_entry_point(installed, tmp_path):
     assert "name: smoke" in proc.stdout
 
 
-def test_installed_package_ships_the_vectorized_sweeper_plugin(installed, tmp_path):
+def test_installed_package_ships_the_stacked_sweeper_plugin(installed, tmp_path):
     script = ("from hydra.core.plugins import Plugins\nfrom hydra.plugins.sweeper import Sweeper\n"
               "print([f'{c.__module__}.{c.__name__}' for c in Plugins.instance().discover(Sweeper)])\n")
     proc = _run(installed, tmp_path, "-c", script)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "hydra_plugins.torchrl_dr_sweeper.VectorizedSweeper" in proc.stdout
+    assert "hydra_plugins.torchrl_dr_sweeper.StackedSweeper" in proc.stdout
     proc = _run(installed, tmp_path, "-m", "torchrl_dr.run", "--cfg", "hydra", "experiment=smoke")
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "_target_: hydra_plugins.torchrl_dr_sweeper.VectorizedSweeper" in proc.stdout
+    assert "_target_: hydra_plugins.torchrl_dr_sweeper.StackedSweeper" in proc.stdout
 
 
 def test_another_project_uses_pkg_searchpath(installed, tmp_path):

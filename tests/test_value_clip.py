@@ -10,7 +10,7 @@ from tensordict import TensorDict
 
 from torchrl_dr.modules import ActionVAE, PerturbationActor, TwinCritic
 from torchrl_dr.objectives import FQILoss, RFQILoss
-from torchrl_dr.trainers import OfflineTrainer, VectorizedOfflineTrainer
+from torchrl_dr.trainers import OfflineTrainer, StackedOfflineTrainer
 from torchrl_dr.trainers.offline import memmap_replay_buffer
 
 # Pendulum's boxes, rewards in R_BOUNDS = [0, 1] (tests/ is on sys.path under pytest)
@@ -99,7 +99,7 @@ def test_stacked_runs_project_as_the_sequential_runs_do(tmp_path: Path, robust: 
         run = [trainer.step() for _ in range(updates)]
         want_q.append(torch.stack([o["loss_qvalue"] for o in run]))
         want_frac.append(torch.stack([o["value_clip_fraction"] for o in run]))
-    vec = VectorizedOfflineTrainer(fresh, data, seeds, batch_size=32)
+    vec = StackedOfflineTrainer(fresh, data, seeds, batch_size=32)
     assert vec.value_clip
     steps = [vec.step() for _ in range(updates)]
     got_q = torch.stack([o["loss_qvalue"] for o in steps], 1)
@@ -111,7 +111,7 @@ def test_stacked_runs_project_as_the_sequential_runs_do(tmp_path: Path, robust: 
 
 def test_stacked_runs_must_share_value_clip() -> None:
     with pytest.raises(ValueError, match="runs must share value_clip"):
-        VectorizedOfflineTrainer([_loss(0.0, True, seed=3), _loss(0.0, False, seed=4)], _batch(50), [3, 4], batch_size=8)
+        StackedOfflineTrainer([_loss(0.0, True, seed=3), _loss(0.0, False, seed=4)], _batch(50), [3, 4], batch_size=8)
 
 
 def test_value_clip_enters_the_key_only_when_on_and_reaches_the_loss() -> None:

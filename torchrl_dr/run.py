@@ -11,7 +11,7 @@ arguments), ``smoke`` (every stage, tiny budgets), ``pendulum`` (length perturba
 
 Outputs go to ``outputs/<name>/seed_<seed>/`` (``results.csv``, ``report.md``, plots,
 ``timings.json``); rerunning the same command skips finished stages. Sweeps: ``-m`` (multirun),
-see the README; ``-m seed=0,1,2 vectorize=[seed]`` runs the three seeds as one job with their
+see the README; ``-m seed=0,1,2 stack=[seed]`` runs the three seeds as one job with their
 offline FQI / RFQI-TV stages stacked (:mod:`torchrl_dr.sweeps`).
 
 A refused config (an unknown key, a value of the wrong type, an override that does not parse, a
@@ -111,15 +111,15 @@ def main(cfg: DictConfig) -> None:
         print(config_error_line(err), file=sys.stderr, flush=True)
         raise SystemExit(2) from None
     if OmegaConf.select(hydra_cfg, "sweeper.group", default=""):
-        # a job of a vectorized sweep: S runs together, each in its own directory
+        # a job of a stacked sweep: S runs together, each in its own directory
         from torchrl_dr.sweeps import run_group_job
 
         for summary in run_group_job(cfg, hydra_cfg):
             print(f"\nresults: {summary['results']}\nwall time {summary['wall_s']:.1f} s (its share of the group)",
                   flush=True)
         return
-    if len(cfg.vectorize) > 0:
-        print(f"[vectorize] vectorize={list(cfg.vectorize)}: this job is a single run (no other run of the "
+    if len(cfg.stack) > 0:
+        print(f"[stack] stack={list(cfg.stack)}: this job is a single run (no other run of the "
               "sweep differs from it only in those keys), nothing is stacked", flush=True)
     from torchrl_dr.pipeline.runner import run_pipeline
 

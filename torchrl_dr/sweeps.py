@@ -1,21 +1,21 @@
-"""Vectorized hydra sweeps: ``python -m torchrl_dr.run -m experiment=smoke seed=0,1,2 vectorize=[seed]``.
+"""Stacked hydra sweeps: ``python -m torchrl_dr.run -m experiment=smoke seed=0,1,2 stack=[seed]``.
 
-The sweeper (:class:`hydra_plugins.torchrl_dr_sweeper.VectorizedSweeper`, its logic in
-:class:`VectorizedSweepMixin`) is hydra's basic sweeper (the cartesian product of the swept values)
-plus one step: when the config's ``vectorize`` names keys (:data:`torchrl_dr.config.VECTORIZABLE_KEYS`:
+The sweeper (:class:`hydra_plugins.torchrl_dr_sweeper.StackedSweeper`, its logic in
+:class:`StackedSweepMixin`) is hydra's basic sweeper (the cartesian product of the swept values)
+plus one step: when the config's ``stack`` names keys (:data:`torchrl_dr.config.STACKABLE_KEYS`:
 ``seed``, ``algo.gamma``, ``algo.<method>.rho``), the jobs that differ only in those keys are
 merged into one job, which runs its S runs together (:func:`torchrl_dr.pipeline.runner.run_group`:
 the offline FQI / single-sample TV RFQI stages are stacked, every other stage runs per run). Each
 run still writes the directory the plain multirun would give it (``hydra.sweep.dir`` /
-``hydra.sweep.subdir`` of that run, ``.hydra/`` included), so the outputs of a vectorized sweep
-are laid out as those of the plain one. Keys not named in ``vectorize`` give separate jobs, as
-before; a ``vectorize`` entry that is not vectorizable fails before any job starts. Without
-``vectorize`` the sweeper is hydra's basic sweeper, unchanged.
+``hydra.sweep.subdir`` of that run, ``.hydra/`` included), so the outputs of a stacked sweep
+are laid out as those of the plain one. Keys not named in ``stack`` give separate jobs, as
+before; a ``stack`` entry that is not stackable fails before any job starts. Without
+``stack`` the sweeper is hydra's basic sweeper, unchanged.
 
 It is a hydra plugin (``hydra_plugins.torchrl_dr_sweeper``, shipped in the wheel), registered
-as ``hydra/sweeper: vectorized`` and the default of ``conf/config.yaml``. The merged
+as ``hydra/sweeper: stacked`` and the default of ``conf/config.yaml``. The merged
 job learns its runs from ``hydra.sweeper.group`` (set by the sweeper, not by users: the runs'
-overrides of the vectorized keys and their directories, JSON in urlsafe base64 so no override
+overrides of the stacked keys and their directories, JSON in urlsafe base64 so no override
 grammar applies to it).
 
 This module imports only hydra and omegaconf at the top (hydra imports every plugin module of
@@ -39,18 +39,18 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.utils import JobReturn
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-__all__ = ["VectorizedSweepMixin", "VectorizedSweeperConf", "register_sweeper_config", "encode_group", "decode_group",
+__all__ = ["StackedSweepMixin", "StackedSweeperConf", "register_sweeper_config", "encode_group", "decode_group",
            "group_members", "run_group_job"]
 
 log = logging.getLogger(__name__)
 
 #: ``_target_`` of the sweeper: hydra instantiates plugins from the ``hydra_plugins`` package only.
-TARGET = "hydra_plugins.torchrl_dr_sweeper.VectorizedSweeper"
+TARGET = "hydra_plugins.torchrl_dr_sweeper.StackedSweeper"
 
 
 @dataclass
-class VectorizedSweeperConf:
-    """Config of ``hydra/sweeper: vectorized`` (hydra's ``BasicSweeperConf`` plus ``group``).
+class StackedSweeperConf:
+    """Config of ``hydra/sweeper: stacked`` (hydra's ``BasicSweeperConf`` plus ``group``).
 
     Attributes:
         max_batch_size: jobs launched per batch (None: all), as the basic sweeper.
@@ -65,7 +65,7 @@ class VectorizedSweeperConf:
 
 
 def register_sweeper_config() -> None:
-    """Stores :class:`VectorizedSweeperConf` in hydra's ``ConfigStore`` as ``hydra/sweeper/vectorized``.
+    """Stores :class:`StackedSweeperConf` in hydra's ``ConfigStore`` as ``hydra/sweeper/stacked``.
 
     Called by the plugin module (``hydra_plugins.torchrl_dr_sweeper``, which hydra imports on
     start) and by :mod:`torchrl_dr.conf`, so the default sweeper of ``conf/config.yaml``
@@ -73,7 +73,7 @@ def register_sweeper_config() -> None:
     """
     from hydra.core.config_store import ConfigStore
 
-    ConfigStore.instance().store(group="hydra/sweeper", name="vectorized", node=VectorizedSweeperConf,
+    ConfigStore.instance().store(group="hydra/sweeper", name="stacked", node=StackedSweeperConf,
                                  provider="torchrl_dr")
 
 
@@ -86,31 +86,31 @@ def encode_group(members: Sequence[Dict[str, Any]]) -> str:
 
 
 def decode_group(text: str) -> List[Dict[str, Any]]:
-    """The runs of a merged job: ``[{"set": [overrides of the vectorized keys], "dir": ..., "task": [...]}]``."""
+    """The runs of a merged job: ``[{"set": [overrides of the stacked keys], "dir": ..., "task": [...]}]``."""
     pad = "=" * (-len(text) % 4)
     return json.loads(base64.urlsafe_b64decode(text + pad).decode())
 
 
-class VectorizedSweepMixin:
-    """What :class:`hydra_plugins.torchrl_dr_sweeper.VectorizedSweeper` adds to hydra's
-    ``BasicSweeper``: the jobs differing only in ``vectorize`` keys are merged (module docstring).
+class StackedSweepMixin:
+    """What :class:`hydra_plugins.torchrl_dr_sweeper.StackedSweeper` adds to hydra's
+    ``BasicSweeper``: the jobs differing only in ``stack`` keys are merged (module docstring).
 
     (Hydra instantiates plugin classes defined in the ``hydra_plugins`` package only, so the
-    sweeper class itself lives there: ``class VectorizedSweeper(VectorizedSweepMixin, BasicSweeper)``.)
+    sweeper class itself lives there: ``class StackedSweeper(StackedSweepMixin, BasicSweeper)``.)
     """
 
     def __init__(self, max_batch_size: Optional[int] = None, params: Optional[Dict[str, str]] = None,
                  group: str = "") -> None:
         super().__init__(max_batch_size=max_batch_size, params=params)
 
-    def _vectorize_keys(self, overrides: Sequence[Any]) -> List[str]:
-        from torchrl_dr.config import validate_vectorize
+    def _stack_keys(self, overrides: Sequence[Any]) -> List[str]:
+        from torchrl_dr.config import validate_stack
 
         for o in overrides:
-            if o.get_key_element().lstrip("+~") == "vectorize" and o.is_sweep_override():
-                raise ValueError(f"vectorize cannot be swept ({o.input_line}): it says how the sweep runs, "
+            if o.get_key_element().lstrip("+~") == "stack" and o.is_sweep_override():
+                raise ValueError(f"stack cannot be swept ({o.input_line}): it says how the sweep runs, "
                                  "not what a run computes")
-        return validate_vectorize(OmegaConf.select(self.config, "vectorize", default=[]) or [])
+        return validate_stack(OmegaConf.select(self.config, "stack", default=[]) or [])
 
     def sweep(self, arguments: List[str]) -> Any:
         assert self.config is not None and self.launcher is not None and self.hydra_context is not None
@@ -118,12 +118,12 @@ class VectorizedSweepMixin:
         params_conf.extend(arguments)
         parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
         overrides = parser.parse_overrides(params_conf)
-        keys = self._vectorize_keys(overrides)
+        keys = self._stack_keys(overrides)
         if not keys:
             return super().sweep(arguments)
         jobs = self.split_arguments(overrides, None)[0]
         merged = self.merge_jobs(jobs, keys)
-        log.info(f"vectorize={keys}: {len(jobs)} runs in {len(merged)} job(s)")
+        log.info(f"stack={keys}: {len(jobs)} runs in {len(merged)} job(s)")
         batch_size = self.max_batch_size or len(merged)
         self.overrides = [merged[i:i + batch_size] for i in range(0, len(merged), batch_size)]
         returns: List[Sequence[JobReturn]] = []
@@ -145,7 +145,7 @@ class VectorizedSweepMixin:
 
     def merge_jobs(self, jobs: Sequence[Sequence[str]], keys: Sequence[str]) -> List[List[str]]:
         """One job per set of jobs equal but for the ``keys``; a merged job carries its runs in
-        ``hydra.sweeper.group`` (each run's vectorized overrides, directory and task overrides)."""
+        ``hydra.sweeper.group`` (each run's stacked overrides, directory and task overrides)."""
         groups: "OrderedDict[tuple, list]" = OrderedDict()
         for idx, job in enumerate(jobs):
             fixed = tuple(o for o in job if _key(o) not in keys)
@@ -168,8 +168,8 @@ class VectorizedSweepMixin:
 
 
 def group_members(cfg: DictConfig, members: Sequence[Dict[str, Any]]) -> List[DictConfig]:
-    """The root config of each run of a merged job: ``cfg`` with the run's vectorized overrides
-    applied and ``vectorize`` cleared (each run is then a plain run of the pipeline)."""
+    """The root config of each run of a merged job: ``cfg`` with the run's stacked overrides
+    applied and ``stack`` cleared (each run is then a plain run of the pipeline)."""
     parser = OverridesParser.create()
     out = []
     for m in members:
@@ -177,7 +177,7 @@ def group_members(cfg: DictConfig, members: Sequence[Dict[str, Any]]) -> List[Di
         for text in m["set"]:
             o = parser.parse_override(text)
             OmegaConf.update(c, o.key_or_group.lstrip("+~"), o.value(), merge=False)
-        c.vectorize = []
+        c.stack = []
         out.append(c)
     return out
 
@@ -206,6 +206,6 @@ def run_group_job(cfg: DictConfig, hydra_cfg: DictConfig) -> List[Dict[str, Any]
         OmegaConf.save(OmegaConf.create({"hydra": OmegaConf.to_container(hc)}), meta / "hydra.yaml")
         log_file = Path(own) / f"{hydra_cfg.job.name}.log"
         if log_file.exists():  # hydra's job log lives in the merged job's directory
-            (Path(m["dir"]) / log_file.name).write_text(f"run of the vectorized job logged in {log_file}\n")
-    log.info(f"vectorized job: {len(cfgs)} runs: {[m['set'] for m in members]}")
+            (Path(m["dir"]) / log_file.name).write_text(f"run of the stacked job logged in {log_file}\n")
+    log.info(f"stacked job: {len(cfgs)} runs: {[m['set'] for m in members]}")
     return run_group(cfgs, [m["dir"] for m in members])

@@ -1,6 +1,6 @@
 """Networks, policies and exploration: BCQ's and SAC's networks, CEM MPC, epsilon-greedy, stacked networks."""
 
-from torchrl_dr.modules.batched import BatchedLinear, BatchedMLP, linears_of, stack_linears
+from torchrl_dr.modules.stacked import StackedLinear, StackedMLP, linears_of, stack_linears
 from torchrl_dr.modules.bcq import (
     ActionVAE,
     BCQPolicy,
@@ -32,8 +32,8 @@ __all__ = [
     "EpsilonGreedy",
     "OnDevice",
     "on_device",
-    "BatchedLinear",
-    "BatchedMLP",
+    "StackedLinear",
+    "StackedMLP",
     "linears_of",
     "stack_linears",
 ]

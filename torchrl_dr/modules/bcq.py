@@ -219,7 +219,7 @@ class _EnsembleLinear(nn.Module):
     them with other draws of the global generator. Swapping would rename and transpose every
     critic entry of the saved ``loss.pt`` artefacts (``layers.<k>.weight`` [n, i, o],
     ``layers.<k>.bias`` [n, 1, o]) and change every trained critic of a given seed;
-    :mod:`torchrl_dr.modules.batched` also stacks these exact tensors.
+    :mod:`torchrl_dr.modules.stacked` also stacks these exact tensors.
     """
 
     def __init__(self, n: int, in_dim: int, out_dim: int) -> None:

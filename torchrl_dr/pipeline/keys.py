@@ -179,7 +179,7 @@ def eval_key(eval_cfg: Mapping[str, Any]) -> dict[str, Any]:
 
 def stacked_key(key: Mapping[str, Any]) -> dict[str, Any]:
     """The content key of a stacked artefact: the sequential key marked ``"stacked": True``
-    (equal to the sequential result to float rounding only, see :mod:`torchrl_dr.pipeline.vectorize`)."""
+    (equal to the sequential result to float rounding only, see :mod:`torchrl_dr.pipeline.stacking`)."""
     return {**key, "stacked": True}
 
 

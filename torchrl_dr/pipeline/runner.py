@@ -17,10 +17,10 @@ Each stage's artefact is content-addressed by its settings and upstream artefact
 (:class:`~torchrl_dr.pipeline.artefacts.ArtefactStore`), so a rerun skips finished stages.
 The ``queries`` of a method are the sum of the true-simulator counters of the stages it consumed.
 
-``run_group(cfgs, run_dirs)`` runs S such runs that differ only in vectorizable keys (a job of a
-``vectorize=[seed]`` sweep, :mod:`torchrl_dr.sweeps`): every stage per run as above, except the
+``run_group(cfgs, run_dirs)`` runs S such runs that differ only in stackable keys (a job of a
+``stack=[seed]`` sweep, :mod:`torchrl_dr.sweeps`): every stage per run as above, except the
 SAC stages and the offline stages that can be stacked, trained once for all runs
-(:mod:`torchrl_dr.pipeline.vectorize`). ``_run`` is a generator for that: it yields its SAC
+(:mod:`torchrl_dr.pipeline.stacking`). ``_run`` is a generator for that: it yields its SAC
 stages' requests, then its offline stages' requests, and is sent back the artefacts run
 elsewhere each time (``run_pipeline`` sends ``{}``).
 
@@ -46,7 +46,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from torchrl_dr import registry
 from torchrl_dr.pipeline.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, eval_protocol,
-                                        perturbation_configs, validate)
+                                        perturbation_configs, rename_old_root_keys, validate)
 from torchrl_dr.envs import PlanningSimulatorEnv, SimulatorEnv
 from torchrl_dr.eval.harness import EvalMethod, Perturbation
 from torchrl_dr.eval.report import make_report
@@ -54,15 +54,18 @@ from torchrl_dr.loggers import make_logger
 from torchrl_dr.modules import on_device
 from torchrl_dr.pipeline import keys, stages
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore, check_artefact_root
-from torchrl_dr.pipeline.timing import StageTimer, process_peak_rss_mb
-from torchrl_dr.pipeline.vectorize import (OfflineRequest, PlannerRequest, SACRequest, run_stacked_offline,
+from torchrl_dr.pipeline.timing import GROUP_FIELD, StageTimer, process_peak_rss_mb
+from torchrl_dr.pipeline.stacking import (OfflineRequest, PlannerRequest, SACRequest, run_stacked_offline,
                                           run_stacked_planners, run_stacked_sac)
 
 __all__ = ["run_pipeline", "run_group", "as_config"]
 
 
 def as_config(cfg: Config | DictConfig | Mapping[str, Any]) -> DictConfig:
-    """Returns ``cfg`` as a typed ``DictConfig`` of the :class:`~torchrl_dr.config.Config` schema."""
+    """Returns ``cfg`` as a typed ``DictConfig`` of the :class:`~torchrl_dr.config.Config` schema
+    (an older run's config with a renamed root key is read with the new name)."""
+    if not isinstance(cfg, Config):
+        cfg = rename_old_root_keys(cfg)
     if isinstance(cfg, DictConfig):
         return cfg
     if isinstance(cfg, Config):
@@ -75,13 +78,13 @@ def _plain(node: Any) -> Any:
 
 
 def _config_yaml(cfg: DictConfig) -> str:
-    """``config.yaml`` of a run: the config without ``vectorize``, which says how a sweep schedules
-    its runs, not what a run computes (a run of a vectorized group writes what it writes alone)."""
-    if "vectorize" not in cfg:
+    """``config.yaml`` of a run: the config without ``stack``, which says how a sweep schedules
+    its runs, not what a run computes (a run of a stacked group writes what it writes alone)."""
+    if "stack" not in cfg:
         return OmegaConf.to_yaml(cfg)
     plain = copy.deepcopy(cfg)
     with open_dict(plain):
-        del plain["vectorize"]
+        del plain["stack"]
     return OmegaConf.to_yaml(plain)
 
 
@@ -175,19 +178,19 @@ def run_pipeline(cfg: Config | DictConfig | Mapping[str, Any], run_dir: Path | s
 
 def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs: Sequence[Path | str],
               log: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
-    """Runs (or resumes) S runs of a vectorized sweep together; each writes its own ``run_dir``.
+    """Runs (or resumes) S runs of a stacked sweep together; each writes its own ``run_dir``.
 
-    The runs must differ only in :data:`torchrl_dr.config.VECTORIZABLE_KEYS` (the sweeper of
+    The runs must differ only in :data:`torchrl_dr.config.STACKABLE_KEYS` (the sweeper of
     :mod:`torchrl_dr.sweeps` builds such groups). Every config is validated before any work.
     Each run's MVR stage runs per run, as :func:`run_pipeline` runs it; then the SAC stages
     (``behavior_model``, ``baseline_true``) that can be stacked are trained for all runs at once
-    (:func:`torchrl_dr.pipeline.vectorize.run_stacked_sac`), the others per run; then each run's
+    (:func:`torchrl_dr.pipeline.stacking.run_stacked_sac`), the others per run; then each run's
     datasets, per run; then the offline stages that can be stacked, for all runs at once
-    (:func:`torchrl_dr.pipeline.vectorize.run_stacked_offline`), the others per run; then each
+    (:func:`torchrl_dr.pipeline.stacking.run_stacked_offline`), the others per run; then each
     run's planners, evaluation and report, per run. Stacked artefacts are stored under keys marked
     ``stacked``. Each run's
     ``results.csv``, ``report.md``, plots, ``config.yaml`` and ``timings.json`` are the files a
-    separate run writes (``timings.json`` adds ``vectorized_group``: the run's index and S).
+    separate run writes (``timings.json`` adds :data:`~torchrl_dr.pipeline.timing.GROUP_FIELD`: the run's index and S).
 
     Args:
         cfgs: one root config per run.
@@ -214,12 +217,12 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
     def advance_all(done: Sequence[Mapping[str, Artefact] | None], what: str) -> list[Any]:
         out = []
         for i, (run, d) in enumerate(zip(runs, done)):
-            log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): {what}")
+            log(f"[stack] run {i + 1}/{S} ({run.run_dir}): {what}")
             out.append(run.advance(d))
         return out
 
     requests = advance_all([None] * S, "stages before SAC")
-    log(f"[vectorize] {S} runs: MVR ran per run; the SAC stages are stacked, then the datasets run per run, "
+    log(f"[stack] {S} runs: MVR ran per run; the SAC stages are stacked, then the datasets run per run, "
         "then the offline FQI / single-sample TV RFQI stages are stacked, then the actor-critic planners; "
         "the other planners and evaluation run per run")
     stacked_wall = stacked_cpu = 0.0
@@ -239,10 +242,10 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
     share_wall, share_cpu = stacked_wall / S, stacked_cpu / S
     summaries = []
     for i, (run, d) in enumerate(zip(runs, done)):
-        log(f"[vectorize] run {i + 1}/{S} ({run.run_dir}): remaining stages")
+        log(f"[stack] run {i + 1}/{S} ({run.run_dir}): remaining stages")
         run.advance(d)
         summaries.append(run.finish(run.wall_s + share_wall, run.cpu_s + share_cpu,
-                                    {"vectorized_group": {"run": i, "runs": S}}))
+                                    {GROUP_FIELD: {"run": i, "runs": S}}))
     return summaries
 
 
@@ -319,7 +322,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
                 stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.true_steps,
                                                   stages.stage_seed(seed, "sac", "true")),
                 backend, logger_for("baseline_true"), log))
-    # a vectorized group (run_group) trains the stackable ones of all its runs together and sends
+    # a stacked group (run_group) trains the stackable ones of all its runs together and sends
     # their artefacts back; a run alone gets {} and runs each stage here
     sac_done = yield sac_requests
     for req in sac_requests:
@@ -374,7 +377,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         datasets[(m.data, float(m.epsilon))],
         stages.OfflineStageConfig.from_config(cfg, name, stages.stage_seed(seed, "offline", name)), backend)
         for name, m in enabled.items()]
-    # a vectorized group (run_group) trains the stackable ones of all its runs together and sends
+    # a stacked group (run_group) trains the stackable ones of all its runs together and sends
     # their artefacts back; a run alone gets {} and runs each stage here
     done = yield requests
     methods: list[EvalMethod] = []
@@ -396,7 +399,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         name, keys.planner_stage_key(mvr.key_hash, _plain(p), seed, on_dev), mvr,
         stages.PlannerStageConfig.from_config(cfg, name, stages.stage_seed(seed, "planner", name)))
         for name, p in planners.items()]
-    # a vectorized group (run_group) fits the stackable ones of all its runs together and sends
+    # a stacked group (run_group) fits the stackable ones of all its runs together and sends
     # their artefacts back; a run alone gets {} and runs each stage here
     planner_done = yield planner_requests
     for req in planner_requests:

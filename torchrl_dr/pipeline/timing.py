@@ -13,7 +13,10 @@ import threading
 import time
 from types import TracebackType
 
-__all__ = ["StageTimer", "current_rss_mb", "process_peak_rss_mb"]
+__all__ = ["StageTimer", "current_rss_mb", "process_peak_rss_mb", "GROUP_FIELD"]
+
+#: the ``timings.json`` field of a run of a stacked group (its index and S); the name it has always had
+GROUP_FIELD = "vectorized_group"
 
 _PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 

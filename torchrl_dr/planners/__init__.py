@@ -11,7 +11,7 @@
 * :mod:`~torchrl_dr.planners.actor_critic`: a robust soft actor-critic trained on the model with
   the same exact robust targets over K next-state atoms (multi-dimensional actions).
 * :mod:`~torchrl_dr.planners.actor_critic_stacked`: S of those actor-critics trained together (the
-  lean maths: one batched update of all S per step).
+  lean maths: one stacked update of all S per step).
 * :mod:`~torchrl_dr.planners.build`: planners from plain settings, the radius rules (fixed,
   calibrated, price of robustness on f_hat), save / load.
 

@@ -1,4 +1,4 @@
-"""S robust actor-critics on learned models trained together, with one batched update per step.
+"""S robust actor-critics on learned models trained together, with one stacked update per step.
 
 :func:`fit_actor_critics_stacked` is the stacked twin of :meth:`RobustActorCritic.fit
 <torchrl_dr.planners.actor_critic.RobustActorCritic.fit>`: S runs that differ in the seed, the
@@ -7,7 +7,7 @@ learned model (one GP per seed), the radius, the divergence, the target (``nomin
 training schedule. Each run rolls its own episodes on its own planner's model, keeps its own
 replay buffer and its own floor m = min_S V, and computes its own exact robust target over its
 K atoms; the gradient updates of all S runs are one
-:class:`~torchrl_dr.trainers.vectorized_sac.StackedSAC` update (one batched matmul per layer),
+:class:`~torchrl_dr.trainers.sac_stacked_update.StackedSAC` update (one batched matmul per layer),
 the plain-tensor maths of ``SACLoss`` that
 :class:`~torchrl_dr.planners.actor_critic.RobustSACLoss` runs per run.
 
@@ -41,7 +41,7 @@ from tensordict import TensorDict
 
 from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic
 from torchrl_dr.planners.actor_critic import ActorCriticHistory, RobustActorCritic
-from torchrl_dr.trainers.vectorized_sac import StackedSAC
+from torchrl_dr.trainers.sac_stacked_update import StackedSAC
 
 __all__ = ["fit_actor_critics_stacked", "stack_signature"]
 

@@ -6,7 +6,7 @@ simulator** P^o it is the SAC baseline and generates the data of RFQI / FQI. Thi
 wires TorchRL's implementation to our environments (any batch-unlocked TorchRL env with
 ``observation`` / ``action`` / ``reward`` keys: ``SimulatorEnv`` or ``GPModelEnv``); it does
 not re-implement SAC. The networks are :mod:`torchrl_dr.modules.sac`'s. S runs at once (a
-vectorized sweep): :func:`torchrl_dr.trainers.sac_stacked.train_sac_stacked`, this loop around
+stacked sweep): :func:`torchrl_dr.trainers.sac_stacked.train_sac_stacked`, this loop around
 one stacked update.
 
 Checkpoints are written with :func:`torchrl_dr.checkpointing.save_atomic` and read with
@@ -166,9 +166,9 @@ def train_sac(
             ``alpha`` and ``recent_return`` (mean of the last 10 finished episodes) at
             step = environment steps.
         update_impl: ``"sacloss"`` (TorchRL's ``SACLoss`` + ``SoftUpdate``) or ``"lean"``
-            (:class:`torchrl_dr.trainers.vectorized_sac.StackedSAC` with one run: the same maths
+            (:class:`torchrl_dr.trainers.sac_stacked_update.StackedSAC` with one run: the same maths
             and the same draws of the global RNG as plain tensor code, ~1.8x the updates/s at
-            Reacher sizes, benchmarks/bench_vectorized.py; the weights are copied back into the
+            Reacher sizes, benchmarks/bench_stacked.py; the weights are copied back into the
             actor after every update block).
         device: device of the networks, the loss, the optimiser and the update batches. The env
             stays where it is: observations go to ``device`` for acting and actions come back (an
@@ -201,7 +201,7 @@ def train_sac(
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(min(buffer_size, total_steps)), batch_size=batch_size)
     lean = None
     if update_impl == "lean":
-        from torchrl_dr.trainers.vectorized_sac import StackedSAC
+        from torchrl_dr.trainers.sac_stacked_update import StackedSAC
 
         lean = StackedSAC.from_losses([loss], [torch.default_generator], gamma=gamma, tau=tau, lr=lr)
 

@@ -4,7 +4,7 @@
 ``update_impl="lean"``: S runs, each with its own env (for the behaviour policy each seed has its
 own learned model), its own replay buffer and its own random stream, collected in lock step
 (init random steps, blocks of ``frames_per_batch`` steps, ``frames_per_batch * utd_ratio``
-updates per block) with every run's update done by one batched :class:`StackedSAC` update.
+updates per block) with every run's update done by one :class:`StackedSAC` update.
 
 Random numbers. Run s builds its networks as ``train_sac`` does after ``torch.manual_seed(seeds[s])``
 (inside ``torch.random.fork_rng``: the caller's global generator is left as it was) and then
@@ -39,7 +39,7 @@ from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic, tensordict_from_plain, tensordict_to_plain
 from torchrl_dr.trainers.sac import SAC_DEFAULTS, _env_dims, build_sac_loss
-from torchrl_dr.trainers.vectorized_sac import StackedSAC
+from torchrl_dr.trainers.sac_stacked_update import StackedSAC
 
 __all__ = ["train_sac_stacked"]
 

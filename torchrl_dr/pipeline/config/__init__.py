@@ -43,8 +43,8 @@ from torchrl_dr.pipeline.config.logger import LoggerConfig
 from torchrl_dr.pipeline.config.methods import MethodConfig
 from torchrl_dr.pipeline.config.model import ModelConfig
 from torchrl_dr.pipeline.config.planner import ActorCriticConfig, CEMConfig, PlannerConfig
-from torchrl_dr.pipeline.config.root import (DEVICE_TYPES, VECTORIZABLE_KEYS, Config, register_check, validate,
-                                            validate_device, validate_vectorize)
+from torchrl_dr.pipeline.config.root import (DEVICE_TYPES, RENAMED_ROOT_KEYS, STACKABLE_KEYS, Config, register_check,
+                                            rename_old_root_keys, validate, validate_device, validate_stack)
 
 __all__ = [
     "EnvConfig",
@@ -67,14 +67,16 @@ __all__ = [
     "register_check",
     "validate",
     "validate_device",
-    "validate_vectorize",
+    "validate_stack",
+    "rename_old_root_keys",
     "validate_offline_targets",
     "perturbation_configs",
     "eval_protocol",
     "METHOD_LABELS",
     "PLANNER_LABELS",
     "ZERO_ACTION_LABEL",
-    "VECTORIZABLE_KEYS",
+    "STACKABLE_KEYS",
+    "RENAMED_ROOT_KEYS",
     "VALID_CHOICES",
     "RHO_RANGES",
     "SINGLE_SAMPLE_DIVERGENCES",
@@ -104,5 +106,5 @@ def register_configs() -> None:
         ("logger", LoggerConfig),
     ):
         cs.store(group=group, name=f"base_{group}", node=node)
-    # the default sweeper of config.yaml, ``hydra/sweeper/vectorized``, is stored by the sweeper's
+    # the default sweeper of config.yaml, ``hydra/sweeper/stacked``, is stored by the sweeper's
     # side: torchrl_dr.sweeps.register_sweeper_config (called by torchrl_dr.conf and the plugin)

@@ -39,7 +39,7 @@ class SACConfig:
         num_envs: environments stepped in parallel (a batched tensor env).
         update_impl: ``sacloss`` (TorchRL's ``SACLoss``, the default: the published rows) or
             ``lean`` (the same maths as plain tensor code, ``StackedSAC`` with one run: 1.6–2x the
-            updates/s here, and the random streams of the stacked SAC of ``vectorize=[seed]``
+            updates/s here, and the random streams of the stacked SAC of ``stack=[seed]``
             sweeps; CPU only). Left out of the SAC artefact key at ``sacloss``.
     """
 

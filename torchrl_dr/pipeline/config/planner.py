@@ -62,7 +62,7 @@ class ActorCriticConfig:
         update_impl: ``sacloss`` (each fit through TorchRL's ``SACLoss``, the default: the published
             rows) or ``lean`` (the same maths as plain tensor code,
             :func:`~torchrl_dr.planners.actor_critic_stacked.fit_actor_critics_stacked`; the
-            ``price`` rule's candidates are then trained stacked, in one batched update; CPU only).
+            ``price`` rule's candidates are then trained stacked, in one stacked update; CPU only).
             Left out of the planner's key at ``sacloss``.
         history: actor and critics also see the previous action and the last state change
             (an adaptive policy with memory; not with ``target=tv_s``). Left out of the key when off.

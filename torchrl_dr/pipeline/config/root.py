@@ -18,8 +18,8 @@ from torchrl_dr.pipeline.config.methods import validate_method
 from torchrl_dr.pipeline.config.model import ModelConfig, validate_model_choices, validate_model_sizes
 from torchrl_dr.pipeline.config.planner import validate_planners
 
-__all__ = ["Config", "validate", "register_check", "VECTORIZABLE_KEYS", "validate_vectorize", "DEVICE_TYPES",
-           "validate_device"]
+__all__ = ["Config", "validate", "register_check", "STACKABLE_KEYS", "validate_stack", "DEVICE_TYPES",
+           "validate_device", "RENAMED_ROOT_KEYS", "rename_old_root_keys"]
 
 
 @dataclass
@@ -42,12 +42,12 @@ class Config:
             artefact keys (CPU artefacts keep their hashes); another device is part of every
             stage's key (its artefacts differ numerically).
         progress: show progress bars.
-        vectorize: keys of a ``-m`` sweep whose values may be trained together in one process
-            (``vectorize=[seed]``, ``vectorize=[algo.rfqi.rho]``; allowed: :data:`VECTORIZABLE_KEYS`).
+        stack: keys of a ``-m`` sweep whose values may be trained together in one process
+            (``stack=[seed]``, ``stack=[algo.rfqi.rho]``; allowed: :data:`STACKABLE_KEYS`).
             The sweeper of ``torchrl_dr.sweeps`` groups the jobs that differ only in these keys
             into one job; its SAC stages
             (:func:`~torchrl_dr.trainers.sac_stacked.train_sac_stacked`) and its offline FQI /
-            RFQI-TV stages (:class:`~torchrl_dr.trainers.vectorized.VectorizedOfflineTrainer`)
+            RFQI-TV stages (:class:`~torchrl_dr.trainers.offline_stacked.StackedOfflineTrainer`)
             are stacked, every other stage runs per run, and each run writes its own directory. ``[]`` (default): one job
             per run. Outside a sweep it has no effect.
         env, model, collector, behavior, algo, eval, logger: the config groups.
@@ -59,7 +59,7 @@ class Config:
     num_threads: int = 0
     device: str = "cpu"
     progress: bool = True
-    vectorize: List[str] = field(default_factory=list)
+    stack: List[str] = field(default_factory=list)
     env: EnvConfig = field(default_factory=EnvConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
@@ -88,7 +88,7 @@ def validate(cfg: Any) -> None:
       :mod:`torchrl_dr.pipeline.stages.offline`, adds ``algo.loss_kwargs`` against the loss
       constructors of the enabled methods);
     * ``device`` names a device torch can use here (:func:`validate_device`);
-    * ``vectorize`` names keys of :data:`VECTORIZABLE_KEYS` only (:func:`validate_vectorize`).
+    * ``stack`` names keys of :data:`STACKABLE_KEYS` only (:func:`validate_stack`).
 
     Args:
         cfg: a composed :class:`Config` (DictConfig or dataclass instance).
@@ -101,7 +101,7 @@ def validate(cfg: Any) -> None:
     if not OmegaConf.is_config(cfg):  # a Config dataclass instance
         cfg = OmegaConf.structured(cfg)
     _validate_known_keys(cfg)
-    validate_vectorize(cfg.vectorize if "vectorize" in cfg else [])
+    validate_stack(cfg.stack if "stack" in cfg else [])
     validate_device(cfg.device if "device" in cfg else "cpu")
     _validate_choices(cfg)
     _validate_budgets(cfg)
@@ -137,17 +137,17 @@ def register_check(check: Callable[[Any], None]) -> None:
         _REGISTERED_CHECKS.append(check)
 
 
-#: keys a sweep may vectorize (``vectorize=[...]``): values that change no shape and no code
+#: keys a sweep may stack (``stack=[...]``): values that change no shape and no code
 #: path of a stage, so runs differing in them can be stacked (the offline stage's
-#: VectorizedOfflineTrainer stacks runs differing in seed, rho and gamma).
-VECTORIZABLE_KEYS: tuple = ("seed", "algo.gamma", *(f"algo.{k}.rho" for k in METHOD_LABELS))
+#: StackedOfflineTrainer stacks runs differing in seed, rho and gamma).
+STACKABLE_KEYS: tuple = ("seed", "algo.gamma", *(f"algo.{k}.rho" for k in METHOD_LABELS))
 
 
-def validate_vectorize(keys: Any) -> List[str]:
-    """Checks a ``vectorize`` list (every entry in :data:`VECTORIZABLE_KEYS`, no repeats).
+def validate_stack(keys: Any) -> List[str]:
+    """Checks a ``stack`` list (every entry in :data:`STACKABLE_KEYS`, no repeats).
 
     Args:
-        keys: the ``vectorize`` value (list of config keys).
+        keys: the ``stack`` value (list of config keys).
 
     Returns:
         The keys as a list of str.
@@ -157,13 +157,51 @@ def validate_vectorize(keys: Any) -> List[str]:
     """
     keys = [str(k) for k in (keys or [])]
     for k in keys:
-        if k not in VECTORIZABLE_KEYS:
-            raise ValueError(f"vectorize={keys}: {k!r} cannot be vectorized (it may change shapes or code paths); "
-                             f"allowed keys: {list(VECTORIZABLE_KEYS)}")
+        if k not in STACKABLE_KEYS:
+            raise ValueError(f"stack={keys}: {k!r} cannot be stacked (it may change shapes or code paths); "
+                             f"allowed keys: {list(STACKABLE_KEYS)}")
     dup = sorted({k for k in keys if keys.count(k) > 1})
     if dup:
-        raise ValueError(f"vectorize={keys} names {dup} more than once")
+        raise ValueError(f"stack={keys} names {dup} more than once")
     return keys
+
+
+#: root keys renamed since runs were first written, old name -> new name (the ``.hydra/config.yaml``
+#: of an older run holds ``vectorize: []``, the key that is now ``stack``).
+RENAMED_ROOT_KEYS: dict = {"vectorize": "stack"}
+
+
+def rename_old_root_keys(cfg: Any) -> Any:
+    """``cfg`` with the old names of :data:`RENAMED_ROOT_KEYS` replaced by the new ones.
+
+    Args:
+        cfg: a root config as a mapping or a ``DictConfig`` (e.g. an older run's config.yaml).
+
+    Returns:
+        ``cfg`` itself when it holds no old name, else a renamed copy (a dict, or a ``DictConfig``
+        for a ``DictConfig``).
+
+    Raises:
+        ValueError: ``cfg`` holds both the old and the new name of a key.
+    """
+    import copy
+
+    from omegaconf import DictConfig, open_dict
+
+    old = [k for k in RENAMED_ROOT_KEYS if k in cfg]
+    if not old:
+        return cfg
+    both = [k for k in old if RENAMED_ROOT_KEYS[k] in cfg]
+    if both:
+        raise ValueError(f"the config holds both {both} and their new names {[RENAMED_ROOT_KEYS[k] for k in both]}; "
+                         "expected only the new ones")
+    if isinstance(cfg, DictConfig):
+        out = copy.deepcopy(cfg)
+        with open_dict(out):
+            for k in old:
+                out[RENAMED_ROOT_KEYS[k]] = out.pop(k)
+        return out
+    return {RENAMED_ROOT_KEYS.get(k, k): v for k, v in cfg.items()}
 
 
 #: device types the stages can run on (torch's other backends are not supported by the pipeline).

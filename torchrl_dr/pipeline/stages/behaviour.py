@@ -2,8 +2,8 @@
 
 SAC (TorchRL ``SACLoss``, :func:`torchrl_dr.trainers.sac.train_sac`) is trained on an env: the
 learned model for the behaviour policy of MVR+RFQI / MVR+FQI, P^o for the SAC baseline (and the
-data of RFQI / FQI). A vectorized group trains the SAC stages of its runs together instead
-(:func:`torchrl_dr.pipeline.vectorize.run_stacked_sac`, the same files). CEM MPC needs no training: :func:`make_mpc_policy` plans in the env it is
+data of RFQI / FQI). A stacked group trains the SAC stages of its runs together instead
+(:func:`torchrl_dr.pipeline.stacking.run_stacked_sac`, the same files). CEM MPC needs no training: :func:`make_mpc_policy` plans in the env it is
 given.
 
 Device: SAC's networks, loss and updates run on ``device``. The learned env of the behaviour

@@ -14,11 +14,11 @@ Per algorithm:
   samples, as ``trainers.sac.train_sac``);
 * ``reference``: a plain-PyTorch (cleanrl / BCQ-author style) implementation of the same update,
   written below (separate ``nn.Linear`` layers, two critic modules, global RNG);
-* ``vectorized``: the per-run throughput with S runs stacked (``trainers.vectorized`` /
-  ``trainers.vectorized_sac``), S = 4, 8, counted as the stacking goal counts it: S × (stacked
+* ``stacked``: the per-run throughput with S runs stacked (``trainers.offline_stacked`` /
+  ``trainers.sac_stacked_update``), S = 4, 8, counted as the stacking goal counts it: S × (stacked
   steps/s), i.e. run-updates per second (8 runs cost 8 / (this / single) of one run);
   ``lean_single`` is S = 1 (the lean single-run path);
-* ``vectorized_bf16`` (reported apart, *other* maths): S = 8 with bfloat16 autocast, for FQI /
+* ``stacked_bf16`` (reported apart, *other* maths): S = 8 with bfloat16 autocast, for FQI /
   RFQI the losses' ``target_bf16`` (target candidates only), for SAC ``autocast_bf16`` (all
   matmuls of the loss, forward and backward);
 * SAC also ``compile``: ``torch.compile`` (inductor, CPU) of the lean loss, with ``--compile``.
@@ -27,7 +27,7 @@ Per algorithm:
 ``torch.vmap`` over ``torch.func.functional_call``) and the extrapolated hours of Reacher's
 paper-scale SAC (10^6 updates per run; environment steps not included).
 
-Usage: ``OMP_NUM_THREADS=1 python benchmarks/bench_vectorized.py [--rounds 3] [--min-time 2] [--compile]``.
+Usage: ``OMP_NUM_THREADS=1 python benchmarks/bench_stacked.py [--rounds 3] [--min-time 2] [--compile]``.
 Prints one JSON object ``{"fqi", "rfqi_tv", "sac", "setup"}``.
 """
 
@@ -52,11 +52,11 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
 from torchrl_dr.envs import make_simulator
-from torchrl_dr.modules import BatchedMLP
+from torchrl_dr.modules import StackedMLP
 from torchrl_dr.pipeline.stages.offline import build_loss
 from torchrl_dr.trainers import OfflineTrainer
-from torchrl_dr.trainers.vectorized import VectorizedOfflineTrainer
-from torchrl_dr.trainers.vectorized_sac import StackedSAC
+from torchrl_dr.trainers.offline_stacked import StackedOfflineTrainer
+from torchrl_dr.trainers.sac_stacked_update import StackedSAC
 
 OBS, ACT, N = 8, 2, 20000
 STACKS = (1, 4, 8)
@@ -254,8 +254,8 @@ def _offline_variants(data: TensorDict, robust: bool, rho: float, batch: int) ->
                              progress_bar=False, seed=0)
     out = {"single": trainer.step, "reference": _ref_offline(data, batch, robust, rho)}
     for S in STACKS:
-        out[f"vec{S}"] = VectorizedOfflineTrainer([loss(s) for s in range(S)], data, list(range(S)), batch_size=batch).step
-    out["vec8_bf16"] = VectorizedOfflineTrainer([loss(s, True) for s in range(8)], data, list(range(8)), batch_size=batch).step
+        out[f"vec{S}"] = StackedOfflineTrainer([loss(s) for s in range(S)], data, list(range(S)), batch_size=batch).step
+    out["vec8_bf16"] = StackedOfflineTrainer([loss(s, True) for s in range(8)], data, list(range(8)), batch_size=batch).step
     return out
 
 
@@ -319,7 +319,7 @@ def _stacking_backends(S: int = 8, batch: int = 256, rounds: int = 3, min_time: 
     """ms per forward + backward of S stacked critic MLPs (10-256-256-1): baddbmm layers vs vmap."""
     torch.manual_seed(0)
     mlps = [nn.Sequential(_lin(OBS + ACT, 256), nn.ReLU(), _lin(256, 256), nn.ReLU(), _lin(256, 1)) for _ in range(S)]
-    stacked = BatchedMLP.from_modules(mlps)
+    stacked = StackedMLP.from_modules(mlps)
     params, buffers = torch.func.stack_module_state(mlps)
     base = copy.deepcopy(mlps[0]).to("meta")
     x = torch.randn(S, batch, OBS + ACT)
@@ -345,12 +345,12 @@ def _entry(rates: dict[str, float]) -> dict[str, object]:
     vec = {str(S): round(rates[f"vec{S}"] * S, 3) for S in STACKS}  # per-run updates/s
     speedup8 = vec["8"] / single
     return {
-        "single": round(single, 3), "reference": round(ref, 3), "vectorized": {k: v for k, v in vec.items() if k != "1"},
-        "lean_single": vec["1"], "vectorized_8_speedup_vs_single": round(speedup8, 2),
-        "goal_vectorized_8_ge_3.2x": speedup8 >= 3.2,
+        "single": round(single, 3), "reference": round(ref, 3), "stacked": {k: v for k, v in vec.items() if k != "1"},
+        "lean_single": vec["1"], "stacked_8_speedup_vs_single": round(speedup8, 2),
+        "goal_stacked_8_ge_3.2x": speedup8 >= 3.2,
         "single_ge_reference": single >= ref, "lean_single_ge_reference": vec["1"] >= ref,
-        "vectorized_bf16": {"8": round(rates["vec8_bf16"] * 8, 3)},
-        "vectorized_bf16_8_speedup_vs_single": round(rates["vec8_bf16"] * 8 / single, 2),
+        "stacked_bf16": {"8": round(rates["vec8_bf16"] * 8, 3)},
+        "stacked_bf16_8_speedup_vs_single": round(rates["vec8_bf16"] * 8 / single, 2),
     }
 
 
@@ -397,7 +397,7 @@ def main() -> None:
         "torch_threads": torch.get_num_threads(), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
         "torch": torch.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "cores": os.cpu_count(), "load_avg_1min_before_after": [round(load_before, 2), round(os.getloadavg()[0], 2)],
-        "vectorized_definition": "S x stacked steps/s (run-updates per second); each stacked step advances every run by one update",
+        "stacked_definition": "S x stacked steps/s (run-updates per second); each stacked step advances every run by one update",
         "rounds": args.rounds, "min_time_s": args.min_time, "reacher_dims": [OBS, ACT], "dataset": N,
         "stacking_backends_S8_sac_critic": _stacking_backends(),
         "paper_sac_1e6_updates_hours": {

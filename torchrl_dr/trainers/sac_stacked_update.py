@@ -2,11 +2,11 @@
 
 :class:`StackedSAC` holds S independent SAC learners (actor π_φ, twin critics Q_θ1, Q_θ2, their
 Polyak targets Q_θ̄1, Q_θ̄2, temperature α = exp(log α)) with their parameters stacked along a run
-dimension (:mod:`torchrl_dr.modules.batched`), and does one gradient update of all of them per
+dimension (:mod:`torchrl_dr.modules.stacked`), and does one gradient update of all of them per
 call with one batched matmul per layer. It is also the *lean* single-run path (S = 1): the same
 maths as the update :func:`torchrl_dr.trainers.sac.train_sac` does through ``SACLoss`` (v2, twin
 critics, learned α, ``loss_function="l2"``, TD(0) target, target entropy -d_a), without the
-tensordict / functional-parameter machinery (benchmarks/bench_vectorized.py measures both).
+tensordict / functional-parameter machinery (benchmarks/bench_stacked.py measures both).
 
 One update on minibatches (s, a, r, s', term) of every run:
 
@@ -20,7 +20,7 @@ One update on minibatches (s, a, r, s', term) of every run:
 log π is TorchRL's ``TanhNormal`` log-density (Normal log-density of u minus the tanh and box
 Jacobians), σ = softplus(x + softplus⁻¹(1 - 0.01)) + 0.01 clamped at 1e-4 (``NormalParamExtractor``
 with ``"biased_softplus_1.0"``). ε₁, ε₂ are drawn from each run's own generator, in that order.
-tests/test_vectorized_sac.py checks one update against ``SACLoss`` on the same parameters, batch
+tests/test_sac_stacked_update.py checks one update against ``SACLoss`` on the same parameters, batch
 and noise.
 """
 
@@ -37,7 +37,7 @@ from torch import Tensor, nn
 from torchrl.modules.distributions.utils import safetanh_noeps
 from torchrl.objectives import SACLoss
 
-from torchrl_dr.modules.batched import BatchedMLP, linears_of, stack_linears
+from torchrl_dr.modules.stacked import StackedMLP, linears_of, stack_linears
 from torchrl_dr.trainers.offline import make_adam
 
 __all__ = ["StackedSAC"]
@@ -165,15 +165,15 @@ class StackedSAC(nn.Module):
             networks see); shared by all runs. None: the networks see the raw state.
         autocast_bf16: evaluate the losses (forward and backward matmuls) under bfloat16 autocast;
             parameters, Adam and the targets stay float32. About 1.9x the updates/s with S = 8 on
-            CPUs with AMX (benchmarks/bench_vectorized.py), at bfloat16 precision of the
+            CPUs with AMX (benchmarks/bench_stacked.py), at bfloat16 precision of the
             activations (~1e-2 relative on the losses): *not* the float32 maths of ``SACLoss``,
             off by default.
     """
 
     def __init__(
         self,
-        actor: BatchedMLP,
-        critic: BatchedMLP,
+        actor: StackedMLP,
+        critic: StackedMLP,
         target_critic: Sequence[Tensor],
         log_alpha: Tensor,
         action_low: Tensor,
@@ -248,7 +248,7 @@ class StackedSAC(nn.Module):
             for i in range(2):
                 critics.append(_layers_of(loss.qvalue_network_params[i], loss.qvalue_network))
                 targets.append(_layers_of(loss.target_qvalue_network_params[i], loss.qvalue_network))
-        stack = lambda per: BatchedMLP([stack_linears([p[i] for p in per]) for i in range(len(per[0]))])  # noqa: E731
+        stack = lambda per: StackedMLP([stack_linears([p[i] for p in per]) for i in range(len(per[0]))])  # noqa: E731
         kw = dict(kwargs)
         dist_kwargs = losses[0].actor_network.module[-1].distribution_kwargs
         kw.setdefault("target_entropy", float(losses[0].target_entropy))

@@ -4,7 +4,7 @@ S runs that differ only in seeds or hyperparameters that do not change shapes (r
 hold their parameters stacked along a leading run dimension; an input [S, B, in] passes through
 every run's own weights with one ``torch.baddbmm`` per layer. Gradients of run s only reach run
 s's slice, and Adam / Polyak updates are elementwise, so S stacked runs do the arithmetic of S
-separate runs (benchmarks/bench_vectorized.py measures this against ``torch.vmap`` over
+separate runs (benchmarks/bench_stacked.py measures this against ``torch.vmap`` over
 ``torch.func.functional_call``, the tensordict-functional alternative).
 
 The layers are built from the project's own per-run modules (``nn.Linear``, the
@@ -20,10 +20,10 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-__all__ = ["BatchedLinear", "BatchedMLP", "stack_linears", "linears_of"]
+__all__ = ["StackedLinear", "StackedMLP", "stack_linears", "linears_of"]
 
 
-class BatchedLinear(nn.Module):
+class StackedLinear(nn.Module):
     """S independent affine maps: ``x [S, B, in] -> x @ W_s + b_s`` [S, B, out].
 
     Args:
@@ -57,8 +57,8 @@ def linears_of(module: nn.Module) -> list[nn.Module]:
         hasattr(m, "weight") and hasattr(m, "bias") and getattr(m, "weight").ndim == 3)]
 
 
-def stack_linears(layers: Sequence[nn.Module]) -> BatchedLinear:
-    """One :class:`BatchedLinear` from per-run layers of equal shape.
+def stack_linears(layers: Sequence[nn.Module]) -> StackedLinear:
+    """One :class:`StackedLinear` from per-run layers of equal shape.
 
     An ``nn.Linear`` (or any layer with ``weight`` [out, in] and ``bias`` [out]) contributes one map; an ensemble layer with ``weight`` [n, in, out] and
     ``bias`` [n, 1, out] (e.g. :class:`~torchrl_dr.modules.bcq.TwinCritic`'s heads) contributes
@@ -84,24 +84,24 @@ def stack_linears(layers: Sequence[nn.Module]) -> BatchedLinear:
             raise ValueError(f"cannot stack a {type(layer).__name__}: expected nn.Linear or an ensemble layer")
     if len({tuple(w.shape[1:]) for w in ws}) != 1:
         raise ValueError(f"layers differ in shape across runs: {sorted({tuple(w.shape[1:]) for w in ws})}")
-    return BatchedLinear(torch.cat(ws), torch.cat(bs))
+    return StackedLinear(torch.cat(ws), torch.cat(bs))
 
 
-class BatchedMLP(nn.Module):
+class StackedMLP(nn.Module):
     """S stacked ReLU MLPs (no output activation), ``[S, B, in] -> [S, B, out]``.
 
     Args:
         layers: the stacked affine layers in forward order.
     """
 
-    def __init__(self, layers: Sequence[BatchedLinear]) -> None:
+    def __init__(self, layers: Sequence[StackedLinear]) -> None:
         super().__init__()
         if not layers:
-            raise ValueError("a BatchedMLP needs at least one layer")
+            raise ValueError("a StackedMLP needs at least one layer")
         self.layers = nn.ModuleList(layers)
 
     @classmethod
-    def from_modules(cls, modules: Sequence[nn.Module]) -> "BatchedMLP":
+    def from_modules(cls, modules: Sequence[nn.Module]) -> "StackedMLP":
         """Stacks per-run ReLU MLPs of identical architecture (their affine layers, in order).
 
         Args:

@@ -1,7 +1,7 @@
-"""Vectorized hydra sweeps (``-m seed=0,1 vectorize=[seed]``) against the plain multirun.
+"""Stacked hydra sweeps (``-m seed=0,1 stack=[seed]``) against the plain multirun.
 
 The same tiny sweep (2 seeds; FQI, RFQI, MVR+FQI, MVR+RFQI, MVR+FVI by the actor-critic route) runs twice through ``python -m torchrl_dr.run -m``:
-plainly (one job per seed) and with ``vectorize=[seed]`` (one job; both SAC stages stacked
+plainly (one job per seed) and with ``stack=[seed]`` (one job; both SAC stages stacked
 (``train_sac_stacked``); FQI, RFQI with its default ``tv_floor=state_sample`` and MVR+FQI stacked;
 smoke's K-sample KL MVR+RFQI is not stackable: it falls back to its per-run stage; MVR+FVI's
 actor-critic stacked by ``fit_planners_stacked``).
@@ -31,6 +31,7 @@ from hydra import compose, initialize_config_dir
 from torchrl_dr.checkpointing import load_tensors
 from torchrl_dr.config import Config, register_configs, validate
 from torchrl_dr.pipeline.runner import as_config, run_group
+from torchrl_dr.pipeline.timing import GROUP_FIELD
 
 ROOT = Path(__file__).resolve().parent.parent
 register_configs()
@@ -94,20 +95,20 @@ def sweeps(tmp_path_factory):
     root = tmp_path_factory.mktemp("vsweep")
     plain = _sweep(root / "plain")
     assert plain.returncode == 0, plain.stdout[-3000:] + plain.stderr[-3000:]
-    vec = _sweep(root / "vec", "vectorize=[seed]")
+    vec = _sweep(root / "vec", "stack=[seed]")
     assert vec.returncode == 0, vec.stdout[-3000:] + vec.stderr[-3000:]
     return root / "plain", root / "vec", vec.stdout + vec.stderr
 
 
 @pytest.mark.timeout(600)
-def test_vectorized_sweep_writes_the_files_and_rows_of_the_plain_multirun(sweeps) -> None:
+def test_stacked_sweep_writes_the_files_and_rows_of_the_plain_multirun(sweeps) -> None:
     plain, vec, out = sweeps
     assert _files(plain) == _files(vec)  # results.csv, report.md, timings.json, config.yaml, .hydra/, run.log
     # both SAC stages; FQI, RFQI (state-sample floor) and MVR+FQI; MVR+FVI's actor-critic
     assert out.count("2 runs stacked") == 6
-    assert "[vectorize] planner_mvr_fvi: 2 runs stacked (actor-critic), 24 updates each" in out
-    assert "[vectorize] behavior_model: 2 runs stacked (SAC), 100 updates each" in out
-    assert "[vectorize] baseline_true: 2 runs stacked (SAC), 100 updates each" in out
+    assert "[stack] planner_mvr_fvi: 2 runs stacked (actor-critic), 24 updates each" in out
+    assert "[stack] behavior_model: 2 runs stacked (SAC), 100 updates each" in out
+    assert "[stack] baseline_true: 2 runs stacked (SAC), 100 updates each" in out
     assert "offline_mvr_rfqi: not stacked, runs per run as usual: k_samples=4" in out
     for seed in (0, 1):
         a, b = _job(plain, seed), _job(vec, seed)
@@ -123,8 +124,9 @@ def test_vectorized_sweep_writes_the_files_and_rows_of_the_plain_multirun(sweeps
             else:
                 assert abs(ret_a - ret_b) <= RETURN_RTOL * abs(ret_a), (ra, rb)
         timings = json.loads((b / "timings.json").read_text())
-        assert timings["vectorized_group"] == {"run": seed, "runs": 2}
-        assert set(json.loads((a / "timings.json").read_text())) | {"vectorized_group"} == set(timings)
+        assert GROUP_FIELD == "vectorized_group"  # the field's name in the timings.json files written so far
+        assert timings[GROUP_FIELD] == {"run": seed, "runs": 2}
+        assert set(json.loads((a / "timings.json").read_text())) | {GROUP_FIELD} == set(timings)
 
 
 @pytest.mark.timeout(600)
@@ -253,10 +255,10 @@ def test_killed_stacked_sac_resumes_from_its_checkpoint(sweeps, tmp_path: Path) 
 
 
 @pytest.mark.timeout(600)
-def test_rerun_of_a_vectorized_sweep_skips_every_stage(sweeps) -> None:
+def test_rerun_of_a_stacked_sweep_skips_every_stage(sweeps) -> None:
     _, vec, _ = sweeps
     before = {s: (_job(vec, s) / "results.csv").read_bytes() for s in (0, 1)}
-    again = _sweep(vec, "vectorize=[seed]")
+    again = _sweep(vec, "stack=[seed]")
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "[run ]" not in again.stdout
     for s in (0, 1):
@@ -264,23 +266,23 @@ def test_rerun_of_a_vectorized_sweep_skips_every_stage(sweeps) -> None:
         assert all(e["skipped"] for e in json.loads((_job(vec, s) / "timings.json").read_text())["stages"])
 
 
-def test_invalid_vectorize_entry_fails_before_any_work(tmp_path: Path) -> None:
+def test_invalid_stack_entry_fails_before_any_work(tmp_path: Path) -> None:
     cfg = as_config(Config())
-    cfg.vectorize = ["algo.fqi.steps"]
-    with pytest.raises(ValueError, match=r"'algo.fqi.steps' cannot be vectorized.*allowed keys: \['seed'"):
+    cfg.stack = ["algo.fqi.steps"]
+    with pytest.raises(ValueError, match=r"'algo.fqi.steps' cannot be stacked.*allowed keys: \['seed'"):
         validate(cfg)
-    cfg.vectorize = ["seed", "seed"]
+    cfg.stack = ["seed", "seed"]
     with pytest.raises(ValueError, match="more than once"):
         validate(cfg)
-    proc = _sweep(tmp_path / "bad", "vectorize=[algo.fqi.steps]")
+    proc = _sweep(tmp_path / "bad", "stack=[algo.fqi.steps]")
     assert proc.returncode != 0
-    assert "'algo.fqi.steps' cannot be vectorized" in proc.stderr + proc.stdout
+    assert "'algo.fqi.steps' cannot be stacked" in proc.stderr + proc.stdout
     assert not any((tmp_path / "bad").rglob("results.csv"))
     assert not any((tmp_path / "bad").rglob("artefacts"))
 
 
 def test_radius_group_stacks_rfqi_and_trains_a_shared_fqi_once(tmp_path: Path) -> None:
-    """A radius sweep (``vectorize=[algo.rfqi.rho]``) with one artefact_dir: RFQI-TV (batch floor) is
+    """A radius sweep (``stack=[algo.rfqi.rho]``) with one artefact_dir: RFQI-TV (batch floor) is
     stacked over rho, FQI (the same in both runs) trained once; the upstream stages are shared."""
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfgs = [compose(config_name="config", overrides=TINY + [
@@ -288,10 +290,10 @@ def test_radius_group_stacks_rfqi_and_trains_a_shared_fqi_once(tmp_path: Path) -
             f"artefact_dir={tmp_path / 'shared'}"]) for rho in (0.3, 0.6)]
     lines: list[str] = []
     summaries = run_group(cfgs, [tmp_path / "rho0.3", tmp_path / "rho0.6"], log=lines.append)
-    assert "[vectorize] offline_rfqi: 2 runs stacked, 20 updates each" in "\n".join(lines)
-    assert "[vectorize] offline_fqi: 1 runs stacked, 20 updates each" in "\n".join(lines)
+    assert "[stack] offline_rfqi: 2 runs stacked, 20 updates each" in "\n".join(lines)
+    assert "[stack] offline_fqi: 1 runs stacked, 20 updates each" in "\n".join(lines)
     # both runs need the same SAC (one seed): nothing to stack, the per-run stage trains it once
-    assert "[vectorize] baseline_true: not stacked, runs per run as usual: the 2 runs share one key" in "\n".join(lines)
+    assert "[stack] baseline_true: not stacked, runs per run as usual: the 2 runs share one key" in "\n".join(lines)
     sac = [[e for e in s["stages"] if e["stage"] == "baseline_true"][0] for s in summaries]
     assert sac[0]["artefact"] == sac[1]["artefact"] and [e["skipped"] for e in sac] == [False, True]
     fqi = [[e for e in s["stages"] if e["stage"] == "offline_fqi"][0] for s in summaries]
@@ -306,7 +308,7 @@ def test_radius_group_stacks_rfqi_and_trains_a_shared_fqi_once(tmp_path: Path) -
 def test_sac_stages_that_cannot_be_stacked_fall_back_per_run_and_say_why() -> None:
     from torchrl_dr.config import SACConfig
     from torchrl_dr.pipeline.stages import SACStageConfig
-    from torchrl_dr.pipeline.vectorize import SACRequest, run_stacked_sac, sac_stack_blocker
+    from torchrl_dr.pipeline.stacking import SACRequest, run_stacked_sac, sac_stack_blocker
 
     def never() -> None:
         raise AssertionError("a blocked stage must not be built here")
@@ -321,5 +323,25 @@ def test_sac_stages_that_cannot_be_stacked_fall_back_per_run_and_say_why() -> No
     lines: list[str] = []
     done = run_stacked_sac([[request(0, backend="wandb")], [request(1)]], lines.append)
     assert done == [{}, {}]  # the runner runs both per run
-    assert lines == ["[vectorize] baseline_true: not stacked, runs per run as usual: logger.backend=wandb "
+    assert lines == ["[stack] baseline_true: not stacked, runs per run as usual: logger.backend=wandb "
                      "(the stacked SAC writes CSV logs only)"]
+
+
+def test_an_older_runs_config_with_vectorize_reads_as_stack() -> None:
+    """The root key ``stack`` was named ``vectorize``: an older run's ``.hydra/config.yaml`` holds
+    ``vectorize: []``; read back, it is the config with ``stack``."""
+    from omegaconf import OmegaConf
+
+    from torchrl_dr.config import rename_old_root_keys
+
+    old = OmegaConf.to_container(OmegaConf.structured(Config(seed=3)))
+    old["vectorize"] = old.pop("stack")
+    cfg = as_config(old)
+    assert list(cfg.stack) == [] and "vectorize" not in cfg and cfg.seed == 3
+    assert list(as_config({"vectorize": ["seed"]}).stack) == ["seed"]
+    loaded = rename_old_root_keys(OmegaConf.create({"seed": 1, "vectorize": ["seed"]}))
+    assert OmegaConf.to_container(loaded) == {"seed": 1, "stack": ["seed"]}
+    fresh = {"stack": ["seed"]}
+    assert rename_old_root_keys(fresh) is fresh
+    with pytest.raises(ValueError, match=r"both \['vectorize'\] and their new names \['stack'\]"):
+        rename_old_root_keys({"vectorize": [], "stack": []})

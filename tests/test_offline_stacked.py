@@ -1,4 +1,4 @@
-"""Stacked training of S runs: batched layers, VectorizedOfflineTrainer == S sequential OfflineTrainer runs."""
+"""Stacked training of S runs: batched layers, StackedOfflineTrainer == S sequential OfflineTrainer runs."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from torchrl_dr.modules import BatchedMLP, stack_linears
+from torchrl_dr.modules import StackedMLP, stack_linears
 from torchrl_dr.modules import ActionVAE, DualNetwork, PerturbationActor, TwinCritic
 from torchrl_dr.objectives import FQILoss, RFQILoss
 from torchrl_dr.trainers import OfflineTrainer, memmap_replay_buffer
-from torchrl_dr.trainers.vectorized import VectorizedOfflineTrainer
+from torchrl_dr.trainers.offline_stacked import StackedOfflineTrainer
 
 
 def _data(n: int, seed: int = 0) -> TensorDict:
@@ -49,17 +49,17 @@ def _loss(robust: bool, seed: int, rho: float = 0.3, gamma: float = 0.99):
 def test_batched_mlp_equals_each_runs_mlp() -> None:
     torch.manual_seed(0)
     mlps = [nn.Sequential(nn.Linear(5, 7), nn.ReLU(), nn.Linear(7, 3)) for _ in range(4)]
-    stacked = BatchedMLP.from_modules(mlps)
+    stacked = StackedMLP.from_modules(mlps)
     x = torch.randn(4, 6, 5)
     out = stacked(x)
     for s, m in enumerate(mlps):
         assert torch.allclose(out[s], m(x[s]), atol=1e-6)
     # ensemble layers contribute their heads as consecutive maps
     critics = [TwinCritic(2, 1, hidden=(8,)) for _ in range(3)]
-    sc = BatchedMLP.from_modules(critics)
+    sc = StackedMLP.from_modules(critics)
     assert sc.num_runs == 6
     with pytest.raises(ValueError, match="different depths"):
-        BatchedMLP.from_modules([mlps[0], nn.Sequential(nn.Linear(5, 3))])
+        StackedMLP.from_modules([mlps[0], nn.Sequential(nn.Linear(5, 3))])
     with pytest.raises(ValueError, match="differ in shape"):
         stack_linears([nn.Linear(5, 3), nn.Linear(4, 3)])
 
@@ -87,7 +87,7 @@ def test_stacked_runs_follow_sequential_runs(tmp_path: Path, robust: bool) -> No
     losses = [_loss(robust, s, rho) for s, rho in zip(seeds, rhos)]
     fresh = [copy.deepcopy(l) for l in losses]
     seq_q = _sequential_q(tmp_path, losses, seeds, [data] * len(seeds), updates, batch_size=32, lr=1e-3, tau=0.005)
-    vec = VectorizedOfflineTrainer(fresh, data, seeds, batch_size=32, lr=1e-3, tau=0.005)
+    vec = StackedOfflineTrainer(fresh, data, seeds, batch_size=32, lr=1e-3, tau=0.005)
     out = vec.train(updates)
     assert out.batch_size == torch.Size([4]) and vec.updates == updates
     assert torch.allclose(out["loss_qvalue"], torch.tensor(seq_q), rtol=1e-4, atol=1e-6)
@@ -110,12 +110,12 @@ def test_same_seeds_same_results_and_write_back_without_training_is_identity() -
     data = _data(300)
     outs = []
     for _ in range(2):
-        vec = VectorizedOfflineTrainer([_loss(True, s) for s in (5, 6)], data, [5, 6], batch_size=16)
+        vec = StackedOfflineTrainer([_loss(True, s) for s in (5, 6)], data, [5, 6], batch_size=16)
         outs.append(vec.train(5))
     assert all(torch.equal(outs[0][k], outs[1][k]) for k in outs[0].keys())
     losses = [_loss(False, s) for s in (1, 2)]
     before = [copy.deepcopy(l.state_dict()) for l in losses]
-    VectorizedOfflineTrainer(losses, data, [1, 2]).write_back()
+    StackedOfflineTrainer(losses, data, [1, 2]).write_back()
     for b, l in zip(before, losses):
         after = l.state_dict()
         assert all(torch.equal(v, after[k]) for k, v in b.items() if isinstance(v, torch.Tensor))
@@ -124,7 +124,7 @@ def test_same_seeds_same_results_and_write_back_without_training_is_identity() -
 def test_per_run_logs_have_the_offline_trainer_layout(tmp_path: Path) -> None:
     data = _data(200)
     dirs = [tmp_path / "a", tmp_path / "b"]
-    vec = VectorizedOfflineTrainer([_loss(False, s) for s in (0, 1)], data, [0, 1], batch_size=16,
+    vec = StackedOfflineTrainer([_loss(False, s) for s in (0, 1)], data, [0, 1], batch_size=16,
                                    log_dirs=dirs, exp_name="train", log_every=2)
     vec.train(4)
     for d in dirs:
@@ -138,31 +138,31 @@ def test_per_run_logs_have_the_offline_trainer_layout(tmp_path: Path) -> None:
 def test_bad_runs_and_data_raise() -> None:
     data = _data(100)
     with pytest.raises(ValueError, match="all runs must use"):
-        VectorizedOfflineTrainer([_loss(False, 0), _loss(True, 1)], data, [0, 1])
+        StackedOfflineTrainer([_loss(False, 0), _loss(True, 1)], data, [0, 1])
     with pytest.raises(ValueError, match="one seed per run"):
-        VectorizedOfflineTrainer([_loss(False, 0), _loss(False, 1)], data, [0])
+        StackedOfflineTrainer([_loss(False, 0), _loss(False, 1)], data, [0])
     other = _loss(False, 1)
     other.lmbda = 0.5
     with pytest.raises(ValueError, match="share lmbda"):
-        VectorizedOfflineTrainer([_loss(False, 0), other], data, [0, 1])
+        StackedOfflineTrainer([_loss(False, 0), other], data, [0, 1])
     other = _loss(False, 1)
     other.actor_network.phi = 0.2
     with pytest.raises(ValueError, match="share phi"):
-        VectorizedOfflineTrainer([_loss(False, 0), other], data, [0, 1])
+        StackedOfflineTrainer([_loss(False, 0), other], data, [0, 1])
     custom = _loss(False, 0)
     custom.vae_network = nn.Sequential(custom.vae_network)
     with pytest.raises(ValueError, match="default ActionVAE"):
-        VectorizedOfflineTrainer([custom], data, [0])
+        StackedOfflineTrainer([custom], data, [0])
     bad = data.clone()
     bad["observation"][3, 0] = float("nan")
     with pytest.raises(ValueError, match="NaN or inf"):
-        VectorizedOfflineTrainer([_loss(False, 0)], bad, [0])
+        StackedOfflineTrainer([_loss(False, 0)], bad, [0])
     bad = data.clone()
     bad["next", "reward"][0] = 5.0
     with pytest.raises(ValueError, match="outside reward_bounds"):
-        VectorizedOfflineTrainer([_loss(False, 0)], bad, [0])
+        StackedOfflineTrainer([_loss(False, 0)], bad, [0])
     with pytest.raises(ValueError, match="sample_mode='single'"):
-        VectorizedOfflineTrainer([RFQILoss(3, 1, divergence="kl", rho=0.3, sample_mode="k_samples",
+        StackedOfflineTrainer([RFQILoss(3, 1, divergence="kl", rho=0.3, sample_mode="k_samples",
                                            action_bounds=([-2.0], [2.0]), reward_bounds=(-16.0, 0.0))], data, [0])
 
 
@@ -172,14 +172,14 @@ def test_per_run_datasets_follow_sequential_runs_on_their_own_data(tmp_path: Pat
     losses = [_loss(True, s) for s in seeds]
     fresh = [copy.deepcopy(l) for l in losses]
     seq = _sequential_q(tmp_path, losses, seeds, datasets, updates, batch_size=16)
-    vec = VectorizedOfflineTrainer(fresh, datasets, seeds, batch_size=16)
+    vec = StackedOfflineTrainer(fresh, datasets, seeds, batch_size=16)
     out = vec.train(updates)
     assert torch.allclose(out["loss_qvalue"], torch.tensor(seq), rtol=1e-4, atol=1e-6)
     # the one shared dataset instead gives other numbers
-    other = VectorizedOfflineTrainer([_loss(True, s) for s in seeds], datasets[0], seeds, batch_size=16).train(updates)
+    other = StackedOfflineTrainer([_loss(True, s) for s in seeds], datasets[0], seeds, batch_size=16).train(updates)
     assert not torch.allclose(other["loss_qvalue"][1], out["loss_qvalue"][1], rtol=1e-3)
     with pytest.raises(ValueError, match="one dataset for all runs or one per run"):
-        VectorizedOfflineTrainer([_loss(True, s) for s in seeds], datasets + datasets[:1], seeds)
+        StackedOfflineTrainer([_loss(True, s) for s in seeds], datasets + datasets[:1], seeds)
 
 
 def _pendulum_data(n: int, seed: int = 0) -> TensorDict:
@@ -218,7 +218,7 @@ def test_pipeline_losses_with_angle_features_and_hard_targets_follow_sequential_
     assert seq[0].angle_dims == (0,)
     seq_q = _sequential_q(tmp_path, seq, seeds, [data] * len(seeds), updates, batch_size=16, lr=1e-3, tau=None,
                           target_update="hard", target_update_period=period)
-    vec = VectorizedOfflineTrainer(fresh, data, seeds, batch_size=16, lr=1e-3, target_update="hard",
+    vec = StackedOfflineTrainer(fresh, data, seeds, batch_size=16, lr=1e-3, target_update="hard",
                                    target_update_period=period)
     out = vec.train(updates)
     assert torch.allclose(out["loss_qvalue"], torch.tensor(seq_q), rtol=1e-4, atol=1e-6)
@@ -261,7 +261,7 @@ def test_state_sample_floor_follows_sequential_runs(tmp_path: Path, tv_target: s
         trainer = OfflineTrainer(loss, rb, total_updates=updates, progress_bar=False, seed=s, batch_size=16)
         run = [trainer.step() for _ in range(updates)]
         floors.append(torch.stack([o["tv_floor_value"] for o in run]))
-    vec = VectorizedOfflineTrainer(fresh, data, seeds, batch_size=16)
+    vec = StackedOfflineTrainer(fresh, data, seeds, batch_size=16)
     vec_floors = torch.stack([vec.step()["tv_floor_value"] for _ in range(updates)], 1)  # [S, updates]
     assert torch.allclose(vec_floors, torch.stack(floors), rtol=1e-4, atol=1e-5)
     if clip:  # the fresh critics sit below 0 on most of the box: the projection holds m at 0
@@ -288,12 +288,12 @@ def test_state_sample_floor_runs_must_share_the_floor_settings() -> None:
 
     data = _data(50)
     with pytest.raises(ValueError, match="floor_every"):
-        VectorizedOfflineTrainer([loss(0, floor_every=4), loss(1, floor_every=5)], data, [0, 1])
+        StackedOfflineTrainer([loss(0, floor_every=4), loss(1, floor_every=5)], data, [0, 1])
     with pytest.raises(ValueError, match="floor_quantile"):
-        VectorizedOfflineTrainer([loss(0), loss(1, floor_quantile=0.2)], data, [0, 1])
+        StackedOfflineTrainer([loss(0), loss(1, floor_quantile=0.2)], data, [0, 1])
     with pytest.raises(ValueError, match="floor sample size"):
-        VectorizedOfflineTrainer([loss(0, floor_states=32), loss(1, floor_states=16)], data, [0, 1])
+        StackedOfflineTrainer([loss(0, floor_states=32), loss(1, floor_states=16)], data, [0, 1])
     started = loss(1)
     started.refresh_floor()
     with pytest.raises(ValueError, match="same floor schedule"):
-        VectorizedOfflineTrainer([loss(0), started], data, [0, 1])
+        StackedOfflineTrainer([loss(0), started], data, [0, 1])

@@ -1,20 +1,20 @@
-"""Stacked SAC, offline and planner stages of a vectorized group of runs (``vectorize=[seed]`` sweeps).
+"""Stacked SAC, offline and planner stages of a stacked group of runs (``stack=[seed]`` sweeps).
 
 A group is S runs of the pipeline that differ only in keys of
-:data:`torchrl_dr.config.VECTORIZABLE_KEYS` (seed, ``algo.gamma``, ``algo.<method>.rho``).
+:data:`torchrl_dr.config.STACKABLE_KEYS` (seed, ``algo.gamma``, ``algo.<method>.rho``).
 :func:`torchrl_dr.pipeline.runner.run_group` runs every stage of every run as a separate run
 would, except the SAC stages and the offline FQI / RFQI stages that can be stacked: those are
 trained here, for all runs of the group at once, by
 :func:`~torchrl_dr.trainers.sac_stacked.train_sac_stacked` (:func:`run_stacked_sac`) and
-:class:`~torchrl_dr.trainers.vectorized.VectorizedOfflineTrainer` (:func:`run_stacked_offline`).
+:class:`~torchrl_dr.trainers.offline_stacked.StackedOfflineTrainer` (:func:`run_stacked_offline`).
 
 SAC (``behavior_model``: SAC on each run's learned model; ``baseline_true``: SAC on P^o). What
 can be stacked (:func:`sac_stack_blocker`): the runs of a stage on the CPU with the ``csv`` (or
 ``none``) logger; runs whose keys differ in more than the seed and the upstream model are
 stacked in separate trainings, and a group whose runs all share one key (a radius sweep) trains
 that SAC per run as usual. Run s of a stacked SAC draws the random numbers of a sequential run
-with its seed, but its updates are :class:`~torchrl_dr.trainers.vectorized_sac.StackedSAC`'s
-batched maths, not ``SACLoss``: it matches the sequential run in distribution (and, on short
+with its seed, but its updates are :class:`~torchrl_dr.trainers.sac_stacked_update.StackedSAC`'s
+stacked maths, not ``SACLoss``: it matches the sequential run in distribution (and, on short
 trainings, to float rounding), not bit for bit. Its artefact is stored under
 :func:`stacked_key` with the per-run stage's files (``actor.pt``, ``logs/train/scalars/*.csv``)
 and meta plus ``stacked: {"runs": S, "update_s": ...}``; every artefact downstream (datasets,
@@ -34,7 +34,7 @@ about 1e-5 on the weights after a few updates). So a stacked artefact is not the
 sequential run would have written, and it is stored under its own content key: the sequential
 key plus ``"stacked": true`` (:func:`stacked_key`). A later sequential run therefore recomputes
 its offline stages instead of reusing numerically different weights, and a rerun of the same
-vectorized sweep skips them (resume). The files of a stacked artefact are those of a sequential
+stacked sweep skips them (resume). The files of a stacked artefact are those of a sequential
 one (``loss.pt``, ``method.json``, ``logs/train/scalars/*.csv``), so loading, evaluation and the
 report are unchanged; ``meta.json`` also holds ``stacked: {"runs": S, "update_s": ...}``. A
 stacked training is not checkpointed: a run killed during it restarts that training (every
@@ -100,7 +100,7 @@ class OfflineRequest:
 
 
 def offline_stack_blocker(req: OfflineRequest) -> str | None:
-    """Why ``req``'s stage cannot be trained by VectorizedOfflineTrainer (None: it can)."""
+    """Why ``req``'s stage cannot be trained by StackedOfflineTrainer (None: it can)."""
     m, algo = req.config.method, req.config.algo
     if torch.device(req.config.device).type != "cpu":
         return f"device={req.config.device} (the stacked trainer runs on the CPU)"
@@ -120,7 +120,7 @@ def offline_stack_blocker(req: OfflineRequest) -> str | None:
 
 
 def _signature(req: OfflineRequest) -> str:
-    """What runs stacked together must share: every setting but the vectorizable ones."""
+    """What runs stacked together must share: every setting but the stackable ones."""
     method = {k: v for k, v in as_record(req.config.method).items() if k != "rho"}
     algo = {k: v for k, v in algo_record(req.config.algo).items() if k != "gamma"}
     return json.dumps([req.name, method, algo, as_record(req.config.env)], sort_keys=True, default=str)
@@ -134,7 +134,7 @@ def _finished(store: ArtefactStore, stage: str, key: Mapping[str, Any]) -> bool:
 def _train(reqs: Sequence[OfflineRequest], scratch: Path, log: Callable[[str], None]) -> list[dict[str, Any]]:
     """Trains the runs of ``reqs`` stacked; returns per run its state dict, final metrics and log dir."""
     from torchrl_dr.data import load_dataset
-    from torchrl_dr.trainers.vectorized import VectorizedOfflineTrainer
+    from torchrl_dr.trainers.offline_stacked import StackedOfflineTrainer
 
     first = reqs[0].config
     losses, data = [], {}
@@ -149,7 +149,7 @@ def _train(reqs: Sequence[OfflineRequest], scratch: Path, log: Callable[[str], N
     datasets = [data[r.dataset.key_hash] for r in reqs]
     shared = len(data) == 1
     log_dirs = [scratch / f"run{i}" / "logs" for i in range(len(reqs))] if reqs[0].logger_backend == "csv" else None
-    vec = VectorizedOfflineTrainer(
+    vec = StackedOfflineTrainer(
         losses, datasets[0] if shared else datasets, [r.config.seed for r in reqs],
         batch_size=first.method.batch_size, lr=first.algo.lr, tau=first.algo.tau,
         target_update=first.algo.target_update, target_update_period=first.algo.target_update_period,
@@ -165,7 +165,7 @@ def _train(reqs: Sequence[OfflineRequest], scratch: Path, log: Callable[[str], N
         final = {k: float(v) for k, v in out[i].items()} if out is not None else {}
         results.append({"state": loss.state_dict(), "final": final, "updates": vec.updates, "update_s": update_s,
                         "runs": len(reqs), "logs": log_dirs[i] if log_dirs is not None else None})
-    log(f"[vectorize] offline_{reqs[0].name}: {len(reqs)} runs stacked, {vec.updates} updates each, "
+    log(f"[stack] offline_{reqs[0].name}: {len(reqs)} runs stacked, {vec.updates} updates each, "
         f"{update_s:.1f} s ({update_s / len(reqs):.2f} s per run)")
     return results
 
@@ -194,7 +194,7 @@ def _stackable_groups(requests: Sequence[Sequence[Any]], stage_of: Callable[[Any
     """The requests of all runs, by stage, split into the groups that can be trained stacked.
 
     A stage with a blocker in any run is left out (logged: it runs per run); the runs of a stage
-    are grouped by ``signature`` (everything but the vectorizable keys must agree within a group).
+    are grouped by ``signature`` (everything but the stackable keys must agree within a group).
 
     Returns:
         ``(stage, [(run index, request), ...])`` per stacked training, in the order of the stages.
@@ -207,13 +207,13 @@ def _stackable_groups(requests: Sequence[Sequence[Any]], stage_of: Callable[[Any
     for stage, members in by_stage.items():
         blockers = {blocker(r) for _, r in members} - {None}
         if blockers:
-            log(f"[vectorize] {stage}: not stacked, runs per run as usual: {'; '.join(sorted(blockers))}")
+            log(f"[stack] {stage}: not stacked, runs per run as usual: {'; '.join(sorted(blockers))}")
             continue
         groups: dict[str, list[tuple[int, Any]]] = {}
         for i, r in members:
             groups.setdefault(signature(r), []).append((i, r))
         if len(groups) > 1:
-            log(f"[vectorize] {stage}: runs differ in a setting that is not vectorizable; "
+            log(f"[stack] {stage}: runs differ in a setting that is not stackable; "
                 f"{len(groups)} stacked trainings")
         out += [(stage, group) for group in groups.values()]
     return out
@@ -334,7 +334,7 @@ def _train_sac(reqs: Sequence[SACRequest], checkpoint: Path, scratch: Path,
         results.append({"actor": actor, "info": info, "queries": sim.num_queries - before[i],
                         "projected_fraction": projected_fraction(env), "runs": len(reqs),
                         "update_s": info["update_s"] * len(reqs), "logs": log_dirs[i]})
-    log(f"[vectorize] {reqs[0].stage}: {len(reqs)} runs stacked (SAC), {out[0][1]['updates']} updates each, "
+    log(f"[stack] {reqs[0].stage}: {len(reqs)} runs stacked (SAC), {out[0][1]['updates']} updates each, "
         f"{wall:.1f} s ({wall / len(reqs):.2f} s per run)")
     return results
 
@@ -395,7 +395,7 @@ def _run_stacked_stages(requests: Sequence[Sequence[Any]], blocker: Callable[[An
     done: list[dict[str, Artefact]] = [{} for _ in requests]
     for stage, group in _stackable_groups(requests, lambda r: r.stage, blocker, signature, log):
         if len({config_hash(r.key) for _, r in group}) == 1:
-            log(f"[vectorize] {stage}: not stacked, runs per run as usual: the {len(group)} runs share "
+            log(f"[stack] {stage}: not stacked, runs per run as usual: the {len(group)} runs share "
                 f"one key{one_key_note}")
             continue
         unique: dict[str, Any] = {}  # the pending runs, one per stacked key
@@ -476,7 +476,7 @@ def _fit_planners(reqs: Sequence[PlannerRequest], checkpoint: Path, log: Callabl
     for r, sim in zip(reqs, sims):
         if sim.num_queries:
             raise RuntimeError(f"the planner of {r.stage} queried the true simulator {sim.num_queries} times; it must not")
-    log(f"[vectorize] {reqs[0].stage}: {len(reqs)} runs stacked (actor-critic), "
+    log(f"[stack] {reqs[0].stage}: {len(reqs)} runs stacked (actor-critic), "
         f"{int(first.planner.actor_critic.updates)} updates each, {wall:.1f} s ({wall / len(reqs):.2f} s per run)")
     return [{"planner": p, "info": info, "runs": len(reqs), "wall_s": wall} for p, info in fitted]
 

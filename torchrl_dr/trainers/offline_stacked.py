@@ -1,10 +1,10 @@
 """S independent offline runs (FQI or single-sample TV RFQI) trained in one process, stacked.
 
-:class:`VectorizedOfflineTrainer` takes S project loss modules (:class:`~torchrl_dr.objectives.FQILoss`
+:class:`StackedOfflineTrainer` takes S project loss modules (:class:`~torchrl_dr.objectives.FQILoss`
 or :class:`~torchrl_dr.objectives.RFQILoss` with ``sample_mode="single"``, ``divergence="tv"``),
 one per run, built as the sequential pipeline builds them (``torch.manual_seed(seed)`` then
 :func:`torchrl_dr.pipeline.stages.offline.build_loss`). It stacks their networks along a run dimension
-(:mod:`torchrl_dr.modules.batched`) and does, for every run at once, exactly the update of
+(:mod:`torchrl_dr.modules.stacked`) and does, for every run at once, exactly the update of
 :class:`~torchrl_dr.trainers.OfflineTrainer` on that loss:
 
 * minibatch indices ``torch.randint(N, (B,), generator=g_s)`` with ``g_s`` seeded by the run's
@@ -26,7 +26,7 @@ does; the runs must share ``floor_quantile``, ``floor_every`` and the sample siz
 targets and the KL / χ² duals are not reimplemented (they raise ``ValueError``).
 
 So run s of a stacked training follows the sequential run with the same seed up to float
-rounding (tests/test_vectorized.py). Runs may differ in seed, radius ρ and discount γ; every
+rounding (tests/test_offline_stacked.py). Runs may differ in seed, radius ρ and discount γ; every
 other setting must agree (it changes shapes or code paths). :meth:`write_back` copies the trained
 weights into the S loss modules, so their policies and ``state_dict`` are used as usual.
 """
@@ -42,14 +42,14 @@ from tensordict import TensorDict, TensorDictBase
 from torch import Tensor, nn
 from torchrl.record.loggers.csv import CSVLogger
 
-from torchrl_dr.modules.batched import BatchedMLP, linears_of, stack_linears
+from torchrl_dr.modules.stacked import StackedMLP, linears_of, stack_linears
 from torchrl_dr.modules.bcq import ActionVAE, DualNetwork, PerturbationActor, TwinCritic
 from torchrl_dr.objectives.fqi import FQILoss
 from torchrl_dr.objectives.construction import clip_to_value_range
 from torchrl_dr.objectives.rfqi import RFQILoss, tv_sample_target
 from torchrl_dr.trainers.offline import make_adam
 
-__all__ = ["VectorizedOfflineTrainer"]
+__all__ = ["StackedOfflineTrainer"]
 
 _SAME = ("observation_dim", "action_dim", "angle_dims", "feature_dim", "sample_mode", "lmbda", "num_target_actions", "reward_bounds", "target_bf16", "value_clip")
 
@@ -62,7 +62,7 @@ class _Frozen(nn.Module):
         self.weight, self.bias = w, b
 
 
-class VectorizedOfflineTrainer:
+class StackedOfflineTrainer:
     """Trains S FQI / single-sample TV RFQI runs stacked in one process (see the module docstring).
 
     Args:
@@ -154,15 +154,15 @@ class VectorizedOfflineTrainer:
             g.set_state(l.generator.get_state())
         self.sampler_generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
 
-        self.vae_encoder = BatchedMLP.from_modules([l.vae_network.encoder for l in losses])
+        self.vae_encoder = StackedMLP.from_modules([l.vae_network.encoder for l in losses])
         self.vae_head = stack_linears([l.vae_network.enc_head for l in losses])
-        self.vae_decoder = BatchedMLP.from_modules([l.vae_network.decoder for l in losses])
+        self.vae_decoder = StackedMLP.from_modules([l.vae_network.decoder for l in losses])
         self.actor = self._stack(losses, "actor_network", "actor_network_params")
         self.critic = self._stack(losses, "qvalue_network", "qvalue_network_params")
         self.num_heads = first.qvalue_network.num_heads
         self.target_actor = [p.detach().clone() for p in self._stack(losses, "actor_network", "target_actor_network_params").parameters()]
         self.target_critic = [p.detach().clone() for p in self._stack(losses, "qvalue_network", "target_qvalue_network_params").parameters()]
-        self.dual = BatchedMLP.from_modules([l.dual_network.net for l in losses]) if self.uses_dual else None
+        self.dual = StackedMLP.from_modules([l.dual_network.net for l in losses]) if self.uses_dual else None
         self.modules = nn.ModuleDict({"vae_encoder": self.vae_encoder, "vae_head": self.vae_head,
                                       "vae_decoder": self.vae_decoder, "actor": self.actor, "critic": self.critic})
         if self.dual is not None:
@@ -182,15 +182,15 @@ class VectorizedOfflineTrainer:
             raise ValueError(f"all runs must use FQILoss or all RFQILoss, got {sorted(t.__name__ for t in {type(l) for l in losses})}")
         for l in losses:
             if l.sample_mode != "single":
-                raise ValueError(f"vectorized training supports sample_mode='single' only, got {l.sample_mode!r}")
+                raise ValueError(f"stacked training supports sample_mode='single' only, got {l.sample_mode!r}")
             if isinstance(l, RFQILoss) and (l.divergence != "tv" or l.per_sample_rho):
-                raise ValueError(f"vectorized RFQI supports the TV dual with a constant rho, got divergence={l.divergence!r}, per_sample_rho={l.per_sample_rho}")
+                raise ValueError(f"stacked RFQI supports the TV dual with a constant rho, got divergence={l.divergence!r}, per_sample_rho={l.per_sample_rho}")
         nets = (("vae_network", ActionVAE), ("actor_network", PerturbationActor), ("qvalue_network", TwinCritic))
         for l in losses:
             uses_dual = isinstance(l, RFQILoss) and l.dual_network is not None
             for name, cls in nets + ((("dual_network", DualNetwork),) if uses_dual else ()):
                 if type(getattr(l, name)) is not cls:
-                    raise ValueError(f"vectorized training reimplements the default {cls.__name__} as {name}, "
+                    raise ValueError(f"stacked training reimplements the default {cls.__name__} as {name}, "
                                      f"got a {type(getattr(l, name)).__name__}")
         first = losses[0]
         for l in losses[1:]:
@@ -208,13 +208,13 @@ class VectorizedOfflineTrainer:
                 if (a is None) != (b is None) or (a is not None and not (torch.equal(a.center, b.center) and torch.equal(a.half_width, b.half_width))):
                     raise ValueError(f"runs must share {box}")
 
-    def _stack(self, losses, module_name: str, params_name: str) -> BatchedMLP:
+    def _stack(self, losses, module_name: str, params_name: str) -> StackedMLP:
         per_run = []
         for l in losses:
             module = getattr(l, module_name)
             with getattr(l, params_name).to_module(module):
                 per_run.append([_Frozen(lin.weight.detach().clone(), lin.bias.detach().clone()) for lin in linears_of(module)])
-        return BatchedMLP([stack_linears([p[i] for p in per_run]) for i in range(len(per_run[0]))])
+        return StackedMLP([stack_linears([p[i] for p in per_run]) for i in range(len(per_run[0]))])
 
     def _prepare_data(self, loss: FQILoss, data: TensorDictBase | Sequence[TensorDictBase]) -> None:
         """Checks the data once and stores it normalised, all runs' datasets concatenated."""

@@ -12,7 +12,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
-from torchrl_dr.trainers.vectorized_sac import StackedSAC
+from torchrl_dr.trainers.sac_stacked_update import StackedSAC
 
 OBS, ACT = 8, 2
 
