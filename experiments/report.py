@@ -270,6 +270,61 @@ def _verdict(d: tuple | None, comparable_to: tuple | None = None) -> str:
     return f"{text}: {word}"
 
 
+MODEL_BASED = ("MVR+RFVI", "MVR+FVI", "MVR+RFQI", "MVR+FQI")
+ROBUST = ("MVR+RFVI", "MVR+RFQI")
+
+
+def _at_budget(sc: Scores, proto: str) -> dict[str, tuple[tuple, tuple]]:
+    """method -> (nominal, large) scores of the model-based rows at MVR's budget with >= 3 seeds."""
+    out = {}
+    for m in sc.methods(proto):
+        if m.split(" [")[0] in MODEL_BASED and not any(t in m for t in SUPERSEDED):
+            n, lg = sc.score(proto, m, "nominal"), sc.score(proto, m, "large")
+            if n and lg and n[2] >= 3 and lg[2] >= 3:
+                out[m] = (n, lg)
+    return out
+
+
+def goal(sc: Scores, proto: str) -> dict | None:
+    """The goal check on one system and protocol: the robust row chosen by the rule of
+    :func:`recommended` among the robust ones, against every non-robust row at MVR's budget.
+
+    Met when its large score is above every non-robust row's and its nominal is within 10 % of the
+    best non-robust nominal.
+    """
+    rows = _at_budget(sc, proto)
+    robust = {m: v for m, v in rows.items() if m.split(" [")[0] in ROBUST}
+    plain = {m: v for m, v in rows.items() if m.split(" [")[0] not in ROBUST}
+    if not robust or not plain:
+        return None
+    best_n = max(n[0] for n, _ in robust.values())
+    ok = {m: v for m, v in robust.items() if v[0][0] >= best_n - 0.1 * abs(best_n)}
+    pick = max(ok, key=lambda m: ok[m][1][0])
+    (n, lg) = robust[pick]
+    rival = max(plain, key=lambda m: plain[m][1][0])
+    nominal_best = max(plain, key=lambda m: plain[m][0][0])
+    ref = plain[nominal_best][0][0]
+    cost = (ref - n[0]) / abs(ref) if ref else 0.0
+    return {"robust": pick, "nominal": n, "large": lg, "rival": rival, "rival_large": plain[rival][1],
+            "nominal_ref": nominal_best, "cost": cost, "beats": lg[0] > plain[rival][1][0], "cheap": cost <= 0.1}
+
+
+def table_goal(scores: dict[str, Scores]) -> str:
+    lines = ["| system | protocol | robust row (rule) | nominal | large | best non-robust on large | its large "
+             "| nominal cost vs best non-robust | goal |", "|---|---|---|---|---|---|---|---|---|"]
+    for env in SYSTEMS:
+        for proto in PROTOCOLS:
+            g = goal(scores[env], proto)
+            if g is None:
+                lines.append(f"| {env} | {proto} | – | | | | | | no rows yet |")
+                continue
+            word = "met" if g["beats"] and g["cheap"] else "not met: " + " and ".join(
+                w for w, bad in (("below on large", not g["beats"]), ("nominal cost > 10 %", not g["cheap"])) if bad)
+            lines.append(f"| {env} | {proto} | {g['robust']} | {fmt(g['nominal'])} | {fmt(g['large'])} | {g['rival']} | "
+                         f"{fmt(g['rival_large'])} | {100 * g['cost']:+.0f} % ({g['nominal_ref']}) | {word} |")
+    return "\n".join(lines)
+
+
 def table_verdicts(scores: dict[str, Scores]) -> str:
     lines = ["| claim | system | paper_text | released_code |", "|---|---|---|---|"]
     for env in SYSTEMS:
@@ -297,7 +352,8 @@ def table_verdicts(scores: dict[str, Scores]) -> str:
 def blocks() -> dict[str, str]:
     scores = {env: load(env) for env in SYSTEMS}
     costs = {env: cpu_costs(env) for env in SYSTEMS}
-    out = {"which_method": table_which_method(scores, costs), "verdicts": table_verdicts(scores)}
+    out = {"which_method": table_which_method(scores, costs), "verdicts": table_verdicts(scores),
+           "goal": table_goal(scores)}
     for env in SYSTEMS:
         for proto in PROTOCOLS:
             out[f"{env}_{proto}"] = table_main(scores[env], env, proto)

@@ -50,3 +50,26 @@ def test_recommendation_rule_and_scores_on_a_small_table():
     assert sc.score("paper_text", "MVR+B", "worst")[0] == -20.0
     d = sc.paired("paper_text", "MVR+B", "MVR+A")
     assert d[0] == 10.0 and d[2:] == (3, 3)
+
+
+def _table(spec):
+    rows = []
+    for seed in ("0", "1", "2"):
+        for method, nominal, large in spec:
+            for value, ret in ((0.0, nominal), (0.8, large)):
+                rows.append({"method": method, "perturbation": "length", "value": value, "seed": seed,
+                             "return": ret, "queries": 60, "queries_per_step": 0.0, "protocol": "paper_text"})
+    return report.Scores(rows)
+
+
+def test_goal_check_picks_the_robust_row_by_the_rule_and_compares_every_non_robust_row():
+    # the robust row with the best large score is too costly at nominal: the rule takes the other
+    sc = _table([("MVR+RFVI", -10.0, -30.0), ("MVR+RFVI [set]", -20.0, -5.0), ("MVR+FVI", -10.0, -32.0),
+                 ("MVR+FQI", -12.0, -31.0)])
+    g = report.goal(sc, "paper_text")
+    assert g["robust"] == "MVR+RFVI" and g["rival"] == "MVR+FQI" and g["beats"] and g["cheap"]
+    # a non-robust variant above it on large: not met; and a nominal cost above 10 %
+    sc = _table([("MVR+RFVI", -11.5, -30.0), ("MVR+FVI", -10.0, -32.0), ("MVR+FVI [x]", -20.0, -29.0)])
+    g = report.goal(sc, "paper_text")
+    assert g["rival"] == "MVR+FVI [x]" and not g["beats"] and not g["cheap"] and abs(g["cost"] - 0.15) < 1e-9
+    assert report.goal(_table([("MVR+FVI", -1.0, -2.0)]), "paper_text") is None
