@@ -8,7 +8,7 @@ values, and evaluates every candidate set on ``--test-points`` held-out uniform 
 mean negative log predictive density (NLPD, noise included).
 
 Prints one JSON object with the metrics of ``shipped``, ``fit_from_shipped``, ``fit_from_ones`` and
-the fitted values (paste the better set into ``torchrl_dr/gp_hyperparams.py``).
+the fitted values (copy the better set into ``torchrl_dr/gp_hyperparams.json``).
 """
 
 from __future__ import annotations

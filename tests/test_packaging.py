@@ -47,6 +47,8 @@ def test_every_conf_file_is_in_the_wheel(wheel):
     assert not [n for n in names if n.startswith("conf/")]
     # the stacked sweeper's plugin module, in hydra's plugin namespace package
     assert "hydra_plugins/torchrl_dr_sweeper/__init__.py" in names
+    # the GP hyperparameter tables, package data
+    assert "torchrl_dr/gp_hyperparams.json" in names
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +77,10 @@ def test_installed_package_runs_the_hydra_entry_point(installed, tmp_path):
     proc = _run(installed, tmp_path, "-m", "torchrl_dr.run", "--cfg", "job", "experiment=smoke")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "name: smoke" in proc.stdout
+    tables = _run(installed, tmp_path, "-c", "from torchrl_dr.gp_hyperparams import HYPERPARAMS; "
+                  "print(sorted(HYPERPARAMS), HYPERPARAMS['pendulum']['lengthscales'][0])")
+    assert tables.returncode == 0, tables.stderr[-2000:]
+    assert "['cartpole', 'pendulum', 'reacher'] [2.27, 7.73, 138.94]" in tables.stdout
 
 
 def test_installed_package_ships_the_stacked_sweeper_plugin(installed, tmp_path):
