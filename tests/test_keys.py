@@ -85,16 +85,19 @@ def test_sac_and_cem_defaults_have_one_home():
     from torchrl_dr.modules.mpc import CEM_DEFAULTS, MPCPolicy
     from torchrl_dr.pipeline.config import CEMConfig, MPCConfig
     from torchrl_dr.planners.policies import ModelCEMPolicy
-    from torchrl_dr.trainers.sac import SAC_DEFAULTS, train_sac
+    from torchrl_dr.trainers.sac import SAC_DEFAULTS, UPDATE_IMPLS, SACSettings, train_sac
     from torchrl_dr.trainers.sac_stacked import train_sac_stacked
 
     sac = SACConfig()
+    assert SAC_DEFAULTS == SACSettings()
     for f in dataclasses.fields(SAC_DEFAULTS):
         want = getattr(SAC_DEFAULTS, f.name)
         assert getattr(sac, f.name) == (list(want) if f.name == "hidden" else want), f.name
-        assert inspect.signature(train_sac).parameters[f.name].default == want, f.name
-        if f.name != "update_impl":  # the stacked trainer has the lean update only
-            assert inspect.signature(train_sac_stacked).parameters[f.name].default == want, f.name
+    assert SACSettings.of(sac) == SAC_DEFAULTS  # the config's SAC fields are the settings' fields
+    for trainer in (train_sac, train_sac_stacked):  # both trainers take the one settings object
+        assert inspect.signature(trainer).parameters["settings"].default is SAC_DEFAULTS, trainer.__name__
+    # the stacked trainer has the lean update only
+    assert sac.update_impl == inspect.signature(train_sac).parameters["update_impl"].default == UPDATE_IMPLS[0]
     mpc, cem = MPCConfig(), CEMConfig()
     assert (mpc.planning_horizon, mpc.num_candidates, mpc.top_k, mpc.optim_steps) == (
         cem.horizon, cem.num_candidates, cem.top_k, cem.iterations) == (

@@ -184,3 +184,33 @@ def test_bad_input_raises_naming_the_value() -> None:
     cartpole = Env(make_simulator("cartpole"), seed=0)
     with pytest.raises(ValueError, match=r"env 1 has observation dim 4 .*expected env 0's 2"):
         train_sac_stacked([_env(0), cartpole], 10, seeds=[0, 1])
+
+
+def test_settings_object_and_keyword_overrides_are_one_and_the_same():
+    """train_sac and train_sac_stacked take one SACSettings, or keyword overrides of its fields."""
+    import dataclasses
+
+    from torchrl_dr.trainers.sac import SAC_DEFAULTS, SACSettings
+
+    settings = SACSettings(**KW)
+    assert SAC_DEFAULTS.with_overrides(KW) == settings and SAC_DEFAULTS.with_overrides({}) is SAC_DEFAULTS
+    assert settings.hidden == tuple(KW["hidden"]) and settings.record()["hidden"] == list(KW["hidden"])
+    assert set(settings.record()) == {f.name for f in dataclasses.fields(SACSettings)} - {"checkpoint_every"}
+    by_object = train_sac_stacked([_env(0), _env(1)], 60, settings, seeds=[0, 1])
+    by_keywords = train_sac_stacked([_env(0), _env(1)], 60, seeds=[0, 1], **KW)
+    for (a, ia), (b, ib) in zip(by_object, by_keywords):
+        assert ia == {**ib, "update_s": ia["update_s"]}
+        for pa, pb in zip(a.parameters(), b.parameters()):
+            assert torch.equal(pa, pb)
+    torch.manual_seed(5)
+    actor_a, info_a = train_sac(_env(0), 60, settings, update_impl="lean")
+    torch.manual_seed(5)
+    actor_b, info_b = train_sac(_env(0), 60, update_impl="lean", **KW)
+    assert info_a["updates"] == info_b["updates"] and info_a["final_return"] == info_b["final_return"]
+    assert all(torch.equal(pa, pb) for pa, pb in zip(actor_a.parameters(), actor_b.parameters()))
+    with pytest.raises(TypeError, match=r"unknown SAC setting\(s\) \['batchsize'\]; expected fields of SACSettings"):
+        train_sac_stacked([_env(0)], 10, seeds=[0], batchsize=8)
+    with pytest.raises(TypeError, match=r"unknown SAC setting\(s\) \['batchsize'\]"):
+        train_sac(_env(0), 10, batchsize=8)
+    with pytest.raises(ValueError, match="batch_size must be > 0, got 0"):
+        SACSettings(batch_size=0)

@@ -24,8 +24,8 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -43,17 +43,30 @@ from torchrl_dr.data.keys import TRANSITION_KEYS
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
 
-__all__ = ["train_sac", "build_sac_loss", "UPDATE_IMPLS", "SACDefaults", "SAC_DEFAULTS"]
+__all__ = ["train_sac", "build_sac_loss", "UPDATE_IMPLS", "SACSettings", "SAC_DEFAULTS"]
 
 
 @dataclass(frozen=True)
-class SACDefaults:
-    """The one home of SAC's default settings: :func:`train_sac`, the stacked trainer
-    (:func:`~torchrl_dr.trainers.sac_stacked.train_sac_stacked`) and the ``behavior.sac`` config read them.
+class SACSettings:
+    """SAC's hyperparameters, the settings :func:`train_sac` and the stacked trainer
+    (:func:`~torchrl_dr.trainers.sac_stacked.train_sac_stacked`) share; :data:`SAC_DEFAULTS` is the
+    one home of their defaults (the ``behavior.sac`` config reads them too).
+
+    Both trainers take one (``settings``) and keyword overrides of its fields
+    (``train_sac(env, n, batch_size=64)``: :meth:`with_overrides`).
 
     Attributes:
-        num_envs, init_random_steps, frames_per_batch, utd_ratio, batch_size, buffer_size, lr, hidden,
-            gamma, tau, checkpoint_every, update_impl: as for :func:`train_sac`.
+        num_envs: parallel episodes.
+        init_random_steps: random transitions before learning.
+        frames_per_batch: transitions between update blocks (rounded up to ``num_envs``).
+        utd_ratio: gradient updates per transition.
+        batch_size, buffer_size, lr, hidden, gamma, tau: SAC's hyperparameters (``hidden``: the
+            hidden layer widths of actor and critics, stored as a tuple of ints).
+        checkpoint_every: environment steps between checkpoints.
+
+    Raises:
+        ValueError: a non-positive ``num_envs``, ``batch_size``, ``frames_per_batch`` or
+            ``checkpoint_every``.
     """
 
     num_envs: int = 1
@@ -67,13 +80,42 @@ class SACDefaults:
     gamma: float = 0.99
     tau: float = 0.005
     checkpoint_every: int = 10_000
-    update_impl: str = "sacloss"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        for name in ("num_envs", "batch_size", "frames_per_batch", "checkpoint_every"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+    @classmethod
+    def of(cls, source: Any) -> "SACSettings":
+        """The settings read from any object with these attributes (e.g. a ``behavior.sac`` config)."""
+        return cls(**{f.name: getattr(source, f.name) for f in fields(cls)})
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> "SACSettings":
+        """These settings with some fields replaced.
+
+        Raises:
+            TypeError: a name that is not a field, naming it and the fields.
+        """
+        names = [f.name for f in fields(self)]
+        unknown = sorted(set(overrides) - set(names))
+        if unknown:
+            raise TypeError(f"unknown SAC setting(s) {unknown}; expected fields of SACSettings: {names}")
+        return replace(self, **overrides) if overrides else self
+
+    def record(self) -> dict[str, Any]:
+        """The settings as a checkpoint records them (plain numbers; ``checkpoint_every`` left out)."""
+        return {"num_envs": int(self.num_envs), "init_random_steps": int(self.init_random_steps),
+                "frames_per_batch": int(self.frames_per_batch), "utd_ratio": float(self.utd_ratio),
+                "batch_size": int(self.batch_size), "buffer_size": int(self.buffer_size), "lr": float(self.lr),
+                "hidden": list(self.hidden), "gamma": float(self.gamma), "tau": float(self.tau)}
 
 
-SAC_DEFAULTS = SACDefaults()
+SAC_DEFAULTS = SACSettings()
 
-#: implementations of the SAC update (``update_impl``): TorchRL's ``SACLoss`` + ``SoftUpdate``, or the lean
-#: hand-written update (CPU only).
+#: implementations of the SAC update (``update_impl``), the default first: TorchRL's ``SACLoss`` +
+#: ``SoftUpdate``, or the lean hand-written update (CPU only).
 UPDATE_IMPLS = ("sacloss", "lean")
 
 
@@ -120,23 +162,14 @@ def build_sac_loss(
 def train_sac(
     env: EnvBase,
     total_steps: int,
+    settings: SACSettings = SAC_DEFAULTS,
     *,
-    num_envs: int = SAC_DEFAULTS.num_envs,
-    init_random_steps: int = SAC_DEFAULTS.init_random_steps,
-    frames_per_batch: int = SAC_DEFAULTS.frames_per_batch,
-    utd_ratio: float = SAC_DEFAULTS.utd_ratio,
-    batch_size: int = SAC_DEFAULTS.batch_size,
-    buffer_size: int = SAC_DEFAULTS.buffer_size,
-    lr: float = SAC_DEFAULTS.lr,
-    hidden: Sequence[int] = SAC_DEFAULTS.hidden,
-    gamma: float = SAC_DEFAULTS.gamma,
-    tau: float = SAC_DEFAULTS.tau,
     progress: Callable[[str], None] | None = None,
     checkpoint_path: str | os.PathLike | None = None,
-    checkpoint_every: int = SAC_DEFAULTS.checkpoint_every,
     logger: Logger | None = None,
-    update_impl: str = SAC_DEFAULTS.update_impl,
+    update_impl: str = UPDATE_IMPLS[0],
     device: str | torch.device = "cpu",
+    **overrides: Any,
 ) -> tuple[ProbabilisticActor, dict[str, Any]]:
     """Trains SAC (TorchRL ``SACLoss``, twin critics, learned temperature) on ``env``.
 
@@ -149,18 +182,14 @@ def train_sac(
     Args:
         env: a batch-unlocked TorchRL env (reset with a batch of ``num_envs``).
         total_steps: transitions to collect in total.
-        num_envs: parallel episodes.
-        init_random_steps: random transitions before learning.
-        frames_per_batch: transitions between update blocks (rounded up to ``num_envs``).
-        utd_ratio: gradient updates per transition.
-        batch_size, buffer_size, lr, hidden, gamma, tau: SAC's hyperparameters.
+        settings: SAC's hyperparameters (:class:`SACSettings`; ``checkpoint_every``: environment
+            steps between checkpoints).
         progress: optional callable receiving a status line per 10 % of training.
         checkpoint_path: file for resumable checkpoints (None: none). When it exists, training
             resumes from it: networks, temperature, optimiser, replay buffer, the parallel
             episodes' current states, torch's global RNG and the env's generator, so a killed and
             resumed run ends bit-identical to an uninterrupted one. The simulator's query counter
             (``env.simulator.num_queries``) is advanced by the queries made before the kill.
-        checkpoint_every: environment steps between checkpoints (>= 1).
         logger: optional TorchRL ``Logger`` (see :func:`torchrl_dr.loggers.make_logger`); after
             each block of updates it receives ``loss_actor``, ``loss_qvalue``, ``loss_alpha``,
             ``alpha`` and ``recent_return`` (mean of the last 10 finished episodes) at
@@ -177,6 +206,7 @@ def train_sac(
             The random warm-up actions are drawn on the CPU either way. ``"cpu"`` keeps every
             checkpoint entry of earlier versions (a CPU run resumes their checkpoints); another
             device adds ``device`` to the checkpoint's settings and the CUDA generator's state.
+        **overrides: fields of :class:`SACSettings` replacing those of ``settings``.
 
     Returns:
         ``(actor, info)``: the trained actor and ``{"updates", "update_s", "env_steps",
@@ -185,53 +215,50 @@ def train_sac(
     Raises:
         ValueError: on a non-positive step count or batch size, ``update_impl="lean"`` off the
             CPU, or a checkpoint that is corrupt or was written by a run with other settings.
+        TypeError: an override that is not a field of :class:`SACSettings`.
     """
+    cfg = settings.with_overrides(overrides)
     if update_impl not in UPDATE_IMPLS:
         raise ValueError(f"update_impl must be 'sacloss' or 'lean', got {update_impl!r}")
     device = torch.device(device)
     if update_impl == "lean" and device.type != "cpu":
         raise ValueError(f"update_impl='lean' runs on the CPU only, got device={str(device)!r}; use update_impl='sacloss'")
-    for name, v in (("total_steps", total_steps), ("num_envs", num_envs), ("batch_size", batch_size),
-                    ("frames_per_batch", frames_per_batch), ("checkpoint_every", checkpoint_every)):
-        if v <= 0:
-            raise ValueError(f"{name} must be > 0, got {v}")
-    actor, loss, low, high = build_sac_loss(env, hidden, gamma, device)
-    updater = SoftUpdate(loss, tau=tau)
-    optim = make_adam(loss.parameters(), lr, "fused")
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(min(buffer_size, total_steps)), batch_size=batch_size)
+    if total_steps <= 0:
+        raise ValueError(f"total_steps must be > 0, got {total_steps}")
+    actor, loss, low, high = build_sac_loss(env, cfg.hidden, cfg.gamma, device)
+    updater = SoftUpdate(loss, tau=cfg.tau)
+    optim = make_adam(loss.parameters(), cfg.lr, "fused")
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(min(cfg.buffer_size, total_steps)), batch_size=cfg.batch_size)
     lean = None
     if update_impl == "lean":
         from torchrl_dr.trainers.sac_stacked_update import StackedSAC
 
-        lean = StackedSAC.from_losses([loss], [torch.default_generator], gamma=gamma, tau=tau, lr=lr)
+        lean = StackedSAC.from_losses([loss], [torch.default_generator], gamma=cfg.gamma, tau=cfg.tau, lr=cfg.lr)
 
-    steps_per_block = max(1, math.ceil(frames_per_batch / num_envs))
-    td = env.reset(TensorDict({}, batch_size=[num_envs]))
+    steps_per_block = max(1, math.ceil(cfg.frames_per_batch / cfg.num_envs))
+    td = env.reset(TensorDict({}, batch_size=[cfg.num_envs]))
     cpu = torch.device("cpu")
     env_device = td.device or cpu  # a learned env may step on the device of its model
     steps = updates = 0
     update_s = 0.0
-    ep_return = torch.zeros(num_envs)
+    ep_return = torch.zeros(cfg.num_envs)
     finished: list[float] = []
     next_report = 0.1
     sim = getattr(env, "simulator", None)
     queries_at_start = getattr(sim, "num_queries", 0)
-    settings = {"total_steps": int(total_steps), "num_envs": int(num_envs), "init_random_steps": int(init_random_steps),
-                "frames_per_batch": int(frames_per_batch), "utd_ratio": float(utd_ratio), "batch_size": int(batch_size),
-                "buffer_size": int(buffer_size), "lr": float(lr), "hidden": [int(h) for h in hidden],
-                "gamma": float(gamma), "tau": float(tau)}
+    record = {"total_steps": int(total_steps), **cfg.record()}
     if lean is not None:  # absent for SACLoss, so older checkpoints still resume
-        settings["update_impl"] = update_impl
+        record["update_impl"] = update_impl
     on_cuda = device.type == "cuda"
     if device.type != "cpu":  # absent on the CPU, so older checkpoints still resume
-        settings["device"] = str(device)
+        record["device"] = str(device)
     if checkpoint_path is not None and Path(checkpoint_path).is_file():
         ck = load_checkpoint_dict(checkpoint_path, ("settings", "steps", "updates", "update_s", "ep_return", "finished",
                                                     "next_report", "td", "loss", "optim", "replay_buffer",
                                                     "torch_rng", "env_rng", "queries"), "SAC checkpoint")
-        if ck["settings"] != settings:
+        if ck["settings"] != record:
             raise ValueError(f"SAC checkpoint {checkpoint_path} was written with settings {ck['settings']}, "
-                             f"expected {settings}; delete it or use the original settings")
+                             f"expected {record}; delete it or use the original settings")
         loss.load_state_dict(ck["loss"])
         optim.load_state_dict(ck["optim"])
         if lean is not None:
@@ -250,11 +277,11 @@ def train_sac(
         if sim is not None:
             sim.num_queries += int(ck["queries"])
         queries_at_start = getattr(sim, "num_queries", 0) - int(ck["queries"])
-    next_checkpoint = (steps // checkpoint_every + 1) * checkpoint_every
+    next_checkpoint = (steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     while steps < total_steps:
         if checkpoint_path is not None and steps >= next_checkpoint:
             save_atomic(tensors_to({  # device-free (on the CPU: as it is)
-                "settings": settings, "steps": steps, "updates": updates, "update_s": update_s,
+                "settings": record, "steps": steps, "updates": updates, "update_s": update_s,
                 "ep_return": ep_return, "finished": finished, "next_report": next_report, "td": tensordict_to_plain(td),
                 "loss": loss.state_dict(), "optim": optim.state_dict(), "replay_buffer": rb.state_dict(),
                 "torch_rng": torch.get_rng_state(),
@@ -263,14 +290,14 @@ def train_sac(
                 **({"lean": lean.full_state()} if lean is not None else {}),
                 **({"cuda_rng": torch.cuda.get_rng_state(device)} if on_cuda else {}),
             }, "cpu"), checkpoint_path)
-            next_checkpoint += checkpoint_every
+            next_checkpoint += cfg.checkpoint_every
         for _ in range(steps_per_block):
             if steps >= total_steps:
                 break
             with torch.no_grad():
-                if steps < init_random_steps:
+                if steps < cfg.init_random_steps:
                     # drawn on the CPU (torch's global generator, the same numbers on every device)
-                    td.set("action", low + (high - low) * torch.rand(num_envs, low.numel()).to(low.device))
+                    td.set("action", low + (high - low) * torch.rand(cfg.num_envs, low.numel()).to(low.device))
                 elif (td.device or torch.device("cpu")) == device:
                     with set_exploration_type(ExplorationType.RANDOM):
                         actor(td)
@@ -281,15 +308,15 @@ def train_sac(
             td, next_td = env.step_and_maybe_reset(td)
             step_td = td.select(*TRANSITION_KEYS).to_tensordict()
             rb.extend(step_td if env_device.type == "cpu" else step_td.to(cpu))  # the buffer lives on the CPU
-            ep_return += td.get(("next", "reward")).reshape(num_envs).float().to(cpu)
-            done = td.get(("next", "done")).reshape(num_envs).to(cpu)
+            ep_return += td.get(("next", "reward")).reshape(cfg.num_envs).float().to(cpu)
+            done = td.get(("next", "done")).reshape(cfg.num_envs).to(cpu)
             if done.any():
                 finished.extend(ep_return[done].tolist())
                 ep_return[done] = 0.0
             td = next_td
-            steps += num_envs
-        if steps >= init_random_steps and len(rb) >= batch_size:
-            n_up = max(1, round(steps_per_block * num_envs * utd_ratio))
+            steps += cfg.num_envs
+        if steps >= cfg.init_random_steps and len(rb) >= cfg.batch_size:
+            n_up = max(1, round(steps_per_block * cfg.num_envs * cfg.utd_ratio))
             t0 = time.perf_counter()
             for _ in range(n_up):
                 batch = rb.sample()

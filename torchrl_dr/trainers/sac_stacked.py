@@ -38,7 +38,7 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic, tensordict_from_plain, tensordict_to_plain
-from torchrl_dr.trainers.sac import SAC_DEFAULTS, _env_dims, build_sac_loss
+from torchrl_dr.trainers.sac import SAC_DEFAULTS, SACSettings, _env_dims, build_sac_loss
 from torchrl_dr.trainers.sac_stacked_update import StackedSAC
 
 __all__ = ["train_sac_stacked"]
@@ -62,26 +62,17 @@ def _check_envs(envs: Sequence[EnvBase]) -> tuple[int, torch.Tensor, torch.Tenso
 def train_sac_stacked(
     envs: Sequence[EnvBase],
     total_steps: int,
+    settings: SACSettings = SAC_DEFAULTS,
     *,
     seeds: Sequence[int],
-    num_envs: int = SAC_DEFAULTS.num_envs,
-    init_random_steps: int = SAC_DEFAULTS.init_random_steps,
-    frames_per_batch: int = SAC_DEFAULTS.frames_per_batch,
-    utd_ratio: float = SAC_DEFAULTS.utd_ratio,
-    batch_size: int = SAC_DEFAULTS.batch_size,
-    buffer_size: int = SAC_DEFAULTS.buffer_size,
-    lr: float = SAC_DEFAULTS.lr,
-    hidden: Sequence[int] = SAC_DEFAULTS.hidden,
-    gamma: float = SAC_DEFAULTS.gamma,
-    tau: float = SAC_DEFAULTS.tau,
     progress: Callable[[str], None] | None = None,
     checkpoint_path: str | os.PathLike | None = None,
-    checkpoint_every: int = SAC_DEFAULTS.checkpoint_every,
     loggers: Sequence[Logger | None] | None = None,
+    **overrides: Any,
 ) -> list[tuple[ProbabilisticActor, dict[str, Any]]]:
     """Trains S SAC runs on ``envs`` (run s on ``envs[s]``, seeded ``seeds[s]``) with stacked updates.
 
-    Every argument after ``seeds`` means what it means for
+    ``settings`` (and its ``overrides``) and the other arguments mean what they mean for
     :func:`torchrl_dr.trainers.sac.train_sac` (the same for every run); the runs act, store and
     learn as S ``train_sac(update_impl="lean")`` runs would (see the module docstring for the
     random streams). CPU only.
@@ -90,18 +81,17 @@ def train_sac_stacked(
         envs: one batch-unlocked TorchRL env per run, all with the same observation dimension
             and action box (reset with a batch of ``num_envs``).
         total_steps: transitions each run collects.
+        settings: SAC's hyperparameters (:class:`~torchrl_dr.trainers.sac.SACSettings`), as for ``train_sac``.
         seeds: per run, the seed its networks and its random stream start from.
-        num_envs, init_random_steps, frames_per_batch, utd_ratio, batch_size, buffer_size, lr,
-            hidden, gamma, tau: as for ``train_sac``.
         progress: optional callable receiving a status line per 10 % of training.
         checkpoint_path: file for resumable checkpoints of all S runs (None: none); when it
             exists, training resumes from it (the envs' query counters are advanced by the
             queries made before the kill).
-        checkpoint_every: environment steps (per run) between checkpoints.
         loggers: None, or one TorchRL ``Logger`` (or None) per run; after each block of updates
             logger s receives run s's ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha`` (of
             the block's last update) and ``recent_return`` at step = environment steps, the keys
             ``train_sac``'s default path logs.
+        **overrides: fields of :class:`~torchrl_dr.trainers.sac.SACSettings` replacing those of ``settings``.
 
     Returns:
         Per run, ``(actor, info)`` as ``train_sac`` returns them: the trained ``ProbabilisticActor``
@@ -112,7 +102,9 @@ def train_sac_stacked(
         ValueError: no env, a seed or logger count other than the env count, envs of different
             shapes, a non-positive step count or batch size, or a checkpoint that is corrupt or
             was written with other settings.
+        TypeError: an override that is not a field of :class:`~torchrl_dr.trainers.sac.SACSettings`.
     """
+    cfg = settings.with_overrides(overrides)
     S = len(envs)
     if S == 0:
         raise ValueError("train_sac_stacked needs at least one env, got none")
@@ -120,12 +112,10 @@ def train_sac_stacked(
         raise ValueError(f"need one seed per env: got {len(seeds)} seeds for {S} envs")
     if loggers is not None and len(loggers) != S:
         raise ValueError(f"need one logger (or None) per env: got {len(loggers)} loggers for {S} envs")
-    for name, v in (("total_steps", total_steps), ("num_envs", num_envs), ("batch_size", batch_size),
-                    ("frames_per_batch", frames_per_batch), ("checkpoint_every", checkpoint_every)):
-        if v <= 0:
-            raise ValueError(f"{name} must be > 0, got {v}")
-    if not utd_ratio > 0:
-        raise ValueError(f"utd_ratio must be > 0, got {utd_ratio}")
+    if total_steps <= 0:
+        raise ValueError(f"total_steps must be > 0, got {total_steps}")
+    if not cfg.utd_ratio > 0:
+        raise ValueError(f"utd_ratio must be > 0, got {cfg.utd_ratio}")
     obs_dim, low, high = _check_envs(envs)
     d_a = low.numel()
 
@@ -133,37 +123,34 @@ def train_sac_stacked(
     with torch.random.fork_rng(devices=[]):
         for env, seed in zip(envs, seeds):
             torch.manual_seed(int(seed))
-            actor, loss, _, _ = build_sac_loss(env, hidden, gamma)
+            actor, loss, _, _ = build_sac_loss(env, cfg.hidden, cfg.gamma)
             g = torch.Generator()
             g.set_state(torch.get_rng_state())  # run s goes on with its sequential run's global stream
             actors.append(actor)
             losses.append(loss)
             gens.append(g)
-    stacked = StackedSAC.from_losses(losses, gens, gamma=gamma, tau=tau, lr=lr)
+    stacked = StackedSAC.from_losses(losses, gens, gamma=cfg.gamma, tau=cfg.tau, lr=cfg.lr)
 
-    cap = min(int(buffer_size), int(total_steps))
+    cap = min(int(cfg.buffer_size), int(total_steps))
     buf: dict[str, torch.Tensor] | None = None  # [S, cap, ...], allocated at the first transition
     cursor = count = 0
-    steps_per_block = max(1, math.ceil(frames_per_batch / num_envs))
-    tds = [env.reset(TensorDict({}, batch_size=[num_envs])) for env in envs]
+    steps_per_block = max(1, math.ceil(cfg.frames_per_batch / cfg.num_envs))
+    tds = [env.reset(TensorDict({}, batch_size=[cfg.num_envs])) for env in envs]
     steps = updates = 0
     update_s = 0.0
-    ep_return = torch.zeros(S, num_envs)
+    ep_return = torch.zeros(S, cfg.num_envs)
     finished: list[list[float]] = [[] for _ in range(S)]
     next_report = 0.1
     sims = [getattr(env, "simulator", None) for env in envs]
     queries_at_start = [getattr(sim, "num_queries", 0) for sim in sims]
-    settings = {"total_steps": int(total_steps), "num_envs": int(num_envs), "init_random_steps": int(init_random_steps),
-                "frames_per_batch": int(frames_per_batch), "utd_ratio": float(utd_ratio), "batch_size": int(batch_size),
-                "buffer_size": int(buffer_size), "lr": float(lr), "hidden": [int(h) for h in hidden],
-                "gamma": float(gamma), "tau": float(tau), "seeds": [int(s) for s in seeds]}
+    record = {"total_steps": int(total_steps), **cfg.record(), "seeds": [int(s) for s in seeds]}
     if checkpoint_path is not None and Path(checkpoint_path).is_file():
         ck = load_checkpoint_dict(checkpoint_path, ("settings", "steps", "updates", "update_s", "ep_return", "finished",
                                                     "next_report", "tds", "stacked", "buffer", "cursor", "count",
                                                     "env_rng", "queries"), "stacked SAC checkpoint")
-        if ck["settings"] != settings:
+        if ck["settings"] != record:
             raise ValueError(f"stacked SAC checkpoint {checkpoint_path} was written with settings {ck['settings']}, "
-                             f"expected {settings}; delete it or use the original settings")
+                             f"expected {record}; delete it or use the original settings")
         stacked.load_full_state(ck["stacked"])
         buf = dict(ck["buffer"]) if ck["buffer"] is not None else None
         cursor, count = int(ck["cursor"]), int(ck["count"])
@@ -177,12 +164,12 @@ def train_sac_stacked(
             if sim is not None:
                 sim.num_queries += int(ck["queries"][s])
             queries_at_start[s] = getattr(sim, "num_queries", 0) - int(ck["queries"][s])
-    next_checkpoint = (steps // checkpoint_every + 1) * checkpoint_every
+    next_checkpoint = (steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     run_index = torch.arange(S)[:, None]
     while steps < total_steps:
         if checkpoint_path is not None and steps >= next_checkpoint:
             save_atomic({
-                "settings": settings, "steps": steps, "updates": updates, "update_s": update_s,
+                "settings": record, "steps": steps, "updates": updates, "update_s": update_s,
                 "ep_return": ep_return, "finished": finished, "next_report": next_report,
                 "tds": [tensordict_to_plain(td) for td in tds], "stacked": stacked.full_state(),
                 "buffer": buf, "cursor": cursor, "count": count,
@@ -190,18 +177,18 @@ def train_sac_stacked(
                             for env in envs],
                 "queries": [getattr(sim, "num_queries", 0) - q0 for sim, q0 in zip(sims, queries_at_start)],
             }, checkpoint_path)
-            next_checkpoint += checkpoint_every
+            next_checkpoint += cfg.checkpoint_every
         for _ in range(steps_per_block):
             if steps >= total_steps:
                 break
-            if steps < init_random_steps:
+            if steps < cfg.init_random_steps:
                 for td, g in zip(tds, gens):
-                    td.set("action", low + (high - low) * torch.rand(num_envs, d_a, generator=g))
+                    td.set("action", low + (high - low) * torch.rand(cfg.num_envs, d_a, generator=g))
             else:
                 acted = stacked.act(torch.stack([td.get("observation") for td in tds]))
                 for s, td in enumerate(tds):
                     td.set("action", acted[s])
-            slots = (cursor + torch.arange(num_envs)) % cap
+            slots = (cursor + torch.arange(cfg.num_envs)) % cap
             for s, env in enumerate(envs):
                 td, next_td = env.step_and_maybe_reset(tds[s])
                 if buf is None:
@@ -209,25 +196,25 @@ def train_sac_stacked(
                            for key, name in _FIELDS}
                 for key, name in _FIELDS:
                     buf[name][s, slots] = td.get(key)
-                ep_return[s] += td.get(("next", "reward")).reshape(num_envs).float()
-                done = td.get(("next", "done")).reshape(num_envs)
+                ep_return[s] += td.get(("next", "reward")).reshape(cfg.num_envs).float()
+                done = td.get(("next", "done")).reshape(cfg.num_envs)
                 if done.any():
                     finished[s].extend(ep_return[s][done].tolist())
                     ep_return[s][done] = 0.0
                 tds[s] = next_td
-            cursor = (cursor + num_envs) % cap
-            count = min(count + num_envs, cap)
-            steps += num_envs
-        if steps >= init_random_steps and count >= batch_size:
-            n_up = max(1, round(steps_per_block * num_envs * utd_ratio))
+            cursor = (cursor + cfg.num_envs) % cap
+            count = min(count + cfg.num_envs, cap)
+            steps += cfg.num_envs
+        if steps >= cfg.init_random_steps and count >= cfg.batch_size:
+            n_up = max(1, round(steps_per_block * cfg.num_envs * cfg.utd_ratio))
             t0 = time.perf_counter()
             for _ in range(n_up):
                 # TorchRL's RandomSampler: torch.randint(0, len(storage), (batch_size,)), per run
-                idx = torch.stack([torch.randint(0, count, (batch_size,), generator=g) for g in gens])
+                idx = torch.stack([torch.randint(0, count, (cfg.batch_size,), generator=g) for g in gens])
                 out = stacked.update(buf["observation"][run_index, idx], buf["action"][run_index, idx],
-                                     buf["reward"][run_index, idx].reshape(S, batch_size),
+                                     buf["reward"][run_index, idx].reshape(S, cfg.batch_size),
                                      buf["next_observation"][run_index, idx],
-                                     buf["terminated"][run_index, idx].reshape(S, batch_size))
+                                     buf["terminated"][run_index, idx].reshape(S, cfg.batch_size))
             update_s += time.perf_counter() - t0
             updates += n_up
             if loggers is not None:

@@ -9,7 +9,7 @@ from typing import Any, List
 
 from torchrl_dr.modules.mpc import CEM_DEFAULTS
 from torchrl_dr.pipeline.config.checks import at_least, choice, in_range, positive
-from torchrl_dr.trainers.sac import SAC_DEFAULTS
+from torchrl_dr.trainers.sac import SAC_DEFAULTS, UPDATE_IMPLS
 
 __all__ = ["SACConfig", "MPCConfig", "DatasetConfig", "BehaviorConfig", "validate_behavior_choices",
            "validate_behavior_sizes"]
@@ -56,7 +56,7 @@ class SACConfig:
     tau: float = SAC_DEFAULTS.tau
     checkpoint_every: int = SAC_DEFAULTS.checkpoint_every
     num_envs: int = SAC_DEFAULTS.num_envs
-    update_impl: str = SAC_DEFAULTS.update_impl
+    update_impl: str = UPDATE_IMPLS[0]
 
 
 @dataclass
