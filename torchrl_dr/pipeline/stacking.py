@@ -57,7 +57,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 
@@ -67,7 +67,7 @@ from torchrl_dr.pipeline.keys import stacked_key
 from torchrl_dr.pipeline.stages.common import as_record
 from torchrl_dr.pipeline.stages.offline import OfflineStageConfig, algo_record, build_loss
 
-__all__ = ["OfflineRequest", "offline_stack_blocker", "stacked_key", "run_stacked_offline", "SACRequest", "sac_stack_blocker",
+__all__ = ["NamedStageRequest", "OfflineRequest", "offline_stack_blocker", "stacked_key", "run_stacked_offline", "SACRequest", "sac_stack_blocker",
            "run_stacked_sac", "PlannerRequest", "planner_stack_blocker", "run_stacked_planners"]
 
 #: logger backends whose logs the stacked trainer writes as the per-run stage would.
@@ -75,28 +75,43 @@ STACKABLE_LOGGERS = ("csv", "none")
 
 
 @dataclass
-class OfflineRequest:
-    """One run's offline stage, as the runner would run it (see :func:`torchrl_dr.pipeline.runner.run_group`).
+class NamedStageRequest:
+    """One run's stage of a named offline method or planner (``<PREFIX><name>``), as the runner
+    would run it; :class:`OfflineRequest` and :class:`PlannerRequest` add what their stage reads.
 
     Attributes:
-        name: the method's config key (``fqi``, ``mvr_rfqi``, ...); the stage is ``offline_<name>``.
+        name: the method's or planner's config key (``fqi``, ``mvr_rfqi``, ``mvr_rfvi``, ...).
         key: the sequential artefact key.
+    """
+
+    #: the stage's name before ``name`` (``offline_``, ``planner_``)
+    PREFIX: ClassVar[str] = ""
+
+    name: str
+    key: dict[str, Any]
+
+    @property
+    def stage(self) -> str:
+        return f"{self.PREFIX}{self.name}"
+
+
+@dataclass
+class OfflineRequest(NamedStageRequest):
+    """One run's offline stage ``offline_<name>`` (see :func:`torchrl_dr.pipeline.runner.run_group`).
+
+    Attributes:
         dataset: the dataset artefact the method trains on.
         config: the stage's typed settings.
         logger_backend: ``logger.backend`` of the run.
         store: the run's artefact store.
     """
 
-    name: str
-    key: dict[str, Any]
+    PREFIX: ClassVar[str] = "offline_"
+
     dataset: Artefact
     config: OfflineStageConfig
     logger_backend: str
     store: ArtefactStore | None = field(default=None, repr=False)
-
-    @property
-    def stage(self) -> str:
-        return f"offline_{self.name}"
 
 
 def offline_stack_blocker(req: OfflineRequest) -> str | None:
@@ -307,10 +322,10 @@ def _train_sac(reqs: Sequence[SACRequest], checkpoint: Path, scratch: Path,
                log: Callable[[str], None]) -> list[dict[str, Any]]:
     """Trains the SAC runs of ``reqs`` stacked; returns per run its actor, info, queries and log dir."""
     from torchrl_dr.pipeline.stages.common import projected_fraction
+    from torchrl_dr.trainers.sac import SACSettings
     from torchrl_dr.trainers.sac_stacked import train_sac_stacked
 
     first = reqs[0].config
-    sac = first.sac
     envs, sims, before, loggers, log_dirs = [], [], [], [], []
     for i, r in enumerate(reqs):
         torch.manual_seed(r.config.seed)  # what sac_stage does before building its env
@@ -323,11 +338,8 @@ def _train_sac(reqs: Sequence[SACRequest], checkpoint: Path, scratch: Path,
         log_dirs.append(run_dir / "logs")
     t0 = time.perf_counter()
     out = train_sac_stacked(
-        envs, first.steps, seeds=[r.config.seed for r in reqs], num_envs=sac.num_envs,
-        init_random_steps=sac.init_random_steps, frames_per_batch=sac.frames_per_batch, utd_ratio=sac.utd_ratio,
-        batch_size=sac.batch_size, buffer_size=sac.buffer_size, lr=sac.lr, hidden=list(sac.hidden), gamma=sac.gamma,
-        tau=sac.tau, progress=reqs[0].log if first.progress else None, checkpoint_path=checkpoint,
-        checkpoint_every=sac.checkpoint_every, loggers=loggers)
+        envs, first.steps, SACSettings.of(first.sac), seeds=[r.config.seed for r in reqs],
+        progress=reqs[0].log if first.progress else None, checkpoint_path=checkpoint, loggers=loggers)
     wall = time.perf_counter() - t0
     results = []
     for i, ((actor, info), env, sim) in enumerate(zip(out, envs, sims)):
@@ -424,26 +436,20 @@ def _run_stacked_stages(requests: Sequence[Sequence[Any]], blocker: Callable[[An
 
 # ---------------------------------------------------------------------- stacked planner stages
 @dataclass
-class PlannerRequest:
-    """One run's planner stage (``planner_<name>``: MVR+RFVI / MVR+FVI), as the runner would run it.
+class PlannerRequest(NamedStageRequest):
+    """One run's planner stage ``planner_<name>`` (MVR+RFVI / MVR+FVI).
 
     Attributes:
-        name: the planner's config key (``mvr_rfvi`` or ``mvr_fvi``).
-        key: the sequential artefact key.
         mvr: the MVR artefact (the GP the planner fits on).
         config: the stage's typed settings (:class:`~torchrl_dr.pipeline.stages.planner.PlannerStageConfig`).
         store: the run's artefact store.
     """
 
-    name: str
-    key: dict[str, Any]
+    PREFIX: ClassVar[str] = "planner_"
+
     mvr: Artefact
     config: Any
     store: ArtefactStore | None = field(default=None, repr=False)
-
-    @property
-    def stage(self) -> str:
-        return f"planner_{self.name}"
 
 
 def planner_stack_blocker(req: PlannerRequest) -> str | None:
