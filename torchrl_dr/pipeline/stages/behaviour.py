@@ -28,35 +28,29 @@ from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic
 from torchrl_dr.pipeline.config import MPCConfig, SACConfig
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.modules import MPCPolicy, make_sac_actor
-from torchrl_dr.pipeline.stages.common import StageFn, projected_fraction
+from torchrl_dr.pipeline.stages.common import StageConfig, StageFn, projected_fraction
 from torchrl_dr.trainers.sac import train_sac
 
 __all__ = ["SACStageConfig", "sac_stage", "load_sac_actor", "make_mpc_policy"]
 
 
-@dataclass(frozen=True)
-class SACStageConfig:
-    """Settings of one SAC stage.
+@dataclass(frozen=True, kw_only=True)
+class SACStageConfig(StageConfig):
+    """Settings of one SAC stage (and ``seed``: of torch's global generator, SAC's exploration and
+    replay sampling; ``device``, ``progress``: :class:`~torchrl_dr.pipeline.stages.common.StageConfig`).
 
     Attributes:
         sac: SAC's hyperparameters (``behavior.sac``).
         steps: environment steps to train for (``model_steps`` or ``true_steps``).
-        seed: seed of torch's global generator (SAC's exploration and replay sampling).
-        device: where the networks and updates run.
-        progress: send progress lines to the stage's ``log``.
     """
 
     sac: SACConfig
     steps: int
-    seed: int
-    device: str = "cpu"
-    progress: bool = False
 
     @classmethod
     def from_config(cls, cfg: DictConfig, steps: int, seed: int) -> "SACStageConfig":
         """The stage's settings from the root config, for ``steps`` steps and the stage's ``seed``."""
-        return cls(sac=OmegaConf.to_object(cfg.behavior.sac), steps=int(steps), seed=int(seed),
-                   device=str(cfg.device), progress=bool(cfg.progress))
+        return cls.from_root(cfg, seed, sac=OmegaConf.to_object(cfg.behavior.sac), steps=int(steps))
 
 
 def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], config: SACStageConfig,

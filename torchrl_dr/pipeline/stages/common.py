@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Union
 
@@ -21,12 +22,36 @@ from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.pipeline.keys import device_key
 from torchrl_dr.seeds import stage_seed
 
-__all__ = ["StageFn", "stage_seed", "device_key", "build_simulator", "as_record", "projected_fraction"]
+__all__ = ["StageFn", "StageConfig", "stage_seed", "device_key", "build_simulator", "as_record", "projected_fraction"]
 
 #: a stage: ``(artefact_dir, work_dir) -> meta``.
 StageFn = Callable[[Path, Path], dict[str, Any]]
 #: the ``env`` config, typed (``EnvConfig``) or as the plain mapping recorded in an artefact.
 EnvLike = Union[EnvConfig, Mapping[str, Any]]
+
+
+@dataclass(frozen=True, kw_only=True)
+class StageConfig:
+    """The settings a stage config shares with the others: its seed, device and progress reports.
+
+    A stage's config subclasses it with its own sections (keyword-only, like these) and builds
+    itself from the root config with :meth:`from_root`.
+
+    Attributes:
+        seed: seed of the stage's generators and of torch's global generator.
+        device: where the stage's networks and updates run.
+        progress: send progress lines to the stage's ``log``.
+    """
+
+    seed: int
+    device: str = "cpu"
+    progress: bool = False
+
+    @classmethod
+    def from_root(cls, cfg: Any, seed: int, **sections: Any) -> "StageConfig":
+        """``cls(**sections)`` with ``seed`` and the root config's ``device`` and ``progress``."""
+        return cls(**sections, seed=int(seed), device=str(cfg.device) if "device" in cfg else "cpu",
+                   progress=bool(cfg.progress))
 
 
 def as_record(cfg: Any) -> dict[str, Any]:

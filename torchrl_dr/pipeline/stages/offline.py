@@ -46,7 +46,7 @@ from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic
 from torchrl_dr import registry
 from torchrl_dr.pipeline.config import METHOD_LABELS, PLANNER_LABELS, AlgoConfig, EnvConfig, MethodConfig, register_check
 from torchrl_dr.data import load_dataset
-from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, as_record, build_simulator
+from torchrl_dr.pipeline.stages.common import EnvLike, StageConfig, StageFn, as_record, build_simulator
 
 __all__ = ["OfflineStageConfig", "algo_record", "build_loss", "validate_loss_kwargs", "offline_stage", "load_offline_policy",
            "policy_model_return"]
@@ -70,32 +70,27 @@ def algo_record(algo: AlgoConfig) -> dict[str, Any]:
     return {k: v for k, v in as_record(algo).items() if k not in METHOD_LABELS and k not in PLANNER_LABELS}
 
 
-@dataclass(frozen=True)
-class OfflineStageConfig:
-    """Settings of one offline method's stage.
+@dataclass(frozen=True, kw_only=True)
+class OfflineStageConfig(StageConfig):
+    """Settings of one offline method's stage (and ``seed``: of the loss's and the trainer's
+    generators and of torch's global generator; ``device``, ``progress``: where the loss and its
+    updates run, the trainer's progress bar, :class:`~torchrl_dr.pipeline.stages.common.StageConfig`).
 
     Attributes:
         method: the method's settings (``algo.<method>``: steps, batch size, robust set, ...).
         algo: the shared ``algo`` settings (gamma, lr, tau, target updates, logging, checkpoints).
         env: the ``env`` config (dimensions and boxes of the simulator).
-        seed: seed of the loss's and the trainer's generators and of torch's global generator.
-        device: where the loss and its updates run.
-        progress: show the trainer's progress bar.
     """
 
     method: MethodConfig
     algo: AlgoConfig
     env: EnvConfig
-    seed: int
-    device: str = "cpu"
-    progress: bool = False
 
     @classmethod
     def from_config(cls, cfg: DictConfig, name: str, seed: int) -> "OfflineStageConfig":
         """The settings of method ``name`` (``algo.<name>``) from the root config, with the stage's ``seed``."""
-        return cls(method=OmegaConf.to_object(cfg.algo[name]), algo=OmegaConf.to_object(cfg.algo),
-                   env=OmegaConf.to_object(cfg.env), seed=int(seed), device=str(cfg.device),
-                   progress=bool(cfg.progress))
+        return cls.from_root(cfg, seed, method=OmegaConf.to_object(cfg.algo[name]),
+                             algo=OmegaConf.to_object(cfg.algo), env=OmegaConf.to_object(cfg.env))
 
 
 MethodLike = Union[MethodConfig, Mapping[str, Any]]
