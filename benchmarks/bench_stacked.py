@@ -1,34 +1,50 @@
-"""Updates/s of FQI, single-sample TV RFQI and SAC at Reacher sizes: project path, plain PyTorch, S stacked runs.
+"""Per-run throughput of SAC, the planners' actor-critic and the offline losses at S = 1, 4, 8 stacked runs.
 
-Everything is measured in one process, interleaved round by round (each round times every
-variant for ``--min-time`` seconds; the median over ``--rounds`` rounds is reported), so the
-ratios are side by side even on a shared machine. Sizes: Reacher (d_s = 8, d_a = 2); FQI / RFQI
-with the pipeline's networks (VAE 750-750, actor and twin critic 400-300, dual 64-64, 10 target
-candidates) at the Reacher batch 500 (conf/algo/reacher.yaml, ρ = 0.1 for RFQI); SAC 256-256 at
-batch 256 (conf/behavior/sac.yaml).
+One invocation prints one JSON object: for each stage that a stacked sweep (``stack=[seed]``,
+:func:`torchrl_dr.pipeline.runner.run_group`) can stack, the updates per second *per run* of the
+project's single-run path and of S = 1, 4, 8 runs stacked, measured side by side in the same
+interleaved rounds (each round times every variant of the stage for at least ``--min-time``
+seconds; the median over ``--rounds`` rounds is reported, so the ratios hold on a loaded machine),
+the ratios of S = 4 and 8 to S = 1 and to the single-run path, and a ``stack`` decision: stack
+the stage when S = 8's per-run throughput is at least ``--margin`` (default 1.2) times the
+single-run path's. ``stack_stages`` turns the decisions into the root config's
+``stack_stages`` list (``offline`` when both offline losses stack).
 
-Per algorithm:
+Stages, at the published Reacher settings (``experiment=reacher`` composed from ``conf/``; d_s =
+8, d_a = 2):
 
-* ``single``: one run through the project's own path (``OfflineTrainer.step`` on the loss of
-  ``pipeline.stages.offline.build_loss``; SAC: ``SACLoss`` + fused Adam + ``SoftUpdate`` on replay-buffer
-  samples, as ``trainers.sac.train_sac``);
-* ``reference``: a plain-PyTorch (cleanrl / BCQ-author style) implementation of the same update,
-  written below (separate ``nn.Linear`` layers, two critic modules, global RNG);
-* ``stacked``: the per-run throughput with S runs stacked (``trainers.offline_stacked`` /
-  ``trainers.sac_stacked_update``), S = 4, 8, counted as the stacking goal counts it: S × (stacked
-  steps/s), i.e. run-updates per second (8 runs cost 8 / (this / single) of one run);
-  ``lean_single`` is S = 1 (the lean single-run path);
-* ``stacked_bf16`` (reported apart, *other* maths): S = 8 with bfloat16 autocast, for FQI /
-  RFQI the losses' ``target_bf16`` (target candidates only), for SAC ``autocast_bf16`` (all
-  matmuls of the loss, forward and backward);
-* SAC also ``compile``: ``torch.compile`` (inductor, CPU) of the lean loss, with ``--compile``.
+* ``sac`` (the behaviour SAC stages, ``stack_stages: sac``): 256-256 networks at batch 256
+  (``behavior.sac``). ``single``: ``SACLoss`` + fused Adam + ``SoftUpdate`` on replay-buffer
+  samples, as ``trainers.sac.train_sac`` (the default ``update_impl=sacloss``); ``S``: S runs in
+  one :class:`~torchrl_dr.trainers.sac_stacked_update.StackedSAC` (S = 1: the lean single-run
+  maths). Also ``reference`` (plain PyTorch, cleanrl style), ``stacked_bf16`` (S = 8 with
+  bfloat16 autocast, other maths) and, with ``--compile``, ``torch.compile`` of the lean loss.
+* ``actor_critic`` (the planners MVR+RFVI / MVR+FVI, ``stack_stages: planner``): Reacher's
+  ``algo.mvr_rfvi`` (robust SAC on f_hat over the gain set, K atoms, history input, lean
+  updates) on a ``--gp-points`` GP of the MuJoCo Reacher (random transitions, the pipeline's
+  hyperparameters). One call is a whole fit of ``--ac-updates`` updates per run, with its model
+  rollouts, its warm-up (``--ac-warmup`` random transitions) and one evaluation on f_hat at the
+  end (``--ac-episodes``, the preset's ``price_episodes``). ``single``:
+  ``planners.build.fit_planner`` (one run, the project's path: lean, as the preset sets it); ``S``: ``fit_planners_stacked`` (what a stacked sweep runs); ``reference``:
+  ``fit_planner`` with ``update_impl=sacloss`` (TorchRL's ``SACLoss``, the schema's default).
+* ``fqi`` and ``rfqi_tv`` (the offline stages, ``stack_stages: offline``): the pipeline's
+  networks (VAE 750-750, actor and twin critic 400-300, dual 64-64, 10 target candidates) at
+  Reacher's batch 500, RFQI with the single-sample TV target at rho = ``algo.rfqi.rho``.
+  ``single``: ``OfflineTrainer.step`` on the loss of ``pipeline.stages.offline.build_loss``;
+  ``S``: :class:`~torchrl_dr.trainers.offline_stacked.StackedOfflineTrainer`; ``reference``: plain
+  PyTorch (BCQ-author style); ``stacked_bf16``: S = 8 with the losses' ``target_bf16``.
 
-``setup`` holds the threads, load, sizes, a stacked-MLP backend comparison (batched matmuls vs
-``torch.vmap`` over ``torch.func.functional_call``) and the extrapolated hours of Reacher's
-paper-scale SAC (10^6 updates per run; environment steps not included).
+Per-run throughput at S is S x (stacked updates per second): each stacked update advances every
+run by one update, so S runs cost S / (this / single) of one run's time.
 
-Usage: ``OMP_NUM_THREADS=1 python benchmarks/bench_stacked.py [--rounds 3] [--min-time 2] [--compile]``.
-Prints one JSON object ``{"fqi", "rfqi_tv", "sac", "setup"}``.
+``setup`` holds the threads, the load average before and after, torch, the cores, the settings,
+a stacked-MLP backend comparison (batched matmuls vs ``torch.vmap``) and the extrapolated hours
+of Reacher's paper-scale SAC (10^6 updates per run; environment steps not included).
+
+Usage: ``python benchmarks/bench_stacked.py [--rounds 3] [--min-time 2] [--threads 1] [--compile]``;
+the size flags (``--offline-batch``, ``--sac-batch``, ``--ac-updates``, ``--ac-warmup``,
+``--gp-points``, ``--ac-episodes``, ``--dataset``) default to the published settings and exist to run the script at a
+tiny scale in the tests.
 """
 
 from __future__ import annotations
@@ -42,6 +58,8 @@ import os
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDict
@@ -58,15 +76,21 @@ from torchrl_dr.trainers import OfflineTrainer
 from torchrl_dr.trainers.offline_stacked import StackedOfflineTrainer
 from torchrl_dr.trainers.sac_stacked_update import StackedSAC
 
-OBS, ACT, N = 8, 2, 20000
+OBS, ACT = 8, 2
+N = 20000  # transitions of the offline / SAC benchmark data (--dataset)
 STACKS = (1, 4, 8)
+#: the pipeline's stage name (``stack_stages``) of each benchmarked stage
+PIPELINE_STAGE = {"sac": "sac", "actor_critic": "planner", "fqi": "offline", "rfqi_tv": "offline"}
+CONF = Path(__file__).resolve().parent.parent / "conf"
 
 
 # ---------------------------------------------------------------------- timing
-def _measure(variants: dict[str, Callable[[], None]], rounds: int, min_time: float) -> dict[str, float]:
-    """Median calls/s of every variant over ``rounds`` interleaved rounds (each call warmed up once)."""
-    for fn in variants.values():
-        fn()
+def _measure(variants: dict[str, Callable[[], None]], rounds: int, min_time: float,
+             warmup: dict[str, Callable[[], None]] | None = None) -> dict[str, float]:
+    """Median calls/s of every variant over ``rounds`` interleaved rounds (each warmed up once first,
+    by ``warmup[name]`` where given, else by one call)."""
+    for name, fn in variants.items():
+        (warmup or {}).get(name, fn)()
     rates: dict[str, list[float]] = {k: [] for k in variants}
     for _ in range(rounds):
         for name, fn in variants.items():
@@ -79,6 +103,17 @@ def _measure(variants: dict[str, Callable[[], None]], rounds: int, min_time: flo
                     break
             rates[name].append(calls / el)
     return {k: statistics.median(v) for k, v in rates.items()}
+
+
+def _reacher_config():
+    """The composed ``experiment=reacher`` root config (the published Reacher settings)."""
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_dr.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="config", overrides=["experiment=reacher"])
 
 
 # ---------------------------------------------------------------------- data
@@ -243,7 +278,8 @@ def _ref_sac(data: TensorDict, batch: int) -> Callable[[], None]:
 
 
 # ---------------------------------------------------------------------- project paths
-def _offline_variants(data: TensorDict, robust: bool, rho: float, batch: int) -> dict[str, Callable[[], None]]:
+def _offline_variants(data: TensorDict, robust: bool, rho: float, batch: int,
+                      bf16: bool = True) -> dict[str, Callable[[], None]]:
     method = {"robust": robust, "rho": rho, "divergence": "tv", "k_samples": 0}
 
     def loss(seed: int, bf16: bool = False):
@@ -255,7 +291,9 @@ def _offline_variants(data: TensorDict, robust: bool, rho: float, batch: int) ->
     out = {"single": trainer.step, "reference": _ref_offline(data, batch, robust, rho)}
     for S in STACKS:
         out[f"vec{S}"] = StackedOfflineTrainer([loss(s) for s in range(S)], data, list(range(S)), batch_size=batch).step
-    out["vec8_bf16"] = StackedOfflineTrainer([loss(s, True) for s in range(8)], data, list(range(8)), batch_size=batch).step
+    if bf16:
+        out["vec8_bf16"] = StackedOfflineTrainer([loss(s, True) for s in range(8)], data, list(range(8)),
+                                                 batch_size=batch).step
     return out
 
 
@@ -295,7 +333,7 @@ def _stacked_sac_step(sac: StackedSAC, data: TensorDict, batch: int, compiled: C
     return step
 
 
-def _sac_variants(data: TensorDict, batch: int) -> dict[str, Callable[[], None]]:
+def _sac_variants(data: TensorDict, batch: int, bf16: bool = True) -> dict[str, Callable[[], None]]:
     loss = _sac_loss(0)
     opt, upd, rb = make_adam(loss.parameters(), 1e-3, "fused"), SoftUpdate(loss, tau=0.005), _buffer(data, batch)
 
@@ -310,8 +348,48 @@ def _sac_variants(data: TensorDict, batch: int) -> dict[str, Callable[[], None]]
     out = {"single": single, "reference": _ref_sac(data, batch)}
     for S in STACKS:
         out[f"vec{S}"] = _stacked_sac_step(StackedSAC.from_losses([_sac_loss(s) for s in range(S)], list(range(S))), data, batch)
-    bf16 = StackedSAC.from_losses([_sac_loss(s) for s in range(8)], list(range(8)), autocast_bf16=True)
-    out["vec8_bf16"] = _stacked_sac_step(bf16, data, batch)
+    if bf16:
+        sac = StackedSAC.from_losses([_sac_loss(s) for s in range(8)], list(range(8)), autocast_bf16=True)
+        out["vec8_bf16"] = _stacked_sac_step(sac, data, batch)
+    return out
+
+
+# ---------------------------------------------------------------------- the planners' actor-critic
+def _reacher_gp(points: int):
+    """A GP of the MuJoCo Reacher on ``points`` random transitions, the pipeline's hyperparameters."""
+    from torchrl_dr.models import GPDynamicsModel
+
+    sim = make_simulator("reacher")
+    gp = GPDynamicsModel.from_simulator(sim)
+    g = torch.Generator().manual_seed(0)
+    s = sim.sample_state_space(points, generator=g)
+    lo, hi = sim.action_bounds
+    a = lo + (hi - lo) * torch.rand(points, lo.numel(), generator=g, dtype=lo.dtype)
+    gp.add_transitions(s, a, sim.query(s, a))
+    return sim, gp
+
+
+def _ac_settings(cfg: Any, updates: int, warmup: int, episodes: int | None = None) -> dict[str, Any]:
+    """Reacher's ``algo.mvr_rfvi`` with ``updates`` updates, ``warmup`` random transitions, one
+    evaluation on f_hat (at the end; ``episodes`` episodes, None: the preset's) and no checkpoint."""
+    from omegaconf import OmegaConf
+
+    s = OmegaConf.to_container(cfg.algo.mvr_rfvi, resolve=True)
+    if episodes is not None:
+        s["price_episodes"] = episodes
+    s["actor_critic"].update(updates=updates, init_random_transitions=warmup, log_every=updates, checkpoint_every=0)
+    return s
+
+
+def _ac_variants(gp: Any, sim: Any, settings: dict[str, Any]) -> dict[str, Callable[[], None]]:
+    """One call: a whole fit (per run) of the planner of ``settings``, by each path."""
+    from torchrl_dr.planners.build import fit_planner, fit_planners_stacked
+
+    sacloss = dict(settings, actor_critic=dict(settings["actor_critic"], update_impl="sacloss"))
+    out: dict[str, Callable[[], None]] = {"single": lambda: fit_planner(gp, sim, settings, 0),
+                                          "reference": lambda: fit_planner(gp, sim, sacloss, 0)}
+    for S in STACKS:
+        out[f"vec{S}"] = lambda S=S: fit_planners_stacked([gp] * S, [sim] * S, [settings] * S, list(range(S)))
     return out
 
 
@@ -340,43 +418,32 @@ def _stacking_backends(S: int = 8, batch: int = 256, rounds: int = 3, min_time: 
             "faster": min(rates, key=lambda k: 1 / rates[k])}
 
 
-def _entry(rates: dict[str, float]) -> dict[str, object]:
-    single, ref = rates["single"], rates["reference"]
-    vec = {str(S): round(rates[f"vec{S}"] * S, 3) for S in STACKS}  # per-run updates/s
-    speedup8 = vec["8"] / single
-    return {
-        "single": round(single, 3), "reference": round(ref, 3), "stacked": {k: v for k, v in vec.items() if k != "1"},
-        "lean_single": vec["1"], "stacked_8_speedup_vs_single": round(speedup8, 2),
-        "goal_stacked_8_ge_3.2x": speedup8 >= 3.2,
-        "single_ge_reference": single >= ref, "lean_single_ge_reference": vec["1"] >= ref,
-        "stacked_bf16": {"8": round(rates["vec8_bf16"] * 8, 3)},
-        "stacked_bf16_8_speedup_vs_single": round(rates["vec8_bf16"] * 8 / single, 2),
+def _entry(rates: dict[str, float], margin: float, per_call: int = 1) -> dict[str, Any]:
+    """Per-run updates/s of ``rates`` (calls/s; a call is ``per_call`` updates per run) and the decision."""
+    single = rates["single"] * per_call
+    per_run = {str(S): rates[f"vec{S}"] * S * per_call for S in STACKS}
+    vs_single = {S: v / single for S, v in per_run.items()}
+    out: dict[str, Any] = {
+        "per_run_updates_per_s": {"single": round(single, 3), **{S: round(v, 3) for S, v in per_run.items()}},
+        "vs_S1": {S: round(per_run[S] / per_run["1"], 3) for S in ("4", "8")},
+        "vs_single": {S: round(v, 3) for S, v in vs_single.items()},
+        "stack": bool(vs_single["8"] >= margin),
+        "reference_per_run_updates_per_s": round(rates["reference"] * per_call, 3),
     }
+    if "vec8_bf16" in rates:
+        bf16 = rates["vec8_bf16"] * 8 * per_call
+        out["stacked_bf16"] = {"8": round(bf16, 3), "vs_single": round(bf16 / single, 3)}
+    return out
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--rounds", type=int, default=3)
-    p.add_argument("--min-time", type=float, default=2.0)
-    p.add_argument("--offline-batch", type=int, default=500)
-    p.add_argument("--sac-batch", type=int, default=256)
-    p.add_argument("--compile", action="store_true", help="also time torch.compile (inductor) of the lean SAC loss")
-    args = p.parse_args()
-    logging.getLogger("torchrl").setLevel(logging.WARNING)  # keep stdout to the one JSON object
-    load_before = os.getloadavg()[0]
-    t_start = time.perf_counter()
-    data = _reacher_data()
-    res: dict[str, object] = {}
-    for key, robust, rho in (("fqi", False, 0.0), ("rfqi_tv", True, 0.1)):
-        res[key] = _entry(_measure(_offline_variants(data, robust, rho, args.offline_batch), args.rounds, args.min_time))
-        res[key]["batch"] = args.offline_batch
-    variants = _sac_variants(data, args.sac_batch)
-    compile_info: dict[str, object] = {"requested": args.compile}
+def _sac_stage(data: TensorDict, batch: int, args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, float]]:
+    variants = _sac_variants(data, batch, not args.skip_extras)
+    compile_info: dict[str, Any] = {"requested": args.compile}
     if args.compile:
         try:
             sac = StackedSAC.from_losses([_sac_loss(0)], [0])
             t0 = time.perf_counter()
-            step = _stacked_sac_step(sac, data, args.sac_batch, compiled=torch.compile(sac.losses, backend="inductor"))
+            step = _stacked_sac_step(sac, data, batch, compiled=torch.compile(sac.losses, backend="inductor"))
             step()
             step()
             compile_info["compile_s"] = round(time.perf_counter() - t0, 1)
@@ -384,29 +451,87 @@ def main() -> None:
         except Exception as err:  # noqa: BLE001 - reported, not fatal: compile is optional
             compile_info["error"] = f"{type(err).__name__}: {err}"[:300]
     rates = _measure(variants, args.rounds, args.min_time)
-    sac = _entry(rates)
-    sac["batch"] = args.sac_batch
+    entry = _entry(rates, args.margin)
     if "compiled" in rates:
         compile_info["lean_compiled_ups"] = round(rates["compiled"], 3)
         compile_info["faster_than_lean"] = rates["compiled"] > rates["vec1"]
-    sac["compile"] = compile_info
-    best_single = max(rates["single"], rates["vec1"])
-    sac["kept_single_path"] = "lean (StackedSAC, S=1)" if rates["vec1"] >= rates["single"] else "SACLoss"
-    res["sac"] = sac
+    entry.update(batch=batch, single_path="SACLoss (behavior.sac.update_impl=sacloss)", compile=compile_info)
+    return entry, rates
+
+
+def main() -> None:
+    global N
+    cfg = _reacher_config()
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--min-time", type=float, default=2.0, help="seconds each variant is timed per round")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    p.add_argument("--margin", type=float, default=1.2, help="stack a stage when S=8 per run >= margin x single")
+    p.add_argument("--offline-batch", type=int, default=int(cfg.algo.fqi.batch_size))
+    p.add_argument("--sac-batch", type=int, default=int(cfg.behavior.sac.batch_size))
+    p.add_argument("--dataset", type=int, default=N, help="transitions the offline / SAC batches are drawn from")
+    p.add_argument("--ac-updates", type=int, default=400, help="updates per run of one actor-critic fit")
+    p.add_argument("--ac-warmup", type=int, default=512, help="random transitions before the actor acts")
+    p.add_argument("--gp-points", type=int, default=2000, help="transitions of the Reacher GP")
+    p.add_argument("--ac-episodes", type=int, default=int(cfg.algo.mvr_rfvi.price_episodes),
+                   help="episodes of the evaluation on f_hat that ends each fit")
+    p.add_argument("--skip-extras", action="store_true",
+                   help="leave out the bfloat16 variants and the stacked-MLP backend comparison (tiny test runs)")
+    p.add_argument("--compile", action="store_true", help="also time torch.compile (inductor) of the lean SAC loss")
+    args = p.parse_args()
+    for name in ("rounds", "threads", "offline_batch", "sac_batch", "dataset", "ac_updates", "gp_points",
+                 "ac_episodes"):
+        if getattr(args, name) < 1:
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.min_time < 0 or args.ac_warmup < 0 or args.margin <= 0:
+        raise SystemExit(f"--min-time and --ac-warmup must be >= 0 and --margin > 0, got {args.min_time}, "
+                         f"{args.ac_warmup} and {args.margin}")
+    from torchrl_dr.loggers import library_logs_to_stderr
+
+    library_logs_to_stderr()
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # keep stdout to the one JSON object
+    torch.set_num_threads(args.threads)
+    N = args.dataset
+    load_before = os.getloadavg()[0]
+    t_start = time.perf_counter()
+    data = _reacher_data()
+    res: dict[str, Any] = {}
+    res["sac"], sac_rates = _sac_stage(data, args.sac_batch, args)
+    sim, gp = _reacher_gp(args.gp_points)
+    settings = _ac_settings(cfg, args.ac_updates, args.ac_warmup, args.ac_episodes)
+    warm = _ac_variants(gp, sim, _ac_settings(cfg, min(args.ac_updates, 4), min(args.ac_warmup, 64), 1))
+    res["actor_critic"] = _entry(_measure(_ac_variants(gp, sim, settings), args.rounds, args.min_time, warm),
+                                 args.margin, per_call=args.ac_updates)
+    res["actor_critic"].update(single_path="fit_planner (actor_critic.update_impl=lean, as the preset)",
+                               reference_path="fit_planner with update_impl=sacloss")
+    rho = float(cfg.algo.rfqi.rho)
+    for key, robust, r in (("fqi", False, 0.0), ("rfqi_tv", True, rho)):
+        variants = _offline_variants(data, robust, r, args.offline_batch, not args.skip_extras)
+        res[key] = _entry(_measure(variants, args.rounds, args.min_time), args.margin)
+        res[key].update(batch=args.offline_batch, single_path="OfflineTrainer.step")
+    res["stack_stages"] = [s for s in ("sac", "offline", "planner")
+                           if all(res[k]["stack"] for k, v in PIPELINE_STAGE.items() if v == s)]
+    ac = settings["actor_critic"]
     res["setup"] = {
         "torch_threads": torch.get_num_threads(), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
         "torch": torch.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "cores": os.cpu_count(), "load_avg_1min_before_after": [round(load_before, 2), round(os.getloadavg()[0], 2)],
-        "stacked_definition": "S x stacked steps/s (run-updates per second); each stacked step advances every run by one update",
+        "stacked_definition": "per run at S: S x stacked updates/s; each stacked update advances every run by one",
+        "decision": f"stack = S=8 per-run updates/s >= {args.margin} x the single-run path's",
         "rounds": args.rounds, "min_time_s": args.min_time, "reacher_dims": [OBS, ACT], "dataset": N,
-        "stacking_backends_S8_sac_critic": _stacking_backends(),
+        "actor_critic": {"updates_per_fit": args.ac_updates, "warmup_transitions": args.ac_warmup,
+                         "gp_points": args.gp_points, "eval_episodes": args.ac_episodes, "target": settings["target"],
+                         "divergence": settings["divergence"], "rho": settings["rho"],
+                         "num_samples": settings["num_samples"],
+                         **{k: ac[k] for k in ("hidden", "batch_size", "num_envs", "updates_per_round", "update_impl",
+                                               "history", "gain_randomization")}},
+        "stacking_backends_S8_sac_critic": None if args.skip_extras else _stacking_backends(
+            rounds=args.rounds, min_time=min(args.min_time, 0.5)),
         "paper_sac_1e6_updates_hours": {
-            "sacloss_one_run_one_core": round(1e6 / rates["single"] / 3600, 2),
-            "fastest_single_one_core": round(1e6 / best_single / 3600, 2),
-            "stacked8_wall_8_runs_one_core": round(1e6 / rates["vec8"] / 3600, 2),
-            "stacked8_per_run_amortised_2_cores": round(1e6 / rates["vec8"] / 3600 / 16, 2),
-            "note": "gradient updates only (UTD 1, 10^6 steps); env steps excluded; 1 thread per process, "
-                    "2 processes on the 2 cores for the amortised figure",
+            "sacloss_one_run_one_core": round(1e6 / sac_rates["single"] / 3600, 2),
+            "lean_one_run_one_core": round(1e6 / sac_rates["vec1"] / 3600, 2),
+            "stacked8_wall_8_runs_one_core": round(1e6 / sac_rates["vec8"] / 3600, 2),
+            "note": "gradient updates only (UTD 1, 10^6 steps); env steps excluded; 1 thread",
         },
         "wall_s": round(time.perf_counter() - t_start, 1),
     }

@@ -24,14 +24,18 @@ CASES = {
     "bench_mvr": ["--queries", "10", "--long-queries", "20", "--candidates", "64", "--skip-naive"],
     "fit_gp_hyperparams": ["--system", "pendulum", "--fit-points", "40", "--test-points", "40", "--iterations", "2"],
     "bench_stacked_sac_sweep": ["--seeds", "2", "--steps", "60", "--skip-sweeps"],  # the in-process loops only
-    "bench_actor_critic_stacked": ["--runs", "2", "--updates", "8", "--warmup", "64", "--points", "50"],
     "bench_reacher_sac": ["--steps", "20", "--repeats", "1", "--points", "30"],
 }
 
 
-@pytest.mark.parametrize("name", sorted(CASES))
-def test_benchmark_stdout_is_one_json_object(name, capfd, monkeypatch):
-    monkeypatch.setattr(sys, "argv", [str(BENCH / f"{name}.py"), *CASES[name]])
+#: bench_stacked at a tiny scale: every stage, S = 1, 4, 8, one round (the sizes are the flags')
+STACKED_TINY = ["--rounds", "1", "--min-time", "0.01", "--offline-batch", "16", "--sac-batch", "16", "--dataset", "500",
+                "--ac-updates", "8", "--ac-warmup", "64", "--gp-points", "50", "--ac-episodes", "1", "--skip-extras"]
+
+
+def _run_benchmark(name: str, args: list[str], capfd, monkeypatch) -> dict:
+    """Runs ``benchmarks/<name>.py args`` in-process; returns the one JSON object it printed."""
+    monkeypatch.setattr(sys, "argv", [str(BENCH / f"{name}.py"), *args])
     threads = torch.get_num_threads()
     level = logging.getLogger("torchrl").level
     try:
@@ -42,3 +46,32 @@ def test_benchmark_stdout_is_one_json_object(name, capfd, monkeypatch):
     out = capfd.readouterr().out
     assert isinstance(json.loads(out), dict), out[:500]
     assert out.count("\n") == 1  # one line: the object
+    return json.loads(out)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_benchmark_stdout_is_one_json_object(name, capfd, monkeypatch):
+    _run_benchmark(name, CASES[name], capfd, monkeypatch)
+
+
+def test_bench_stacked_reports_every_stage_at_s_1_4_8_with_a_decision(capfd, monkeypatch):
+    res = _run_benchmark("bench_stacked", STACKED_TINY, capfd, monkeypatch)
+    margin = 1.2  # the default --margin
+    for stage in ("sac", "actor_critic", "fqi", "rfqi_tv"):
+        entry = res[stage]
+        per_run = entry["per_run_updates_per_s"]
+        assert set(per_run) == {"single", "1", "4", "8"} and all(v > 0 for v in per_run.values()), stage
+        assert set(entry["vs_S1"]) == {"4", "8"} and set(entry["vs_single"]) == {"1", "4", "8"}
+        assert entry["vs_S1"]["8"] == pytest.approx(per_run["8"] / per_run["1"], rel=1e-2)
+        assert entry["vs_single"]["8"] == pytest.approx(per_run["8"] / per_run["single"], rel=1e-2)
+        assert isinstance(entry["stack"], bool)
+        assert entry["stack"] == (per_run["8"] / per_run["single"] >= margin), stage
+    offline = res["fqi"]["stack"] and res["rfqi_tv"]["stack"]
+    assert res["stack_stages"] == [s for s, on in (("sac", res["sac"]["stack"]), ("offline", offline),
+                                                   ("planner", res["actor_critic"]["stack"])) if on]
+    setup = res["setup"]
+    assert setup["rounds"] == 1 and setup["cores"] >= 1 and len(setup["load_avg_1min_before_after"]) == 2
+    assert setup["torch"] == torch.__version__ and setup["torch_threads"] == 1
+    # the published Reacher planner settings, whatever the tiny schedule
+    ac = setup["actor_critic"]
+    assert (ac["target"], ac["update_impl"], ac["history"], ac["batch_size"]) == ("gain", "lean", True, 256)
