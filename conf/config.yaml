@@ -29,4 +29,5 @@ hydra:
         kv_sep: "="
         item_sep: ","
         # shared settings of a sweep do not name its job directories
-        exclude_keys: [experiment, artefact_dir, eval.methods, hydra/launcher, num_threads, progress, logger, stack]
+        exclude_keys: [experiment, artefact_dir, eval.methods, hydra/launcher, num_threads, progress, logger, stack,
+                       stack_stages]

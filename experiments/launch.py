@@ -127,6 +127,12 @@ def former_route(experiment: str, overrides: tuple[str, ...] | list[str] = ()) -
     return out
 
 
+#: the stages a stacked sweep stacked when the stacked presets' rows were made (every stage it could:
+#: ``torchrl_dr.config.FORMER_STACK_STAGES``); those presets pin it, so their artefact keys stay the
+#: same under the measured default ``stack_stages`` (which leaves the planners per run)
+FORMER_STACKING = "stack_stages=[sac,offline,planner]"
+
+
 def _p(experiment, name, overrides=(), doc="", default_route: bool = False, **kw) -> Preset:
     """A preset; on an experiment of :data:`FORMER_PLANNER_ROUTES` its planners keep the former route
     (:func:`former_route`) unless ``default_route``."""
@@ -183,7 +189,7 @@ def _cartpole_ac40k_preset(name: str, key: str, overrides: list[str], doc: str,
         *([f"algo.{key}.num_samples={k}"] if k is not None else []), f"algo.{key}.actor_critic.update_impl=lean"]
     return name, _p("cartpole", name, [
         f"eval.methods=[{method}]", "artefact_dir=outputs/planners_cartpole/seed_{seed}/artefacts",
-        *route, *overrides, "eval.plot=false"], doc, needs="planners_cartpole", stacked=True,
+        *route, *overrides, "eval.plot=false", FORMER_STACKING], doc, needs="planners_cartpole", stacked=True,
         default_route=default_route)
 
 
@@ -531,14 +537,14 @@ _PRESETS: list[tuple[str, Preset]] = [
         "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts",
         "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=gain",
         "algo.mvr_rfvi.rho=0.5", "algo.mvr_rfvi.actor_critic.update_impl=lean",
-        "algo.mvr_rfvi.tag=actor-critic-40k-gain-0.5", "eval.plot=false"],
+        "algo.mvr_rfvi.tag=actor-critic-40k-gain-0.5", "eval.plot=false", FORMER_STACKING],
         "MVR+RFVI on Reacher by the actor-critic route, 4 x 10^4 lean updates, the actuator-gain set at rho 0.5 "
         "(Cartpole's, carried over, not re-chosen), seeds stacked: does a gentler policy stop the flailing "
         "under stiffness?", needs="planners_reacher", stacked=True)),
     # the adaptive policy over the gain set on Reacher (as rfvi_gain_dr_cartpole_ac40k): can a policy
     # that sees its last action and state change learn to stop pushing where pushing does not move the arm?
     ("rfvi_gain_dr_reacher_ac40k", _p("reacher", "rfvi_gain_dr_reacher_ac40k", [
-        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts", "eval.plot=false"],
+        "eval.methods=[MVR+RFVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts", "eval.plot=false", FORMER_STACKING],
         "MVR+RFVI on Reacher as experiment=reacher's default: the actor-critic route, 4 x 10^4 lean updates, seeds "
         "stacked, an adaptive policy (last action and state change as input) trained on episodes of gains drawn "
         "from [0, 2] (formerly tagged [actor-critic-40k-gain-dr-history])",
@@ -548,11 +554,11 @@ _PRESETS: list[tuple[str, Preset]] = [
         "algo.mvr_rfvi.route=actor_critic", "algo.mvr_rfvi.actor_critic.updates=40000", "algo.mvr_rfvi.target=gain",
         "algo.mvr_rfvi.rho=1.0", "algo.mvr_rfvi.actor_critic.update_impl=lean",
         "algo.mvr_rfvi.actor_critic.gain_randomization=true", "algo.mvr_rfvi.tag=actor-critic-40k-gain-dr",
-        "eval.plot=false"],
+        "eval.plot=false", FORMER_STACKING],
         "the control of rfvi_gain_dr_reacher_ac40k without the history input (a Markov policy on the same "
         "episodes of gains drawn from [0, 2])", needs="planners_reacher", stacked=True)),
     ("history_reacher_ac40k", _p("reacher", "history_reacher_ac40k", [
-        "eval.methods=[MVR+FVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts", "eval.plot=false"],
+        "eval.methods=[MVR+FVI]", "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts", "eval.plot=false", FORMER_STACKING],
         "MVR+FVI on Reacher as experiment=reacher's default: the actor-critic route, 4 x 10^4 lean updates, seeds "
         "stacked, with the history input (last action and state change) on nominal episodes (formerly tagged "
         "[actor-critic-40k-history])", needs="planners_reacher", stacked=True, default_route=True)),

@@ -93,6 +93,22 @@ def test_every_preset_dry_run_composes_and_validates(name, capsys, tmp_path, mon
     assert n_jobs >= len(preset.seeds)
 
 
+def _trained_stage_kinds(cfg) -> set[str]:
+    """The ``stack_stages`` kinds a run of ``cfg`` trains: ``offline`` (and its behaviour ``sac``) for
+    an offline method, ``planner`` for an actor-critic planner, ``sac`` for the online SAC baseline."""
+    from torchrl_dr.config import METHOD_LABELS, PLANNER_LABELS
+
+    wanted = {m.split(" [")[0] for m in cfg.eval.methods} or {*METHOD_LABELS.values(), *PLANNER_LABELS.values(), "SAC"}
+    kinds = set()
+    if any(label in wanted for label in METHOD_LABELS.values()):
+        kinds |= {"offline"} | ({"sac"} if cfg.behavior.kind == "sac" else set())
+    if any(label in wanted and cfg.algo[k].route == "actor_critic" for k, label in PLANNER_LABELS.items()):
+        kinds.add("planner")
+    if "SAC" in wanted and cfg.behavior.kind == "sac":
+        kinds.add("sac")
+    return kinds
+
+
 def _check_stacked(preset, lines):
     """One ``-m seed=... stack=[seed]`` command; its jobs differ in the seed only; each run's
     artefact_dir and output directory are its seed's."""
@@ -108,6 +124,8 @@ def _check_stacked(preset, lines):
         cfg = compose(config_name="config", overrides=overrides)
     validate(cfg)
     assert cfg.name == preset.name and cfg.seed == preset.seeds[0] and list(cfg.stack) == ["seed"]
+    # the kinds of stage its rows were trained with stacked stay stacked (so its keys stay the same)
+    assert _trained_stage_kinds(cfg) <= set(cfg.stack_stages), (preset.name, list(cfg.stack_stages))
     if preset.needs:
         assert cfg.artefact_dir == f"outputs/{preset.needs}/seed_{preset.seeds[0]}/artefacts"
 

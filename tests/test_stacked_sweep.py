@@ -1,7 +1,7 @@
 """Stacked hydra sweeps (``-m seed=0,1 stack=[seed]``) against the plain multirun.
 
 The same tiny sweep (2 seeds; FQI, RFQI, MVR+FQI, MVR+RFQI, MVR+FVI by the actor-critic route) runs twice through ``python -m torchrl_dr.run -m``:
-plainly (one job per seed) and with ``stack=[seed]`` (one job; both SAC stages stacked
+plainly (one job per seed) and with ``stack=[seed] stack_stages=[sac,offline,planner]`` (one job; both SAC stages stacked
 (``train_sac_stacked``); FQI, RFQI with its default ``tv_floor=state_sample`` and MVR+FQI stacked;
 smoke's K-sample KL MVR+RFQI is not stackable: it falls back to its per-run stage; MVR+FVI's
 actor-critic stacked by ``fit_planners_stacked``).
@@ -48,6 +48,8 @@ TINY = [
     "algo.mvr_fvi.actor_critic.checkpoint_every=8",
 ]
 METHODS = "eval.methods=[FQI,RFQI,MVR+FQI,MVR+RFQI,MVR+FVI]"
+#: every stage kind stacked (the default leaves the offline stages per run)
+ALL_STAGES = "stack_stages=[sac,offline,planner]"
 #: stacked vs sequential SAC actors after 100 updates (StackedSAC vs SACLoss, same random numbers):
 #: measured <= 3e-7
 SAC_ATOL = 1e-5
@@ -95,7 +97,7 @@ def sweeps(tmp_path_factory):
     root = tmp_path_factory.mktemp("vsweep")
     plain = _sweep(root / "plain")
     assert plain.returncode == 0, plain.stdout[-3000:] + plain.stderr[-3000:]
-    vec = _sweep(root / "vec", "stack=[seed]")
+    vec = _sweep(root / "vec", "stack=[seed]", ALL_STAGES)
     assert vec.returncode == 0, vec.stdout[-3000:] + vec.stderr[-3000:]
     return root / "plain", root / "vec", vec.stdout + vec.stderr
 
@@ -258,7 +260,7 @@ def test_killed_stacked_sac_resumes_from_its_checkpoint(sweeps, tmp_path: Path) 
 def test_rerun_of_a_stacked_sweep_skips_every_stage(sweeps) -> None:
     _, vec, _ = sweeps
     before = {s: (_job(vec, s) / "results.csv").read_bytes() for s in (0, 1)}
-    again = _sweep(vec, "stack=[seed]")
+    again = _sweep(vec, "stack=[seed]", ALL_STAGES)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "[run ]" not in again.stdout
     for s in (0, 1):
@@ -287,7 +289,7 @@ def test_radius_group_stacks_rfqi_and_trains_a_shared_fqi_once(tmp_path: Path) -
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfgs = [compose(config_name="config", overrides=TINY + [
             "eval.methods=[FQI,RFQI]", "algo.rfqi.tv_floor=batch", f"algo.rfqi.rho={rho}",
-            f"artefact_dir={tmp_path / 'shared'}"]) for rho in (0.3, 0.6)]
+            f"artefact_dir={tmp_path / 'shared'}", ALL_STAGES]) for rho in (0.3, 0.6)]
     lines: list[str] = []
     summaries = run_group(cfgs, [tmp_path / "rho0.3", tmp_path / "rho0.6"], log=lines.append)
     assert "[stack] offline_rfqi: 2 runs stacked, 20 updates each" in "\n".join(lines)
@@ -345,3 +347,67 @@ def test_an_older_runs_config_with_vectorize_reads_as_stack() -> None:
     assert rename_old_root_keys(fresh) is fresh
     with pytest.raises(ValueError, match=r"both \['vectorize'\] and their new names \['stack'\]"):
         rename_old_root_keys({"vectorize": [], "stack": []})
+
+
+def test_stages_left_out_of_stack_stages_run_as_a_run_alone(tmp_path: Path) -> None:
+    """A group with the SAC and offline stages left out of ``stack_stages`` runs them per run: their
+    artefacts carry the sequential keys (no ``stacked`` mark) and every file and row is that of each
+    run alone, byte for byte (FQI and RFQI-TV are stackable: only ``stack_stages`` keeps them apart)."""
+    from torchrl_dr.pipeline.runner import run_pipeline
+
+    def cfg(seed: int):
+        with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+            return compose(config_name="config", overrides=TINY + [
+                "eval.methods=[FQI,RFQI]", f"seed={seed}", "stack_stages=[planner]"])
+
+    lines: list[str] = []
+    run_group([cfg(0), cfg(1)], [tmp_path / "g0", tmp_path / "g1"], log=lines.append)
+    out = "\n".join(lines)
+    assert "runs stacked" not in out
+    assert "[stack] the SAC stages: not stacked (stack_stages=['planner']), run per run as usual" in out
+    assert "[stack] the offline FQI / single-sample TV RFQI stages: not stacked" in out
+    for seed in (0, 1):
+        run_pipeline(cfg(seed), tmp_path / f"alone{seed}", log=lambda _: None)
+        group, alone = tmp_path / f"g{seed}" / "artefacts", tmp_path / f"alone{seed}" / "artefacts"
+        names = sorted(p.name for p in group.iterdir() if p.is_dir())
+        assert names == sorted(p.name for p in alone.iterdir() if p.is_dir())  # the same keys (hashes)
+        assert {n.rsplit("-", 1)[0] for n in names} >= {"baseline_true", "offline_fqi", "offline_rfqi"}
+        for name in names:
+            key = json.loads((group / name / "meta.json").read_text())["key"]
+            assert "stacked" not in key, name
+        for stage in ("offline_fqi", "offline_rfqi"):
+            a, b = _artefact(tmp_path / f"g{seed}", stage), _artefact(tmp_path / f"alone{seed}", stage)
+            assert (a / "loss.pt").read_bytes() == (b / "loss.pt").read_bytes(), stage
+        a, b = _artefact(tmp_path / f"g{seed}", "baseline_true"), _artefact(tmp_path / f"alone{seed}", "baseline_true")
+        assert (a / "actor.pt").read_bytes() == (b / "actor.pt").read_bytes()
+        assert (tmp_path / f"g{seed}" / "results.csv").read_bytes() == (tmp_path / f"alone{seed}" / "results.csv").read_bytes()
+        assert (tmp_path / f"g{seed}" / "config.yaml").read_text() == (tmp_path / f"alone{seed}" / "config.yaml").read_text()
+
+
+def test_bad_stack_stages_are_refused_before_any_work(tmp_path: Path) -> None:
+    """A ``stack_stages`` entry that is not a stage fails naming it and the allowed stages: in
+    ``validate``, in ``run_group`` before a directory is written, and in the sweeper before any job."""
+    cfg = as_config(Config())
+    cfg.stack_stages = ["sac", "dataset"]
+    with pytest.raises(ValueError, match=r"stack_stages=\['sac', 'dataset'\]: 'dataset' is not a stage .*"
+                                         r"allowed stages: \['sac', 'offline', 'planner'\]"):
+        validate(cfg)
+    cfg.stack_stages = ["sac", "sac"]
+    with pytest.raises(ValueError, match=r"names \['sac'\] more than once"):
+        validate(cfg)
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfgs = [compose(config_name="config", overrides=TINY + [f"seed={s}", "stack_stages=[offline,mvr]"])
+                for s in (0, 1)]
+    with pytest.raises(ValueError, match=r"'mvr' is not a stage .*allowed stages: \['sac', 'offline', 'planner'\]"):
+        run_group(cfgs, [tmp_path / "r0", tmp_path / "r1"])
+    assert not (tmp_path / "r0").exists() and not (tmp_path / "r1").exists()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        mixed = [compose(config_name="config", overrides=TINY + [f"seed={s}", f"stack_stages={st}"])
+                 for s, st in ((0, "[sac]"), (1, "[sac,offline]"))]
+    with pytest.raises(ValueError, match="stack different stages"):
+        run_group(mixed, [tmp_path / "m0", tmp_path / "m1"])
+    assert not (tmp_path / "m0").exists()
+    proc = _sweep(tmp_path / "bad", "stack=[seed]", "stack_stages=[sac,evaluation]")
+    assert proc.returncode != 0
+    assert "'evaluation' is not a stage a stacked sweep can stack" in proc.stderr + proc.stdout
+    assert not any((tmp_path / "bad").rglob("artefacts"))

@@ -5,11 +5,12 @@ The sweeper (:class:`hydra_plugins.torchrl_dr_sweeper.StackedSweeper`, its logic
 plus one step: when the config's ``stack`` names keys (:data:`torchrl_dr.config.STACKABLE_KEYS`:
 ``seed``, ``algo.gamma``, ``algo.<method>.rho``), the jobs that differ only in those keys are
 merged into one job, which runs its S runs together (:func:`torchrl_dr.pipeline.runner.run_group`:
-the offline FQI / single-sample TV RFQI stages are stacked, every other stage runs per run). Each
+the stackable stages of the kinds ``stack_stages`` names are stacked, every other stage runs per run). Each
 run still writes the directory the plain multirun would give it (``hydra.sweep.dir`` /
 ``hydra.sweep.subdir`` of that run, ``.hydra/`` included), so the outputs of a stacked sweep
 are laid out as those of the plain one. Keys not named in ``stack`` give separate jobs, as
-before; a ``stack`` entry that is not stackable fails before any job starts. Without
+before; a ``stack`` entry that is not stackable, or a ``stack_stages`` entry that is not a
+stage of :data:`torchrl_dr.config.STACK_STAGES`, fails before any job starts. Without
 ``stack`` the sweeper is hydra's basic sweeper, unchanged.
 
 It is a hydra plugin (``hydra_plugins.torchrl_dr_sweeper``, shipped in the wheel), registered
@@ -104,8 +105,10 @@ class StackedSweepMixin:
         super().__init__(max_batch_size=max_batch_size, params=params)
 
     def _stack_keys(self, overrides: Sequence[Any]) -> List[str]:
-        from torchrl_dr.config import validate_stack
+        from torchrl_dr.config import DEFAULT_STACK_STAGES, validate_stack, validate_stack_stages
 
+        # a bad stage name fails here, before any job starts
+        validate_stack_stages(OmegaConf.select(self.config, "stack_stages", default=list(DEFAULT_STACK_STAGES)))
         for o in overrides:
             if o.get_key_element().lstrip("+~") == "stack" and o.is_sweep_override():
                 raise ValueError(f"stack cannot be swept ({o.input_line}): it says how the sweep runs, "

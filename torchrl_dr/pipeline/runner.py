@@ -19,10 +19,11 @@ The ``queries`` of a method are the sum of the true-simulator counters of the st
 
 ``run_group(cfgs, run_dirs)`` runs S such runs that differ only in stackable keys (a job of a
 ``stack=[seed]`` sweep, :mod:`torchrl_dr.sweeps`): every stage per run as above, except the
-SAC stages and the offline stages that can be stacked, trained once for all runs
-(:mod:`torchrl_dr.pipeline.stacking`). ``_run`` is a generator for that: it yields its SAC
-stages' requests, then its offline stages' requests, and is sent back the artefacts run
-elsewhere each time (``run_pipeline`` sends ``{}``).
+SAC, offline and actor-critic planner stages that can be stacked and whose kind the runs'
+``stack_stages`` names, trained once for all runs (:mod:`torchrl_dr.pipeline.stacking`). ``_run``
+is a generator for that: it yields its SAC stages' requests, then its offline stages' requests,
+then its planner stages' requests, and is sent back the artefacts run elsewhere each time
+(``run_pipeline`` sends ``{}``).
 
 This module is wiring only: it decides which stages run, builds each stage's typed config from
 the root config (``<StageConfig>.from_config``), its artefact key (exactly the entries of the
@@ -46,7 +47,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from torchrl_dr import registry
 from torchrl_dr.pipeline.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, eval_protocol,
-                                        perturbation_configs, rename_old_root_keys, validate)
+                                        perturbation_configs, rename_old_root_keys, validate, validate_stack_stages)
 from torchrl_dr.envs import PlanningSimulatorEnv, SimulatorEnv
 from torchrl_dr.eval.harness import EvalMethod, Perturbation
 from torchrl_dr.eval.report import make_report
@@ -77,14 +78,21 @@ def _plain(node: Any) -> Any:
     return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
 
 
+#: root keys that say how a sweep schedules its runs, not what a run computes
+_SCHEDULING_KEYS = ("stack", "stack_stages")
+
+
 def _config_yaml(cfg: DictConfig) -> str:
-    """``config.yaml`` of a run: the config without ``stack``, which says how a sweep schedules
-    its runs, not what a run computes (a run of a stacked group writes what it writes alone)."""
-    if "stack" not in cfg:
+    """``config.yaml`` of a run: the config without ``stack`` and ``stack_stages``, which say how a
+    sweep schedules its runs, not what a run computes (a run of a stacked group writes what it
+    writes alone)."""
+    if not any(k in cfg for k in _SCHEDULING_KEYS):
         return OmegaConf.to_yaml(cfg)
     plain = copy.deepcopy(cfg)
     with open_dict(plain):
-        del plain["stack"]
+        for k in _SCHEDULING_KEYS:
+            if k in plain:
+                del plain[k]
     return OmegaConf.to_yaml(plain)
 
 
@@ -186,9 +194,12 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
     (``behavior_model``, ``baseline_true``) that can be stacked are trained for all runs at once
     (:func:`torchrl_dr.pipeline.stacking.run_stacked_sac`), the others per run; then each run's
     datasets, per run; then the offline stages that can be stacked, for all runs at once
-    (:func:`torchrl_dr.pipeline.stacking.run_stacked_offline`), the others per run; then each
-    run's planners, evaluation and report, per run. Stacked artefacts are stored under keys marked
-    ``stacked``. Each run's
+    (:func:`torchrl_dr.pipeline.stacking.run_stacked_offline`), the others per run; then the
+    actor-critic planners that can be stacked (:func:`~torchrl_dr.pipeline.stacking.run_stacked_planners`);
+    then each run's other planners, evaluation and report, per run. Only the stages named in the
+    runs' ``stack_stages`` (``sac``, ``offline``, ``planner``; the same in every run) are stacked:
+    the others run per run through the sequential path, under the sequential keys. Stacked
+    artefacts are stored under keys marked ``stacked``. Each run's
     ``results.csv``, ``report.md``, plots, ``config.yaml`` and ``timings.json`` are the files a
     separate run writes (``timings.json`` adds :data:`~torchrl_dr.pipeline.timing.GROUP_FIELD`: the run's index and S).
 
@@ -209,6 +220,7 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
     for i, c in enumerate(cfgs):
         validate(as_config(c))  # every run's config fails here, before any run starts
         _artefact_root(as_config(c), dirs[i])
+    stacked_stages = _stack_stages(cfgs)
     runs = []
     for c, d in zip(cfgs, run_dirs):
         runs.append(_Run(c, d, log))
@@ -222,18 +234,25 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
         return out
 
     requests = advance_all([None] * S, "stages before SAC")
-    log(f"[stack] {S} runs: MVR ran per run; the SAC stages are stacked, then the datasets run per run, "
-        "then the offline FQI / single-sample TV RFQI stages are stacked, then the actor-critic planners; "
-        "the other planners and evaluation run per run")
+    log(f"[stack] {S} runs: MVR ran per run; stacked where they can be: "
+        f"{', '.join(_POINT_LABELS[s] for s in stacked_stages) or 'nothing'} (stack_stages={stacked_stages}); "
+        "every other stage (datasets, evaluation, ...) runs per run")
     stacked_wall = stacked_cpu = 0.0
-    # the stacking points in order: their stackable stages train for all runs at once, then the
-    # runs advance to the next point (what they run on the way is in the label)
-    points = ((run_stacked_sac, "stages before the offline methods"),
-              (run_stacked_offline, "offline methods' policies; stages before the planners"),
-              (run_stacked_planners, None))
-    for run_stacked, next_label in points:
+    # the stacking points in order: their stackable stages train for all runs at once (a stage
+    # left out of stack_stages runs per run), then the runs advance to the next point (what they
+    # run on the way is in the label)
+    points = (("sac", run_stacked_sac, "stages before the offline methods"),
+              ("offline", run_stacked_offline, "offline methods' policies; stages before the planners"),
+              ("planner", run_stacked_planners, None))
+    for stage, run_stacked, next_label in points:
         t0, c0 = time.perf_counter(), time.process_time()
-        done = run_stacked(requests, log)
+        if stage in stacked_stages:
+            done = run_stacked(requests, log)
+        else:  # each run runs these stages itself, through the sequential path and keys
+            done = [{} for _ in requests]
+            if any(requests):
+                log(f"[stack] {_POINT_LABELS[stage]}: not stacked (stack_stages={stacked_stages}), "
+                    "run per run as usual")
         stacked_wall += time.perf_counter() - t0
         stacked_cpu += time.process_time() - c0
         if next_label is not None:
@@ -247,6 +266,19 @@ def run_group(cfgs: Sequence[Config | DictConfig | Mapping[str, Any]], run_dirs:
         summaries.append(run.finish(run.wall_s + share_wall, run.cpu_s + share_cpu,
                                     {GROUP_FIELD: {"run": i, "runs": S}}))
     return summaries
+
+
+#: what each entry of ``stack_stages`` stacks, for the log
+_POINT_LABELS = {"sac": "the SAC stages", "offline": "the offline FQI / single-sample TV RFQI stages",
+                 "planner": "the actor-critic planners"}
+
+
+def _stack_stages(cfgs: Sequence[Any]) -> list[str]:
+    """The ``stack_stages`` of a group (validated; every run must name the same stages)."""
+    chosen = [validate_stack_stages(as_config(c).stack_stages) for c in cfgs]
+    if any(set(c) != set(chosen[0]) for c in chosen):
+        raise ValueError(f"the runs of a group stack different stages: stack_stages={chosen}; expected one list for all")
+    return chosen[0]
 
 
 def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[str], None]):

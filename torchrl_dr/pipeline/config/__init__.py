@@ -43,8 +43,9 @@ from torchrl_dr.pipeline.config.logger import LoggerConfig
 from torchrl_dr.pipeline.config.methods import MethodConfig
 from torchrl_dr.pipeline.config.model import ModelConfig
 from torchrl_dr.pipeline.config.planner import ActorCriticConfig, CEMConfig, PlannerConfig
-from torchrl_dr.pipeline.config.root import (DEVICE_TYPES, RENAMED_ROOT_KEYS, STACKABLE_KEYS, Config, register_check,
-                                            rename_old_root_keys, validate, validate_device, validate_stack)
+from torchrl_dr.pipeline.config.root import (DEFAULT_STACK_STAGES, DEVICE_TYPES, FORMER_STACK_STAGES, RENAMED_ROOT_KEYS,
+                                            STACK_STAGES, STACKABLE_KEYS, Config, register_check, rename_old_root_keys,
+                                            validate, validate_device, validate_stack, validate_stack_stages)
 
 __all__ = [
     "EnvConfig",
@@ -68,6 +69,7 @@ __all__ = [
     "validate",
     "validate_device",
     "validate_stack",
+    "validate_stack_stages",
     "rename_old_root_keys",
     "validate_offline_targets",
     "perturbation_configs",
@@ -76,6 +78,9 @@ __all__ = [
     "PLANNER_LABELS",
     "ZERO_ACTION_LABEL",
     "STACKABLE_KEYS",
+    "STACK_STAGES",
+    "DEFAULT_STACK_STAGES",
+    "FORMER_STACK_STAGES",
     "RENAMED_ROOT_KEYS",
     "VALID_CHOICES",
     "RHO_RANGES",

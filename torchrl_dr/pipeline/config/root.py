@@ -18,8 +18,30 @@ from torchrl_dr.pipeline.config.methods import validate_method
 from torchrl_dr.pipeline.config.model import ModelConfig, validate_model_choices, validate_model_sizes
 from torchrl_dr.pipeline.config.planner import validate_planners
 
-__all__ = ["Config", "validate", "register_check", "STACKABLE_KEYS", "validate_stack", "DEVICE_TYPES",
+__all__ = ["Config", "validate", "register_check", "STACKABLE_KEYS", "validate_stack", "STACK_STAGES",
+           "DEFAULT_STACK_STAGES", "FORMER_STACK_STAGES",
+           "validate_stack_stages", "DEVICE_TYPES",
            "validate_device", "RENAMED_ROOT_KEYS", "rename_old_root_keys"]
+
+
+#: the stages a stacked job (:func:`torchrl_dr.pipeline.runner.run_group`) can stack, as named in
+#: ``stack_stages``: the behaviour SAC stages, the offline FQI / single-sample TV RFQI stages and the
+#: planners' actor-critic route.
+STACK_STAGES: tuple = ("sac", "offline", "planner")
+
+#: the stages a stacked job stacks by default: those whose per-run throughput at S = 8 stacked runs
+#: is at least 1.2x the single-run path's, measured side by side (benchmarks/bench_stacked.py at
+#: Reacher sizes, benchmarks/results/bench_stacked_reacher_1thread.json: 1 thread, 2 cores under
+#: a load of 6-8). S = 8 per run vs the single-run path: SAC 1.91x (29.0 against 15.2 updates/s
+#: of ``SACLoss``; 1.38x the lean S = 1), stacked; the planners' actor-critic 1.08x (27.8 against
+#: 25.8 updates/s of ``fit_planner``, lean), FQI 1.04x (2.13 against 2.05) and single-sample TV
+#: RFQI 1.14x (1.00 against 0.87), not stacked: these run per run, under the sequential keys, with
+#: the results of a run alone. The presets whose rows were made with stacked planners pin the
+#: former list, :data:`FORMER_STACK_STAGES` (experiments/launch.py), so their keys stay the same.
+DEFAULT_STACK_STAGES: tuple = ("sac",)
+
+#: what a stacked job stacked before ``stack_stages`` existed: every stage it could
+FORMER_STACK_STAGES: tuple = STACK_STAGES
 
 
 @dataclass
@@ -45,11 +67,20 @@ class Config:
         stack: keys of a ``-m`` sweep whose values may be trained together in one process
             (``stack=[seed]``, ``stack=[algo.rfqi.rho]``; allowed: :data:`STACKABLE_KEYS`).
             The sweeper of ``torchrl_dr.sweeps`` groups the jobs that differ only in these keys
-            into one job; its SAC stages
-            (:func:`~torchrl_dr.trainers.sac_stacked.train_sac_stacked`) and its offline FQI /
-            RFQI-TV stages (:class:`~torchrl_dr.trainers.offline_stacked.StackedOfflineTrainer`)
-            are stacked, every other stage runs per run, and each run writes its own directory. ``[]`` (default): one job
+            into one job; the stackable stages of the kinds ``stack_stages`` names (SAC:
+            :func:`~torchrl_dr.trainers.sac_stacked.train_sac_stacked`; offline FQI / RFQI-TV:
+            :class:`~torchrl_dr.trainers.offline_stacked.StackedOfflineTrainer`; actor-critic
+            planners: :func:`~torchrl_dr.planners.build.fit_planners_stacked`) are stacked, every
+            other stage runs per run, and each run writes its own directory. ``[]`` (default): one job
             per run. Outside a sweep it has no effect.
+        stack_stages: which stages a stacked job stacks (allowed: :data:`STACK_STAGES`; default
+            :data:`DEFAULT_STACK_STAGES`, chosen by measurement): ``sac`` (the behaviour SAC
+            stages), ``offline`` (FQI / single-sample TV RFQI), ``planner`` (the planners'
+            actor-critic route). A stage left out runs per run through the sequential path: its
+            artefacts get the sequential keys (no ``stacked`` mark) and are those of a run alone
+            (given the same upstream artefacts). Like ``stack``, it says how a sweep schedules
+            its runs and is not written to a run's ``config.yaml``; outside a stacked job it has
+            no effect.
         env, model, collector, behavior, algo, eval, logger: the config groups.
     """
 
@@ -60,6 +91,7 @@ class Config:
     device: str = "cpu"
     progress: bool = True
     stack: List[str] = field(default_factory=list)
+    stack_stages: List[str] = field(default_factory=lambda: list(DEFAULT_STACK_STAGES))
     env: EnvConfig = field(default_factory=EnvConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
@@ -88,7 +120,8 @@ def validate(cfg: Any) -> None:
       :mod:`torchrl_dr.pipeline.stages.offline`, adds ``algo.loss_kwargs`` against the loss
       constructors of the enabled methods);
     * ``device`` names a device torch can use here (:func:`validate_device`);
-    * ``stack`` names keys of :data:`STACKABLE_KEYS` only (:func:`validate_stack`).
+    * ``stack`` names keys of :data:`STACKABLE_KEYS` only (:func:`validate_stack`), and
+      ``stack_stages`` stages of :data:`STACK_STAGES` only (:func:`validate_stack_stages`).
 
     Args:
         cfg: a composed :class:`Config` (DictConfig or dataclass instance).
@@ -102,6 +135,7 @@ def validate(cfg: Any) -> None:
         cfg = OmegaConf.structured(cfg)
     _validate_known_keys(cfg)
     validate_stack(cfg.stack if "stack" in cfg else [])
+    validate_stack_stages(cfg.stack_stages if "stack_stages" in cfg else DEFAULT_STACK_STAGES)
     validate_device(cfg.device if "device" in cfg else "cpu")
     _validate_choices(cfg)
     _validate_budgets(cfg)
@@ -164,6 +198,31 @@ def validate_stack(keys: Any) -> List[str]:
     if dup:
         raise ValueError(f"stack={keys} names {dup} more than once")
     return keys
+
+
+def validate_stack_stages(stages: Any) -> List[str]:
+    """Checks a ``stack_stages`` list (every entry in :data:`STACK_STAGES`, no repeats).
+
+    Args:
+        stages: the ``stack_stages`` value (list of stage names).
+
+    Returns:
+        The stage names as a list of str.
+
+    Raises:
+        ValueError: naming the bad entry and the allowed stages.
+    """
+    if isinstance(stages, str) or not hasattr(stages, "__iter__"):
+        raise ValueError(f"stack_stages={stages!r} is not a list; expected a list of some of {list(STACK_STAGES)}")
+    names = [str(s) for s in stages]
+    for s in names:
+        if s not in STACK_STAGES:
+            raise ValueError(f"stack_stages={names}: {s!r} is not a stage a stacked sweep can stack; "
+                             f"allowed stages: {list(STACK_STAGES)}")
+    dup = sorted({s for s in names if names.count(s) > 1})
+    if dup:
+        raise ValueError(f"stack_stages={names} names {dup} more than once")
+    return names
 
 
 #: root keys renamed since runs were first written, old name -> new name (the ``.hydra/config.yaml``
