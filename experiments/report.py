@@ -45,7 +45,7 @@ from aggregate import read_csv  # noqa: E402
 from labels import relabel  # noqa: E402
 
 from torchrl_dr.eval.stats import mean_se, method_sort_key  # noqa: E402
-from torchrl_dr.pipeline.costs import method_costs  # noqa: E402
+from torchrl_dr.pipeline.costs import method_costs, method_stages  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 REPORT = ROOT / "results" / "REPORT.md"
@@ -157,7 +157,8 @@ def cpu_costs(env: str) -> dict[str, tuple[float, bool]]:
 
     Each stage is counted at the CPU seconds of the run that computed it
     (:func:`torchrl_dr.pipeline.costs.method_costs`); a stacked group records its whole cost in its
-    first run, so the mean over seeds splits it.
+    first run, so the mean over seeds splits it. Each computation (a method's set of stage
+    artefacts) counts once, so evaluation-only reruns under another protocol change nothing.
     """
     members = archive.read(ROOT / "results" / "archive" / f"{env}.tar.xz")
     runs, computed = [], {}
@@ -169,14 +170,18 @@ def cpu_costs(env: str) -> dict[str, tuple[float, bool]]:
             if results in members:
                 rows = list(csv.DictReader(members[results].decode().splitlines()))
                 runs.append((stages, relabel(rows, yaml.safe_load(members[config]) if config in members else {})))
-    per: dict[str, list[float]] = defaultdict(list)
+    per: dict[str, dict[tuple[str, ...], float]] = defaultdict(dict)
     bound: dict[str, bool] = defaultdict(bool)
     for stages, rows in runs:
         for label, c in method_costs(stages, rows, computed).items():
-            if c["stages"]:
-                per[label].append(c["cpu_s"])
+            # one cost per computation: runs that reuse the same artefacts (an evaluation-only rerun
+            # under another protocol, a study on a preset's store) count once
+            used = tuple(sorted(e["artefact"] for e in stages
+                                if e.get("stage") in method_stages(label) and e.get("artefact")))
+            if c["stages"] and used not in per[label]:
+                per[label][used] = c["cpu_s"]
                 bound[label] |= c["lower_bound"]
-    return {m: (math.fsum(v) / len(v), bound[m]) for m, v in per.items()}
+    return {m: (math.fsum(v.values()) / len(v), bound[m]) for m, v in per.items()}
 
 
 # ------------------------------------------------------------------ formatting
