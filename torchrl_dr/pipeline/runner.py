@@ -20,23 +20,22 @@ The ``queries`` of a method are the sum of the true-simulator counters of the st
 ``run_group(cfgs, run_dirs)`` runs S such runs that differ only in stackable keys (a job of a
 ``stack=[seed]`` sweep, :mod:`torchrl_dr.sweeps`): every stage per run as above, except the
 SAC, offline and actor-critic planner stages that can be stacked and whose kind the runs'
-``stack_stages`` names, trained once for all runs (:mod:`torchrl_dr.pipeline.stacking`). ``_run``
-is a generator for that: it yields its SAC stages' requests, then its offline stages' requests,
-then its planner stages' requests, and is sent back the artefacts run elsewhere each time
-(``run_pipeline`` sends ``{}``).
+``stack_stages`` names, trained once for all runs (:mod:`torchrl_dr.pipeline.stacking`).
 
-This module is wiring only: it decides which stages run, builds each stage's typed config from
-the root config (``<StageConfig>.from_config``), its artefact key (exactly the entries of the
-earlier versions, plus ``device`` off the CPU for the stages that compute on it) and its
-inputs; the work is in :mod:`torchrl_dr.pipeline.stages`.
+This module only wires: each stage module plans its stage for a run
+(:mod:`torchrl_dr.pipeline.stages.plan`: the stage name, its artefact key, the upstream artefacts
+the key names and the stage function, from one ``RunContext``), and ``_run`` loops over the plans
+of :data:`PLAN_STEPS` in order, computing each in the run's store. ``_run`` is a generator for
+``run_group``: at each stacking point (the SAC stages, then the offline methods, then the
+planners) it yields that step's plans as requests and is sent back the artefacts computed
+elsewhere (``run_pipeline`` sends ``{}``). :func:`list_plans` lists a config's plans without
+running anything.
 """
 
 from __future__ import annotations
 
 import copy
 import json
-import shutil
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -45,21 +44,15 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from torchrl_dr import registry
-from torchrl_dr.pipeline.config import (METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, Config, eval_protocol,
-                                        perturbation_configs, rename_old_root_keys, validate, validate_stack_stages)
-from torchrl_dr.envs import PlanningSimulatorEnv, SimulatorEnv
-from torchrl_dr.eval.harness import EvalMethod, Perturbation
-from torchrl_dr.eval.report import make_report
-from torchrl_dr.loggers import make_logger
-from torchrl_dr.modules import on_device
-from torchrl_dr.pipeline import keys, stages
-from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore, check_artefact_root
+from torchrl_dr.eval.harness import EvalMethod
+from torchrl_dr.pipeline import stages
+from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore, check_artefact_root, config_hash
+from torchrl_dr.pipeline.config import Config, rename_old_root_keys, validate, validate_stack_stages
 from torchrl_dr.pipeline.timing import GROUP_FIELD, StageTimer, process_peak_rss_mb
 from torchrl_dr.pipeline.stacking import (OfflineRequest, PlannerRequest, SACRequest, run_stacked_offline,
                                           run_stacked_planners, run_stacked_sac)
 
-__all__ = ["run_pipeline", "run_group", "as_config"]
+__all__ = ["run_pipeline", "run_group", "as_config", "list_plans", "PLAN_STEPS"]
 
 
 def as_config(cfg: Config | DictConfig | Mapping[str, Any]) -> DictConfig:
@@ -72,10 +65,6 @@ def as_config(cfg: Config | DictConfig | Mapping[str, Any]) -> DictConfig:
     if isinstance(cfg, Config):
         return OmegaConf.structured(cfg)
     return OmegaConf.merge(OmegaConf.structured(Config), cfg)
-
-
-def _plain(node: Any) -> Any:
-    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
 
 
 #: root keys that say how a sweep schedules its runs, not what a run computes
@@ -281,195 +270,79 @@ def _stack_stages(cfgs: Sequence[Any]) -> list[str]:
     return chosen[0]
 
 
+#: the stages of a run before its evaluation, in order: each stage module's plan function, and the
+#: stacking point at which a group of runs (run_group) may compute its plans for all runs at once
+#: (None: every run computes them itself)
+PLAN_STEPS: tuple[tuple[Callable[[stages.RunContext, Mapping[str, Any]], list[stages.StagePlan]], str | None], ...] = (
+    (stages.mvr_plans, None),
+    (stages.behaviour_plans, "sac"),
+    (stages.dataset_plans, None),
+    (stages.offline_plans, "offline"),
+    (stages.planner_plans, "planner"),
+)
+
+
+def list_plans(cfg: Config | DictConfig | Mapping[str, Any], run_dir: Path | str) -> list[stages.StagePlan]:
+    """The plans of every stage a run of ``cfg`` in ``run_dir`` stores before its evaluation, in
+    the order it runs them; nothing runs and nothing is written.
+
+    Each plan's upstream is a :class:`~torchrl_dr.pipeline.stages.plan.PlannedArtefact`: where a
+    run alone stores that artefact, under the hash of its plan's key (a group of runs stores its
+    stacked stages under keys marked ``stacked``, and so the stages downstream of them under other
+    keys). The ``evaluation`` is not listed: its key holds the query counts its upstream
+    artefacts report, known once they have run (:func:`~torchrl_dr.pipeline.stages.evaluation_plan`).
+
+    Args:
+        cfg: the root config (validated first).
+        run_dir: the run's directory.
+
+    Returns:
+        The plans.
+    """
+    cfg = as_config(cfg)
+    validate(cfg)
+    run_dir = Path(run_dir)
+    root = Path(cfg.artefact_dir) if cfg.artefact_dir else run_dir / "artefacts"
+    ctx = stages.RunContext.from_config(cfg, run_dir, _print)
+    resolved: dict[str, stages.ArtefactRef] = {}
+    listed = []
+    for plans_for, _ in PLAN_STEPS:
+        for plan in plans_for(ctx, resolved):
+            key_hash = config_hash(plan.key)
+            resolved[plan.name] = stages.PlannedArtefact(plan.stage, root / f"{plan.stage}-{key_hash}", key_hash)
+            listed.append(plan)
+    return listed
+
+
+def _request(plan: stages.StagePlan, point: str, ctx: stages.RunContext) -> SACRequest | OfflineRequest | PlannerRequest:
+    """The request of a plan at stacking point ``point`` (what a group of runs may train stacked)."""
+    s = plan.stackable
+    if s is None or s.point != point:
+        raise ValueError(f"plan {plan.name} at the {point!r} stacking point is marked stackable at "
+                         f"{None if s is None else s.point!r}; expected {point!r}")
+    if s.point == "sac":
+        return SACRequest(plan.stage, dict(plan.key), s.env_factory, s.config, ctx.backend, s.logger_factory, ctx.log)
+    if s.point == "offline":
+        return OfflineRequest(plan.name, dict(plan.key), plan.upstream["dataset"], s.config, ctx.backend)
+    return PlannerRequest(plan.name, dict(plan.key), plan.upstream["mvr"], s.config)
+
+
 def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[str], None]):
-    """The pipeline of one run, as a generator: it yields its SAC stages' requests, is sent back
-    ``{stage: Artefact}`` of those run elsewhere (``{}``: none), then yields its offline stages'
-    requests and is sent back ``{method: Artefact}`` likewise, then its planner stages' requests
-    (sent back ``{planner: Artefact}``); returns the summary."""
-    env_cfg = _plain(cfg.env)
-    seed = int(cfg.seed)
-    progress = bool(cfg.progress)
-    device = str(cfg.device) if "device" in cfg else "cpu"
-    on_dev = keys.device_key(device)  # {} on the CPU: the keys (and hashes) of earlier versions
-    nominal = stages.build_simulator(env_cfg)
-    kind = cfg.behavior.kind
-    online_label = registry.online_label(kind)
-    all_labels = [METHOD_LABELS[k] for k in METHOD_LABELS] + [PLANNER_LABELS[k] for k in PLANNER_LABELS] + [
-        online_label, ZERO_ACTION_LABEL]
-    # a tagged planner variant ("MVR+RFVI [price]") is asked for by its method's label
-    wanted = {m.split(" [")[0] for m in cfg.eval.methods} if len(cfg.eval.methods) > 0 else set(all_labels)
-    unknown = wanted - set(all_labels)
-    if unknown:
-        raise ValueError(f"eval.methods names {sorted(unknown)}, expected some of {all_labels}")
-    # only what the evaluated methods need is trained (e.g. a sweep over MVR+RFQI's rho)
-    enabled = {k: getattr(cfg.algo, k) for k in METHOD_LABELS
-               if getattr(cfg.algo, k).enabled and METHOD_LABELS[k] in wanted}
-    planners = {k: getattr(cfg.algo, k) for k in PLANNER_LABELS
-                if getattr(cfg.algo, k).enabled and PLANNER_LABELS[k] in wanted}
-    need_true_policy = online_label in wanted or any(m.data == "simulator" for m in enabled.values())
-    need_model_policy = any(m.data == "model" for m in enabled.values())
-    stage_log = log if progress else None
-
-    # ---------------------------------------------------------------- 1. MVR model
-    mvr_key = keys.mvr_stage_key(env_cfg, seed, _plain(cfg.model), _plain(cfg.collector), on_dev)
-    mvr = store.run("mvr", mvr_key, stages.mvr_stage(stages.MVRStageConfig.from_config(cfg)))
-
-    logger_cfg = _plain(cfg.logger) if "logger" in cfg else None
-    backend = str(logger_cfg.get("backend", "csv")) if logger_cfg else "csv"
-
-    def logger_for(stage: str) -> Callable[[Path], Any]:
-        """The ``logger`` config's TorchRL logger of one training stage (CSV: in its artefact)."""
-        return lambda out: make_logger(logger_cfg, stage, out / "logs", run_dir)
-
-    def model_env(mode: str = "mean", tag: str = "env", num_samples: int = 0, on: str = "cpu"):
-        """The learned env f_hat; ``on``: the device its GP (and so the env) steps on."""
-        model = stages.load_gp_model(mvr.path, env_cfg, on)
-        sim = stages.build_simulator(env_cfg)  # the model env never queries it: its counter stays 0
-        env = stages.make_model_env(model, sim, mode, stages.stage_seed(seed, "model_env", tag), num_samples,
-                                    bool(cfg.behavior.dataset.include_model_std),
-                                    bool(cfg.model.project_to_state_box), float(cfg.behavior.dataset.model_std_scale))
-        return env, sim
-
-    def true_env(tag: str = "env"):
-        sim = stages.build_simulator(env_cfg)
-        return SimulatorEnv(sim, seed=stages.stage_seed(seed, "true_env", tag)), sim
-
-    # ---------------------------------------------------------------- 2./3. behaviour policies
-    behavior_arts: dict[str, Artefact | None] = {"model": None, "true": None}  # MPC: no training
-    sac_requests: list[SACRequest] = []
-    if kind == "sac":
-        sac_cfg = _plain(cfg.behavior.sac)
-        if need_model_policy:
-            sac_requests.append(SACRequest(
-                "behavior_model",
-                keys.behavior_model_stage_key(mvr.key_hash, sac_cfg, sac_cfg["model_steps"], seed, on_dev),
-                lambda: model_env("mean", "sac", on=device),  # SAC on f_hat: the learned env on the device too
-                stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.model_steps,
-                                                  stages.stage_seed(seed, "sac", "model")),
-                backend, logger_for("behavior_model"), log))
-        if need_true_policy:
-            sac_requests.append(SACRequest(
-                "baseline_true", keys.baseline_true_stage_key(env_cfg, seed, sac_cfg, sac_cfg["true_steps"], on_dev),
-                lambda: true_env("sac"),
-                stages.SACStageConfig.from_config(cfg, cfg.behavior.sac.true_steps,
-                                                  stages.stage_seed(seed, "sac", "true")),
-                backend, logger_for("baseline_true"), log))
-    # a stacked group (run_group) trains the stackable ones of all its runs together and sends
-    # their artefacts back; a run alone gets {} and runs each stage here
-    sac_done = yield sac_requests
-    for req in sac_requests:
-        art = sac_done.get(req.stage) if sac_done else None
-        if art is None:
-            art = store.run(req.stage, req.key, stages.sac_stage(req.env_factory, req.config, log, req.logger_factory))
-        behavior_arts["model" if req.stage == "behavior_model" else "true"] = art
-    mpc_cfg = _plain(cfg.behavior.mpc)
-    mpc_typed = OmegaConf.to_object(cfg.behavior.mpc)
-
-    def sac_policy(source: str):
-        """The trained SAC actor of ``source``, acting on ``device`` for CPU envs."""
-        return on_device(stages.load_sac_actor(behavior_arts[source].path, nominal, device), device)
-
-    def behaviour_policy(source: str) -> Callable[[Any, Any], Any]:
-        def factory(env, sim):
-            if kind == "sac":
-                return sac_policy(source)
-            planner_env = env if source == "model" else PlanningSimulatorEnv(sim, seed=stages.stage_seed(seed, "mpc"))
-            return stages.make_mpc_policy(planner_env, mpc_typed)
-        return factory
-
-    def behaviour_hash(source: str) -> str:
-        art = behavior_arts[source]
-        return art.key_hash if art is not None else f"mpc:{json.dumps(mpc_cfg, sort_keys=True)}"
-
-    def behaviour_queries(source: str) -> int:
-        art = behavior_arts[source]
-        return art.queries if art is not None else 0
-
-    # ---------------------------------------------------------------- 4. datasets
-    dataset_cfg = _plain(cfg.behavior.dataset)
-    needs: dict[tuple[str, float], int] = {}
-    for m in enabled.values():
-        key = (m.data, float(m.epsilon))
-        needs[key] = max(needs.get(key, 0), int(m.k_samples))
-    datasets: dict[tuple[str, float], Artefact] = {}
-    for (source, eps), k in sorted(needs.items()):
-        key = keys.dataset_stage_key(source, eps, k, dataset_cfg, behaviour_hash("model" if source == "model" else "true"),
-                                     mvr.key_hash if source == "model" else None, env_cfg, seed)
-        env_factory = (lambda k=k: model_env(cfg.behavior.dataset.model_mode, "data", k)) if source == "model" else (
-            lambda: true_env("data"))
-        policy_source = "model" if source == "model" else "true"
-        ds_config = stages.DatasetStageConfig.from_config(cfg, eps, k, stages.stage_seed(seed, "dataset", source, eps))
-        datasets[(source, eps)] = store.run(
-            f"dataset_{source}", key, stages.dataset_stage(env_factory, behaviour_policy(policy_source), ds_config, log))
-
-    # ---------------------------------------------------------------- 5. offline methods
-    algo_plain = _plain(cfg.algo)
-    requests = [OfflineRequest(
-        name, keys.offline_stage_key(datasets[(m.data, float(m.epsilon))].key_hash, _plain(m), algo_plain, seed, on_dev),
-        datasets[(m.data, float(m.epsilon))],
-        stages.OfflineStageConfig.from_config(cfg, name, stages.stage_seed(seed, "offline", name)), backend)
-        for name, m in enabled.items()]
-    # a stacked group (run_group) trains the stackable ones of all its runs together and sends
-    # their artefacts back; a run alone gets {} and runs each stage here
-    done = yield requests
-    methods: list[EvalMethod] = []
-    for req in requests:
-        name, m, ds = req.name, enabled[req.name], req.dataset
-        art = done.get(name) if done else None
-        if art is None:
-            art = store.run(req.stage, req.key, stages.offline_stage(
-                ds.path, req.config, logger_for(req.stage),
-                (lambda: model_env("mean", "radius")) if m.data == "model" else None))
-        upstream = mvr.queries if m.data == "model" else behaviour_queries("true") + ds.queries
-        policy = stages.load_offline_policy(art.path, env_cfg, int(cfg.eval.policy_samples), device)
-        label = METHOD_LABELS[name] + (f" [{m.tag}]" if m.get("tag", "") else "")
-        methods.append(EvalMethod(label, on_device(policy, device), queries=upstream))
-
-    # planning on the learned model (MVR+RFVI / MVR+FVI): no data, no query beyond MVR's
-    acting: dict[str, Any] = {}  # acting settings outside the planner key (they decide the evaluation)
-    planner_requests = [PlannerRequest(
-        name, keys.planner_stage_key(mvr.key_hash, _plain(p), seed, on_dev), mvr,
-        stages.PlannerStageConfig.from_config(cfg, name, stages.stage_seed(seed, "planner", name)))
-        for name, p in planners.items()]
-    # a stacked group (run_group) fits the stackable ones of all its runs together and sends
-    # their artefacts back; a run alone gets {} and runs each stage here
-    planner_done = yield planner_requests
-    for req in planner_requests:
-        name, p, p_config = req.name, planners[req.name], req.config
-        pcfg = _plain(p)
-        art = planner_done.get(name) if planner_done else None
-        if art is None:
-            art = store.run(req.stage, req.key, stages.planner_stage(mvr.path, p_config, log))
-        label = PLANNER_LABELS[name] + (f" [{p.tag}]" if p.tag else "")
-        if act := keys.acting_key(pcfg):
-            acting[label] = act
-        policy = stages.load_planner_policy(art.path, mvr.path, env_cfg, p_config.planner, p_config.seed, device)
-        methods.append(EvalMethod(label, on_device(policy, device), queries=mvr.queries + art.queries))
-    if bool(cfg.eval.zero_action):
-        methods.append(EvalMethod(ZERO_ACTION_LABEL, stages.zero_action_policy(nominal), queries=0))
-
-    # the online baseline (SAC on P^o, or MPC planning in P^o)
-    if online_label in wanted and kind == "sac":
-        methods.append(EvalMethod(online_label, sac_policy("true"), queries=behaviour_queries("true")))
-    elif online_label in wanted:
-        plan_sim = stages.build_simulator(env_cfg)
-        mpc = stages.make_mpc_policy(PlanningSimulatorEnv(plan_sim, seed=stages.stage_seed(seed, "mpc_eval")), mpc_typed)
-        methods.append(EvalMethod(online_label, mpc, queries=0, planning_counter=lambda: plan_sim.num_queries))
-    methods.sort(key=lambda e: registry.method_sort_key(e.label))
-    if not methods:
-        raise ValueError("no method to evaluate: every method is disabled or filtered out by eval.methods")
-
-    # ---------------------------------------------------------------- 6. evaluation + report
-    perts = [Perturbation(name=k, knob=p.knob, values=list(p["values"]), mode=p.mode, fixed=dict(p.fixed))
-             for k, p in perturbation_configs(cfg).items()]
-    evaluation_key = keys.evaluation_stage_key([[e.label, e.queries] for e in methods],
-                                               sorted(a["artefact"] for a in store.entries), _plain(cfg.eval),
-                                               env_cfg, seed, on_dev, acting)
-    # the protocol's nominal model and start (training, data and MPC's planning model stay on env)
-    ev = store.run("evaluation", evaluation_key, stages.evaluation_stage(
-        eval_protocol(cfg).simulator(nominal), methods, perts, stages.EvaluationStageConfig.from_config(cfg), log))
-    results = run_dir / "results.csv"
-    shutil.copyfile(ev.path / "results.csv", results)
-    report = make_report(results, run_dir, plots=bool(cfg.eval.plot), echo=True)
-    sys.stdout.flush()
-    return {"results": str(results), "report": report}
+    """The pipeline of one run, as a generator over :data:`PLAN_STEPS`: at each stacking point it
+    yields the requests of that step's plans and is sent back ``{plan name: Artefact}`` of those
+    computed elsewhere (``{}``: none; the SAC stages first, then the offline methods, then the
+    planners), and computes the others itself; then the evaluation and the report. Returns the
+    summary."""
+    ctx = stages.RunContext.from_config(cfg, run_dir, log)
+    resolved: dict[str, Artefact] = {}
+    methods: list[EvalMethod] = []  # the policies the evaluation rolls out, in plan order
+    for plans_for, stacking in PLAN_STEPS:
+        plans = plans_for(ctx, resolved)
+        done = (yield [_request(p, stacking, ctx) for p in plans]) if stacking else None
+        for plan in plans:
+            art = done.get(plan.name) if done else None
+            resolved[plan.name] = art = art if art is not None else store.run(plan.stage, plan.key, plan.run)
+            if plan.evaluated is not None:
+                methods.append(plan.evaluated(art))
+    evaluation = stages.evaluation_plan(ctx, resolved, methods)
+    return stages.publish_results(ctx, store.run(evaluation.stage, evaluation.key, evaluation.run))

@@ -12,9 +12,16 @@ Module 2 (robust policy from offline data): :mod:`~torchrl_dr.pipeline.stages.be
 Then :mod:`~torchrl_dr.pipeline.stages.evaluation` (``evaluation_stage``: ``results.csv``).
 
 Each stage function is ``(out_dir, work_dir) -> meta`` and takes a frozen config dataclass
-(``MVRStageConfig``, ``SACStageConfig``, ...) that the runner builds from the hydra config
+(``MVRStageConfig``, ``SACStageConfig``, ...) built from the hydra config
 (``<StageConfig>.from_config(cfg, ...)``); ``meta`` holds ``queries``, read from the simulator's
-counter. Artefact keys are the runner's business (:mod:`torchrl_dr.pipeline.runner`).
+counter.
+
+Each stage module also plans its stage for a run (:mod:`~torchrl_dr.pipeline.stages.plan`):
+``mvr_plans``, ``behaviour_plans``, ``dataset_plans``, ``offline_plans``, ``planner_plans``
+(``(ctx, resolved) -> [StagePlan]``) and ``evaluation_plan``: the stage name, its artefact key
+(:mod:`torchrl_dr.pipeline.keys`), the upstream artefacts that key names and the stage function,
+from one :class:`~torchrl_dr.pipeline.stages.plan.RunContext`. The runner
+(:mod:`torchrl_dr.pipeline.runner`) loops over the plans.
 """
 
 from torchrl_dr.pipeline.stages.behaviour import SACStageConfig, load_sac_actor, make_mpc_policy, sac_stage
@@ -31,6 +38,13 @@ from torchrl_dr.pipeline.stages.offline import (
     policy_model_return,
 )
 from torchrl_dr.pipeline.stages.planner import PlannerStageConfig, load_planner_policy, planner_stage
+from torchrl_dr.pipeline.stages.behaviour import behaviour_plans
+from torchrl_dr.pipeline.stages.dataset import dataset_plans
+from torchrl_dr.pipeline.stages.evaluation import evaluation_plan, publish_results
+from torchrl_dr.pipeline.stages.mvr import learned_env, mvr_plans
+from torchrl_dr.pipeline.stages.offline import offline_plans
+from torchrl_dr.pipeline.stages.plan import ArtefactRef, PlannedArtefact, RunContext, Stackable, StagePlan
+from torchrl_dr.pipeline.stages.planner import planner_plans
 
 __all__ = [
     "StageFn",
@@ -61,4 +75,17 @@ __all__ = [
     "EvaluationStageConfig",
     "evaluation_stage",
     "zero_action_policy",
+    "StagePlan",
+    "Stackable",
+    "PlannedArtefact",
+    "ArtefactRef",
+    "RunContext",
+    "learned_env",
+    "mvr_plans",
+    "behaviour_plans",
+    "dataset_plans",
+    "offline_plans",
+    "planner_plans",
+    "evaluation_plan",
+    "publish_results",
 ]

@@ -14,6 +14,7 @@ observations / actions cross at the boundary. The replay buffer stays on the CPU
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,10 +29,17 @@ from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic
 from torchrl_dr.pipeline.config import MPCConfig, SACConfig
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.modules import MPCPolicy, make_sac_actor
-from torchrl_dr.pipeline.stages.common import StageConfig, StageFn, projected_fraction
+from torchrl_dr.envs import PlanningSimulatorEnv
+from torchrl_dr.modules import on_device
+from torchrl_dr.pipeline import keys
+from torchrl_dr.pipeline.artefacts import Artefact
+from torchrl_dr.pipeline.stages.common import StageConfig, StageFn, projected_fraction, stage_seed
+from torchrl_dr.pipeline.stages.mvr import learned_env
+from torchrl_dr.pipeline.stages.plan import ArtefactRef, RunContext, Stackable, StagePlan, plain
 from torchrl_dr.trainers.sac import train_sac
 
-__all__ = ["SACStageConfig", "sac_stage", "load_sac_actor", "make_mpc_policy"]
+__all__ = ["SACStageConfig", "sac_stage", "load_sac_actor", "make_mpc_policy", "behaviour_plans", "behaviour_policy",
+           "behaviour_hash", "sac_policy"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -136,3 +144,69 @@ def make_mpc_policy(env: EnvBase, mpc_cfg: Union[MPCConfig, Mapping[str, Any]]) 
     mpc = mpc_cfg if isinstance(mpc_cfg, MPCConfig) else MPCConfig(**dict(mpc_cfg))
     return MPCPolicy(env, num_candidates=int(mpc.num_candidates), planning_horizon=int(mpc.planning_horizon),
                      top_k=int(mpc.top_k), optim_steps=int(mpc.optim_steps))
+
+
+# ---------------------------------------------------------------------- plans of a run
+def behaviour_plans(ctx: RunContext, resolved: Mapping[str, ArtefactRef]) -> list[StagePlan]:
+    """The run's SAC stages: ``behavior_model`` (SAC on f_hat_n, when model data is needed) and
+    ``baseline_true`` (SAC on P^o, for the online baseline or data from P^o); none for CEM MPC.
+
+    Both are stackable (a group of runs may train them together, stacking point ``sac``).
+
+    Args:
+        ctx: the run.
+        resolved: the artefacts of earlier stages (``mvr``).
+
+    Returns:
+        The plans, named by their stage.
+    """
+    if ctx.kind != "sac":
+        return []
+    cfg, seed, mvr = ctx.cfg, ctx.seed, resolved["mvr"]
+    sac_cfg = plain(cfg.behavior.sac)
+    plans = []
+    if ctx.need_model_policy:
+        config = SACStageConfig.from_config(cfg, cfg.behavior.sac.model_steps, stage_seed(seed, "sac", "model"))
+        plans.append(_sac_plan(ctx, "behavior_model", keys.behavior_model_stage_key(
+            mvr.key_hash, sac_cfg, sac_cfg["model_steps"], seed, ctx.on_dev), {"mvr": mvr},
+            lambda: learned_env(ctx, mvr, "mean", "sac", on=ctx.device), config))  # SAC on f_hat: on the device too
+    if ctx.need_true_policy:
+        config = SACStageConfig.from_config(cfg, cfg.behavior.sac.true_steps, stage_seed(seed, "sac", "true"))
+        plans.append(_sac_plan(ctx, "baseline_true", keys.baseline_true_stage_key(
+            ctx.env_cfg, seed, sac_cfg, sac_cfg["true_steps"], ctx.on_dev), {}, lambda: ctx.true_env("sac"), config))
+    return plans
+
+
+def _sac_plan(ctx: RunContext, stage: str, key: Mapping[str, Any], upstream: Mapping[str, ArtefactRef],
+              env_factory: Callable[[], tuple[EnvBase, Simulator]], config: SACStageConfig) -> StagePlan:
+    logger_factory = ctx.logger_for(stage)
+    return StagePlan(stage, key, upstream, sac_stage(env_factory, config, ctx.log, logger_factory),
+                     stackable=Stackable("sac", config, env_factory, logger_factory))
+
+
+def sac_policy(ctx: RunContext, art: Artefact) -> Any:
+    """The trained SAC actor of a SAC stage's artefact, acting on the run's device for CPU envs."""
+    return on_device(load_sac_actor(art.path, ctx.nominal, ctx.device), ctx.device)
+
+
+def behaviour_policy(ctx: RunContext, source: str,
+                     art: Artefact | None) -> Callable[[EnvBase, Simulator], Callable[[Any], Any]]:
+    """The behaviour policy factory ``(env, true_sim) -> policy`` of ``source`` (``model`` or ``true``).
+
+    Args:
+        ctx: the run.
+        source: ``model`` (acting in the learned env) or ``true`` (in P^o).
+        art: the source's SAC artefact (None for CEM MPC, which plans in the env it acts in, or in
+            a planning copy of P^o).
+    """
+    def factory(env: EnvBase, sim: Simulator) -> Callable[[Any], Any]:
+        if ctx.kind == "sac":
+            return sac_policy(ctx, art)
+        planner_env = env if source == "model" else PlanningSimulatorEnv(sim, seed=stage_seed(ctx.seed, "mpc"))
+        return make_mpc_policy(planner_env, OmegaConf.to_object(ctx.cfg.behavior.mpc))
+    return factory
+
+
+def behaviour_hash(ctx: RunContext, art: ArtefactRef | None) -> str:
+    """What a dataset's key holds of its behaviour policy: the SAC artefact's hash, or CEM MPC's settings."""
+    return art.key_hash if art is not None else f"mpc:{json.dumps(plain(ctx.cfg.behavior.mpc), sort_keys=True)}"

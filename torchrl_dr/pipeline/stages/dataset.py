@@ -11,7 +11,7 @@ flips and uniform actions come from its CPU generator either way.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,9 +25,13 @@ from torchrl_dr.pipeline.config import DatasetConfig
 from torchrl_dr.data import generate_dataset
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.modules import EpsilonGreedy
-from torchrl_dr.pipeline.stages.common import StageFn, projected_fraction
+from torchrl_dr.pipeline import keys
+from torchrl_dr.pipeline.stages.behaviour import behaviour_hash, behaviour_policy
+from torchrl_dr.pipeline.stages.common import StageFn, projected_fraction, stage_seed
+from torchrl_dr.pipeline.stages.mvr import learned_env
+from torchrl_dr.pipeline.stages.plan import ArtefactRef, RunContext, StagePlan, plain
 
-__all__ = ["DatasetStageConfig", "dataset_stage"]
+__all__ = ["DatasetStageConfig", "dataset_stage", "dataset_plans", "dataset_name"]
 
 
 @dataclass(frozen=True)
@@ -88,3 +92,41 @@ def dataset_stage(
                 "projected_fraction": projected_fraction(env), **info}
 
     return run
+
+
+def dataset_name(source: str, epsilon: float) -> str:
+    """The plan name of the dataset of ``source`` (``model`` or ``simulator``) at ``epsilon``."""
+    return f"dataset_{source}@{float(epsilon)!r}"
+
+
+def dataset_plans(ctx: RunContext, resolved: Mapping[str, ArtefactRef]) -> list[StagePlan]:
+    """The run's ``dataset_<source>`` stages: one per (source, epsilon) the enabled methods train on,
+    with the largest K any of them needs.
+
+    Args:
+        ctx: the run.
+        resolved: the artefacts of earlier stages (``mvr``; ``behavior_model`` / ``baseline_true``
+            for a SAC behaviour policy).
+
+    Returns:
+        The plans, by (source, epsilon), named by :func:`dataset_name`.
+    """
+    cfg, seed, mvr = ctx.cfg, ctx.seed, resolved["mvr"]
+    dataset_cfg = plain(cfg.behavior.dataset)
+    needs: dict[tuple[str, float], int] = {}
+    for m in ctx.enabled.values():
+        need = (m.data, float(m.epsilon))
+        needs[need] = max(needs.get(need, 0), int(m.k_samples))
+    plans = []
+    for (source, eps), k in sorted(needs.items()):
+        model = source == "model"
+        behaviour = resolved.get("behavior_model" if model else "baseline_true")  # None: CEM MPC
+        key = keys.dataset_stage_key(source, eps, k, dataset_cfg, behaviour_hash(ctx, behaviour),
+                                     mvr.key_hash if model else None, ctx.env_cfg, seed)
+        upstream = {**({"behavior": behaviour} if behaviour is not None else {}), **({"upstream": mvr} if model else {})}
+        env_factory = (lambda k=k: learned_env(ctx, mvr, cfg.behavior.dataset.model_mode, "data", k)) if model else (
+            lambda: ctx.true_env("data"))
+        config = DatasetStageConfig.from_config(cfg, eps, k, stage_seed(seed, "dataset", source, eps))
+        run = dataset_stage(env_factory, behaviour_policy(ctx, "model" if model else "true", behaviour), config, ctx.log)
+        plans.append(StagePlan(f"dataset_{source}", key, upstream, run, name=dataset_name(source, eps)))
+    return plans

@@ -18,6 +18,7 @@ those of the versions before the setting existed.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,9 +30,11 @@ from torchrl.envs import EnvBase
 from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic
 from torchrl_dr.pipeline.config import CollectorConfig, EnvConfig, ModelConfig
 from torchrl_dr.envs.simulator import Simulator
+from torchrl_dr.pipeline import keys
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, build_simulator, stage_seed
+from torchrl_dr.pipeline.stages.plan import ArtefactRef, RunContext, StagePlan, plain
 
-__all__ = ["MVRStageConfig", "mvr_stage", "load_gp_model", "make_model_env"]
+__all__ = ["MVRStageConfig", "mvr_stage", "load_gp_model", "make_model_env", "learned_env", "mvr_plans"]
 
 
 @dataclass(frozen=True)
@@ -177,3 +180,42 @@ def make_model_env(model: Any, sim: Simulator, mode: str, seed: int, num_samples
     return GPModelEnv(model, sim, mode=mode, seed=seed, num_samples=int(num_samples),
                       include_model_std=include_model_std, model_std_scale=float(model_std_scale),
                       project_to_state_box=project_to_state_box)
+
+
+def learned_env(ctx: RunContext, mvr: ArtefactRef, mode: str = "mean", tag: str = "env", num_samples: int = 0,
+                on: str = "cpu") -> tuple[EnvBase, Simulator]:
+    """The learned env on the run's f_hat_n, with a fresh simulator (never queried: its counter stays 0).
+
+    Args:
+        ctx: the run.
+        mvr: the MVR artefact (the GP is read from it when this is called).
+        mode: ``mean`` or ``sample`` (see :func:`make_model_env`).
+        tag: names the env's seed, ``stage_seed(seed, "model_env", tag)``.
+        num_samples: K next-state samples per step.
+        on: the device the GP (and so the env) steps on.
+
+    Returns:
+        ``(env, sim)``.
+    """
+    cfg = ctx.cfg
+    model = load_gp_model(mvr.path, ctx.env_cfg, on)
+    sim = build_simulator(ctx.env_cfg)
+    env = make_model_env(model, sim, mode, stage_seed(ctx.seed, "model_env", tag), num_samples,
+                         bool(cfg.behavior.dataset.include_model_std), bool(cfg.model.project_to_state_box),
+                         float(cfg.behavior.dataset.model_std_scale))
+    return env, sim
+
+
+def mvr_plans(ctx: RunContext, resolved: Mapping[str, ArtefactRef]) -> list[StagePlan]:
+    """The run's ``mvr`` stage: f_hat_n from ``collector.budget`` MVR queries (no upstream).
+
+    Args:
+        ctx: the run.
+        resolved: the artefacts of earlier stages (none needed).
+
+    Returns:
+        One plan, named ``mvr``.
+    """
+    cfg = ctx.cfg
+    key = keys.mvr_stage_key(ctx.env_cfg, ctx.seed, plain(cfg.model), plain(cfg.collector), ctx.on_dev)
+    return [StagePlan("mvr", key, {}, mvr_stage(MVRStageConfig.from_config(cfg)))]

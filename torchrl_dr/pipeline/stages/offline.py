@@ -47,9 +47,17 @@ from torchrl_dr import registry
 from torchrl_dr.pipeline.config import METHOD_LABELS, PLANNER_LABELS, AlgoConfig, EnvConfig, MethodConfig, register_check
 from torchrl_dr.data import load_dataset
 from torchrl_dr.pipeline.stages.common import EnvLike, StageConfig, StageFn, as_record, build_simulator
+from torchrl_dr.eval.harness import EvalMethod
+from torchrl_dr.modules import on_device
+from torchrl_dr.pipeline import keys
+from torchrl_dr.pipeline.artefacts import Artefact
+from torchrl_dr.pipeline.stages.common import stage_seed
+from torchrl_dr.pipeline.stages.dataset import dataset_name
+from torchrl_dr.pipeline.stages.mvr import learned_env
+from torchrl_dr.pipeline.stages.plan import ArtefactRef, RunContext, Stackable, StagePlan, plain
 
 __all__ = ["OfflineStageConfig", "algo_record", "build_loss", "validate_loss_kwargs", "offline_stage", "load_offline_policy",
-           "policy_model_return"]
+           "policy_model_return", "offline_plans"]
 
 #: default number of candidate actions the BCQ evaluation policy decodes per state
 #: (``eval.policy_samples``; the released RFQI ``select_action`` decodes 100).
@@ -373,3 +381,44 @@ def load_offline_policy(path: Path, env_cfg: EnvLike, num_samples: int = POLICY_
     if torch.device(device).type != "cpu":
         loss.to(device)
     return loss.policy(num_samples=int(num_samples), seed=int(spec["seed"]))
+
+
+# ---------------------------------------------------------------------- plans of a run
+def offline_plans(ctx: RunContext, resolved: Mapping[str, ArtefactRef]) -> list[StagePlan]:
+    """The run's ``offline_<method>`` stages: every enabled method on its (source, epsilon) dataset.
+
+    All are stackable (stacking point ``offline``); each plan's ``evaluated`` loads the trained
+    policy, its ``queries`` those of the stages it consumed: MVR's for model data, the SAC
+    baseline's and the dataset's for data from P^o.
+
+    Args:
+        ctx: the run.
+        resolved: the artefacts of earlier stages (``mvr``, the datasets, ``baseline_true``).
+
+    Returns:
+        The plans, in the order of ``algo``'s methods, named by the method's config key.
+    """
+    cfg, seed, mvr = ctx.cfg, ctx.seed, resolved["mvr"]
+    baseline = resolved.get("baseline_true")  # None: CEM MPC (no training, no queries of its own)
+    algo_plain = plain(cfg.algo)
+    plans = []
+    for name, m in ctx.enabled.items():
+        ds = resolved[dataset_name(m.data, float(m.epsilon))]
+        key = keys.offline_stage_key(ds.key_hash, plain(m), algo_plain, seed, ctx.on_dev)
+        config = OfflineStageConfig.from_config(cfg, name, stage_seed(seed, "offline", name))
+        model_env = (lambda: learned_env(ctx, mvr, "mean", "radius")) if m.data == "model" else None
+        run = offline_stage(ds.path, config, ctx.logger_for(f"offline_{name}"), model_env)
+        label = METHOD_LABELS[name] + (f" [{m.tag}]" if m.get("tag", "") else "")
+        plans.append(StagePlan(f"offline_{name}", key, {"dataset": ds}, run, name=name,
+                               stackable=Stackable("offline", config),
+                               evaluated=_evaluated(ctx, label, (mvr,) if m.data == "model" else (baseline, ds))))
+    return plans
+
+
+def _evaluated(ctx: RunContext, label: str, consumed: tuple[ArtefactRef | None, ...]) -> Callable[[Artefact], EvalMethod]:
+    """``artefact -> EvalMethod`` of a trained method; ``queries``: the sum over the ``consumed`` stages."""
+    def method(art: Artefact) -> EvalMethod:
+        upstream = sum(a.queries if a is not None else 0 for a in consumed)
+        policy = load_offline_policy(art.path, ctx.env_cfg, int(ctx.cfg.eval.policy_samples), ctx.device)
+        return EvalMethod(label, on_device(policy, ctx.device), queries=upstream)
+    return method

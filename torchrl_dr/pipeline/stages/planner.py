@@ -14,7 +14,7 @@ The runner adds the device to the planner key off the CPU only
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,11 +22,16 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_dr.pipeline.config import EnvConfig, PlannerConfig
-from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, as_record, build_simulator
+from torchrl_dr.eval.harness import EvalMethod
+from torchrl_dr.modules import on_device
+from torchrl_dr.pipeline import keys
+from torchrl_dr.pipeline.artefacts import Artefact
+from torchrl_dr.pipeline.config import PLANNER_LABELS, EnvConfig, PlannerConfig
+from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, as_record, build_simulator, stage_seed
 from torchrl_dr.pipeline.stages.mvr import load_gp_model
+from torchrl_dr.pipeline.stages.plan import ArtefactRef, RunContext, Stackable, StagePlan, plain
 
-__all__ = ["PlannerStageConfig", "planner_stage", "load_planner_policy"]
+__all__ = ["PlannerStageConfig", "planner_stage", "load_planner_policy", "planner_plans", "planner_label"]
 
 
 @dataclass(frozen=True)
@@ -112,3 +117,41 @@ def load_planner_policy(path: Path, mvr_path: Path, env_cfg: EnvLike, settings: 
     model = load_gp_model(mvr_path, env_cfg, device)
     _, policy = load_planner(model, build_simulator(env_cfg), as_record(settings), seed, path)
     return as_tensordict_policy(policy)
+
+
+def planner_label(name: str, settings: Any) -> str:
+    """The evaluation label of planner ``name`` (``algo.<name>``), with its tag if it has one."""
+    return PLANNER_LABELS[name] + (f" [{settings.tag}]" if settings.tag else "")
+
+
+def planner_plans(ctx: RunContext, resolved: Mapping[str, ArtefactRef]) -> list[StagePlan]:
+    """The run's ``planner_<name>`` stages: MVR+RFVI / MVR+FVI fitted on f_hat_n (no data, no query
+    beyond MVR's).
+
+    All are stackable (stacking point ``planner``); each plan's ``evaluated`` loads the planner's
+    policy, its ``queries`` MVR's plus the stage's own (0).
+
+    Args:
+        ctx: the run.
+        resolved: the artefacts of earlier stages (``mvr``).
+
+    Returns:
+        The plans, named by the planner's config key.
+    """
+    cfg, seed, mvr = ctx.cfg, ctx.seed, resolved["mvr"]
+    plans = []
+    for name, p in ctx.planners.items():
+        config = PlannerStageConfig.from_config(cfg, name, stage_seed(seed, "planner", name))
+        key = keys.planner_stage_key(mvr.key_hash, plain(p), seed, ctx.on_dev)
+        plans.append(StagePlan(f"planner_{name}", key, {"mvr": mvr}, planner_stage(mvr.path, config, ctx.log),
+                               name=name, stackable=Stackable("planner", config),
+                               evaluated=_evaluated(ctx, planner_label(name, p), mvr, config)))
+    return plans
+
+
+def _evaluated(ctx: RunContext, label: str, mvr: ArtefactRef, config: PlannerStageConfig) -> Callable[[Artefact], EvalMethod]:
+    """``artefact -> EvalMethod`` of a fitted planner."""
+    def method(art: Artefact) -> EvalMethod:
+        policy = load_planner_policy(art.path, mvr.path, ctx.env_cfg, config.planner, config.seed, ctx.device)
+        return EvalMethod(label, on_device(policy, ctx.device), queries=mvr.queries + art.queries)
+    return method
