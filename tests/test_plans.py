@@ -83,6 +83,15 @@ def test_plans_follow_the_config(tmp_path):
     assert not (tmp_path / "elsewhere").exists()
 
 
+def test_two_plans_of_one_name_are_refused(tmp_path, monkeypatch):
+    from torchrl_dr.pipeline import runner
+
+    twice = (runner.PLAN_STEPS[0], runner.PLAN_STEPS[0])  # the mvr plan planned twice
+    monkeypatch.setattr(runner, "PLAN_STEPS", twice)
+    with pytest.raises(ValueError, match="two plans of the run are named 'mvr'"):
+        list_plans(_smoke(), tmp_path)
+
+
 def test_listing_refuses_an_unknown_method_before_planning(tmp_path):
     cfg = _smoke()
     cfg.eval.methods = ["MVR+NOPE"]

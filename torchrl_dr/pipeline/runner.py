@@ -308,10 +308,18 @@ def list_plans(cfg: Config | DictConfig | Mapping[str, Any], run_dir: Path | str
     listed = []
     for plans_for, _ in PLAN_STEPS:
         for plan in plans_for(ctx, resolved):
+            _check_unique(plan, resolved)
             key_hash = config_hash(plan.key)
             resolved[plan.name] = stages.PlannedArtefact(plan.stage, root / f"{plan.stage}-{key_hash}", key_hash)
             listed.append(plan)
     return listed
+
+
+def _check_unique(plan: stages.StagePlan, resolved: Mapping[str, Any]) -> None:
+    """Refuses a plan whose name an earlier plan of the run has (its artefact would hide the other's)."""
+    if plan.name in resolved:
+        raise ValueError(f"two plans of the run are named {plan.name!r} (stage {plan.stage}); expected one "
+                         "name per plan")
 
 
 def _request(plan: stages.StagePlan, point: str, ctx: stages.RunContext) -> SACRequest | OfflineRequest | PlannerRequest:
@@ -340,6 +348,7 @@ def _run(cfg: DictConfig, run_dir: Path, store: ArtefactStore, log: Callable[[st
         plans = plans_for(ctx, resolved)
         done = (yield [_request(p, stacking, ctx) for p in plans]) if stacking else None
         for plan in plans:
+            _check_unique(plan, resolved)
             art = done.get(plan.name) if done else None
             resolved[plan.name] = art = art if art is not None else store.run(plan.stage, plan.key, plan.run)
             if plan.evaluated is not None:
