@@ -177,6 +177,20 @@ def register_check(check: Callable[[Any], None]) -> None:
 STACKABLE_KEYS: tuple = ("seed", "algo.gamma", *(f"algo.{k}.rho" for k in METHOD_LABELS))
 
 
+def _check_names(field: str, values: Any, allowed: tuple, what: str, noun: str) -> List[str]:
+    """``values`` as a list of str, each in ``allowed`` and none twice, else a ValueError naming ``field``."""
+    if isinstance(values, str) or not hasattr(values, "__iter__"):
+        raise ValueError(f"{field}={values!r} is not a list; expected a list of some of {list(allowed)}")
+    names = [str(v) for v in values]
+    for v in names:
+        if v not in allowed:
+            raise ValueError(f"{field}={names}: {v!r} {what}; allowed {noun}: {list(allowed)}")
+    dup = sorted({v for v in names if names.count(v) > 1})
+    if dup:
+        raise ValueError(f"{field}={names} names {dup} more than once")
+    return names
+
+
 def validate_stack(keys: Any) -> List[str]:
     """Checks a ``stack`` list (every entry in :data:`STACKABLE_KEYS`, no repeats).
 
@@ -189,15 +203,8 @@ def validate_stack(keys: Any) -> List[str]:
     Raises:
         ValueError: naming the bad entry and the allowed keys.
     """
-    keys = [str(k) for k in (keys or [])]
-    for k in keys:
-        if k not in STACKABLE_KEYS:
-            raise ValueError(f"stack={keys}: {k!r} cannot be stacked (it may change shapes or code paths); "
-                             f"allowed keys: {list(STACKABLE_KEYS)}")
-    dup = sorted({k for k in keys if keys.count(k) > 1})
-    if dup:
-        raise ValueError(f"stack={keys} names {dup} more than once")
-    return keys
+    return _check_names("stack", keys or [], STACKABLE_KEYS,
+                        "cannot be stacked (it may change shapes or code paths)", "keys")
 
 
 def validate_stack_stages(stages: Any) -> List[str]:
@@ -212,17 +219,7 @@ def validate_stack_stages(stages: Any) -> List[str]:
     Raises:
         ValueError: naming the bad entry and the allowed stages.
     """
-    if isinstance(stages, str) or not hasattr(stages, "__iter__"):
-        raise ValueError(f"stack_stages={stages!r} is not a list; expected a list of some of {list(STACK_STAGES)}")
-    names = [str(s) for s in stages]
-    for s in names:
-        if s not in STACK_STAGES:
-            raise ValueError(f"stack_stages={names}: {s!r} is not a stage a stacked sweep can stack; "
-                             f"allowed stages: {list(STACK_STAGES)}")
-    dup = sorted({s for s in names if names.count(s) > 1})
-    if dup:
-        raise ValueError(f"stack_stages={names} names {dup} more than once")
-    return names
+    return _check_names("stack_stages", stages, STACK_STAGES, "is not a stage a stacked sweep can stack", "stages")
 
 
 #: root keys renamed since runs were first written, old name -> new name (the ``.hydra/config.yaml``
