@@ -1,10 +1,10 @@
-"""Aggregates the offline-chain study's runs (the ``i13_*`` presets of experiments/launch.py) into results/pendulum/.
+"""Aggregates the offline-chain study's runs (the ``chain_*`` presets of experiments/launch.py) into results/pendulum/.
 
 Usage: python experiments/collect_offline_study.py [OUTPUTS [ARTEFACTS]]
-    (defaults: ``outputs`` and ``outputs/i13/artefacts``, where ``python experiments/launch.py i13_<name>``
+    (defaults: ``outputs`` and ``outputs/chain/artefacts``, where ``python experiments/launch.py chain_<name>``
     writes; the published study ran as ``RUNS/outputs`` and ``RUNS/artefacts``)
 
-For every run directory OUTPUTS/i13_<name>/seed_<s>/ its per-episode ``results.csv`` rows replace
+For every run directory OUTPUTS/chain_<name>/seed_<s>/ its per-episode ``results.csv`` rows replace
 those of run ``<RUN_PREFIX>/<name>_seed<s>`` in ``results/pendulum/ablations.csv`` (the ``run`` column),
 and its row replaces that of (run, seed) in ``results/pendulum/<SUMMARY>``: the
 method's return at nominal, over the grid and on the large third of the grid (as
@@ -30,8 +30,8 @@ from aggregate import read_csv, replace_rows, write_csv  # noqa: E402
 DST = Path("results") / "pendulum"
 #: the published names of the study's rows (``run`` column of ablations.csv: ``<RUN_PREFIX>/<name>_seed<s>``)
 #: and of its summary table; they stay as published, so that a rerun replaces its rows
-RUN_PREFIX = "issue13"
-SUMMARY = "issue13_summary.csv"
+RUN_PREFIX = "chain"
+SUMMARY = "chain_summary.csv"
 
 
 def _reward_bounds(env: str) -> tuple[float, float]:
@@ -43,14 +43,14 @@ def _reward_bounds(env: str) -> tuple[float, float]:
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     outputs = Path(argv[0]) if argv else Path("outputs")
-    artefacts = Path(argv[1]) if len(argv) > 1 else outputs / "i13" / "artefacts"
+    artefacts = Path(argv[1]) if len(argv) > 1 else outputs / "chain" / "artefacts"
     rows, episodes_all = [], []
-    for run_dir in sorted(outputs.glob("i13_*/seed_*")):
+    for run_dir in sorted(outputs.glob("chain_*/seed_*")):
         results = run_dir / "results.csv"
         timings = run_dir / "timings.json"
         if not results.exists() or not timings.exists():
             continue
-        name, seed = run_dir.parent.name[len("i13_"):], int(run_dir.name[len("seed_"):])
+        name, seed = run_dir.parent.name[len("chain_"):], int(run_dir.name[len("seed_"):])
         cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
         algo = cfg["algo"]
         entries = json.loads(timings.read_text())["stages"]
@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
                 "update_s": round(e.get("update_s", 0.0), 1),
             })
     if not rows:
-        raise SystemExit(f"no finished i13_* runs under {outputs}")
+        raise SystemExit(f"no finished chain_* runs under {outputs}")
     summary = DST / SUMMARY
     old = read_csv(summary) if summary.exists() else []
     write_csv(summary, replace_rows(old, [{k: str(v) for k, v in r.items()} for r in rows],

@@ -37,7 +37,7 @@ PLANNERS = "eval.methods=[MVR+RFVI,MVR+FVI]"
 # the budgets of the first reduced-budget Pendulum runs (results/archive/pendulum.tar.xz: session1_reduced/)
 PENDULUM_R = ["behavior.sac.model_steps=3000", "behavior.sac.true_steps=3000"]
 PAPER_ARTEFACTS = "artefact_dir=outputs/pendulum_paper/seed_{seed}/artefacts"
-I13_ARTEFACTS = "artefact_dir=outputs/i13/artefacts"
+CHAIN_ARTEFACTS = "artefact_dir=outputs/chain/artefacts"
 HARD200 = ["algo.target_update=hard", "algo.target_update_period=200"]
 
 
@@ -292,54 +292,54 @@ _PRESETS: list[tuple[str, Preset]] = [
         "uniform random queries instead of MVR at budget 60, paper settings, MVR+RFQI only "
         "(was run_pendulum_random_paper.sh)"), seeds=(0, 1))),
     # ---- the offline-chain study (one seed, on one shared store; was the study's run_study.sh) ----
-    *[(f"i13_mvr_fqi_soft{tau}", _p("pendulum", f"i13_mvr_fqi_soft{tau}", [
-        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=soft", f"algo.tau={tau}"],
+    *[(f"chain_mvr_fqi_soft{tau}", _p("pendulum", f"chain_mvr_fqi_soft{tau}", [
+        CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=soft", f"algo.tau={tau}"],
         f"offline-chain study: MVR+FQI 2000 x 100 with a Polyak target, tau {tau}", seeds=(0,)))
       for tau in ("0.005", "0.02", "0.05")],
-    *[(f"i13_mvr_fqi_hard{m}", _p("pendulum", f"i13_mvr_fqi_hard{m}", [
-        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=hard",
+    *[(f"chain_mvr_fqi_hard{m}", _p("pendulum", f"chain_mvr_fqi_hard{m}", [
+        CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=hard",
         f"algo.target_update_period={m}"], f"offline-chain study: MVR+FQI 2000 x 100, hard target copy every {m} updates",
         seeds=(0,))) for m in (50, 200)],
-    ("i13_mvr_fqi_5000x100_hard200", _p("pendulum", "i13_mvr_fqi_5000x100_hard200", [
-        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.mvr_fqi.steps=5000", *HARD200],
+    ("chain_mvr_fqi_5000x100_hard200", _p("pendulum", "chain_mvr_fqi_5000x100_hard200", [
+        CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.mvr_fqi.steps=5000", *HARD200],
         "offline-chain study: MVR+FQI 5000 x 100, hard target copy every 200 updates", seeds=(0,))),
-    ("i13_fqi_5000x100_algo.target_update-hard_algo.target_update_period-200", _p(
-        "pendulum", "i13_fqi_5000x100_algo.target_update-hard_algo.target_update_period-200", [
-            I13_ARTEFACTS, "eval.plot=false", "eval.methods=[FQI]", "algo.fqi.batch_size=100", *HARD200],
+    ("chain_fqi_5000x100_algo.target_update-hard_algo.target_update_period-200", _p(
+        "pendulum", "chain_fqi_5000x100_algo.target_update-hard_algo.target_update_period-200", [
+            CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[FQI]", "algo.fqi.batch_size=100", *HARD200],
         "offline-chain study: FQI 5000 x 100, hard target copy every 200 updates", seeds=(0,))),
-    *[(f"i13_mvr_rfqi_rho{rho}_algo.target_update-hard_algo.target_update_period-200", _p(
-        "pendulum", f"i13_mvr_rfqi_rho{rho}_algo.target_update-hard_algo.target_update_period-200", [
-            I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI]", f"algo.mvr_rfqi.rho={rho}", *HARD200],
+    *[(f"chain_mvr_rfqi_rho{rho}_algo.target_update-hard_algo.target_update_period-200", _p(
+        "pendulum", f"chain_mvr_rfqi_rho{rho}_algo.target_update-hard_algo.target_update_period-200", [
+            CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI]", f"algo.mvr_rfqi.rho={rho}", *HARD200],
         f"offline-chain study: MVR+RFQI 5000 x 100 at rho {rho} with the repaired target, hard copy every 200", seeds=(0,)))
       for rho in ("0.02", "0.05", "0.1")],
-    ("i13_rfqi_rho0.9_algo.target_update-hard_algo.target_update_period-200", _p(
-        "pendulum", "i13_rfqi_rho0.9_algo.target_update-hard_algo.target_update_period-200", [
-            I13_ARTEFACTS, "eval.plot=false", "eval.methods=[RFQI]", *HARD200],
+    ("chain_rfqi_rho0.9_algo.target_update-hard_algo.target_update_period-200", _p(
+        "pendulum", "chain_rfqi_rho0.9_algo.target_update-hard_algo.target_update_period-200", [
+            CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[RFQI]", *HARD200],
         "offline-chain study: RFQI 2000 x 100 at rho 0.9, hard target copy every 200", seeds=(0,))),
-    ("i13_defaults_soft", _p("pendulum", "i13_defaults_soft", [
-        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[SAC,MVR+RFQI,MVR+FQI,RFQI,FQI]",
+    ("chain_defaults_soft", _p("pendulum", "chain_defaults_soft", [
+        CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[SAC,MVR+RFQI,MVR+FQI,RFQI,FQI]",
         "algo.target_update=soft", "algo.tau=0.005"],
         "offline-chain study: the paper's Pendulum rows rerun with the defaults chosen on 3 seeds (Polyak 0.005, "
         "angle features, closed-form TV target, floor over S), on the study's artefacts; merge with "
-        "merge.py pendulum i13_defaults_soft --keep-old-as unrepaired")),
+        "merge.py pendulum chain_defaults_soft --keep-old-as unrepaired")),
     # the study's goal, MVR+FQI within 10 % of FQI on Pendulum (not met: -581.7 against -143.1, seed 1 at -1198): the
     # chain's two model-data methods with every backup's V(s') projected onto [0, 1 / (1 - gamma)]
-    ("i13_value_clip_pendulum", _p("pendulum", "i13_value_clip_pendulum", [
-        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.target_update=soft",
+    ("chain_value_clip_pendulum", _p("pendulum", "chain_value_clip_pendulum", [
+        CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.target_update=soft",
         "algo.tau=0.005", "algo.mvr_fqi.value_clip=true", "algo.mvr_rfqi.value_clip=true",
         "algo.mvr_fqi.tag=value-clip", "algo.mvr_rfqi.tag=value-clip"],
         "offline-chain study: MVR+FQI 2000 x 100 and MVR+RFQI (rho 0.3) with value_clip (V(s') projected onto "
-        "[0, 1 / (1 - gamma)] in every backup), on the study's artefacts; compare with i13_defaults_soft's rows")),
+        "[0, 1 / (1 - gamma)] in every backup), on the study's artefacts; compare with chain_defaults_soft's rows")),
     # the same goal: at the appendix's 2000 updates with Polyak 0.005 the critic gets about N * tau = 10 target
     # refreshes, a 10-step horizon of gamma's 100 (final Q 8.5-8.9, the study's prediction); H-step backups
     # through f_hat's mean propagate H steps per refresh, and H = 10 makes 10 refreshes span 1 / (1 - gamma)
-    ("i13_mvr_fqi_horizon_pendulum", _p("pendulum", "i13_mvr_fqi_horizon_pendulum", [
-        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=soft", "algo.tau=0.005",
+    ("chain_mvr_fqi_horizon_pendulum", _p("pendulum", "chain_mvr_fqi_horizon_pendulum", [
+        CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+FQI]", "algo.target_update=soft", "algo.tau=0.005",
         "algo.mvr_fqi.model_horizon=10", "algo.mvr_fqi.tag=horizon-10"],
         "offline-chain study: MVR+FQI 2000 x 100 with 10-step backups through f_hat's mean (model_horizon=10), on the "
-        "study's artefacts; compare with i13_defaults_soft's MVR+FQI rows and FQI")),
-    ("i13_mvr_rfqi_price", _p("pendulum", "i13_mvr_rfqi_price", [
-        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.radius_rule=price",
+        "study's artefacts; compare with chain_defaults_soft's MVR+FQI rows and FQI")),
+    ("chain_mvr_rfqi_price", _p("pendulum", "chain_mvr_rfqi_price", [
+        CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.radius_rule=price",
         "algo.mvr_rfqi.radius_grid=[0.02,0.05,0.1,0.3]"],
         "offline-chain study: MVR+RFQI 5000 x 100 at the radius the price-of-robustness rule chooses on f_hat "
         "(20 %; nominal = the same budget at rho -> 0), the repaired defaults, on the study's artefacts", seeds=(0,))),
@@ -347,8 +347,8 @@ _PRESETS: list[tuple[str, Preset]] = [
     # default; pendulum_div used 3) and the non-robust control on the same K = 8 atoms, at beta 0 (atoms
     # from N(mu_n, sigma^2) only) and beta 3 (N(mu_n, sigma^2 + 9 sigma_n^2), the epistemic spread);
     # KL at pendulum_div's rho 0.3, 2000 x 100 for both methods, on the study's MVR models and behaviour SACs
-    *[(f"i13_ksample_beta{b}", _p("pendulum", f"i13_ksample_beta{b}", [
-        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.mvr_rfqi.k_samples=8",
+    *[(f"chain_ksample_beta{b}", _p("pendulum", f"chain_ksample_beta{b}", [
+        CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.mvr_rfqi.k_samples=8",
         "algo.mvr_fqi.k_samples=8", "algo.mvr_rfqi.divergence=kl", "algo.mvr_rfqi.rho=0.3", "algo.mvr_rfqi.steps=2000",
         *([] if b == 0 else ["behavior.dataset.include_model_std=true", f"behavior.dataset.model_std_scale={b}"])],
         f"offline-chain study: K = 8-sample KL MVR+RFQI (rho 0.3) against the K-sample MVR+FQI control on the same atoms, "
@@ -359,39 +359,39 @@ _PRESETS: list[tuple[str, Preset]] = [
     # beta 0 and beta 3 datasets give it the same trajectories (to float rounding; only the atoms differ). MVR+RFQI stays
     # enabled at K = 8 so that the dataset stage keeps k_samples = 8 (same dataset artefact; its offline and
     # evaluation stages are found in the shared store and not rerun)
-    *[(f"i13_ksample_single_beta{b}", _p("pendulum", f"i13_ksample_single_beta{b}", [
-        I13_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.mvr_rfqi.k_samples=8",
+    *[(f"chain_ksample_single_beta{b}", _p("pendulum", f"chain_ksample_single_beta{b}", [
+        CHAIN_ARTEFACTS, "eval.plot=false", "eval.methods=[MVR+RFQI,MVR+FQI]", "algo.mvr_rfqi.k_samples=8",
         "algo.mvr_fqi.k_samples=0", "algo.mvr_rfqi.divergence=kl", "algo.mvr_rfqi.rho=0.3", "algo.mvr_rfqi.steps=2000",
         *([] if b == 0 else ["behavior.dataset.include_model_std=true", f"behavior.dataset.model_std_scale={b}"])],
-        f"offline-chain study: the single-sample MVR+FQI control (k_samples 0) on the K = 8 datasets of i13_ksample_beta{b}, "
+        f"offline-chain study: the single-sample MVR+FQI control (k_samples 0) on the K = 8 datasets of chain_ksample_beta{b}, "
         f"beside its K-sample KL MVR+RFQI (shared store: not retrained)", seeds=(0, 1, 2)))
       for b in (0, 3)],
-    ("i13_defaults_cartpole", _p("cartpole", "i13_defaults_cartpole", [
-        "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
+    ("chain_defaults_cartpole", _p("cartpole", "chain_defaults_cartpole", [
+        "artefact_dir=outputs/chain_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+RFQI,MVR+FQI,RFQI,FQI]"],
         "offline-chain study: the paper's Cartpole offline rows rerun with the repaired defaults (Polyak 0.005, angle "
         "features, closed-form TV target, floor over S); MPC is unchanged; merge with "
-        "merge.py cartpole i13_defaults_cartpole --keep-old-as unrepaired")),
+        "merge.py cartpole chain_defaults_cartpole --keep-old-as unrepaired")),
     # on Cartpole: MVR+RFQI at the radius the price rule chooses on f_hat, with the goal's
-    # 10 % as the allowed price (no true-environment query chooses rho), on i13_defaults_cartpole's artefacts (MVR
-    # models and datasets); compare with the fixed rho = 0.5 rows of i13_defaults_cartpole
-    ("i13_mvr_rfqi_price_cartpole", _p("cartpole", "i13_mvr_rfqi_price_cartpole", [
-        "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
+    # 10 % as the allowed price (no true-environment query chooses rho), on chain_defaults_cartpole's artefacts (MVR
+    # models and datasets); compare with the fixed rho = 0.5 rows of chain_defaults_cartpole
+    ("chain_mvr_rfqi_price_cartpole", _p("cartpole", "chain_mvr_rfqi_price_cartpole", [
+        "artefact_dir=outputs/chain_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.radius_rule=price", "algo.mvr_rfqi.radius_grid=[0.1,0.2,0.3,0.5]",
         "algo.mvr_rfqi.price_fraction=0.1", "algo.mvr_rfqi.tag=price-0.1"],
         "offline-chain study on Cartpole: MVR+RFQI 5000 x 500 at the radius the price-of-robustness rule chooses "
-        "on f_hat (10 % of the return at rho -> 0), the repaired defaults, on i13_defaults_cartpole's artefacts")),
+        "on f_hat (10 % of the return at rho -> 0), the repaired defaults, on chain_defaults_cartpole's artefacts")),
     # left from the Cartpole rerun: MVR+FQI's Cartpole critic ended at Q = 218-422, above the valid 1 / (1 - gamma)
-    # = 100; the same method with every backup's V(s') projected onto [0, 100], on i13_defaults_cartpole's artefacts
-    ("i13_mvr_fqi_value_clip_cartpole", _p("cartpole", "i13_mvr_fqi_value_clip_cartpole", [
-        "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
+    # = 100; the same method with every backup's V(s') projected onto [0, 100], on chain_defaults_cartpole's artefacts
+    ("chain_mvr_fqi_value_clip_cartpole", _p("cartpole", "chain_mvr_fqi_value_clip_cartpole", [
+        "artefact_dir=outputs/chain_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+FQI]", "algo.mvr_fqi.value_clip=true", "algo.mvr_fqi.tag=value-clip"],
         "offline-chain study: MVR+FQI 50000 x 100 with value_clip (V(s') projected onto [0, 1 / (1 - gamma)] in every "
-        "backup), on i13_defaults_cartpole's artefacts; compare with its MVR+FQI rows")),
+        "backup), on chain_defaults_cartpole's artefacts; compare with its MVR+FQI rows")),
     # the robust twin of the preset above: MVR+RFQI 5000 x 500 with value_clip, at the radius the 10 % price
-    # rule chose on f_hat per seed for the unclipped learner (i13_mvr_rfqi_price_cartpole: 0.3 / 0.2 / 0.3)
-    ("i13_mvr_rfqi_value_clip_cartpole", _p("cartpole", "i13_mvr_rfqi_value_clip_cartpole", [
-        "artefact_dir=outputs/i13_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
+    # rule chose on f_hat per seed for the unclipped learner (chain_mvr_rfqi_price_cartpole: 0.3 / 0.2 / 0.3)
+    ("chain_mvr_rfqi_value_clip_cartpole", _p("cartpole", "chain_mvr_rfqi_value_clip_cartpole", [
+        "artefact_dir=outputs/chain_defaults_cartpole/seed_{seed}/artefacts", "eval.plot=false",
         "eval.methods=[MVR+RFQI]", "algo.mvr_rfqi.value_clip=true", "algo.mvr_rfqi.tag=value-clip-price-rho"],
         "offline-chain study: MVR+RFQI 5000 x 500 with value_clip, at the per-seed radius the price rule (10 %) chose on "
         "f_hat for the unclipped learner; compare with MVR+FQI [value-clip] and MVR+FQI",

@@ -174,14 +174,14 @@ def test_unknown_preset_and_bad_threads_are_refused():
 
 
 def test_per_seed_settings_come_last_and_unlisted_seeds_are_refused(capsys):
-    preset = launch.PRESETS["i13_mvr_rfqi_value_clip_cartpole"]
+    preset = launch.PRESETS["chain_mvr_rfqi_value_clip_cartpole"]
     per_seed = dict(preset.seed_overrides)
     lines = _dry_run(capsys, preset.name)
     assert len(lines) == 3
     for seed, line in zip(preset.seeds, lines):
         args = shlex.split(line)
         assert args[-1] == per_seed[seed][-1] and f"seed={seed}" in args
-    # the rule's radii, per seed (i13_mvr_rfqi_price_cartpole chose 0.3 / 0.2 / 0.3)
+    # the rule's radii, per seed (chain_mvr_rfqi_price_cartpole chose 0.3 / 0.2 / 0.3)
     assert [per_seed[s] for s in (0, 1, 2)] == [("algo.mvr_rfqi.rho=0.3",), ("algo.mvr_rfqi.rho=0.2",),
                                                 ("algo.mvr_rfqi.rho=0.3",)]
     # an extra override still wins: it comes after the per-seed settings

@@ -113,7 +113,8 @@ def test_merge_adds_a_new_seed_of_a_run_on_a_copy(tmp_path, monkeypatch):
     added = [r for r in after if r["seed"] == new_seed]
     n_new = sum(1 for r in members[src + "results.csv"].decode().splitlines()[1:] if r)
     assert len(added) == n_new and len(after) == len(before) + n_new
-    assert {r["method"] for r in added} == {"MVR+RFVI", "MVR+FVI", "zero-action"}
+    # a run of the former default route: its plain planner rows carry the route's tag (experiments/labels.py)
+    assert {r["method"] for r in added} == {"MVR+RFVI [greedy]", "MVR+FVI [greedy]", "zero-action"}
     timing = aggregate.read_csv(Path("results") / env / "timings.csv")
     stages = json.loads(members[src + "timings.json"])["stages"]
     assert len(timing) == len(timing_before) + len(stages) + 1
@@ -212,13 +213,15 @@ def test_merge_seeds_option_keeps_the_other_seeds_out(tmp_path, monkeypatch):
 
 def test_merge_keep_old_as_keeps_the_replaced_rows_labelled_once(tmp_path, monkeypatch):
     """Rows a rerun changes are kept as '<method> [tag]'; unchanged methods are not copied; idempotent."""
-    env, run = "reacher", "planners_reacher"
+    # the run of today's default MVR+FVI, evaluated under its former tag (merge relabels it plain)
+    env, run = "reacher", "history_reacher_ac40k"
     members = _results_copy(tmp_path, monkeypatch, env)
     before = aggregate.read_csv(Path("results") / env / "results.csv")
     _fake_run(Path("outputs") / "rerun" / "seed_1", members, f"{env}/seed_1/{run}/", "1")
     rows = aggregate.read_csv(Path("outputs") / "rerun" / "seed_1" / "results.csv")
+    assert {r["method"] for r in rows} == {"MVR+FVI [actor-critic-40k-history]", "zero-action"}
     for r in rows:
-        if r["method"] == "MVR+FVI":
+        if r["method"] == "MVR+FVI [actor-critic-40k-history]":
             r["return"] = str(float(r["return"]) + 1.0)
     aggregate.write_csv(Path("outputs") / "rerun" / "seed_1" / "results.csv", rows)
     merge.main([env, "rerun", "--keep-old-as", "old"])

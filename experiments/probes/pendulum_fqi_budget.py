@@ -1,8 +1,8 @@
 """Probe: at the appendix's MVR+FQI budget, is Pendulum's gap to FQI the model or the budget?
 
 Usage: python experiments/probes/pendulum_fqi_budget.py [OUT.jsonl]
-(needs the artefacts of ``python experiments/launch.py i13_value_clip_pendulum`` in
-``outputs/i13/artefacts``, seeds 0-2; finished lines of OUT are skipped, so a rerun resumes)
+(needs the artefacts of ``python experiments/launch.py chain_value_clip_pendulum`` in
+``outputs/chain/artefacts``, seeds 0-2; finished lines of OUT are skipped, so a rerun resumes)
 
 For each seed it takes that run's behaviour policy (SAC trained on f_hat) and trains the default
 MVR+FQI learner (angle features, no value clip) on two datasets of 10^6 epsilon-greedy transitions
@@ -37,8 +37,8 @@ from torchrl_dr.pipeline.stages.behaviour import load_sac_actor
 from torchrl_dr.pipeline.stages.offline import build_loss
 from torchrl_dr.trainers import OfflineTrainer
 
-STORE = Path("outputs/i13/artefacts")
-RUN = "i13_value_clip_pendulum"
+STORE = Path("outputs/chain/artefacts")
+RUN = "chain_value_clip_pendulum"
 EPISODES = 32
 #: (updates, target_update, seeds, learner-seed offsets)
 CELLS = [(2000, "soft", (0, 1, 2), (0, 100)), (5000, "hard", (1,), (0,))]
