@@ -58,24 +58,24 @@ def _unseen(got: list[dict], seen: dict, run: Path) -> list[dict]:
 
 
 def _kept_copies(rows: list[dict], new: list[dict], tag: str) -> list[dict]:
-    """Copies, labelled ``<method> [tag]``, of the old rows of each (method, seed) the new rows change.
+    """Copies, labelled ``<method> [tag]``, of the old rows of each (method, seed, protocol) the new rows change.
 
     Only untagged methods whose episodes differ are copied, and only where no ``[tag]`` copy of
     that (method, seed) exists yet (the first merge keeps the originals).
     """
-    def group(rs: list[dict]) -> dict[tuple[str, str], list[dict]]:
-        out: dict[tuple[str, str], list[dict]] = {}
+    def group(rs: list[dict]) -> dict[tuple[str, str, str], list[dict]]:
+        out: dict[tuple[str, str, str], list[dict]] = {}
         for r in rs:
-            out.setdefault((r["method"], r["seed"]), []).append(r)
+            out.setdefault(row_key(r), []).append(r)
         return out
 
     old, fresh = group(rows), group(new)
     copies = []
-    for (method, seed), got in fresh.items():
-        if " [" in method or (method, seed) not in old or (f"{method} [{tag}]", seed) in old:
+    for (method, seed, protocol), got in fresh.items():  # per evaluation protocol: each is replaced on its own
+        if " [" in method or (method, seed, protocol) not in old or (f"{method} [{tag}]", seed, protocol) in old:
             continue
-        if _episodes(old[(method, seed)]) != _episodes(got):
-            copies += [{**r, "method": f"{method} [{tag}]"} for r in old[(method, seed)]]
+        if _episodes(old[(method, seed, protocol)]) != _episodes(got):
+            copies += [{**r, "method": f"{method} [{tag}]"} for r in old[(method, seed, protocol)]]
     return copies
 
 

@@ -236,3 +236,16 @@ def test_merge_keep_old_as_keeps_the_replaced_rows_labelled_once(tmp_path, monke
     assert snapshot == {p: p.read_bytes() for p in Path("results").rglob("*") if p.is_file() and p.suffix != ".png"}
     with pytest.raises(SystemExit, match="--keep-old-as needs a tag"):
         merge.main([env, "rerun", "--keep-old-as"])
+
+
+def test_keep_old_as_copies_per_evaluation_protocol():
+    """A rerun under one protocol keeps copies of that protocol's old rows only."""
+    def rows(method, protocol, ret):
+        return [{"method": method, "seed": "1", "protocol": protocol, "perturbation": "p", "value": "0",
+                 "episode": str(i), "return": str(ret + i)} for i in range(3)]
+    old = rows("MVR+FVI", "paper_text", 0.0) + rows("MVR+FVI", "released_code", 5.0) + rows("zero-action", "paper_text", 1.0) \
+        + rows("zero-action", "released_code", 9.0)
+    new = rows("MVR+FVI", "paper_text", 1.0) + rows("zero-action", "paper_text", 1.0)
+    kept = merge._kept_copies(old, new, "old")
+    assert {(r["method"], r["protocol"]) for r in kept} == {("MVR+FVI [old]", "paper_text")}
+    assert [r["return"] for r in kept] == [r["return"] for r in old[:3]]
