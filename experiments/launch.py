@@ -120,9 +120,11 @@ def former_route(experiment: str, overrides: tuple[str, ...] | list[str] = ()) -
     for key, settings in planners.items():
         if methods is not None and labels[key] not in {m.split(" [")[0] for m in methods.strip("[]").split(",")}:
             continue  # a planner the preset does not evaluate is not trained: its settings do not matter
-        out += [f"algo.{key}.{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in settings.items()]
-        out += [f"algo.{key}.actor_critic.{k}={str(v).lower() if isinstance(v, bool) else v}"
-                for k, v in _FORMER_ACTOR_CRITIC.items()]
+        def value(v: object) -> str:  # hydra's spelling of a bool
+            return str(v).lower() if isinstance(v, bool) else str(v)
+
+        out += [f"algo.{key}.{k}={value(v)}" for k, v in settings.items()]
+        out += [f"algo.{key}.actor_critic.{k}={value(v)}" for k, v in _FORMER_ACTOR_CRITIC.items()]
         out.append(f"algo.{key}.tag={tag}")
     return out
 

@@ -205,6 +205,12 @@ def recommended(sc: Scores) -> str | None:
              and sc.queries[m] == (budget, 0.0)]
     scored = {m: (sc.score("paper_text", m, "nominal"), sc.score("paper_text", m, "large")) for m in cands}
     scored = {m: (n, lg) for m, (n, lg) in scored.items() if n and lg and n[2] >= 3 and lg[2] >= 3}
+    return pick_by_rule(scored)
+
+
+def pick_by_rule(scored: dict[str, tuple[tuple, tuple]]) -> str | None:
+    """Of ``{method: (nominal, large)}`` scores, those whose nominal is within 10 % of the best
+    nominal, the one with the best large score (None if there is none)."""
     if not scored:
         return None
     best = max(n[0] for n, _ in scored.values())
@@ -302,9 +308,7 @@ def goal(sc: Scores, proto: str) -> dict | None:
     plain = {m: v for m, v in rows.items() if m.split(" [")[0] not in ROBUST}
     if not robust or not plain:
         return None
-    best_n = max(n[0] for n, _ in robust.values())
-    ok = {m: v for m, v in robust.items() if v[0][0] >= best_n - 0.1 * abs(best_n)}
-    pick = max(ok, key=lambda m: ok[m][1][0])
+    pick = pick_by_rule(robust)
     (n, lg) = robust[pick]
     rival = max(plain, key=lambda m: plain[m][1][0])
     nominal_best = max(plain, key=lambda m: plain[m][0][0])
