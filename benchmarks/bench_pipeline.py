@@ -20,6 +20,12 @@ MPC, planning while acting).
     python benchmarks/bench_pipeline.py --experiment pendulum --threads 2
     python benchmarks/bench_pipeline.py --experiment pendulum --scale 0.1   # budgets x 0.1, extrapolated
     python benchmarks/bench_pipeline.py --from-run outputs/pendulum/seed_0    # summarise a run
+    python benchmarks/bench_pipeline.py --from-archive reacher    # every published run of a system
+
+``--from-archive <system>`` reads the committed runs of ``results/archive/<system>.tar.xz`` (the
+runs behind the published rows, at their settings) and prints, per method, the mean over its
+computations of one seed's wall and CPU seconds, its peak RSS and true queries, with the same per
+stage (``experiments/report.py:method_cost_table``, the table REPORT.md quotes).
 
 With ``--scale s < 1`` every budget that the experiment's cost grows with (SAC steps, dataset
 size, offline training steps) is multiplied by ``s``, MVR and the evaluation grid are kept, and
@@ -114,9 +120,18 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default=None, help="run directory (default: a fresh temporary one)")
     p.add_argument("--from-run", default=None, help="only summarise this finished run directory")
+    p.add_argument("--from-archive", default=None, choices=("pendulum", "cartpole", "reacher"),
+                   help="only summarise the archived published runs of this system")
     p.add_argument("--scale", type=float, default=1.0, help="multiply the cost-driving budgets (0 < s <= 1)")
     p.add_argument("overrides", nargs="*", help="extra hydra overrides")
     args = p.parse_args()
+    if args.from_archive:
+        sys.path.insert(0, str(ROOT / "experiments"))
+        import report  # the report's own cost table (experiments/ is not part of the package)
+
+        print(json.dumps({"experiment": args.from_archive, "source": f"results/archive/{args.from_archive}.tar.xz",
+                          "methods": report.method_cost_table(args.from_archive)}))
+        return
     if args.from_run:
         out = summarise(Path(args.from_run))
         out["run_dir"] = args.from_run

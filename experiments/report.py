@@ -152,15 +152,26 @@ def load(env: str) -> Scores:
 
 
 # ------------------------------------------------------------------ costs (from the archived timings)
-def cpu_costs(env: str) -> dict[str, tuple[float, bool]]:
-    """method -> (mean over its archived runs of the CPU seconds of its stages, whether it is a lower bound).
+def method_cost_table(env: str, path: Path | None = None) -> dict[str, dict]:
+    """Per method of ``env``: what one seed costs, from the archived runs (the published settings).
 
-    Each stage is counted at the CPU seconds of the run that computed it
+    Each stage is counted at the wall / CPU seconds and peak RSS of the run that computed it
     (:func:`torchrl_dr.pipeline.costs.method_costs`); a stacked group records its whole cost in its
     first run, so the mean over seeds splits it. Each computation (a method's set of stage
     artefacts) counts once, so evaluation-only reruns under another protocol change nothing.
+
+    Args:
+        env: the system.
+        path: its archive (default ``results/archive/<env>.tar.xz``).
+
+    Returns:
+        ``label -> {"wall_s", "cpu_s", "peak_rss_mb", "true_queries", "lower_bound", "computations",
+        "stages": {stage: {"wall_s", "cpu_s", "peak_rss_mb"}}}``: seconds are means over the
+        method's computations, the peak RSS their maximum; ``lower_bound`` where an upstream
+        stage's cost was not archived. Methods that depend on no stage (MPC, whose cost is its
+        planning while acting, and zero-action) are left out.
     """
-    members = archive.read(ROOT / "results" / "archive" / f"{env}.tar.xz")
+    members = archive.read(path or ROOT / "results" / "archive" / f"{env}.tar.xz")
     runs, computed = [], {}
     for name, data in sorted(members.items()):
         if name.endswith("timings.json"):
@@ -170,18 +181,37 @@ def cpu_costs(env: str) -> dict[str, tuple[float, bool]]:
             if results in members:
                 rows = list(csv.DictReader(members[results].decode().splitlines()))
                 runs.append((stages, relabel(rows, yaml.safe_load(members[config]) if config in members else {})))
-    per: dict[str, dict[tuple[str, ...], float]] = defaultdict(dict)
-    bound: dict[str, bool] = defaultdict(bool)
+    per: dict[str, dict[tuple[str, ...], dict]] = defaultdict(dict)
     for stages, rows in runs:
+        known = {e["artefact"]: e for e in stages if e.get("artefact")}
+        known.update({a: e for a, e in computed.items() if a in known})
         for label, c in method_costs(stages, rows, computed).items():
             # one cost per computation: runs that reuse the same artefacts (an evaluation-only rerun
             # under another protocol, a study on a preset's store) count once
-            used = tuple(sorted(e["artefact"] for e in stages
-                                if e.get("stage") in method_stages(label) and e.get("artefact")))
-            if c["stages"] and used not in per[label]:
-                per[label][used] = c["cpu_s"]
-                bound[label] |= c["lower_bound"]
-    return {m: (math.fsum(v.values()) / len(v), bound[m]) for m, v in per.items()}
+            used = [e for e in stages if e.get("stage") in method_stages(label) and e.get("artefact")]
+            key = tuple(sorted(e["artefact"] for e in used))
+            if c["stages"] and key not in per[label]:
+                c["per_stage"] = {e["stage"]: known[e["artefact"]] for e in used}
+                per[label][key] = c
+    out = {}
+    for m, comps in per.items():
+        cs = list(comps.values())
+        stage_names = [s for s in method_stages(m) if any(s in c["per_stage"] for c in cs)]
+        out[m] = {
+            "wall_s": round(math.fsum(c["wall_s"] for c in cs) / len(cs), 1),
+            "cpu_s": round(math.fsum(c["cpu_s"] for c in cs) / len(cs), 1),
+            "peak_rss_mb": round(max(c["peak_rss_mb"] for c in cs), 1),
+            "true_queries": max(c["true_queries"] for c in cs),
+            "lower_bound": any(c["lower_bound"] for c in cs),
+            "computations": len(cs),
+            "stages": {s: {k: round(math.fsum(float(c["per_stage"][s].get(f, 0.0) or 0.0) for c in cs
+                                              if s in c["per_stage"]) / sum(s in c["per_stage"] for c in cs), 1)
+                           for k, f in (("wall_s", "wall_s"), ("cpu_s", "cpu_s"))}
+                       | {"peak_rss_mb": round(max(float(c["per_stage"][s].get("peak_rss_mb") or 0.0)
+                                                   for c in cs if s in c["per_stage"]), 1)}
+                       for s in stage_names},
+        }
+    return out
 
 
 # ------------------------------------------------------------------ formatting
@@ -243,15 +273,36 @@ def table_which_method(scores: dict[str, Scores], costs: dict[str, dict[str, tup
     return "\n".join(lines)
 
 
-def table_main(sc: Scores, env: str, proto: str) -> str:
-    methods = [m for m in sc.methods(proto) if not any(t in m for t in SUPERSEDED)
-               and (m.split(" [")[0] in PAPER_METHODS and " [" not in m or m in ("zero-action",)
-                    or m == recommended(sc) or m.split(" [")[0] in ("MVR+RFVI", "MVR+FVI") and " [" not in m)]
+def main_methods(sc: Scores, proto: str) -> list[str]:
+    """The rows of a system's main table: the paper's methods, the plain planners, the recommended
+    row and zero-action (superseded and other tagged rows are in the studies' tables)."""
+    rec = recommended(sc)
+    return [m for m in sc.methods(proto) if not any(t in m for t in SUPERSEDED)
+            and (m.split(" [")[0] in PAPER_METHODS and " [" not in m or m in ("zero-action",)
+                 or m == rec or m.split(" [")[0] in ("MVR+RFVI", "MVR+FVI") and " [" not in m)]
+
+
+def fmt_cost(c: dict | None) -> tuple[str, str]:
+    """(CPU s, peak RSS MB) cells of one :func:`method_cost_table` entry (``≥``: a lower bound)."""
+    if c is None:
+        return "–", "–"
+    return f"{'≥ ' if c['lower_bound'] else ''}{c['cpu_s']:,.0f}", f"{c['peak_rss_mb']:,.0f}"
+
+
+def table_main(sc: Scores, env: str, proto: str, costs: dict[str, dict] | None = None) -> str:
+    """A system's main table under one protocol; with ``costs`` (:func:`method_cost_table`) also each
+    row's CPU seconds and peak RSS per seed."""
+    methods = main_methods(sc, proto)
     if not methods:
         return f"No {env} rows under `{proto}` yet."
-    lines = ["| method | true queries | seeds | nominal | large | average | worst |", "|---|---|---|---|---|---|---|"]
+    head = "| method | true queries | seeds | nominal | large | average | worst |"
+    if costs is not None:
+        head += " CPU s / seed | peak RSS MB |"
+    lines = [head, "|---" * head.count(" | ") + "|---|"]
     for m in methods:
         cells = [fmt(sc.score(proto, m, w)) for w in ("nominal", "large", "average", "worst")]
+        if costs is not None:
+            cells += fmt_cost(costs.get(m))
         lines.append(f"| {m} | {fmt_queries(sc.queries[m])} | {len(sc.seeds(proto, m))} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -360,12 +411,14 @@ def table_verdicts(scores: dict[str, Scores]) -> str:
 
 def blocks() -> dict[str, str]:
     scores = {env: load(env) for env in SYSTEMS}
-    costs = {env: cpu_costs(env) for env in SYSTEMS}
+    cost_tables = {env: method_cost_table(env) for env in SYSTEMS}
+    costs = {env: {m: (c["cpu_s"], c["lower_bound"]) for m, c in t.items()} for env, t in cost_tables.items()}
     out = {"which_method": table_which_method(scores, costs), "verdicts": table_verdicts(scores),
            "goal": table_goal(scores)}
     for env in SYSTEMS:
         for proto in PROTOCOLS:
-            out[f"{env}_{proto}"] = table_main(scores[env], env, proto)
+            out[f"{env}_{proto}"] = table_main(scores[env], env, proto,
+                                               cost_tables[env] if proto == "paper_text" else None)
         out[f"{env}_studies"] = table_studies(scores[env])
     return out
 

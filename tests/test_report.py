@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -73,3 +75,54 @@ def test_goal_check_picks_the_robust_row_by_the_rule_and_compares_every_non_robu
     g = report.goal(sc, "paper_text")
     assert g["rival"] == "MVR+FVI [x]" and not g["beats"] and not g["cheap"] and abs(g["cost"] - 0.15) < 1e-9
     assert report.goal(_table([("MVR+FVI", -1.0, -2.0)]), "paper_text") is None
+
+
+def _timings(*entries):
+    return json.dumps({"stages": [dict(zip(("stage", "artefact", "wall_s", "cpu_s", "peak_rss_mb", "skipped"), e))
+                                  for e in entries]}).encode()
+
+
+def _csv(*methods):
+    return ("method,queries\n" + "".join(f"{m},{q}\n" for m, q in methods)).encode()
+
+
+def test_cost_table_counts_each_stage_where_it_was_computed_and_each_computation_once(tmp_path):
+    path = tmp_path / "toy.tar.xz"
+    files = {
+        # seed 0 computes everything; its released-protocol rerun skips all and must not count again
+        "toy/seed_0/timings.json": _timings(("mvr", "mvr-a", 2.0, 1.0, 100.0, False),
+                                            ("planner_mvr_fvi", "planner_mvr_fvi-a", 20.0, 10.0, 300.0, False),
+                                            ("baseline_true", "baseline_true-a", 50.0, 40.0, 200.0, False)),
+        "toy/seed_0/results.csv": _csv(("MVR+FVI", 60), ("SAC", 1000), ("zero-action", 0)),
+        "toy/seed_0/toy_released/timings.json": _timings(("mvr", "mvr-a", 0.1, 0.1, 50.0, True),
+                                                         ("planner_mvr_fvi", "planner_mvr_fvi-a", 0.1, 0.1, 50.0, True)),
+        "toy/seed_0/toy_released/results.csv": _csv(("MVR+FVI", 60)),
+        # seed 1: another computation of the same methods
+        "toy/seed_1/timings.json": _timings(("mvr", "mvr-b", 4.0, 3.0, 120.0, False),
+                                            ("planner_mvr_fvi", "planner_mvr_fvi-b", 40.0, 30.0, 500.0, False)),
+        "toy/seed_1/results.csv": _csv(("MVR+FVI", 60)),
+    }
+    report.archive.write(path, files)
+    t = report.method_cost_table("toy", path)
+    fvi = t["MVR+FVI"]
+    assert fvi["computations"] == 2 and fvi["true_queries"] == 60 and not fvi["lower_bound"]
+    assert fvi["cpu_s"] == (1.0 + 10.0 + 3.0 + 30.0) / 2 and fvi["wall_s"] == (22.0 + 44.0) / 2
+    assert fvi["peak_rss_mb"] == 500.0
+    assert list(fvi["stages"]) == ["mvr", "planner_mvr_fvi"]
+    assert fvi["stages"]["planner_mvr_fvi"] == {"wall_s": 30.0, "cpu_s": 20.0, "peak_rss_mb": 500.0}
+    assert t["SAC"]["cpu_s"] == 40.0 and t["SAC"]["computations"] == 1
+    assert "zero-action" not in t  # no stage: nothing to cost
+
+
+def test_cost_benchmark_from_the_archive_prints_one_json_object_with_every_costed_main_row():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_pipeline.py"), "--from-archive", "reacher"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout)  # exactly one JSON object
+    sc = report.load("reacher")
+    main_rows = set(report.main_methods(sc, "paper_text")) - {"zero-action"}
+    assert main_rows <= set(out["methods"])
+    for m in main_rows:
+        c = out["methods"][m]
+        assert c["cpu_s"] > 0 and c["true_queries"] == sc.queries[m][0]
+        assert abs(sum(s["cpu_s"] for s in c["stages"].values()) - c["cpu_s"]) < 0.1 * len(c["stages"])
