@@ -8,7 +8,9 @@ and also called raw (``Simulator.query`` + ``reward``).
 It also times the GP's mean path alone (``posterior(x, return_var=False)``: float64 tiles of
 addmm + exp + mv, see ``GPDynamicsModel._posterior_mean_tiled``) against the direct float64 kernel
 contraction K(x, X) w it replaces, and measures the error a float32 evaluation of the same tiles
-would make, relative to each output's training-target std (the reason the path stays float64).
+would make, relative to each output's training-target std (the reason the path stays float64),
+and the floor of any exact float64 mean: the exponentials alone (one per kernel group, query point
+and training point, on tiles of the mean path's size), as milliseconds and as transitions/s.
 
 ``--device cuda`` puts the GP, and so the learned env and the mean paths, on the GPU (the true
 simulator's env stays on the CPU, as in the pipeline); it is refused up front without CUDA. The
@@ -18,7 +20,8 @@ Prints one JSON object::
 
     {"model_env_tps", "model_env_sample_tps", "model_env_k8_tps", "simulator_tps",
      "simulator_query_tps", "model_env_over_simulator", "goal_model_env_ge_simulator",
-     "mean_path_ms", "direct_mean_ms", "float32_mean_max_err_over_target_std", "train_points", "batch", ...}
+     "mean_path_ms", "direct_mean_ms", "kernel_groups", "float64_exp_floor_ms", "float64_exp_floor_tps",
+     "float32_mean_max_err_over_target_std", "train_points", "batch", ...}
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import time
 
 import torch
@@ -44,6 +48,18 @@ def _sync() -> None:
     """Waits for queued GPU work (a no-op on the CPU), so that wall times are the work's."""
     if _ON_CUDA["device"] is not None:
         torch.cuda.synchronize(_ON_CUDA["device"])
+
+
+def _cpu_model() -> str:
+    """The CPU's model name (Linux ``/proc/cpuinfo``; ``platform.processor()`` elsewhere)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def _tps(step, batch: int, min_time: float, repeats: int) -> float:
@@ -86,9 +102,26 @@ def _mean_paths(model: GPDynamicsModel, x: torch.Tensor, min_time: float) -> dic
     mean32 = ((e @ w.float()[:, :, None])[..., 0] * torch.exp(-0.5 * (b * b).sum(-1))).mT.double()
     err = ((mean32 - ref).abs().max(0).values / model.train_targets.std(0)).max().item()
     tiled = model.posterior(x, return_var=False)[0]
+    # the floor of any exact float64 evaluation: one exp per (kernel group, query, training point),
+    # timed alone on tiles of the mean path's size (no addmm, no contraction)
+    _, groups = model._mean_tiles()
+    n, bsz = model.train_inputs.shape[0], x.shape[0]
+    tile = max(16, min(512, (1 << 17) // max(n, 1)))
+    src = -torch.rand(tile, n, dtype=torch.float64, device=x.device)
+    buf = torch.empty_like(src)
+
+    def exps():
+        for _ in groups:
+            for _s in range(0, bsz, tile):
+                torch.exp(src, out=buf)
+
+    exp_ms = ms(exps)
     return {
         "mean_path_ms": ms(lambda: model.posterior(x, return_var=False)),
         "direct_mean_ms": ms(direct),
+        "kernel_groups": len(groups),
+        "float64_exp_floor_ms": exp_ms,
+        "float64_exp_floor_tps": round(1e3 * bsz / exp_ms, 1) if exp_ms else None,
         "mean_path_max_abs_diff_vs_direct": float((tiled - ref).abs().max()),
         "float32_mean_max_err_over_target_std": float(f"{err:.3g}"),
     }
@@ -140,6 +173,8 @@ def main() -> None:
     res.update(_mean_paths(model, model.normalize_input(init.to(device), act.to(device)), args.min_time))
     res["load_avg_1min_before_after"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     res["torch_threads"] = torch.get_num_threads()
+    res["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+    res["cpu_model"] = _cpu_model()
     print(json.dumps(res))
 
 
