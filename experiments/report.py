@@ -59,7 +59,7 @@ LARGE_PAPER_TEXT: dict[str, tuple[float, ...]] = {
 #: the paper's methods and the model-free ones (trained on the true simulator P^o).
 PAPER_METHODS = ("MVR+RFQI", "MVR+FQI", "RFQI", "FQI", "SAC", "MPC")
 MODEL_FREE = ("SAC", "MPC", "RFQI", "FQI")
-SUPERSEDED = ("[unrepaired]",)
+SUPERSEDED = ("[unrepaired]", "[earlier-build]")
 #: the true-query ratio RFQI / MVR of the paper's Table 2 (10^6 transitions against 60 / 150 / 2000)
 PAPER_RATIO = {"pendulum": 1e6 / 60, "cartpole": 1e6 / 150, "reacher": 1e6 / 2000}
 
