@@ -183,15 +183,12 @@ def method_cost_table(env: str, path: Path | None = None) -> dict[str, dict]:
                 runs.append((stages, relabel(rows, yaml.safe_load(members[config]) if config in members else {})))
     per: dict[str, dict[tuple[str, ...], dict]] = defaultdict(dict)
     for stages, rows in runs:
-        known = {e["artefact"]: e for e in stages if e.get("artefact")}
-        known.update({a: e for a, e in computed.items() if a in known})
         for label, c in method_costs(stages, rows, computed).items():
             # one cost per computation: runs that reuse the same artefacts (an evaluation-only rerun
             # under another protocol, a study on a preset's store) count once
             used = [e for e in stages if e.get("stage") in method_stages(label) and e.get("artefact")]
             key = tuple(sorted(e["artefact"] for e in used))
             if c["stages"] and key not in per[label]:
-                c["per_stage"] = {e["stage"]: known[e["artefact"]] for e in used}
                 per[label][key] = c
     out = {}
     for m, comps in per.items():
@@ -204,11 +201,11 @@ def method_cost_table(env: str, path: Path | None = None) -> dict[str, dict]:
             "true_queries": max(c["true_queries"] for c in cs),
             "lower_bound": any(c["lower_bound"] for c in cs),
             "computations": len(cs),
-            "stages": {s: {k: round(math.fsum(float(c["per_stage"][s].get(f, 0.0) or 0.0) for c in cs
-                                              if s in c["per_stage"]) / sum(s in c["per_stage"] for c in cs), 1)
-                           for k, f in (("wall_s", "wall_s"), ("cpu_s", "cpu_s"))}
-                       | {"peak_rss_mb": round(max(float(c["per_stage"][s].get("peak_rss_mb") or 0.0)
-                                                   for c in cs if s in c["per_stage"]), 1)}
+            # per stage: the mean over the computations (0 where one has no entry for it, so that the
+            # stages sum to the method's cost)
+            "stages": {s: {k: round(math.fsum(c["per_stage"].get(s, {}).get(k, 0.0) for c in cs) / len(cs), 1)
+                           for k in ("wall_s", "cpu_s")}
+                       | {"peak_rss_mb": round(max(c["per_stage"].get(s, {}).get("peak_rss_mb", 0.0) for c in cs), 1)}
                        for s in stage_names},
         }
     return out

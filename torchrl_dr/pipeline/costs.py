@@ -53,7 +53,8 @@ def method_costs(stages: Iterable[Mapping[str, Any]], rows: Iterable[Mapping[str
             own record); None: the entries' own records.
 
     Returns:
-        ``label -> {"stages", "wall_s", "cpu_s", "peak_rss_mb", "true_queries", "lower_bound"}``;
+        ``label -> {"stages", "wall_s", "cpu_s", "peak_rss_mb", "true_queries", "lower_bound",
+        "per_stage"}`` (``per_stage``: each stage's own wall / CPU seconds and peak RSS);
         ``lower_bound`` is true where a stage's entry records no CPU time (logs written before
         ``cpu_s`` was recorded).
     """
@@ -77,5 +78,9 @@ def method_costs(stages: Iterable[Mapping[str, Any]], rows: Iterable[Mapping[str
             "peak_rss_mb": round(max((float(e.get("peak_rss_mb") or 0.0) for e in entries), default=0.0), 1),
             "true_queries": queries[label],
             "lower_bound": any("cpu_s" not in e for e in entries),
+            "per_stage": {e["stage"]: {"wall_s": round(float(k.get("wall_s", 0.0)), 2),
+                                       "cpu_s": round(float(k.get("cpu_s", 0.0)), 2),
+                                       "peak_rss_mb": round(float(k.get("peak_rss_mb") or 0.0), 1)}
+                          for e, k in zip(used, entries)},
         }
     return out
