@@ -8,7 +8,8 @@ smoke-identity golden file (``tests/smoke_identity_golden.json``, recorded here 
 kernels). Prints one JSON object: per capability, whether the keys and ``results.csv`` are equal,
 how many artefact files changed bytes, and each method's mean return. ``default`` is torch's
 non-vectorised kernel set; ``avx512`` exists only on CPUs that have it. Quoted in the research log
-(notes/) for the rebuilds whose trained rows differ from the committed ones at equal keys.
+(notes/) for the rebuilds whose trained rows differ from the committed ones at equal keys; its
+output here is ``experiments/probes/kernel_isa_smoke.json``.
 """
 from __future__ import annotations
 
