@@ -250,7 +250,8 @@ def best_model_free(sc: Scores) -> str | None:
     return max(cands, key=lambda m: sc.score("paper_text", m, "large")[0]) if cands else None
 
 
-def table_which_method(scores: dict[str, Scores], costs: dict[str, dict[str, tuple[float, bool]]]) -> str:
+def table_which_method(scores: dict[str, Scores], costs: dict[str, dict[str, dict]]) -> str:
+    """The "which method to use" table; ``costs``: each system's :func:`method_cost_table`."""
     head = ("| system | row | method | true queries | CPU s / seed | nominal (text) | large (text) "
             "| nominal (released) | large (released) |")
     lines = [head, "|---|---|---|---|---|---|---|---|---|"]
@@ -262,10 +263,8 @@ def table_which_method(scores: dict[str, Scores], costs: dict[str, dict[str, tup
             if m is None:
                 lines.append(f"| {env} | {role} | – | | | | | | |")
                 continue
-            cost = costs[env].get(m)
             cells = [fmt(sc.score(p, m, w)) for p in PROTOCOLS for w in ("nominal", "large")]
-            lines.append(f"| {env} | {role} | {m} | {fmt_queries(sc.queries[m])} | "
-                         f"{'–' if cost is None else f'≥ {cost[0]:,.0f}' if cost[1] else f'{cost[0]:,.0f}'} | "
+            lines.append(f"| {env} | {role} | {m} | {fmt_queries(sc.queries[m])} | {fmt_cost(costs[env].get(m))[0]} | "
                          + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -409,8 +408,7 @@ def table_verdicts(scores: dict[str, Scores]) -> str:
 def blocks() -> dict[str, str]:
     scores = {env: load(env) for env in SYSTEMS}
     cost_tables = {env: method_cost_table(env) for env in SYSTEMS}
-    costs = {env: {m: (c["cpu_s"], c["lower_bound"]) for m, c in t.items()} for env, t in cost_tables.items()}
-    out = {"which_method": table_which_method(scores, costs), "verdicts": table_verdicts(scores),
+    out = {"which_method": table_which_method(scores, cost_tables), "verdicts": table_verdicts(scores),
            "goal": table_goal(scores)}
     for env in SYSTEMS:
         for proto in PROTOCOLS:
