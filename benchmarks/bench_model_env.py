@@ -106,7 +106,7 @@ def _mean_paths(model: GPDynamicsModel, x: torch.Tensor, min_time: float) -> dic
     # timed alone on tiles of the mean path's size (no addmm, no contraction)
     _, groups = model._mean_tiles()
     n, bsz = model.train_inputs.shape[0], x.shape[0]
-    tile = max(16, min(512, (1 << 17) // max(n, 1)))
+    tile = model._mean_tile_rows(n)  # the mean path's own tile
     src = -torch.rand(tile, n, dtype=torch.float64, device=x.device)
     buf = torch.empty_like(src)
 

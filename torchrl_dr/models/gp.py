@@ -287,6 +287,12 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
             self._tiles = (a.mT.contiguous(), groups)
         return self._tiles
 
+    @staticmethod
+    def _mean_tile_rows(n: int) -> int:
+        """Query points per tile of :meth:`_posterior_mean_tiled`: about 1 MB of kernel entries
+        ([tile, n] float64), 16..512 points."""
+        return max(16, min(512, (1 << 17) // max(n, 1)))
+
     def _posterior_mean_tiled(
         self, scaled: tuple[torch.Tensor, torch.Tensor], tile: int | None = None
     ) -> torch.Tensor:
@@ -312,7 +318,7 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
         a_t, groups = self._mean_tiles()
         b, b2 = scaled
         n, bsz = self._n, b.shape[1]
-        tile = tile or max(16, min(512, (1 << 17) // max(n, 1)))
+        tile = tile or self._mean_tile_rows(n)
         out = torch.empty(self.output_dim, bsz, dtype=_DTYPE, device=b.device)
         buf = torch.empty(min(tile, bsz), n, dtype=_DTYPE, device=b.device)
         for group in groups:
