@@ -14,7 +14,11 @@ For every ``outputs/<run name>/seed_<k>/`` that finished (holds a results.csv):
 * its stage timings replace those of the same (run name, seed) in ``results/<env>/timings.csv``
   (rows of a new run are appended);
 * its own results.csv, report.md, config.yaml and timings.json go into
-  ``results/archive/<env>.tar.xz`` as ``<env>/seed_<k>/<run name>/``.
+  ``results/archive/<env>.tar.xz`` as ``<env>/seed_<k>/<run name>/``. A stage the run resumed
+  after a kill, whose earlier attempts left no cost record (a version before attempts were
+  recorded; its artefact store's stage log shows the attempts), is marked ``uncounted_attempts``,
+  a lower bound, or takes the cost of an archived uninterrupted computation of the same artefact
+  (``cost_from``; the partial figures are kept under ``resumed``) (:func:`costed_timings`).
 
 Then report.md, the plots and summary.md of ``results/<env>/`` are rebuilt from the merged tables
 (``experiments/aggregate.py``). Merging the same finished runs again changes nothing, so a run
@@ -23,13 +27,66 @@ whose remaining seeds finish later is merged by rerunning the same command.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import archive  # noqa: E402
 from aggregate import finished_runs, read_csv, replace_rows, row_key, run_files, summarise, timing_rows  # noqa: E402
 from labels import relabel, run_config  # noqa: E402
+
+from torchrl_dr.pipeline.artefacts import attempts_of_last_computation  # noqa: E402
+
+#: the cost fields of a stage entry in ``timings.json``
+COST_FIELDS = ("wall_s", "cpu_s", "peak_rss_mb")
+
+
+def artefact_root(run: Path) -> Path:
+    """The artefact store a run directory's stages ran in (its ``config.yaml``'s ``artefact_dir``,
+    relative to the directory the run was launched from, as here; default ``<run>/artefacts``)."""
+    configured = run_config(run).get("artefact_dir")
+    return Path(configured) if configured else run / "artefacts"
+
+
+def complete_computations(members: dict[str, bytes]) -> dict[str, dict[str, Any]]:
+    """artefact -> the entry of an archived run that computed it with its whole cost recorded (or
+    carried over from such a computation: merging the same runs again changes nothing)."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, data in sorted(members.items()):
+        if name.endswith("timings.json"):
+            for e in json.loads(data).get("stages", []):
+                if e.get("artefact") and not e.get("skipped") and "cpu_s" in e and not e.get("uncounted_attempts"):
+                    out.setdefault(e["artefact"], e)
+    return out
+
+
+def costed_timings(run: Path, complete: dict[str, dict[str, Any]]) -> bytes:
+    """A run's ``timings.json`` with the cost of every stage resumed without cost records accounted for.
+
+    An entry without ``attempts`` (written before attempts were recorded) whose artefact's last
+    computation took several attempts in the run's artefact store (its stage log) gets
+    ``uncounted_attempts``: its cost is that of the last attempt only, a lower bound. Where
+    ``complete`` holds an uninterrupted computation of the same artefact (same key, so the same
+    work), its cost replaces the partial one (``cost_from``), which is kept under ``resumed``.
+    """
+    t = json.loads((run / "timings.json").read_text())
+    root = artefact_root(run)
+    for e in t.get("stages", []):
+        if not e.get("artefact") or "attempts" in e:
+            continue
+        n = attempts_of_last_computation(root, e["artefact"])
+        if n is None or n <= 1:
+            continue
+        prev = complete.get(e["artefact"])
+        if prev is None:
+            e["uncounted_attempts"] = n - 1
+        else:
+            e["resumed"] = {k: e[k] for k in COST_FIELDS if k in e} | {"attempts": n}
+            e.update({k: prev[k] for k in COST_FIELDS if k in prev})
+            e["cost_from"] = "an archived uninterrupted computation of the same artefact"
+    return json.dumps(t, indent=2, sort_keys=True).encode()
 
 
 def _episodes(rows: list[dict]) -> list[tuple]:
@@ -104,6 +161,7 @@ def main(argv: list[str] | None = None) -> None:
             raise SystemExit(f"{dst / f} does not exist: collect the paper-settings runs first "
                              f"(python experiments/collect.py <run name> {env})")
     rows, timing = read_csv(dst / "results.csv"), read_csv(dst / "timings.csv")
+    complete = complete_computations(archive.read(archive.archive_path(env)))
     new, new_timing, files = [], [], {}
     seen: dict[tuple[str, str], tuple[Path, list]] = {}
     for name in names:
@@ -120,7 +178,10 @@ def main(argv: list[str] | None = None) -> None:
                                  + " or ".join(repr(e) for e in sorted(expected)))
             new += _unseen(got, seen, run)
             new_timing += timing_rows(run, name, run.name[len("seed_"):])
-            files.update({f"{env}/{run.name}/{name}/{f}": data for f, data in run_files(run).items()})
+            own = run_files(run)
+            if "timings.json" in own:
+                own["timings.json"] = costed_timings(run, complete)
+            files.update({f"{env}/{run.name}/{name}/{f}": data for f, data in own.items()})
     if keep_tag is not None:
         rows = rows + _kept_copies(rows, new, keep_tag)
     merged = replace_rows(rows, new, key=row_key)

@@ -156,8 +156,11 @@ def method_cost_table(env: str, path: Path | None = None) -> dict[str, dict]:
     """Per method of ``env``: what one seed costs, from the archived runs (the published settings).
 
     Each stage is counted at the wall / CPU seconds and peak RSS of the run that computed it
-    (:func:`torchrl_dr.pipeline.costs.method_costs`); a stacked group records its whole cost in its
-    first run, so the mean over seeds splits it. Each computation (a method's set of stage
+    (:func:`torchrl_dr.pipeline.costs.method_costs`), summed over its attempts where it was resumed
+    (a resumed stage without cost records of its earlier attempts takes an archived uninterrupted
+    computation of the same artefact where one exists, ``merge.py``, and is a lower bound
+    otherwise); a stacked group records its whole cost in its first run, so the mean over seeds
+    splits it. Each computation (a method's set of stage
     artefacts) counts once, so evaluation-only reruns under another protocol change nothing.
 
     Args:
@@ -176,7 +179,10 @@ def method_cost_table(env: str, path: Path | None = None) -> dict[str, dict]:
     for name, data in sorted(members.items()):
         if name.endswith("timings.json"):
             stages = json.loads(data).get("stages", [])
-            computed.update({e["artefact"]: e for e in stages if not e.get("skipped") and e.get("artefact")})
+            for e in stages:  # the last archived computation of an artefact, unless only it is a lower bound
+                if not e.get("skipped") and e.get("artefact") and not (
+                        e.get("uncounted_attempts") and not computed.get(e["artefact"], e).get("uncounted_attempts")):
+                    computed[e["artefact"]] = e
             results, config = (name[: -len("timings.json")] + f for f in ("results.csv", "config.yaml"))
             if results in members:
                 rows = list(csv.DictReader(members[results].decode().splitlines()))

@@ -9,6 +9,7 @@ the next run must report it, recompute it, and again reproduce the same ``result
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -49,6 +50,11 @@ def test_killed_run_resumes_identically_and_a_corrupted_artefact_is_recomputed(t
     run_pipeline(cfg, run_dir, log=lines.append)  # resume: finished stages skipped, SAC from its checkpoint
     assert any(line.startswith("[skip] mvr") for line in lines)
     assert (run_dir / "results.csv").read_bytes() == reference
+    # the SAC stage's cost counts both attempts: the killed one left its record
+    behavior = next(p for p in (run_dir / "artefacts").glob("behavior_model-*") if p.name.count(".") == 0)
+    meta = json.loads((behavior / "meta.json").read_text())
+    assert meta["attempts"] == 2 and "uncounted_attempts" not in meta
+    assert meta["wall_s"] > meta["attempt_wall_s"] and meta["cpu_s"] >= meta["attempt_cpu_s"]
 
     dataset = next(p for p in (run_dir / "artefacts").glob("dataset_model-*") if p.name.count(".") == 0)
     fi._flip(max(dataset.glob("storage/**/*.memmap"), key=lambda p: p.stat().st_size))

@@ -28,7 +28,7 @@ from torchrl_dr import checkpointing
 from torchrl_dr.checkpointing import load_tensors, save_atomic
 from torchrl_dr.config import register_configs
 from torchrl_dr.pipeline import artefacts
-from torchrl_dr.pipeline.artefacts import ArtefactStore, check_artefact_root, verify_artefact
+from torchrl_dr.pipeline.artefacts import ATTEMPT_PREFIX, ArtefactStore, check_artefact_root, verify_artefact
 from torchrl_dr.pipeline.runner import run_pipeline
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -189,8 +189,10 @@ def test_pipeline_storage_faults_end_the_run_and_the_next_run_resumes_identicall
             run_pipeline(cfg, run_dir, log=lambda m: None)
     assert "checkpoint" in str(err.value) and "offline_mvr_rfqi-" in str(err.value)
     work = next((run_dir / "artefacts").glob("offline_mvr_rfqi-*.work"))
-    kept = sorted(p.name for p in work.iterdir())  # the first checkpoint and its record, nothing partial
+    # the first checkpoint and its record, nothing partial; beside them the failed attempt's cost record
+    kept = sorted(p.name for p in work.iterdir() if not p.name.startswith(ATTEMPT_PREFIX))
     assert len(kept) == 2 and kept[1] == kept[0] + ".sha256", kept
+    assert len(list(work.glob(f"{ATTEMPT_PREFIX}*.json"))) == 1
     assert load_tensors(work / kept[0]) is not None
 
     # 2. resumed: MVR+RFQI goes on from its first checkpoint; FQI's artefact meta.json then hits an EIO

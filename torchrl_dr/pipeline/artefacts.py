@@ -31,6 +31,14 @@ The store appends one line per stage started (``run``) and finished (``done``) t
 ``<root>/.stage_log.jsonl`` (:data:`STAGE_LOG`), so a sweep can check that no finished artefact was
 ever computed again.
 
+Cost of a resumed stage: every attempt at a stage keeps a record of what it has spent so far (wall
+and CPU seconds, peak RSS) in ``<dir>.work/.attempt-<pid>-<ns>.json``, written on entry and every
+``heartbeat_every`` seconds, so an attempt killed with SIGKILL leaves its cost behind. The
+``wall_s`` / ``cpu_s`` of ``meta.json`` are summed over the attempts (the work an interrupted
+attempt did after its last checkpoint included: it was paid), ``attempts`` counts them, and
+``uncounted_attempts`` counts earlier attempts the stage log shows but that left no record (an
+older version, or a damaged record): the recorded cost is then a lower bound.
+
 Storage faults: an ``OSError`` of a full or failing disk (ENOSPC, EIO, EDQUOT, EROFS, EFBIG) while
 an artefact is written ends the run with an ``OSError`` naming the file (or the artefact); the
 partial ``<dir>.tmp`` never counts as finished, so the next run recomputes it.
@@ -43,6 +51,7 @@ import errno
 import fcntl
 import hashlib
 import json
+import math
 import os
 import shutil
 import socket
@@ -57,7 +66,8 @@ from typing import Any
 from torchrl_dr.checkpointing import file_digest
 from torchrl_dr.pipeline.timing import StageTimer
 
-__all__ = ["Artefact", "ArtefactStore", "UnsafeArtefactError", "check_artefact_root", "config_hash", "verify_artefact"]
+__all__ = ["Artefact", "ArtefactStore", "UnsafeArtefactError", "attempts_of_last_computation", "check_artefact_root",
+           "config_hash", "logged_attempts", "verify_artefact"]
 
 #: errno values of a full or failing disk: a write that fails with one ends the run naming the file
 STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EIO, errno.EDQUOT, errno.EROFS, errno.EFBIG})
@@ -120,6 +130,8 @@ class Artefact:
 
 #: the append-only log (in the store's root) of every stage started and finished
 STAGE_LOG = ".stage_log.jsonl"
+#: the name prefix of an attempt's cost record in a stage's ``<dir>.work``
+ATTEMPT_PREFIX = ".attempt-"
 
 
 class ArtefactStore:
@@ -131,10 +143,14 @@ class ArtefactStore:
             wall time, peak RSS, whether it was skipped (a skipped stage reports the wall time
             and peak RSS of the run that computed it).
         log: callable used for one-line progress messages.
+        heartbeat_every: seconds between the updates of a running attempt's cost record.
     """
 
     def __init__(self, root: Path | str, timing_log: Path | str | None = None,
-                 log: Callable[[str], None] = print) -> None:
+                 log: Callable[[str], None] = print, heartbeat_every: float = 10.0) -> None:
+        if not heartbeat_every > 0:
+            raise ValueError(f"heartbeat_every must be > 0 seconds, got {heartbeat_every}")
+        self.heartbeat_every = float(heartbeat_every)
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.timing_log = Path(timing_log) if timing_log is not None else None
@@ -253,15 +269,35 @@ class ArtefactStore:
                 shutil.rmtree(tmp)
             tmp.mkdir(parents=True)
             work.mkdir(exist_ok=True)
-            self.log(f"[run ] {stage} ({final.name})")
+            earlier = self._earlier_attempts(stage, work)
+            uncounted = max(0, logged_attempts(self.root, final.name) - len(earlier))
+            self.log(f"[run ] {stage} ({final.name})" + (
+                f": attempt {len(earlier) + uncounted + 1}" if earlier or uncounted else ""))
             self._stage_log("run", final.name)
+            record = work / f"{ATTEMPT_PREFIX}{os.getpid()}-{time.time_ns()}.json"
+
+            def beat(wall_s: float, cpu_s: float, peak_rss_mb: float) -> None:
+                _write_json_atomic(record, {"pid": os.getpid(), "wall_s": wall_s, "cpu_s": cpu_s,
+                                            "peak_rss_mb": peak_rss_mb})
+
             try:
-                with StageTimer() as timer:
+                with StageTimer(heartbeat=beat, heartbeat_every=self.heartbeat_every) as timer:
                     meta = dict(fn(tmp, work) or {})
+                if timer.heartbeat_error is not None:
+                    self.log(f"[warn] {stage} ({final.name}): its cost record {record} could not be written "
+                             f"({timer.heartbeat_error}); had it been killed, its cost would have been lost")
                 meta.update(
-                    key=_canonical(key), wall_s=timer.wall_s, cpu_s=timer.cpu_s, peak_rss_mb=timer.peak_rss_mb,
+                    key=_canonical(key),
+                    wall_s=timer.wall_s + math.fsum(a["wall_s"] for a in earlier),
+                    cpu_s=timer.cpu_s + math.fsum(a["cpu_s"] for a in earlier),
+                    peak_rss_mb=max([timer.peak_rss_mb, *(a["peak_rss_mb"] for a in earlier)]),
+                    attempts=len(earlier) + 1,
                     finished=time.strftime("%Y-%m-%dT%H:%M:%S"), files=_file_records(tmp),
                 )
+                if earlier:
+                    meta.update(attempt_wall_s=timer.wall_s, attempt_cpu_s=timer.cpu_s)
+                if uncounted:
+                    meta.update(uncounted_attempts=uncounted)
                 meta["meta_sha256"] = _meta_checksum(meta)
                 _write_json_atomic(tmp / "meta.json", meta)
                 if final.exists():  # a stale directory without meta.json
@@ -273,10 +309,32 @@ class ArtefactStore:
                 raise _storage_error(err, stage, tmp) from err
             shutil.rmtree(work, ignore_errors=True)
             self._stage_log("done", final.name)
-            self.log(f"[done] {stage}: {timer.wall_s:.1f} s, peak RSS {timer.peak_rss_mb:.0f} MB")
-            self._record(stage, key_hash, final, skipped=False, wall_s=timer.wall_s,
-                         peak_rss_mb=timer.peak_rss_mb, meta=meta)
+            over = f" over {meta['attempts']} attempts" if earlier else ""
+            if uncounted:
+                over += f" (and {uncounted} earlier attempt(s) that left no cost record: a lower bound)"
+            self.log(f"[done] {stage}: {meta['wall_s']:.1f} s{over}, peak RSS {meta['peak_rss_mb']:.0f} MB")
+            self._record(stage, key_hash, final, skipped=False, wall_s=meta["wall_s"],
+                         peak_rss_mb=meta["peak_rss_mb"], meta=meta)
             return Artefact(stage, final, key_hash, meta, skipped=False)
+
+    def _earlier_attempts(self, stage: str, work: Path) -> list[dict[str, float]]:
+        """The cost records that earlier attempts at a stage left in its ``work`` directory.
+
+        A record that is a link, unreadable or malformed is reported and left out (the stage log
+        still counts its attempt, which then makes the cost a lower bound).
+        """
+        out = []
+        for path in sorted(work.glob(f"{ATTEMPT_PREFIX}*.json")):
+            try:
+                if path.is_symlink():
+                    raise ValueError("a symbolic link")
+                rec = json.loads(path.read_text())
+                out.append({k: float(rec[k]) for k in ("wall_s", "cpu_s")} | {
+                    "peak_rss_mb": float(rec.get("peak_rss_mb") or 0.0)})
+            except (OSError, ValueError, KeyError, TypeError) as err:
+                self.log(f"[warn] {stage}: the cost record {path.name} of an earlier attempt is unreadable "
+                         f"({err}); its cost is not counted")
+        return out
 
     def _stage_log(self, event: str, artefact: str) -> None:
         """Appends ``{"event": "run" | "done", "artefact", "pid", "host", "time"}`` to :data:`STAGE_LOG` in
@@ -306,12 +364,46 @@ class ArtefactStore:
             "stage": stage, "artefact": path.name, "skipped": skipped, "wall_s": wall_s,
             "peak_rss_mb": peak_rss_mb, "queries": int(meta.get("queries", 0)),
         }
-        for extra in ("updates", "update_s", "cpu_s"):
+        for extra in ("updates", "update_s", "cpu_s", "attempts", "uncounted_attempts"):
             if extra in meta:
                 entry[extra] = meta[extra]
         self.entries.append(entry)
         if self.timing_log is not None:
             _write_json_atomic(self.timing_log, {"stages": self.entries})
+
+
+def logged_attempts(root: Path | str, artefact: str) -> int:
+    """How many times :data:`STAGE_LOG` in ``root`` shows ``artefact`` started since it last finished.
+
+    Called before a stage starts, it counts the earlier attempts at it; for a finished artefact
+    whose stage log ends with ``done``, use :func:`attempts_of_last_computation`. Lines that do not
+    parse (none are written so) are not counted.
+    """
+    return _count_runs(Path(root), artefact)[0]
+
+
+def attempts_of_last_computation(root: Path | str, artefact: str) -> int | None:
+    """How many ``run`` events of ``artefact`` led to its last ``done`` in ``root``'s stage log (None: never done)."""
+    return _count_runs(Path(root), artefact)[1]
+
+
+def _count_runs(root: Path, artefact: str) -> tuple[int, int | None]:
+    path = root / STAGE_LOG
+    if path.is_symlink() or not path.is_file():
+        return 0, None
+    runs, last = 0, None
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if not isinstance(rec, dict) or rec.get("artefact") != artefact:
+            continue
+        if rec.get("event") == "run":
+            runs += 1
+        elif rec.get("event") == "done":
+            runs, last = 0, runs
+    return runs, last
 
 
 def _holder(record: bytes) -> str:

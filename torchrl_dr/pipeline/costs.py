@@ -5,7 +5,9 @@ A run's ``timings.json`` lists its stages (``mvr``, ``behavior_model``, ``datase
 (:func:`method_stages`). A stage that a run found finished (``skipped``) was computed by an earlier
 run, and its entry reports the cost that run recorded in the artefact's ``meta.json``
 (:class:`~torchrl_dr.pipeline.artefacts.ArtefactStore`); :func:`method_costs` counts each stage at
-that cost, or at the entry of the run that computed it where one is given.
+that cost, or at the entry of the run that computed it where one is given. A stage resumed after
+a kill costs the sum of its attempts; where earlier attempts left no cost record
+(``uncounted_attempts``) its cost is a lower bound.
 """
 
 from __future__ import annotations
@@ -56,7 +58,7 @@ def method_costs(stages: Iterable[Mapping[str, Any]], rows: Iterable[Mapping[str
         ``label -> {"stages", "wall_s", "cpu_s", "peak_rss_mb", "true_queries", "lower_bound",
         "per_stage"}`` (``per_stage``: each stage's own wall / CPU seconds and peak RSS);
         ``lower_bound`` is true where a stage's entry records no CPU time (logs written before
-        ``cpu_s`` was recorded).
+        ``cpu_s`` was recorded) or attempts whose cost is unknown (``uncounted_attempts``).
     """
     stages = list(stages)
     known = {e["artefact"]: e for e in stages if e.get("artefact")}
@@ -77,7 +79,7 @@ def method_costs(stages: Iterable[Mapping[str, Any]], rows: Iterable[Mapping[str
             "cpu_s": round(math.fsum(float(e.get("cpu_s", 0.0)) for e in entries), 2),
             "peak_rss_mb": round(max((float(e.get("peak_rss_mb") or 0.0) for e in entries), default=0.0), 1),
             "true_queries": queries[label],
-            "lower_bound": any("cpu_s" not in e for e in entries),
+            "lower_bound": any("cpu_s" not in e or e.get("uncounted_attempts") for e in entries),
             "per_stage": {e["stage"]: {"wall_s": round(float(k.get("wall_s", 0.0)), 2),
                                        "cpu_s": round(float(k.get("cpu_s", 0.0)), 2),
                                        "peak_rss_mb": round(float(k.get("peak_rss_mb") or 0.0), 1)}
