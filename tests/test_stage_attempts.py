@@ -100,13 +100,19 @@ def test_a_killed_attempts_cost_is_added_to_the_resumed_stage(tmp_path):
     assert again.skipped and again.meta["cpu_s"] == meta["cpu_s"]
 
 
-def test_an_attempt_without_a_cost_record_makes_the_cost_a_lower_bound(tmp_path):
+def _an_earlier_attempt(tmp_path: Path) -> tuple[Path, Path]:
+    """A store where an attempt at the stage started (its 'run' line, its work directory) and died
+    without a cost record, as an older version leaves it; returns the root and the work directory."""
     root = tmp_path / "store"
     root.mkdir()
     name = f"planner_mvr_fvi-{config_hash(KEY)}"
-    # an attempt by a version that kept no cost records: its 'run' line, its work directory, no record
     (root / STAGE_LOG).write_text(json.dumps({"event": "run", "artefact": name, "pid": 1, "host": "h", "time": 0}) + "\n")
     (root / f"{name}.work").mkdir()
+    return root, root / f"{name}.work"
+
+
+def test_an_attempt_without_a_cost_record_makes_the_cost_a_lower_bound(tmp_path):
+    root, _ = _an_earlier_attempt(tmp_path)
     lines: list[str] = []
     store = ArtefactStore(root, timing_log=tmp_path / "timings.json", log=lines.append)
     meta = store.run("planner_mvr_fvi", KEY, _write).meta
@@ -125,12 +131,8 @@ def test_an_attempt_without_a_cost_record_makes_the_cost_a_lower_bound(tmp_path)
 
 
 def test_an_unreadable_cost_record_is_reported_and_counted_as_unknown(tmp_path):
-    root = tmp_path / "store"
-    root.mkdir()
-    name = f"planner_mvr_fvi-{config_hash(KEY)}"
-    (root / STAGE_LOG).write_text(json.dumps({"event": "run", "artefact": name, "pid": 1, "host": "h", "time": 0}) + "\n")
-    (root / f"{name}.work").mkdir()
-    (root / f"{name}.work" / f"{ATTEMPT_PREFIX}1-0.json").write_text("{not json")
+    root, work = _an_earlier_attempt(tmp_path)
+    (work / f"{ATTEMPT_PREFIX}1-0.json").write_text("{not json")
     lines: list[str] = []
     meta = ArtefactStore(root, log=lines.append).run("planner_mvr_fvi", KEY, _write).meta
     assert meta["uncounted_attempts"] == 1
