@@ -33,8 +33,11 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -43,6 +46,7 @@ from torchrl.data import Bounded
 from torchrl.envs import Compose, DTypeCastTransform, EnvBase, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic
 from torchrl_dr.data.keys import HISTORY_KEYS, wants_history
 from torchrl_dr.envs.simulator import Simulator
 # the results.csv format (RESULT_COLUMNS, PAPER_TEXT, write_results, read_results) lives in
@@ -54,6 +58,7 @@ __all__ = [
     "EvalProtocol",
     "Perturbation",
     "evaluation_sims",
+    "policy_generators",
     "rollout_returns",
     "wants_history",
     "evaluate",
@@ -63,6 +68,22 @@ __all__ = [
 ]
 
 RANDOM_ACTION = "random_action"
+
+
+def policy_generators(method: EvalMethod) -> list[torch.Generator]:
+    """The generators whose states decide a method's actions: its ``generators``, then each
+    ``torch.Generator`` attribute of the modules of its policy (a BCQ policy's latent stream, MPC's
+    planning env), each once, in a fixed order."""
+    found = list(method.generators)
+    if isinstance(method.policy, torch.nn.Module):
+        for module in method.policy.modules():
+            found += [v for _, v in sorted(vars(module).items()) if isinstance(v, torch.Generator)]
+    out, seen = [], set()
+    for g in found:
+        if id(g) not in seen:
+            seen.add(id(g))
+            out.append(g)
+    return out
 
 
 def _check_values(what: str, values: Sequence[float]) -> None:
@@ -86,12 +107,17 @@ class EvalMethod:
         planning_counter: for planners that query P^o while acting (MPC on the true dynamics),
             a callable returning the cumulative number of those queries; the harness adds the
             per-episode increase to ``queries``.
+        generators: generators the policy draws from while acting besides torch's global one and
+            those held by its modules (found by :func:`policy_generators`), e.g. for a policy that
+            is a plain callable: an evaluation checkpoint saves and restores their states, so a
+            resumed evaluation acts as an uninterrupted one.
     """
 
     label: str
     policy: Callable[[TensorDictBase], TensorDictBase]
     queries: int = 0
     planning_counter: Callable[[], int] | None = None
+    generators: tuple[torch.Generator, ...] = ()
 
 
 @dataclass
@@ -283,11 +309,19 @@ def evaluate(
     seed: int = 0,
     progress: Callable[[str], None] | None = None,
     protocol: str = PAPER_TEXT,
+    checkpoint: str | os.PathLike | None = None,
+    checkpoint_every: float = 60.0,
 ) -> list[dict[str, Any]]:
     """Evaluates every method on every perturbation value; one row per episode.
 
     The episodes start from ``nominal``'s start distribution (its own, or the explicit one it was
     built with: :meth:`~torchrl_dr.envs.simulator.Simulator.with_start`).
+
+    Resumable: with ``checkpoint``, the rows of the finished (perturbation, value) points are saved
+    after a point once ``checkpoint_every`` seconds have passed since the last save, with torch's
+    global generator and every method's ``generators``; an evaluation that finds the file goes on
+    after the last saved point and returns the rows an uninterrupted one would (the per-point
+    episode streams depend only on the seed, the perturbation and the value).
 
     Args:
         nominal: the nominal true simulator P^o.
@@ -297,14 +331,46 @@ def evaluate(
         seed: seed of the evaluation streams (CSV ``seed`` column).
         progress: optional callable receiving one line per point.
         protocol: the evaluation protocol's name (CSV ``protocol`` column).
+        checkpoint: file for the resumable checkpoint (None: none).
+        checkpoint_every: seconds between checkpoint saves (0: after every point).
 
     Returns:
         Rows with the keys :data:`RESULT_COLUMNS`.
+
+    Raises:
+        ValueError: a negative ``checkpoint_every``, or a checkpoint written for another evaluation
+            (other methods, sweeps, episodes, seed or protocol) or unreadable, naming the file.
     """
     methods = list(methods)
+    perturbations = list(perturbations)
+    if not checkpoint_every >= 0:
+        raise ValueError(f"checkpoint_every must be >= 0 seconds, got {checkpoint_every}")
+    path = Path(checkpoint) if checkpoint is not None else None
+    signature = {"env": nominal.name, "methods": [[m.label, int(m.queries)] for m in methods],
+                 "perturbations": [[p.name, p.knob, [repr(v) for v in p.values], p.mode, sorted(
+                     (k, repr(v)) for k, v in dict(p.fixed).items())] for p in perturbations],
+                 "episodes": int(episodes), "seed": int(seed), "protocol": str(protocol)}
+    per_method = [policy_generators(m) for m in methods]
+    generators = [g for gs in per_method for g in gs]
+    signature["generators"] = [len(gs) for gs in per_method]
     rows: list[dict[str, Any]] = []
+    done = 0
+    if path is not None and path.exists():
+        ck = load_checkpoint_dict(path, ("signature", "points", "rows", "torch_rng", "generators"),
+                                  "evaluation checkpoint")
+        if ck["signature"] != signature:
+            raise ValueError(f"evaluation checkpoint {path} was written for another evaluation ({ck['signature']}), "
+                             f"expected {signature}; delete it")
+        rows, done = list(ck["rows"]), int(ck["points"])
+        torch.set_rng_state(ck["torch_rng"])
+        for g, state in zip(generators, ck["generators"]):
+            g.set_state(state)
+    point, saved_at = 0, time.monotonic()
     for pert in perturbations:
         for value, sim, e in evaluation_sims(nominal, pert):
+            point += 1
+            if point <= done:  # evaluated before the checkpoint
+                continue
             for method in methods:
                 gen = torch.Generator().manual_seed(_seed_for(seed, pert.name, repr(value)))
                 before = method.planning_counter() if method.planning_counter is not None else 0
@@ -326,6 +392,10 @@ def evaluate(
                     })
                 if progress is not None:
                     progress(f"{method.label:>9s} {pert.name}={value:g}: mean return {returns.mean().item():.2f}")
+            if path is not None and time.monotonic() - saved_at >= checkpoint_every:
+                save_atomic({"signature": signature, "points": point, "rows": rows, "torch_rng": torch.get_rng_state(),
+                             "generators": [g.get_state() for g in generators]}, path)
+                saved_at = time.monotonic()
     return rows
 
 

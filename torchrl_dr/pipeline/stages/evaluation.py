@@ -33,6 +33,10 @@ from torchrl_dr.pipeline.stages.planner import planner_label
 
 __all__ = ["EvaluationStageConfig", "evaluation_stage", "zero_action_policy", "evaluation_plan", "publish_results"]
 
+#: the evaluation stage's resumable checkpoint (in its work directory) and the seconds between its saves
+EVAL_CHECKPOINT = "evaluation_checkpoint.pt"
+EVAL_CHECKPOINT_EVERY_S = 60.0
+
 
 @dataclass(frozen=True)
 class EvaluationStageConfig:
@@ -76,8 +80,11 @@ def evaluation_stage(nominal: Simulator, methods: Sequence[EvalMethod], perturba
 
     def run(out: Path, work: Path) -> dict[str, Any]:
         torch.manual_seed(stage_seed(config.seed, "eval"))
+        # resumable: a killed evaluation goes on after its last checkpointed point (the checkpoint
+        # restores torch's global generator, which MPC's planner draws from, and the policies' own)
         rows = evaluate(nominal, list(methods), list(perturbations), episodes=config.episodes, seed=config.seed,
-                        progress=log if config.progress else None, protocol=config.protocol)
+                        progress=log if config.progress else None, protocol=config.protocol,
+                        checkpoint=work / EVAL_CHECKPOINT, checkpoint_every=EVAL_CHECKPOINT_EVERY_S)
         write_results(rows, out / "results.csv")
         return {"rows": len(rows)}
 
