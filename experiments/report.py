@@ -171,8 +171,8 @@ def method_cost_table(env: str, path: Path | None = None) -> dict[str, dict]:
         ``label -> {"wall_s", "cpu_s", "peak_rss_mb", "true_queries", "lower_bound", "computations",
         "stages": {stage: {"wall_s", "cpu_s", "peak_rss_mb"}}}``: seconds are means over the
         method's computations, the peak RSS their maximum; ``lower_bound`` where an upstream
-        stage's cost was not archived. Methods that depend on no stage (MPC, whose cost is its
-        planning while acting, and zero-action) are left out.
+        stage's cost was not archived or is that of its last attempts only. Methods that depend on
+        no stage (MPC, whose cost is its planning while acting, and zero-action) are left out.
     """
     members = archive.read(path or ROOT / "results" / "archive" / f"{env}.tar.xz")
     runs, computed = [], {}
