@@ -38,6 +38,7 @@ from aggregate import finished_runs, read_csv, replace_rows, row_key, run_files,
 from labels import relabel, run_config  # noqa: E402
 
 from torchrl_dr.pipeline.artefacts import attempts_of_last_computation  # noqa: E402
+from torchrl_dr.pipeline.costs import cost_is_known  # noqa: E402
 
 #: the cost fields of a stage entry in ``timings.json``
 COST_FIELDS = ("wall_s", "cpu_s", "peak_rss_mb")
@@ -57,7 +58,7 @@ def complete_computations(members: dict[str, bytes]) -> dict[str, dict[str, Any]
     for name, data in sorted(members.items()):
         if name.endswith("timings.json"):
             for e in json.loads(data).get("stages", []):
-                if e.get("artefact") and not e.get("skipped") and "cpu_s" in e and not e.get("uncounted_attempts"):
+                if e.get("artefact") and not e.get("skipped") and cost_is_known(e):
                     out.setdefault(e["artefact"], e)
     return out
 

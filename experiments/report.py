@@ -45,7 +45,7 @@ from aggregate import read_csv  # noqa: E402
 from labels import relabel  # noqa: E402
 
 from torchrl_dr.eval.stats import mean_se, method_sort_key  # noqa: E402
-from torchrl_dr.pipeline.costs import method_costs, method_stages  # noqa: E402
+from torchrl_dr.pipeline.costs import cost_is_known, method_costs, method_stages  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 REPORT = ROOT / "results" / "REPORT.md"
@@ -180,8 +180,8 @@ def method_cost_table(env: str, path: Path | None = None) -> dict[str, dict]:
         if name.endswith("timings.json"):
             stages = json.loads(data).get("stages", [])
             for e in stages:  # the last archived computation of an artefact, unless only it is a lower bound
-                if not e.get("skipped") and e.get("artefact") and not (
-                        e.get("uncounted_attempts") and not computed.get(e["artefact"], e).get("uncounted_attempts")):
+                if not e.get("skipped") and e.get("artefact") and (
+                        cost_is_known(e) or not cost_is_known(computed.get(e["artefact"], e))):
                     computed[e["artefact"]] = e
             results, config = (name[: -len("timings.json")] + f for f in ("results.csv", "config.yaml"))
             if results in members:

@@ -18,10 +18,15 @@ from typing import Any
 
 from torchrl_dr.pipeline.config import METHOD_LABELS, PLANNER_LABELS
 
-__all__ = ["method_stages", "method_costs"]
+__all__ = ["method_stages", "method_costs", "cost_is_known"]
 
 _OFFLINE = {label: key for key, label in METHOD_LABELS.items()}
 _PLANNERS = {label: key for key, label in PLANNER_LABELS.items()}
+
+
+def cost_is_known(entry: Mapping[str, Any]) -> bool:
+    """Whether a stage entry records its whole cost: its CPU time, and no attempt without a record."""
+    return "cpu_s" in entry and not entry.get("uncounted_attempts")
 
 
 def method_stages(label: str) -> tuple[str, ...]:
@@ -79,7 +84,7 @@ def method_costs(stages: Iterable[Mapping[str, Any]], rows: Iterable[Mapping[str
             "cpu_s": round(math.fsum(float(e.get("cpu_s", 0.0)) for e in entries), 2),
             "peak_rss_mb": round(max((float(e.get("peak_rss_mb") or 0.0) for e in entries), default=0.0), 1),
             "true_queries": queries[label],
-            "lower_bound": any("cpu_s" not in e or e.get("uncounted_attempts") for e in entries),
+            "lower_bound": not all(cost_is_known(e) for e in entries),
             "per_stage": {e["stage"]: {"wall_s": round(float(k.get("wall_s", 0.0)), 2),
                                        "cpu_s": round(float(k.get("cpu_s", 0.0)), 2),
                                        "peak_rss_mb": round(float(k.get("peak_rss_mb") or 0.0), 1)}
