@@ -14,8 +14,8 @@ A preset names the experiment, the run name (``outputs/<name>/seed_<k>/``; a mul
 writes ``outputs/<name>/<override dir>/``) and its overrides. Presets that train on another
 preset's artefacts (``needs``) check that ``outputs/<that run>/seed_<k>/artefacts`` exists and
 stop with the command to run first. The seeds run one after another in this process's shell
-(resumable: a rerun skips finished stages); launch several presets side by side with
-``nohup ... &`` and one thread each. ``--dry-run`` prints the commands only (nothing is checked
+(resumable: a rerun skips finished stages; a SIGTERM / SIGHUP to the launcher stops its run too);
+launch several presets side by side with ``nohup ... &`` and one thread each. ``--dry-run`` prints the commands only (nothing is checked
 or run). The rows of a finished preset are put beside the paper-settings rows with
 ``python experiments/merge.py <env> <name>``.
 
@@ -26,8 +26,9 @@ see :data:`PRESETS`, each entry's ``doc`` says which script and what it measures
 from __future__ import annotations
 
 import argparse
-import shlex
 import os
+import shlex
+import signal
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -693,7 +694,41 @@ def main(argv: list[str] | None = None) -> None:
     for cmd in cmds:
         print(shlex.join(cmd), flush=True)  # quoted: ${seed} and brackets survive a copy into a shell
         if not args.dry_run:
-            subprocess.run(cmd, env=env, check=True)
+            run_child(cmd, env)
+
+
+#: the signals a launcher passes on to the run it started (SIGINT reaches the run from a terminal
+#: by itself: a terminal signals the whole process group)
+FORWARDED = (signal.SIGTERM, signal.SIGHUP)
+
+
+def run_child(cmd: list[str], env: dict[str, str] | None = None) -> None:
+    """Runs ``cmd`` and waits for it, passing SIGTERM / SIGHUP on to it: killing the launcher
+    (``kill <pid>``, the end of a lease) stops the run it started instead of leaving it running
+    without its launcher; the run resumes from its checkpoints when relaunched.
+
+    Raises:
+        subprocess.CalledProcessError: the run exited with a non-zero status (a run stopped by a
+            forwarded signal included).
+    """
+    child = subprocess.Popen(cmd, env=env)
+    previous = {sig: signal.getsignal(sig) for sig in FORWARDED}
+
+    def forward(signum: int, _frame: object) -> None:
+        child.send_signal(signum)
+
+    try:
+        for sig in FORWARDED:
+            signal.signal(sig, forward)
+        returncode = child.wait()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if child.poll() is None:  # the launcher itself is stopping (an exception while waiting)
+            child.terminate()
+            child.wait()
+    if returncode != 0:
+        raise subprocess.CalledProcessError(returncode, cmd)
 
 
 if __name__ == "__main__":

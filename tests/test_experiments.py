@@ -200,3 +200,41 @@ def test_per_seed_settings_are_checked_when_the_preset_is_defined():
         launch.Preset("cartpole", "x", seed_overrides=((0, ("a=1",)),), stacked=True)
     with pytest.raises(ValueError, match="lists a seed twice"):
         launch.Preset("cartpole", "x", seed_overrides=((0, ("a=1",)), (0, ("a=2",))))
+
+
+def test_a_killed_launcher_stops_the_run_it_started(tmp_path):
+    """SIGTERM to the launcher reaches its run: no run is left going on without its launcher."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    pid_file = tmp_path / "child.pid"
+    child = f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"
+    launcher = subprocess.Popen([sys.executable, "-c", (
+        f"import sys; sys.path.insert(0, {str(ROOT / 'experiments')!r}); import launch; "
+        f"launch.run_child([sys.executable, '-c', {child!r}])")])
+    deadline = time.monotonic() + 60
+    while not (pid_file.exists() and pid_file.read_text()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    child_pid = int(pid_file.read_text())
+    launcher.send_signal(signal.SIGTERM)
+    assert launcher.wait(timeout=60) != 0  # the run's kill is the launcher's failure
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            os.kill(child_pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(child_pid, signal.SIGKILL)
+        raise AssertionError("the run went on after its launcher was killed")
+
+
+def test_run_child_raises_on_a_failing_run():
+    import subprocess
+
+    with pytest.raises(subprocess.CalledProcessError):
+        launch.run_child([sys.executable, "-c", "raise SystemExit(3)"])
+    launch.run_child([sys.executable, "-c", "pass"])
