@@ -226,10 +226,19 @@ def test_merge_keep_old_as_keeps_the_replaced_rows_labelled_once(tmp_path, monke
     aggregate.write_csv(Path("outputs") / "rerun" / "seed_1" / "results.csv", rows)
     merge.main([env, "rerun", "--keep-old-as", "old"])
     after = aggregate.read_csv(Path("results") / env / "results.csv")
-    old_fvi = sorted(float(r["return"]) for r in before if (r["method"], r["seed"]) == ("MVR+FVI", "1"))
-    kept = sorted(float(r["return"]) for r in after if (r["method"], r["seed"]) == ("MVR+FVI [old]", "1"))
-    new_fvi = sorted(float(r["return"]) for r in after if (r["method"], r["seed"]) == ("MVR+FVI", "1"))
+    protocol = {r["protocol"] for r in rows}
+    assert protocol == {"paper_text"}  # the archived run's own rows; the released ones stay as they are
+
+    def returns(table, method):
+        return sorted(float(r["return"]) for r in table
+                      if (r["method"], r["seed"], r["protocol"]) == (method, "1", "paper_text"))
+
+    old_fvi, kept, new_fvi = returns(before, "MVR+FVI"), returns(after, "MVR+FVI [old]"), returns(after, "MVR+FVI")
     assert kept == old_fvi and len(kept) > 0 and new_fvi == [x + 1.0 for x in old_fvi]
+    released = [(r["method"], r["value"], r["episode"], r["return"]) for r in before
+                if (r["seed"], r["protocol"]) == ("1", "released_code")]
+    assert released and released == [(r["method"], r["value"], r["episode"], r["return"]) for r in after
+                        if (r["seed"], r["protocol"]) == ("1", "released_code")]
     assert not any(r["method"] in ("MVR+RFVI [old]", "zero-action [old]") for r in after)  # unchanged: not copied
     snapshot = {p: p.read_bytes() for p in Path("results").rglob("*") if p.is_file() and p.suffix != ".png"}
     merge.main([env, "rerun", "--keep-old-as", "old"])
