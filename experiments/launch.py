@@ -15,9 +15,9 @@ writes ``outputs/<name>/<override dir>/``) and its overrides. Presets that train
 preset's artefacts (``needs``) check that ``outputs/<that run>/seed_<k>/artefacts`` exists and
 stop with the command to run first. The seeds run one after another in this process's shell
 (resumable: a rerun skips finished stages; a SIGTERM / SIGHUP to the launcher stops its run too);
-launch several presets side by side with ``nohup ... &`` and one thread each. ``--dry-run`` prints the commands only (nothing is checked
-or run). The rows of a finished preset are put beside the paper-settings rows with
-``python experiments/merge.py <env> <name>``.
+launch several presets side by side with ``nohup ... &`` and one thread each. ``--dry-run`` prints
+the commands only (nothing is checked or run). The rows of a finished preset are put beside the
+paper-settings rows with ``python experiments/merge.py <env> <name>``.
 
 Presets ``<name>`` replace the former ``results/run_*.sh`` scripts (the run names are theirs):
 see :data:`PRESETS`, each entry's ``doc`` says which script and what it measures.
@@ -31,6 +31,7 @@ import shlex
 import signal
 import subprocess
 import sys
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -718,8 +719,9 @@ def run_child(cmd: list[str], env: dict[str, str] | None = None) -> None:
         child.send_signal(signum)
 
     try:
-        for sig in FORWARDED:
-            signal.signal(sig, forward)
+        if threading.current_thread() is threading.main_thread():  # handlers live in the main thread
+            for sig in FORWARDED:
+                signal.signal(sig, forward)
         returncode = child.wait()
     finally:
         for sig, handler in previous.items():
