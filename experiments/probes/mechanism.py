@@ -99,6 +99,13 @@ def planner_policy(run: Path, key: str | None, nominal: Any) -> Any:
                                stages.stage_seed(int(cfg.seed), "planner", key))
 
 
+def _mean_of(dicts: list[dict[str, float]]) -> dict[str, float]:
+    """Per metric, the mean over the dicts that have it (a metric a point cannot give is averaged
+    over the others)."""
+    names = dict.fromkeys(k for d in dicts for k in d)
+    return {k: sum(d[k] for d in dicts if k in d) / sum(k in d for d in dicts) for k in names}
+
+
 def probe(methods: Mapping[str, tuple[str, str | None, str]], reference: str, seeds: list[int], outputs: Path,
           metrics: Callable[[Recorder, torch.Tensor, Any, str, float], dict[str, float]],
           regimes: Callable[[str, str, float, list[float]], str | None] | None = None) -> dict[str, Any]:
@@ -117,8 +124,9 @@ def probe(methods: Mapping[str, tuple[str, str | None, str]], reference: str, se
 
     Returns:
         ``{"rows": [...], "return_matches_results": {...}}``: per protocol, method and regime the
-        means over seeds (each seed's mean over its points; a metric absent from some points or
-        seeds is averaged over the others), and whether the returns equal the committed ones.
+        means over seeds of each seed's score, the mean over the sweeps of each sweep's mean over
+        its points (as ``report.py`` scores; a metric absent from some points or seeds is averaged
+        over the others), and whether the returns equal the committed ones.
     """
     def default_regime(proto: str, pert: str, value: float, values: list[float]) -> str | None:
         return "nominal" if value == 0.0 else "large" if value in large_values(proto, pert, values) else None
@@ -138,7 +146,9 @@ def probe(methods: Mapping[str, tuple[str, str | None, str]], reference: str, se
                 policy = planner_policy(outputs / name / f"seed_{seed}", key, nominal)
                 committed = committed_returns(outputs / f"{name}{suffix}" / f"seed_{seed}", run_label)
                 torch.manual_seed(stages.stage_seed(seed, "eval"))
-                acc: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+                # regime -> sweep -> metric -> per-point values
+                acc: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
+                    lambda: defaultdict(lambda: defaultdict(list)))
                 same = True
                 for pert in perts:
                     values = [float(v) for v in pert.values]
@@ -153,18 +163,17 @@ def probe(methods: Mapping[str, tuple[str, str | None, str]], reference: str, se
                         same = same and ref is not None and len(ref) == len(ret) and all(
                             math.isclose(x, y, rel_tol=0, abs_tol=1e-9) for x, y in zip(ret.tolist(), ref))
                         for k, v in metrics(rec, ret, training, pert.name, value).items():
-                            acc[regime][k].append(v)
-                for regime, d in acc.items():
-                    per[(proto, label, regime)].append({k: sum(v) / len(v) for k, v in d.items()})
+                            acc[regime][pert.name][k].append(v)
+                for regime, sweeps in acc.items():  # the mean of the sweeps' means, as report.py scores
+                    means = [{k: sum(v) / len(v) for k, v in d.items()} for d in sweeps.values()]
+                    per[(proto, label, regime)].append(_mean_of(means))
                 matches[f"{proto} {label} seed {seed}"] = same
                 print(f"seed {seed} {proto} {label}: done (returns equal results.csv: {same})", file=sys.stderr)
     rows = []
     for (proto, label, regime), by_seed in per.items():
         row: dict[str, Any] = {"protocol": proto, "method": label, "regime": regime, "seeds": len(by_seed)}
-        names = [k for s in by_seed for k in s]
-        for k in dict.fromkeys(names):  # a metric a point cannot give is averaged over the others
-            have = [s[k] for s in by_seed if k in s]
-            row[k] = round(sum(have) / len(have), 4)
-        row["per_seed"] = {k: [round(s[k], 4) if k in s else None for s in by_seed] for k in dict.fromkeys(names)}
+        mean = _mean_of(by_seed)
+        row.update({k: round(v, 4) for k, v in mean.items()})
+        row["per_seed"] = {k: [round(s[k], 4) if k in s else None for s in by_seed] for k in mean}
         rows.append(row)
     return {"seeds": seeds, "rows": rows, "return_matches_results": matches}
