@@ -28,13 +28,9 @@ Prints and writes one JSON object (default: this file's name with ``.json``).
 """
 from __future__ import annotations
 
-import argparse
-import json
-from pathlib import Path
-
 import torch
 
-from mechanism import ROOT, Recorder, large_values, probe
+from mechanism import Recorder, large_values, run_cli
 
 from torchrl_dr.angles import wrap_angle
 
@@ -116,16 +112,8 @@ def regime(proto: str, pert: str, value: float, values: list[float]) -> str | No
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--outputs", default=str(ROOT / "outputs"))
-    p.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
-    a = p.parse_args()
-    out = {"upright_reward": UPRIGHT, "saturated_threshold": SATURATED, "gain_set": list(GAINS),
-           **probe(METHODS, "rfvi_gain_dr_cartpole_ac40k", a.seeds, Path(a.outputs), metrics, regime)}
-    text = json.dumps(out, indent=1)
-    Path(a.out).write_text(text + "\n")
-    print(text)
+    run_cli(__doc__, __file__, {"upright_reward": UPRIGHT, "saturated_threshold": SATURATED, "gain_set": list(GAINS)},
+            METHODS, "rfvi_gain_dr_cartpole_ac40k", metrics, regime)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ definition of "large").
 """
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import math
@@ -177,3 +178,20 @@ def probe(methods: Mapping[str, tuple[str, str | None, str]], reference: str, se
         row["per_seed"] = {k: [round(s[k], 4) if k in s else None for s in by_seed] for k in mean}
         rows.append(row)
     return {"seeds": seeds, "rows": rows, "return_matches_results": matches}
+
+
+def run_cli(doc: str, script: str, header: Mapping[str, Any], methods: Mapping[str, tuple[str, str | None, str]],
+            reference: str, metrics: Callable[[Recorder, torch.Tensor, Any, str, float], dict[str, float]],
+            regimes: Callable[[str, str, float, list[float]], str | None] | None = None) -> None:
+    """A probe's command line: ``[--seeds ...] [--outputs DIR] [--out FILE]``; runs :func:`probe`,
+    prints its JSON object (``header`` first) and writes it to ``--out`` (default: the script's
+    name with ``.json``)."""
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--outputs", default=str(ROOT / "outputs"))
+    p.add_argument("--out", default=str(Path(script).with_suffix(".json")))
+    a = p.parse_args()
+    out = {**header, **probe(methods, reference, a.seeds, Path(a.outputs), metrics, regimes)}
+    text = json.dumps(out, indent=1)
+    Path(a.out).write_text(text + "\n")
+    print(text)

@@ -17,13 +17,9 @@ Prints and writes one JSON object (default: this file's name with ``.json``).
 """
 from __future__ import annotations
 
-import argparse
-import json
-from pathlib import Path
-
 import torch
 
-from mechanism import ROOT, Recorder, probe
+from mechanism import Recorder, run_cli
 
 #: today's label -> (preset, planner key or None, the label in that run's own results.csv)
 METHODS = {
@@ -47,15 +43,7 @@ def metrics(rec: Recorder, ret: torch.Tensor, training, pert: str, value: float)
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--outputs", default=str(ROOT / "outputs"))
-    p.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
-    a = p.parse_args()
-    out = {"saturated_threshold": SATURATED, **probe(METHODS, "planners_reacher", a.seeds, Path(a.outputs), metrics)}
-    text = json.dumps(out, indent=1)
-    Path(a.out).write_text(text + "\n")
-    print(text)
+    run_cli(__doc__, __file__, {"saturated_threshold": SATURATED}, METHODS, "planners_reacher", metrics)
 
 
 if __name__ == "__main__":
