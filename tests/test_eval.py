@@ -19,6 +19,7 @@ from torchrl_dr.eval.harness import (
     Perturbation,
     evaluate,
     evaluation_sims,
+    point_seed,
     read_results,
     rollout_returns,
     write_results,
@@ -228,3 +229,16 @@ def test_planning_env_survives_diverging_candidates():
     action = mpc(td)["action"]
     assert action.shape == (2, 1) and torch.isfinite(action).all()
     assert plan_sim.num_queries - before == 2 * 30 * 25 * 2
+
+
+def test_one_point_replays_from_its_point_seed():
+    # a point's episodes depend only on (seed, sweep, value): rerolling one point alone, with
+    # its point_seed stream, gives the evaluation's returns (what the mechanism probes rely on)
+    sim = make_simulator("pendulum")
+    pert = Perturbation("length", "l", [0.0, 0.5])
+    rows = evaluate(sim, [EvalMethod("lin", _policy())], [pert], episodes=3, seed=7)
+    for value, psim, e in evaluation_sims(sim, pert):
+        gen = torch.Generator().manual_seed(point_seed(7, "length", value))
+        again = rollout_returns(psim, _policy(), 3, gen, random_action_prob=e).tolist()
+        assert again == [r["return"] for r in rows if r["value"] == value]
+    assert point_seed(7, "length", 0.5) != point_seed(7, "length", 0.0) != point_seed(8, "length", 0.0)

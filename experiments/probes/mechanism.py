@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 
 from report import LARGE_PAPER_TEXT  # noqa: E402
 
-from torchrl_dr.eval.harness import Perturbation, _seed_for, evaluation_sims, rollout_returns  # noqa: E402
+from torchrl_dr.eval.harness import Perturbation, evaluation_sims, point_seed, rollout_returns  # noqa: E402
 from torchrl_dr.pipeline import stages  # noqa: E402
 from torchrl_dr.pipeline.config import eval_protocol, perturbation_configs  # noqa: E402
 from torchrl_dr.pipeline.stages.evaluation import zero_action_policy  # noqa: E402
@@ -158,7 +158,7 @@ def probe(methods: Mapping[str, tuple[str, str | None, str]], reference: str, se
                         if regime is None:
                             continue
                         rec = Recorder(sim)
-                        gen = torch.Generator().manual_seed(_seed_for(seed, pert.name, repr(value)))
+                        gen = torch.Generator().manual_seed(point_seed(seed, pert.name, value))
                         ret = rollout_returns(rec, policy, int(cfg.eval.episodes), gen, random_action_prob=e)
                         ref = committed.get((pert.name, value))
                         same = same and ref is not None and len(ref) == len(ret) and all(

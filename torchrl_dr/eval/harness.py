@@ -58,6 +58,7 @@ __all__ = [
     "EvalProtocol",
     "Perturbation",
     "evaluation_sims",
+    "point_seed",
     "policy_generators",
     "rollout_returns",
     "wants_history",
@@ -230,6 +231,24 @@ def _seed_for(*parts: Any) -> int:
     return int.from_bytes(hashlib.sha256(blob).digest()[:8], "little") & ((1 << 63) - 1)
 
 
+def point_seed(seed: int, perturbation: str, value: float) -> int:
+    """The seed of one evaluation point's episode stream (initial states, random actions).
+
+    It depends only on the evaluation seed, the sweep's name and the value, so every method of a
+    run meets the same starts at a point, and a rerun of one point (a resumed evaluation, a probe
+    of what the policies do there) replays the evaluation's episodes.
+
+    Args:
+        seed: the evaluation's seed (CSV ``seed`` column).
+        perturbation: the sweep's name (CSV ``perturbation`` column).
+        value: the swept value.
+
+    Returns:
+        A non-negative 63-bit integer.
+    """
+    return _seed_for(seed, perturbation, repr(float(value)))
+
+
 @torch.no_grad()
 def rollout_returns(
     sim: Simulator,
@@ -372,7 +391,7 @@ def evaluate(
             if point <= done:  # evaluated before the checkpoint
                 continue
             for method in methods:
-                gen = torch.Generator().manual_seed(_seed_for(seed, pert.name, repr(value)))
+                gen = torch.Generator().manual_seed(point_seed(seed, pert.name, value))
                 before = method.planning_counter() if method.planning_counter is not None else 0
                 returns, diverged = rollout_returns(sim, method.policy, episodes, gen, random_action_prob=e,
                                                     return_diverged=True)
@@ -591,10 +610,10 @@ def evaluate_env_sweeps(
             value = float(value)
             for method in methods:
                 env, e = sweep.make_env(value)
-                point_seed = _seed_for(seed, sweep.name, repr(value)) & 0x7FFFFFFF
+                stream = point_seed(seed, sweep.name, value) & 0x7FFFFFFF
                 before = method.planning_counter() if method.planning_counter is not None else 0
                 try:
-                    returns, _ = env_rollout_returns(env, method.policy, episodes, max_steps, point_seed,
+                    returns, _ = env_rollout_returns(env, method.policy, episodes, max_steps, stream,
                                                      random_action_prob=e)
                 finally:
                     env.close()
