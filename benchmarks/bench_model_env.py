@@ -10,7 +10,12 @@ addmm + exp + mv, see ``GPDynamicsModel._posterior_mean_tiled``) against the dir
 contraction K(x, X) w it replaces, and measures the error a float32 evaluation of the same tiles
 would make, relative to each output's training-target std (the reason the path stays float64),
 and the floor of any exact float64 mean: the exponentials alone (one per kernel group, query point
-and training point, on tiles of the mean path's size), as milliseconds and as transitions/s.
+and training point, on tiles of the mean path's size), as milliseconds and as transitions/s. It
+also bounds every float32 route: ``float32_floor_*`` times addmm + exp + mv in float32 on the same
+tiles (the least any float32 mean path costs), ``float32_best_kernel_*`` is the error left when only
+the exponentials are float32 (exponent in float64 from centred inputs, its rounding compensated,
+contraction in float64), and ``mean_cancellation_max`` is max sum_i |w_i k_i| / std, the factor
+by which K^{-1} y's cancellation amplifies float32 exp's own rounding.
 
 ``--device cuda`` puts the GP, and so the learned env and the mean paths, on the GPU (the true
 simulator's env stays on the CPU, as in the pipeline); it is refused up front without CUDA. The
@@ -21,7 +26,8 @@ Prints one JSON object::
     {"model_env_tps", "model_env_sample_tps", "model_env_k8_tps", "simulator_tps",
      "simulator_query_tps", "model_env_over_simulator", "goal_model_env_ge_simulator",
      "mean_path_ms", "direct_mean_ms", "kernel_groups", "float64_exp_floor_ms", "float64_exp_floor_tps",
-     "float32_mean_max_err_over_target_std", "train_points", "batch", ...}
+     "float32_floor_ms", "float32_floor_tps", "float32_mean_max_err_over_target_std",
+     "float32_best_kernel_max_err_over_target_std", "mean_cancellation_max", "train_points", "batch", ...}
 """
 
 from __future__ import annotations
@@ -100,7 +106,25 @@ def _mean_paths(model: GPDynamicsModel, x: torch.Tensor, min_time: float) -> dic
     b = x.float()[None] / model.lengthscales.float()[:, None, :]
     e = torch.baddbmm(c.float()[:, None, :], b, a.float().mT).exp_()
     mean32 = ((e @ w.float()[:, :, None])[..., 0] * torch.exp(-0.5 * (b * b).sum(-1))).mT.double()
-    err = ((mean32 - ref).abs().max(0).values / model.train_targets.std(0)).max().item()
+    std = model.train_targets.std(0)
+    err = ((mean32 - ref).abs().max(0).values / std).max().item()
+    # the best a float32 kernel can do: the exponent in float64 (centred inputs, no cancellation in
+    # ‖x - x_i‖²), rounded to float32 for exp, the rounding of the exponent compensated to first
+    # order, and the contraction with w in float64; what is left is float32 exp's own rounding,
+    # amplified by the cancellation sum_i |w_i k_i| / |sum_i w_i k_i| of K^{-1} y
+    x_tr = model.train_inputs
+    centre = x_tr.mean(0)
+    best32, amplification = torch.empty_like(ref), 0.0
+    for l in range(model.output_dim):
+        at = (x_tr - centre) / model.lengthscales[l]
+        bt = (x - centre) / model.lengthscales[l]
+        u = (2 * torch.log(model.signal_std[l]) - 0.5 * (at * at).sum(-1)[None] - 0.5 * (bt * bt).sum(-1)[:, None]
+             + bt @ at.mT)
+        u32 = u.float()
+        k = u32.exp().double() * (1 + (u - u32.double()))
+        best32[:, l] = k @ w[l]
+        amplification = max(amplification, float(((k.abs() @ w[l].abs()) / std[l]).max()))
+    err_best = ((best32 - ref).abs().max(0).values / std).max().item()
     tiled = model.posterior(x, return_var=False)[0]
     # the floor of any exact float64 evaluation: one exp per (kernel group, query, training point),
     # timed alone on tiles of the mean path's size (no addmm, no contraction)
@@ -116,6 +140,21 @@ def _mean_paths(model: GPDynamicsModel, x: torch.Tensor, min_time: float) -> dic
                 torch.exp(src, out=buf)
 
     exp_ms = ms(exps)
+    # the floor of any float32 tiled path: addmm + exp + mv in float32 on the same tiles
+    a32, c32, w32 = a.float().mT.contiguous(), c.float(), w.float()
+    b32 = b.float()
+    buf32 = torch.empty(min(tile, bsz), n, dtype=torch.float32, device=x.device)
+    out32 = torch.empty(bsz, dtype=torch.float32, device=x.device)
+
+    def tiles32():
+        for group in groups:
+            l = group[0]
+            for s in range(0, bsz, tile):
+                e32 = torch.addmm(c32[l], b32[l, s : s + tile], a32[l], out=buf32[: min(tile, bsz - s)]).exp_()
+                for m in group:
+                    torch.mv(e32, w32[m], out=out32[s : s + tile])
+
+    f32_ms = ms(tiles32)
     return {
         "mean_path_ms": ms(lambda: model.posterior(x, return_var=False)),
         "direct_mean_ms": ms(direct),
@@ -123,7 +162,11 @@ def _mean_paths(model: GPDynamicsModel, x: torch.Tensor, min_time: float) -> dic
         "float64_exp_floor_ms": exp_ms,
         "float64_exp_floor_tps": round(1e3 * bsz / exp_ms, 1) if exp_ms else None,
         "mean_path_max_abs_diff_vs_direct": float((tiled - ref).abs().max()),
+        "float32_floor_ms": f32_ms,
+        "float32_floor_tps": round(1e3 * bsz / f32_ms, 1) if f32_ms else None,
         "float32_mean_max_err_over_target_std": float(f"{err:.3g}"),
+        "float32_best_kernel_max_err_over_target_std": float(f"{err_best:.3g}"),
+        "mean_cancellation_max": float(f"{amplification:.3g}"),
     }
 
 
