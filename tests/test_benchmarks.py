@@ -25,6 +25,7 @@ CASES = {
     "fit_gp_hyperparams": ["--system", "pendulum", "--fit-points", "40", "--test-points", "40", "--iterations", "2"],
     "bench_stacked_sac_sweep": ["--seeds", "2", "--steps", "60", "--skip-sweeps"],  # the in-process loops only
     "bench_reacher_sac": ["--steps", "20", "--repeats", "1", "--points", "30"],
+    "profile_sac_update": ["--updates", "2", "--threads", "1", "--top", "3"],
 }
 
 
