@@ -64,16 +64,16 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 from torch import nn
-from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
 from torchrl_dr.envs import make_simulator
 from torchrl_dr.modules import StackedMLP
 from torchrl_dr.pipeline.stages.offline import build_loss
 from torchrl_dr.trainers import OfflineTrainer
 from torchrl_dr.trainers.offline_stacked import StackedOfflineTrainer
+from torchrl_dr.trainers.sac import sac_loss_for_box
 from torchrl_dr.trainers.sac_stacked_update import StackedSAC
 
 OBS, ACT = 8, 2
@@ -298,17 +298,9 @@ def _offline_variants(data: TensorDict, robust: bool, rho: float, batch: int,
 
 
 def _sac_loss(seed: int) -> SACLoss:
+    """The pipeline's SAC loss (``train_sac``'s build) for the benchmark's shapes."""
     torch.manual_seed(seed)
-    lo, hi = -torch.ones(ACT), torch.ones(ACT)
-    actor, qvalue = make_sac_actor(OBS, lo, hi, (256, 256)), make_sac_qvalue(OBS, ACT, (256, 256))
-    with torch.no_grad():
-        probe = TensorDict({"observation": torch.zeros(1, OBS)}, [1])
-        actor(probe)
-        qvalue(probe)
-    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0,
-                   action_spec=Bounded(lo, hi, shape=(ACT,)))
-    loss.make_value_estimator(gamma=0.99)
-    return loss
+    return sac_loss_for_box(OBS, -torch.ones(ACT), torch.ones(ACT), (256, 256), 0.99)[1]
 
 
 def _stacked_sac_step(sac: StackedSAC, data: TensorDict, batch: int, compiled: Callable | None = None) -> Callable[[], None]:

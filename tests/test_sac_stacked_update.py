@@ -7,10 +7,9 @@ import copy
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.data import Bounded
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
+from torchrl_dr.trainers.sac import sac_loss_for_box
 from torchrl_dr.trainers.offline import make_adam
 from torchrl_dr.trainers.sac_stacked_update import StackedSAC
 
@@ -18,19 +17,9 @@ OBS, ACT = 8, 2
 
 
 def _sac_loss(seed: int, low: float = -1.0, high: float = 1.0) -> SACLoss:
-    """Built as torchrl_dr.trainers.sac.train_sac builds it (small networks)."""
+    """Built by torchrl_dr.trainers.sac.train_sac's own builder (small networks)."""
     torch.manual_seed(seed)
-    lo, hi = torch.full((ACT,), low), torch.full((ACT,), high)
-    actor = make_sac_actor(OBS, lo, hi, (32, 32))
-    qvalue = make_sac_qvalue(OBS, ACT, (32, 32))
-    with torch.no_grad():
-        probe = TensorDict({"observation": torch.zeros(1, OBS)}, [1])
-        actor(probe)
-        qvalue(probe)
-    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0,
-                   action_spec=Bounded(lo, hi, shape=(ACT,)))
-    loss.make_value_estimator(gamma=0.99)
-    return loss
+    return sac_loss_for_box(OBS, torch.full((ACT,), low), torch.full((ACT,), high), (32, 32), 0.99)[1]
 
 
 def _batch(n: int, seed: int, low: float = -1.0, high: float = 1.0) -> TensorDict:

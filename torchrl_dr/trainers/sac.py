@@ -31,7 +31,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor
@@ -43,7 +43,7 @@ from torchrl_dr.data.keys import TRANSITION_KEYS
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
 
-__all__ = ["train_sac", "build_sac_loss", "UPDATE_IMPLS", "SACSettings", "SAC_DEFAULTS"]
+__all__ = ["train_sac", "build_sac_loss", "sac_loss_for_box", "UPDATE_IMPLS", "SACSettings", "SAC_DEFAULTS"]
 
 
 @dataclass(frozen=True)
@@ -127,12 +127,46 @@ def _env_dims(env: EnvBase) -> tuple[int, torch.Tensor, torch.Tensor]:
     return obs_dim, low, high
 
 
+def sac_loss_for_box(
+    obs_dim: int, low: torch.Tensor, high: torch.Tensor, hidden: Sequence[int], gamma: float,
+    device: str | torch.device = "cpu", action_spec: Bounded | None = None,
+) -> tuple[ProbabilisticActor, SACLoss]:
+    """SAC's actor π_φ and ``SACLoss`` (twin critics Q_θ1, Q_θ2, learned α) for an observation
+    dimension and an action box, built as :func:`train_sac` builds them.
+
+    The networks are initialised from torch's global generator (actor first, then the critic).
+
+    Args:
+        obs_dim: observation dimension.
+        low: lower corner of the action box [d_a] (CPU).
+        high: upper corner of the action box [d_a] (CPU).
+        hidden: hidden layer widths of actor and critics.
+        gamma: discount of the TD(0) value estimator.
+        device: where the networks and the loss go.
+        action_spec: the action spec the loss is given (default: ``Bounded(low, high)``).
+
+    Returns:
+        ``(actor, loss)``: the acting actor shares the loss's parameters.
+    """
+    device = torch.device(device)
+    actor = make_sac_actor(obs_dim, low.to(device), high.to(device), hidden).to(device)
+    qvalue = make_sac_qvalue(obs_dim, low.numel(), hidden).to(device)
+    with torch.no_grad():
+        probe = TensorDict({"observation": torch.zeros(1, obs_dim, device=device)}, [1], device=device)
+        actor(probe)
+        qvalue(probe)
+    spec = action_spec if action_spec is not None else Bounded(low, high, shape=low.shape)
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0, action_spec=spec)
+    loss.make_value_estimator(gamma=gamma)
+    loss.to(device)
+    return actor, loss
+
+
 def build_sac_loss(
     env: EnvBase, hidden: Sequence[int], gamma: float, device: str | torch.device = "cpu",
 ) -> tuple[ProbabilisticActor, SACLoss, torch.Tensor, torch.Tensor]:
-    """SAC's actor and ``SACLoss`` for ``env``, built as :func:`train_sac` builds them.
-
-    The networks are initialised from torch's global generator (actor first, then the critic).
+    """SAC's actor and ``SACLoss`` for ``env``, built as :func:`train_sac` builds them
+    (:func:`sac_loss_for_box` on the env's observation dimension and action box).
 
     Args:
         env: supplies the observation dimension and the action box.
@@ -144,18 +178,9 @@ def build_sac_loss(
         ``(actor, loss, low, high)``: the acting actor (it shares the loss's parameters) and the
         action box on the CPU.
     """
-    device = torch.device(device)
     obs_dim, low, high = _env_dims(env)
-    actor = make_sac_actor(obs_dim, low.to(device), high.to(device), hidden).to(device)
-    qvalue = make_sac_qvalue(obs_dim, low.numel(), hidden).to(device)
-    with torch.no_grad():
-        probe = TensorDict({"observation": torch.zeros(1, obs_dim, device=device)}, [1], device=device)
-        actor(probe)
-        qvalue(probe)
-    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0,
-                   action_spec=env.action_spec_unbatched if hasattr(env, "action_spec_unbatched") else env.action_spec)
-    loss.make_value_estimator(gamma=gamma)
-    loss.to(device)
+    spec = env.action_spec_unbatched if hasattr(env, "action_spec_unbatched") else env.action_spec
+    actor, loss = sac_loss_for_box(obs_dim, low, high, hidden, gamma, device, action_spec=spec)
     return actor, loss, low, high
 
 
