@@ -17,6 +17,13 @@ the exponentials are float32 (exponent in float64 from centred inputs, its round
 contraction in float64), and ``mean_cancellation_max`` is max sum_i |w_i k_i| / std, the factor
 by which K^{-1} y's cancellation amplifies float32 exp's own rounding.
 
+The same env and mean path also run through the fused C kernel (``GPDynamicsModel(mean_kernel=
+"native")``, :mod:`torchrl_dr.models.gp_mean_native`: exponent, 2^y and contraction with w in
+registers, no kernel tile in memory): ``model_env_native_tps`` and ``model_env_native_over_simulator``
+beside the tiled path's, ``mean_path_native_ms`` and its error against the direct float64 kernel,
+``native_mean_max_err_over_target_std`` (the bar: 1e-4). They are null on a GPU (the kernel is
+CPU-only).
+
 ``--device cuda`` puts the GP, and so the learned env and the mean paths, on the GPU (the true
 simulator's env stays on the CPU, as in the pipeline); it is refused up front without CUDA. The
 JSON names the device (and the GPU's name off the CPU).
@@ -27,12 +34,15 @@ Prints one JSON object::
      "simulator_query_tps", "model_env_over_simulator", "goal_model_env_ge_simulator",
      "mean_path_ms", "direct_mean_ms", "kernel_groups", "float64_exp_floor_ms", "float64_exp_floor_tps",
      "float32_floor_ms", "float32_floor_tps", "float32_mean_max_err_over_target_std",
-     "float32_best_kernel_max_err_over_target_std", "mean_cancellation_max", "train_points", "batch", ...}
+     "float32_best_kernel_max_err_over_target_std", "mean_cancellation_max", "model_env_native_tps",
+     "model_env_native_over_simulator", "goal_model_env_native_ge_simulator", "mean_path_native_ms",
+     "native_mean_max_err_over_target_std", "native_vectorized", "train_points", "batch", ...}
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -170,6 +180,33 @@ def _mean_paths(model: GPDynamicsModel, x: torch.Tensor, min_time: float) -> dic
     }
 
 
+def _native(model: GPDynamicsModel, sim, td: TensorDict, x: torch.Tensor, args, simulator_tps: float) -> dict:
+    """The learned env and the mean path through the fused C kernel (``mean_kernel="native"``), CPU only."""
+    keys = ("model_env_native_tps", "model_env_native_over_simulator", "goal_model_env_native_ge_simulator",
+            "mean_path_native_ms", "native_mean_max_err_over_target_std", "native_vectorized")
+    if x.device.type != "cpu":
+        return dict.fromkeys(keys)
+    from torchrl_dr.models.gp_mean_native import load_native_mean
+
+    native = copy.deepcopy(model)
+    native.mean_kernel = "native"
+    ref = model.posterior(x)[0]  # the direct float64 kernel (the variance forces it)
+    err = ((native.posterior(x, return_var=False)[0] - ref).abs().max(0).values / model.train_targets.std(0)).max()
+    env = GPModelEnv(native, sim, seed=0, mode="mean")
+    tps = round(_tps(lambda: env.step(td.clone()), args.batch, args.min_time, args.repeats), 1)
+    fn = lambda: native.posterior(x, return_var=False)  # noqa: E731
+    fn()
+    calls, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < args.min_time:
+        fn()
+        calls += 1
+    return {"model_env_native_tps": tps, "model_env_native_over_simulator": round(tps / simulator_tps, 3),
+            "goal_model_env_native_ge_simulator": tps >= simulator_tps,
+            "mean_path_native_ms": round(1e3 * (time.perf_counter() - t0) / calls, 2),
+            "native_mean_max_err_over_target_std": float(f"{float(err):.3g}"),
+            "native_vectorized": bool(load_native_mean().gp_mean_vectorized())}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--train", type=int, default=2000)
@@ -213,7 +250,9 @@ def main() -> None:
     res["simulator_query_tps"] = round(_tps(raw, args.batch, args.min_time, args.repeats), 1)
     res["model_env_over_simulator"] = round(res["model_env_tps"] / res["simulator_tps"], 3)
     res["goal_model_env_ge_simulator"] = res["model_env_tps"] >= res["simulator_tps"]
-    res.update(_mean_paths(model, model.normalize_input(init.to(device), act.to(device)), args.min_time))
+    x = model.normalize_input(init.to(device), act.to(device))
+    res.update(_mean_paths(model, x, args.min_time))
+    res.update(_native(model, sim, td_model, x, args, res["simulator_tps"]))
     res["load_avg_1min_before_after"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     res["torch_threads"] = torch.get_num_threads()
     res["cpu_capability"] = torch.backends.cpu.get_cpu_capability()

@@ -49,6 +49,8 @@ def test_every_conf_file_is_in_the_wheel(wheel):
     assert "hydra_plugins/torchrl_dr_sweeper/__init__.py" in names
     # the GP hyperparameter tables, package data
     assert "torchrl_dr/gp_hyperparams.json" in names
+    # the fused GP-mean kernel's C source (compiled on first use)
+    assert "torchrl_dr/models/gp_mean_native.c" in names
 
 
 @pytest.fixture(scope="module")

@@ -55,7 +55,10 @@ from torchrl_dr.models.transition import check_finite as _check_finite
 if TYPE_CHECKING:
     from torchrl_dr.envs.simulator import Simulator
 
-__all__ = ["GPDynamicsModel"]
+__all__ = ["GPDynamicsModel", "MEAN_KERNELS"]
+
+#: the evaluations of the mean-only path (``GPDynamicsModel.mean_kernel``); the first is the default
+MEAN_KERNELS = ("tiled", "native")
 
 
 class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, GaussianDeltaModel):
@@ -85,6 +88,12 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
         compute_std: whether :meth:`forward` also computes σ_n (costs O(n²) per point; the mean
             alone is O(n)).
         max_rel_jitter: largest relative jitter tried on near-singular kernel matrices.
+        mean_kernel: how the mean-only path (:meth:`posterior` with ``return_var=False``, the
+            learned env in ``mean`` mode) evaluates μ_n: ``tiled`` (torch tiles of addmm + exp + mv,
+            any device, the default) or ``native`` (the fused float64 C kernel of
+            :mod:`torchrl_dr.models.gp_mean_native`, CPU only, ~2.5x faster on Reacher; it is
+            compiled on first use and needs a C compiler). Both agree with the direct kernel to
+            float64 rounding (~1e-11 of a target std on Reacher), not bit for bit.
 
     Example:
         >>> model = GPDynamicsModel([-3.2, -8.0], [3.2, 8.0], [-2.0], [2.0], angle_dims=(0,))
@@ -105,10 +114,13 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
         out_keys: Sequence[NestedKey] = (("next", "observation"), ("next", "observation_std")),
         compute_std: bool = True,
         max_rel_jitter: float = 1e-2,
+        mean_kernel: str = "tiled",
     ) -> None:
         super().__init__(state_low, state_high, action_low, action_high, angle_dims, in_keys, out_keys, compute_std)
         ds, da = self.state_dim, self.action_dim
         self.max_rel_jitter = max_rel_jitter
+        self.mean_kernel = mean_kernel
+        self._native = None
         self.register_buffer("lengthscales", torch.ones(ds, ds + da, dtype=_DTYPE))
         self.register_buffer("signal_std", torch.ones(ds, dtype=_DTYPE))
         self.register_buffer("noise_std", torch.full((ds,), 0.01, dtype=_DTYPE))
@@ -126,6 +138,17 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
             signal_std if signal_std is not None else 1.0,
             noise_std,
         )
+
+    @property
+    def mean_kernel(self) -> str:
+        """How the mean-only path evaluates μ_n: ``tiled`` or ``native`` (see the class docstring)."""
+        return self._mean_kernel
+
+    @mean_kernel.setter
+    def mean_kernel(self, value: str) -> None:
+        if value not in MEAN_KERNELS:
+            raise ValueError(f"mean_kernel must be one of {list(MEAN_KERNELS)}, got {value!r}")
+        self._mean_kernel = value
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
@@ -265,6 +288,7 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
             c = (2 * torch.log(self.signal_std))[:, None] - 0.5 * a2  # [do, n]
             self._weights = (w, (a.contiguous(), a2), c.contiguous())
             self._tiles = None
+            self._native = None
         return self._weights
 
     def _mean_tiles(self) -> tuple[torch.Tensor, list[list[int]]]:
@@ -286,6 +310,19 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
                     groups.append([l])
             self._tiles = (a.mT.contiguous(), groups)
         return self._tiles
+
+    def _mean_native(self, x: torch.Tensor) -> torch.Tensor:
+        """μ_n(x, l) [b, do] by the fused C kernel (``mean_kernel="native"``); x finite [b, di], CPU."""
+        from torchrl_dr.models.gp_mean_native import native_mean_cache, native_posterior_mean
+
+        if self.device.type != "cpu":
+            raise ValueError(f"mean_kernel='native' runs on the CPU, but this GP is on {self.device}; "
+                             "use mean_kernel='tiled' there")
+        w, _, _ = self._mean_weights()
+        if self._native is None:
+            _, groups = self._mean_tiles()
+            self._native = native_mean_cache(self._x[: self._n], self.lengthscales, self.signal_std, w, groups)
+        return native_posterior_mean(self._native, x)
 
     @staticmethod
     def _mean_tile_rows(n: int) -> int:
@@ -339,7 +376,8 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
             x: normalised inputs [..., di].
             return_var: whether to compute the variance (O(n²) per point instead of O(n)). Without
                 it (and without autograd through ``x``) the mean comes from the tiled float64 path
-                :meth:`_posterior_mean_tiled` (same numbers up to rounding, ~3x faster at n = 2000).
+                :meth:`_posterior_mean_tiled` (same numbers up to rounding, ~3x faster at n = 2000),
+                or from the fused C kernel when :attr:`mean_kernel` is ``native``.
             chunk: points per chunk of the direct path (default: about 4M kernel entries per chunk).
 
         Returns:
@@ -355,7 +393,13 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
         chunk = chunk or max(64, (1 << 22) // max(1, self.output_dim * n))
         if n > 0:
             w, train_scaled, _ = self._mean_weights()
-            if not return_var and not (torch.is_grad_enabled() and xf.requires_grad) and xf.shape[0] > 0:
+            mean_only = not return_var and not (torch.is_grad_enabled() and xf.requires_grad) and xf.shape[0] > 0
+            # native: finite inputs and 2^y <= α² representable (else the direct path below, which
+            # propagates NaN / inf)
+            if (mean_only and self._mean_kernel == "native" and bool(torch.isfinite(xf).all())
+                    and bool(2 * torch.log2(self.signal_std).max() < 1000)):
+                return self._mean_native(xf).reshape(*lead, self.output_dim), None
+            if mean_only and self._mean_kernel == "tiled":
                 scaled = self.scale_inputs(xf)
                 headroom = (2 * torch.log(self.signal_std)).clamp_min(0) + 0.5 * scaled[1].max(-1).values
                 if bool(headroom.max() < 700):
@@ -414,15 +458,19 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
 
     # ------------------------------------------------------------------ state dict
     def get_extra_state(self) -> dict:
-        """The data X, Y, the Cholesky factor L, its jitter and the pending count (for ``state_dict``)."""
+        """The data X, Y, the Cholesky factor L, its jitter and the pending count (for ``state_dict``),
+        and :attr:`mean_kernel` when it is not the default ``tiled``."""
         n = self._n
-        return {
+        state = {
             "n_pending": torch.tensor(self._n_pending),
             "x": self._x[:n].clone(),
             "y": self._y[:n].clone(),
             "L": self._L[:, :n, :n].clone(),
             "jitter": self._jitter[:, :n].clone(),
         }
+        if self._mean_kernel != MEAN_KERNELS[0]:
+            state["mean_kernel"] = self._mean_kernel
+        return state
 
     def set_extra_state(self, state: dict) -> None:
         """Restores the data and Cholesky factor saved by :meth:`get_extra_state` (after the buffers).
@@ -435,6 +483,7 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
         if not isinstance(state, dict) or any(k not in state for k in keys):
             got = sorted(state) if isinstance(state, dict) else type(state).__name__
             raise ValueError(f"GP extra state must be a dict with entries {list(keys)}, got {got}")
+        self.mean_kernel = state.get("mean_kernel", MEAN_KERNELS[0])  # validated by the setter
         # buffers are loaded before the extra state; same ranges as set_hyperparameters
         for name, low_ok in (("lengthscales", False), ("signal_std", False), ("noise_std", True)):
             value = getattr(self, name)
