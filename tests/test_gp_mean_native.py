@@ -169,3 +169,29 @@ def test_bad_query_shapes_are_refused():
     cache = native_mean_cache(model.train_inputs, model.lengthscales, model.signal_std, w, model._mean_tiles()[1])
     with pytest.raises(ValueError, match=r"x must be \[b, 5\], got shape \(4, 3\)"):
         native_posterior_mean(cache, torch.zeros(4, 3, dtype=torch.float64))
+
+
+def test_the_config_refuses_native_off_the_cpu_or_without_a_compiler(monkeypatch, tmp_path):
+    from omegaconf import OmegaConf
+
+    from torchrl_dr.pipeline.config.model import validate_model_choices
+
+    cfg = OmegaConf.create({"model": {"hyperparameters": "paper", "mean_kernel": "native"}, "device": "cuda"})
+    with pytest.raises(ValueError, match=r"model.mean_kernel='native' runs on the CPU only, got device='cuda'"):
+        validate_model_choices(cfg)
+    cfg.device = "cpu"
+    validate_model_choices(cfg)  # builds the kernel here, before any stage
+    monkeypatch.setenv("TORCHRL_DR_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "no-such-cc-xyz")
+    with pytest.raises(ValueError, match=r"model.mean_kernel='native' cannot be built here: .*'no-such-cc-xyz'"):
+        validate_model_choices(cfg)
+
+
+def test_the_mvr_key_leaves_the_tiled_default_out():
+    from torchrl_dr.pipeline import keys
+
+    env, coll = {"name": "pendulum"}, {"budget": 10}
+    tiled = keys.mvr_stage_key(env, 0, {"hyperparameters": "paper", "mean_kernel": "tiled"}, coll, {})
+    assert tiled == keys.mvr_stage_key(env, 0, {"hyperparameters": "paper"}, coll, {})  # keys made before it
+    native = keys.mvr_stage_key(env, 0, {"hyperparameters": "paper", "mean_kernel": "native"}, coll, {})
+    assert native["model"]["mean_kernel"] == "native" and native != tiled

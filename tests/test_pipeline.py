@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -138,6 +139,22 @@ def test_cost_benchmark_prints_one_json_object_with_every_method(smoke):
     assert out["methods"]["zero-action"]["stages"] == [] and out["methods"]["zero-action"]["cpu_s"] == 0
 
 
+@pytest.mark.skipif(shutil.which("cc") is None, reason="model.mean_kernel=native needs a C compiler (cc)")
+def test_native_mean_kernel_reruns_the_model_side_only(smoke, tmp_path):
+    """``model.mean_kernel=native`` (float64 rounding apart, the same f_hat) gets its own keys for every
+    stage on the learned model; the simulator side (SAC on P°, its dataset, RFQI, FQI) is reused."""
+    run_dir, _ = smoke
+    proc = _run(["experiment=smoke", f"hydra.run.dir={tmp_path / 'run'}", f"artefact_dir={run_dir / 'artefacts'}",
+                 "model.mean_kernel=native"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ran = {line.split()[2] for line in proc.stdout.splitlines() if line.startswith("[run ]")}
+    skipped = {line.split()[1] for line in proc.stdout.splitlines() if line.startswith("[skip]")}
+    assert {"mvr", "behavior_model", "dataset_model", "offline_mvr_rfqi", "offline_mvr_fqi", "planner_mvr_rfvi",
+            "planner_mvr_fvi", "evaluation"} <= ran
+    assert {"baseline_true", "dataset_simulator", "offline_rfqi", "offline_fqi"} <= skipped
+    assert not ({"baseline_true", "dataset_simulator", "offline_rfqi", "offline_fqi"} & ran)
+
+
 def test_model_horizon_trains_mvr_fqi_through_the_model_env(smoke, tmp_path):
     run_dir, _ = smoke
     proc = _run(["experiment=smoke", f"hydra.run.dir={tmp_path / 'run'}", f"artefact_dir={run_dir / 'artefacts'}",
@@ -171,7 +188,8 @@ def test_same_seed_same_results_csv(smoke, tmp_path):
 
 @pytest.mark.parametrize(
     "override, message",
-    [("algo.mvr_rfqi.rhoo=0.3", "rhoo"), ("collector.budget=many", "budget"), ("env.name=acrobot", "env.name")],
+    [("algo.mvr_rfqi.rhoo=0.3", "rhoo"), ("collector.budget=many", "budget"), ("env.name=acrobot", "env.name"),
+     ("model.mean_kernel=fused", "model.mean_kernel")],
 )
 def test_bad_override_fails_before_any_work(tmp_path, override, message):
     proc = _run(["experiment=smoke", f"hydra.run.dir={tmp_path / 'run'}", override], timeout=60)

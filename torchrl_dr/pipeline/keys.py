@@ -65,6 +65,8 @@ def _tv_floor_clip_unused(m: Mapping[str, Any]) -> bool:
 MIGRATIONS: tuple[LeftOut, ...] = (
     LeftOut("device", ("device",), "the device is the CPU (keys made before the device setting)",
             lambda r: torch.device(r["device"]).type == "cpu"),
+    LeftOut("model", ("mean_kernel",), "it is tiled (keys made before it existed)",
+            lambda r: r.get("mean_kernel", "tiled") == "tiled"),
     LeftOut("behavior.dataset", ("model_std_scale",), "it is 1 (keys made before it existed)",
             lambda r: float(r.get("model_std_scale", 1.0)) == 1.0),
     LeftOut("algo.<method>", RADIUS_RULE_FIELDS, "radius_rule is fixed or absent (keys made before the rules)",
@@ -185,8 +187,12 @@ def stacked_key(key: Mapping[str, Any]) -> dict[str, Any]:
 
 def mvr_stage_key(env: Mapping[str, Any], seed: int, model: Mapping[str, Any], collector: Mapping[str, Any],
                   on_dev: Mapping[str, str]) -> dict[str, Any]:
-    """The key of the ``mvr`` stage (the GP fitted on the MVR queries)."""
-    return {"env": env, "seed": seed, "model": model, "collector": collector, **on_dev}
+    """The key of the ``mvr`` stage (the GP fitted on the MVR queries).
+
+    ``model.mean_kernel`` is left out at ``tiled``; ``native`` enters here although MVR itself only
+    uses the variance, because every stage that uses the learned model's mean hashes this key.
+    """
+    return {"env": env, "seed": seed, "model": _drop("model", model), "collector": collector, **on_dev}
 
 
 def behavior_model_stage_key(mvr: str, sac: Mapping[str, Any], steps: int, seed: int,

@@ -471,7 +471,7 @@ def _fit_planners(reqs: Sequence[PlannerRequest], checkpoint: Path, log: Callabl
     from torchrl_dr.pipeline.stages.mvr import load_gp_model
     from torchrl_dr.planners.build import fit_planners_stacked
 
-    models = [load_gp_model(r.mvr.path, r.config.env, r.config.device) for r in reqs]
+    models = [load_gp_model(r.mvr.path, r.config.env, r.config.device, r.config.mean_kernel) for r in reqs]
     sims = [build_simulator(r.config.env) for r in reqs]
     first = reqs[0].config
     t0 = time.perf_counter()

@@ -11,6 +11,7 @@ from torchrl_dr import registry
 from torchrl_dr.collectors.mvr import STRATEGIES
 from torchrl_dr.envs.gp_env import MODEL_MODES
 from torchrl_dr.loggers import LOGGER_BACKENDS
+from torchrl_dr.models.gp import MEAN_KERNELS
 from torchrl_dr.objectives.functional import RHO_RANGES
 from torchrl_dr.objectives.rfqi import TV_FLOORS, TV_TARGETS
 from torchrl_dr.planners.build import ROUTES, VALUES
@@ -45,6 +46,7 @@ ZERO_ACTION_LABEL: str = registry.method("zero_action").label
 VALID_CHOICES: Dict[str, List[str]] = {
     "env.name": registry.system_names(),
     "model.hyperparameters": ["paper", "fit"],
+    "model.mean_kernel": list(MEAN_KERNELS),
     "collector.strategy": list(STRATEGIES),
     "behavior.kind": ["sac", "mpc"],
     "behavior.dataset.model_mode": list(MODEL_MODES),

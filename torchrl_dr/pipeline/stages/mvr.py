@@ -128,7 +128,7 @@ def mvr_stage(config: MVRStageConfig) -> StageFn:
     return run
 
 
-def load_gp_model(path: Path | str, env_cfg: EnvLike, device: str | torch.device = "cpu"):
+def load_gp_model(path: Path | str, env_cfg: EnvLike, device: str | torch.device = "cpu", mean_kernel: str = "tiled"):
     """Rebuilds the GP world model f_hat_n saved by :func:`mvr_stage` (identical predictions).
 
     The artefact is read with ``map_location="cpu"`` whatever device computed it.
@@ -137,6 +137,8 @@ def load_gp_model(path: Path | str, env_cfg: EnvLike, device: str | torch.device
         path: the ``mvr`` artefact directory.
         env_cfg: the ``env`` config of the run.
         device: where the rebuilt model goes (its inputs must then live there too).
+        mean_kernel: how the model evaluates its mean (``model.mean_kernel``: ``tiled`` or
+            ``native``, see :class:`~torchrl_dr.models.GPDynamicsModel`).
 
     Returns:
         The ``GPDynamicsModel`` (on ``device``).
@@ -151,7 +153,14 @@ def load_gp_model(path: Path | str, env_cfg: EnvLike, device: str | torch.device
     model = GPDynamicsModel.from_simulator(sim, hyperparams=sim.name)
     file = Path(path) / "model.pt"
     model.load_state_dict(check_state_dict(load_tensors(file, "GP model artefact"), model, file, "GP model artefact"))
+    model.mean_kernel = mean_kernel
     return model if torch.device(device).type == "cpu" else model.to(device)
+
+
+def mean_kernel_of(cfg: Any) -> str:
+    """The run's ``model.mean_kernel`` (``tiled`` for configs saved before it existed)."""
+    model = cfg.get("model") if hasattr(cfg, "get") else None
+    return str(model.get("mean_kernel", "tiled")) if model is not None else "tiled"
 
 
 def make_model_env(model: Any, sim: Simulator, mode: str, seed: int, num_samples: int = 0,
@@ -198,7 +207,7 @@ def learned_env(ctx: RunContext, mvr: ArtefactRef, mode: str = "mean", tag: str 
         ``(env, sim)``.
     """
     cfg = ctx.cfg
-    model = load_gp_model(mvr.path, ctx.env_cfg, on)
+    model = load_gp_model(mvr.path, ctx.env_cfg, on, mean_kernel_of(cfg))
     sim = build_simulator(ctx.env_cfg)
     env = make_model_env(model, sim, mode, stage_seed(ctx.seed, "model_env", tag), num_samples,
                          bool(cfg.behavior.dataset.include_model_std), bool(cfg.model.project_to_state_box),

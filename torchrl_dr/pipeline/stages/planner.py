@@ -28,7 +28,7 @@ from torchrl_dr.pipeline import keys
 from torchrl_dr.pipeline.artefacts import Artefact
 from torchrl_dr.pipeline.config import PLANNER_LABELS, EnvConfig, PlannerConfig
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, as_record, build_simulator, stage_seed
-from torchrl_dr.pipeline.stages.mvr import load_gp_model
+from torchrl_dr.pipeline.stages.mvr import load_gp_model, mean_kernel_of
 from torchrl_dr.pipeline.stages.plan import ArtefactRef, RunContext, Stackable, StagePlan, plain
 
 __all__ = ["PlannerStageConfig", "planner_stage", "load_planner_policy", "planner_plans", "planner_label"]
@@ -44,6 +44,7 @@ class PlannerStageConfig:
         seed: seed of the fit.
         progress: send progress lines to the stage's ``log``.
         device: where the GP, the value function and the backups live.
+        mean_kernel: how the GP evaluates its mean (``model.mean_kernel``).
     """
 
     planner: PlannerConfig
@@ -51,12 +52,14 @@ class PlannerStageConfig:
     seed: int
     progress: bool = False
     device: str = "cpu"
+    mean_kernel: str = "tiled"
 
     @classmethod
     def from_config(cls, cfg: DictConfig, name: str, seed: int) -> "PlannerStageConfig":
         """The settings of planner ``name`` (``algo.<name>``) from the root config, with the fit's ``seed``."""
         return cls(planner=OmegaConf.to_object(cfg.algo[name]), env=OmegaConf.to_object(cfg.env), seed=int(seed),
-                   progress=bool(cfg.progress), device=str(cfg.device) if "device" in cfg else "cpu")
+                   progress=bool(cfg.progress), device=str(cfg.device) if "device" in cfg else "cpu",
+                   mean_kernel=mean_kernel_of(cfg))
 
 
 def planner_stage(mvr_path: Path, config: PlannerStageConfig, log: Callable[[str], None] | None = None) -> StageFn:
@@ -82,7 +85,7 @@ def planner_stage(mvr_path: Path, config: PlannerStageConfig, log: Callable[[str
     def run(out: Path, work: Path) -> dict[str, Any]:
         from torchrl_dr.planners import fit_planner, save_planner
 
-        model = load_gp_model(mvr_path, config.env, config.device)  # the planner runs on the model's device
+        model = load_gp_model(mvr_path, config.env, config.device, config.mean_kernel)  # on the model's device
         sim = build_simulator(config.env)
         planner, info = fit_planner(model, sim, settings, config.seed, work_dir=work,
                                     log=log if config.progress else None)
@@ -95,7 +98,7 @@ def planner_stage(mvr_path: Path, config: PlannerStageConfig, log: Callable[[str
 
 
 def load_planner_policy(path: Path, mvr_path: Path, env_cfg: EnvLike, settings: Any, seed: int,
-                        device: str | torch.device = "cpu"):
+                        device: str | torch.device = "cpu", mean_kernel: str = "tiled"):
     """The TorchRL policy (``observation`` -> ``action``) of a planner saved by :func:`planner_stage`.
 
     Args:
@@ -108,13 +111,14 @@ def load_planner_policy(path: Path, mvr_path: Path, env_cfg: EnvLike, settings: 
             device fitted it: the artefacts are device-free). The policy returns its actions on
             the device of the observations it is given; wrap it with
             :func:`torchrl_dr.modules.on_device` to move CPU observations to ``device`` first.
+        mean_kernel: how the GP evaluates its mean (``model.mean_kernel``).
 
     Returns:
         A ``TensorDictModule`` (on ``device``).
     """
     from torchrl_dr.planners import as_tensordict_policy, load_planner
 
-    model = load_gp_model(mvr_path, env_cfg, device)
+    model = load_gp_model(mvr_path, env_cfg, device, mean_kernel)
     _, policy = load_planner(model, build_simulator(env_cfg), as_record(settings), seed, path)
     return as_tensordict_policy(policy)
 
@@ -152,6 +156,7 @@ def planner_plans(ctx: RunContext, resolved: Mapping[str, ArtefactRef]) -> list[
 def _evaluated(ctx: RunContext, label: str, mvr: ArtefactRef, config: PlannerStageConfig) -> Callable[[Artefact], EvalMethod]:
     """``artefact -> EvalMethod`` of a fitted planner."""
     def method(art: Artefact) -> EvalMethod:
-        policy = load_planner_policy(art.path, mvr.path, ctx.env_cfg, config.planner, config.seed, ctx.device)
+        policy = load_planner_policy(art.path, mvr.path, ctx.env_cfg, config.planner, config.seed, ctx.device,
+                                     config.mean_kernel)
         return EvalMethod(label, on_device(policy, ctx.device), queries=mvr.queries + art.queries)
     return method
