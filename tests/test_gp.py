@@ -23,6 +23,20 @@ def _model(ds=2, da=1, seed=0, noise=0.01):
     )
 
 
+def sim_gp(system, n, g, **kwargs):
+    """(simulator, GP with the system's hyperparameters on n uniform random transitions of its boxes)."""
+    from torchrl_dr.envs import make_simulator
+
+    sim = make_simulator(system)
+    lo, hi = sim.state_bounds
+    alo, ahi = sim.action_bounds
+    s = lo + (hi - lo) * torch.rand(n, sim.state_dim, generator=g)
+    a = alo + (ahi - alo) * torch.rand(n, sim.action_dim, generator=g)
+    model = GPDynamicsModel.from_simulator(sim, hyperparams=system, **kwargs)
+    model.add_transitions(s, a, sim.query(s, a))
+    return sim, model
+
+
 def _data(n, di, do, seed=1):
     g = torch.Generator().manual_seed(seed)
     x = torch.rand(n, di, generator=g, dtype=torch.float64) * 2 - 1
@@ -255,16 +269,8 @@ def test_corrupt_state_dict_raises():
 
 def test_tiled_mean_path_equals_direct_kernel_mean_on_reacher():
     """The mean-only path (tiles of addmm + exp + mv) gives the float64 numbers of K(x, X) w."""
-    from torchrl_dr.envs import make_simulator
-
-    sim = make_simulator("reacher")
     g = torch.Generator().manual_seed(0)
-    lo, hi = sim.state_bounds
-    alo, ahi = sim.action_bounds
-    s = lo + (hi - lo) * torch.rand(300, sim.state_dim, generator=g)
-    a = alo + (ahi - alo) * torch.rand(300, sim.action_dim, generator=g)
-    model = GPDynamicsModel.from_simulator(sim, hyperparams="reacher")
-    model.add_transitions(s, a, sim.query(s, a))
+    _, model = sim_gp("reacher", 300, g)
     xq = torch.rand(77, model.input_dim, generator=g, dtype=torch.float64) * 2.4 - 1.2
     w = model._mean_weights()[0]
     direct = (model.kernel(xq, model.train_inputs).double() @ w[:, :, None])[..., 0].mT  # [77, do]

@@ -18,6 +18,8 @@ from torchrl_dr.models import GPDynamicsModel
 from torchrl_dr.models import gp_mean_native
 from torchrl_dr.models.gp_mean_native import load_native_mean, native_mean_cache, native_posterior_mean
 
+from test_gp import sim_gp  # noqa: E402  (tests/ is on sys.path under pytest)
+
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler (cc) on PATH")
 
 
@@ -63,6 +65,19 @@ def test_native_mean_matches_the_direct_kernel_and_the_tiled_path(n, b, shared):
     assert ((nat - ref).abs() <= bar).all()
     assert ((nat - tiled).abs() <= 2 * bar).all()
     assert not torch.equal(nat, torch.zeros_like(nat))
+
+
+def test_native_mean_on_reacher_matches_the_direct_kernel():
+    """Reacher's GP: 7 kernel groups for 8 outputs (the two target outputs share one), huge length-scales."""
+    _, model = sim_gp("reacher", 300, torch.Generator().manual_seed(0))
+    x = _queries(77, model.input_dim)
+    ref = _direct(model, x)
+    model.mean_kernel = "native"
+    assert [2, 3] in model._mean_tiles()[1]
+    mean, var = model.posterior(x.reshape(7, 11, -1), return_var=False)
+    assert var is None and mean.shape == (7, 11, model.output_dim)
+    assert ((mean.reshape(77, -1) - ref).abs() <= _rounding_bar(model, x)).all()
+    assert ((mean.reshape(77, -1) - ref).abs().max(0).values / model.train_targets.std(0)).max() < 1e-9
 
 
 def test_the_scalar_loop_and_every_thread_count_agree_with_the_vectorised_path():
@@ -127,19 +142,13 @@ def test_the_cache_follows_new_data():
 
 
 def test_the_learned_env_on_the_native_mean_steps_as_on_the_tiled_one():
-    from torchrl_dr.envs import GPModelEnv, make_simulator
+    from torchrl_dr.envs import GPModelEnv
 
-    sim = make_simulator("pendulum")
-    g = torch.Generator().manual_seed(0)
-    lo, hi = sim.state_bounds
+    (sim, tiled), (_, native) = (sim_gp("pendulum", 60, torch.Generator().manual_seed(0), mean_kernel=k)
+                                 for k in ("tiled", "native"))
+    models = [tiled, native]
+    g = torch.Generator().manual_seed(1)
     alo, ahi = sim.action_bounds
-    s = lo + (hi - lo) * torch.rand(60, sim.state_dim, generator=g)
-    a = alo + (ahi - alo) * torch.rand(60, sim.action_dim, generator=g)
-    models = []
-    for kernel in ("tiled", "native"):
-        m = GPDynamicsModel.from_simulator(sim, hyperparams="pendulum", mean_kernel=kernel)
-        m.add_transitions(s, a, sim.query(s, a))
-        models.append(m)
     check_env_specs(GPModelEnv(models[1], sim, seed=0, mode="mean"))
     envs = [GPModelEnv(m, sim, seed=0, mode="mean") for m in models]
     act = alo + (ahi - alo) * torch.rand(5, 3, sim.action_dim, generator=g)
