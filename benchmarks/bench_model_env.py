@@ -36,7 +36,7 @@ Prints one JSON object::
      "float32_floor_ms", "float32_floor_tps", "float32_mean_max_err_over_target_std",
      "float32_best_kernel_max_err_over_target_std", "mean_cancellation_max", "model_env_native_tps",
      "model_env_native_over_simulator", "goal_model_env_native_ge_simulator", "mean_path_native_ms",
-     "native_mean_max_err_over_target_std", "native_vectorized", "train_points", "batch", ...}
+     "native_mean_max_err_over_target_std", "native_vectorized", "native_openmp", "train_points", "batch", ...}
 """
 
 from __future__ import annotations
@@ -183,7 +183,7 @@ def _mean_paths(model: GPDynamicsModel, x: torch.Tensor, min_time: float) -> dic
 def _native(model: GPDynamicsModel, sim, td: TensorDict, x: torch.Tensor, args, simulator_tps: float) -> dict:
     """The learned env and the mean path through the fused C kernel (``mean_kernel="native"``), CPU only."""
     keys = ("model_env_native_tps", "model_env_native_over_simulator", "goal_model_env_native_ge_simulator",
-            "mean_path_native_ms", "native_mean_max_err_over_target_std", "native_vectorized")
+            "mean_path_native_ms", "native_mean_max_err_over_target_std", "native_vectorized", "native_openmp")
     if x.device.type != "cpu":
         return dict.fromkeys(keys)
     from torchrl_dr.models.gp_mean_native import load_native_mean
@@ -204,7 +204,8 @@ def _native(model: GPDynamicsModel, sim, td: TensorDict, x: torch.Tensor, args, 
             "goal_model_env_native_ge_simulator": tps >= simulator_tps,
             "mean_path_native_ms": round(1e3 * (time.perf_counter() - t0) / calls, 2),
             "native_mean_max_err_over_target_std": float(f"{float(err):.3g}"),
-            "native_vectorized": bool(load_native_mean().gp_mean_vectorized())}
+            "native_vectorized": bool(load_native_mean().gp_mean_vectorized()),
+            "native_openmp": bool(load_native_mean().gp_mean_openmp())}
 
 
 def main() -> None:

@@ -172,6 +172,24 @@ def test_a_missing_or_failing_compiler_is_named(monkeypatch, tmp_path):
     assert not gp_mean_native.native_mean_available()
 
 
+def test_a_compiler_without_openmp_builds_a_serial_kernel(monkeypatch, tmp_path):
+    cc = tmp_path / "cc-no-openmp"
+    cc.write_text('#!/bin/sh\nfor a in "$@"; do [ "$a" = "-fopenmp" ] && { echo "unsupported option -fopenmp" >&2; '
+                  'exit 1; }; done\nexec cc "$@"\n')
+    cc.chmod(0o755)
+    monkeypatch.setenv("TORCHRL_DR_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", str(cc))
+    lib = load_native_mean()
+    assert lib.gp_mean_openmp() == 0
+    model = _gp(n=64)
+    x = _queries(9, model.input_dim)
+    ref = _direct(model, x)
+    model.mean_kernel = "native"
+    assert ((model.posterior(x, return_var=False)[0] - ref).abs() <= _rounding_bar(model, x)).all()
+    monkeypatch.delenv("CC")
+    assert load_native_mean().gp_mean_openmp() == 1  # the default compiler's build has it
+
+
 def test_bad_query_shapes_are_refused():
     model = _gp()
     w, _, _ = model._mean_weights()

@@ -180,6 +180,15 @@ int gp_mean_vectorized(void) {
 #endif
 }
 
+/* 1 when built with OpenMP (else every call runs on one thread) */
+int gp_mean_openmp(void) {
+#ifdef _OPENMP
+    return 1;
+#else
+    return 0;
+#endif
+}
+
 /* mu[j, col[q]] for every query row j < bsz (vectorised where the CPU allows and vectorize is 1,
  * else the scalar loop); returns 0, or -1 for arguments out of range */
 int gp_mean(int64_t bsz, int64_t n, int64_t di, int64_t ngroups, int64_t dout, const double *x,

@@ -39,6 +39,7 @@ __all__ = ["NativeMeanCache", "load_native_mean", "native_mean_cache", "native_p
 
 _SOURCE = Path(__file__).with_name("gp_mean_native.c")
 _FLAGS = ("-O3", "-fPIC", "-shared", "-std=c11", "-fopenmp")
+_SERIAL_FLAGS = _FLAGS[:-1]  # a compiler without OpenMP (Apple's clang): one thread per call
 _I64, _PTR = ctypes.c_int64, ctypes.c_void_p
 _LOCK = threading.Lock()
 _LIB: dict[str, ctypes.CDLL] = {}
@@ -58,8 +59,11 @@ def _compiler() -> str:
 def load_native_mean() -> ctypes.CDLL:
     """The compiled mean kernel (compiled once per source, flags and compiler, then cached on disk).
 
+    It is built with OpenMP (``-fopenmp``) where the compiler has it, else without (then one
+    thread per call; ``gp_mean_openmp()`` says which).
+
     Returns:
-        The loaded library, with ``gp_mean`` and ``gp_mean_vectorized``.
+        The loaded library, with ``gp_mean``, ``gp_mean_vectorized`` and ``gp_mean_openmp``.
 
     Raises:
         RuntimeError: the C compiler (``$CC``, default ``cc``) is missing or fails; the message
@@ -82,26 +86,39 @@ def load_native_mean() -> ctypes.CDLL:
         target = _cache_dir() / f"gp_mean_native-{digest}.so"
         if not target.exists():
             target.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-            os.close(fd)
-            cmd = [exe, *_FLAGS, "-o", tmp, str(_SOURCE), "-lm"]
-            try:
-                res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-                if res.returncode != 0:
-                    raise RuntimeError(f"mean_kernel='native': compiling {_SOURCE.name} failed "
-                                       f"({' '.join(cmd)}):\n{res.stderr.strip()}")
-                os.replace(tmp, target)  # atomic: processes that compile at once agree on the file
-            finally:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
+            errors = []
+            for flags in (_FLAGS, _SERIAL_FLAGS):
+                err = _compile(exe, flags, target)
+                if err is None:
+                    break
+                errors.append(err)
+            else:
+                raise RuntimeError(f"mean_kernel='native': compiling {_SOURCE.name} failed:\n" + "\n".join(errors))
         lib = ctypes.CDLL(str(target))
         lib.gp_mean.restype = ctypes.c_int
         lib.gp_mean.argtypes = [_I64, _I64, _I64, _I64, _I64, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR,
                                 ctypes.c_int, ctypes.c_int]
-        lib.gp_mean_vectorized.restype = ctypes.c_int
-        lib.gp_mean_vectorized.argtypes = []
+        for name in ("gp_mean_vectorized", "gp_mean_openmp"):
+            getattr(lib, name).restype = ctypes.c_int
+            getattr(lib, name).argtypes = []
         _LIB[cc] = lib
         return lib
+
+
+def _compile(exe: str, flags: tuple[str, ...], target: Path) -> str | None:
+    """Compiles the kernel into ``target`` (atomically); returns None, or the failed command and its error."""
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+    os.close(fd)
+    cmd = [exe, *flags, "-o", tmp, str(_SOURCE), "-lm"]
+    try:
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        if res.returncode != 0:
+            return f"{' '.join(cmd)}:\n{res.stderr.strip()}"
+        os.replace(tmp, target)  # atomic: processes that compile at once agree on the file
+        return None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def native_mean_available() -> bool:
