@@ -186,7 +186,8 @@ def test_cpu_mvr_and_planner_keys_are_those_without_a_device(tmp_path):
     assert stages.PlannerStageConfig.from_config(cfg, "mvr_fvi", 0).device == "cpu"
     run_pipeline(cfg, tmp_path / "run", log=lambda m: None)
     env_cfg, seed = _plain(cfg.env), int(cfg.seed)
-    legacy_mvr = {"env": env_cfg, "seed": seed, "model": _plain(cfg.model), "collector": _plain(cfg.collector)}
+    model = {k: v for k, v in _plain(cfg.model).items() if k != "mean_kernel"}  # a later setting, left out at tiled
+    legacy_mvr = {"env": env_cfg, "seed": seed, "model": model, "collector": _plain(cfg.collector)}
     legacy_planner = {"mvr": config_hash(legacy_mvr), "planner": planner_key(_plain(cfg.algo.mvr_fvi)), "seed": seed}
     names = {p.name for p in (tmp_path / "art").iterdir() if p.is_dir()}
     assert f"mvr-{config_hash(legacy_mvr)}" in names

@@ -144,7 +144,9 @@ def test_native_mean_kernel_reruns_the_model_side_only(smoke, tmp_path):
     """``model.mean_kernel=native`` (float64 rounding apart, the same f_hat) gets its own keys for every
     stage on the learned model; the simulator side (SAC on P°, its dataset, RFQI, FQI) is reused."""
     run_dir, _ = smoke
-    proc = _run(["experiment=smoke", f"hydra.run.dir={tmp_path / 'run'}", f"artefact_dir={run_dir / 'artefacts'}",
+    arts = tmp_path / "artefacts"  # a copy: the smoke run's own store keeps one artefact per model-side stage
+    shutil.copytree(run_dir / "artefacts", arts)
+    proc = _run(["experiment=smoke", f"hydra.run.dir={tmp_path / 'run'}", f"artefact_dir={arts}",
                  "model.mean_kernel=native"])
     assert proc.returncode == 0, proc.stderr[-3000:]
     ran = {line.split()[2] for line in proc.stdout.splitlines() if line.startswith("[run ]")}
