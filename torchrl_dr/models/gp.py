@@ -91,7 +91,7 @@ class GPDynamicsModel(GPData, GPIncrementalVariance, DeltaTransitionModel, Gauss
         mean_kernel: how the mean-only path (:meth:`posterior` with ``return_var=False``, the
             learned env in ``mean`` mode) evaluates μ_n: ``tiled`` (torch tiles of addmm + exp + mv,
             any device, the default) or ``native`` (the fused float64 C kernel of
-            :mod:`torchrl_dr.models.gp_mean_native`, CPU only, ~2.5x faster on Reacher; it is
+            :mod:`torchrl_dr.models.gp_mean_native`, CPU only, 2.3x faster on Reacher at 1 thread; it is
             compiled on first use and needs a C compiler). Both agree with the direct kernel to
             float64 rounding (~1e-11 of a target std on Reacher), not bit for bit.
 

@@ -6,7 +6,7 @@ outputs sharing length-scales and signal std), query point and training point it
 exponent, the exponential and the contraction with w = (K + λI)⁻¹ y in registers, so no
 [batch, n] kernel tile is written to memory, and it evaluates 2^y with a degree-10 polynomial
 (≤ 5·10⁻¹⁶ relative) instead of libm-grade ``exp``: on the Reacher GP (n = 2000, 7 kernel
-groups, batch 1024) it is ~2.5× faster than the tiled path at one thread
+groups, batch 1024) its mean path is 2.3× faster than the tiled path at one thread and 4× at two
 (``benchmarks/bench_model_env.py``), and it agrees with the direct float64 kernel to ~1e-11 of a
 target std, as the tiled path does.
 
