@@ -189,24 +189,13 @@ int gp_mean_openmp(void) {
 #endif
 }
 
+/* cmin, anorm [ngroups]: min_i C_gi and max_i |A_gi| over every point, padding included (cached by the caller) */
 /* mu[j, col[q]] for every query row j < bsz (vectorised where the CPU allows and vectorize is 1,
  * else the scalar loop); returns 0, or -1 for arguments out of range */
 int gp_mean(int64_t bsz, int64_t n, int64_t di, int64_t ngroups, int64_t dout, const double *x,
             const double *inv_ls, const double *a_t, const double *c, const double *w, const int64_t *gstart,
-            const int64_t *col, double *out, int nthreads, int vectorize) {
+            const int64_t *col, const double *cmin, const double *anorm, double *out, int nthreads, int vectorize) {
     if (bsz < 0 || n <= 0 || n % 8 || di <= 0 || di > MAX_DI || ngroups <= 0 || nthreads < 1) return -1;
-    double cmin[256], anorm[256];
-    if (ngroups > 256) return -1;
-    for (int64_t g = 0; g < ngroups; g++) {
-        cmin[g] = INFINITY; anorm[g] = 0.0;
-        for (int64_t i = 0; i < n; i++) {
-            double s2 = 0.0;
-            for (int64_t d = 0; d < di; d++) s2 += a_t[(g * di + d) * n + i] * a_t[(g * di + d) * n + i];
-            if (c[g * n + i] < cmin[g]) cmin[g] = c[g * n + i];
-            if (s2 > anorm[g]) anorm[g] = s2;
-        }
-        anorm[g] = sqrt(anorm[g]);
-    }
     const gp_mean_args A = {n, di, ngroups, dout, x, inv_ls, a_t, c, w, gstart, col, out, cmin, anorm};
     const int vec = vectorize && gp_mean_vectorized();
     const int64_t blocks = (bsz + ROWS - 1) / ROWS;

@@ -97,7 +97,7 @@ def load_native_mean() -> ctypes.CDLL:
         lib = ctypes.CDLL(str(target))
         lib.gp_mean.restype = ctypes.c_int
         lib.gp_mean.argtypes = [_I64, _I64, _I64, _I64, _I64, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR,
-                                ctypes.c_int, ctypes.c_int]
+                                _PTR, _PTR, ctypes.c_int, ctypes.c_int]
         for name in ("gp_mean_vectorized", "gp_mean_openmp"):
             getattr(lib, name).restype = ctypes.c_int
             getattr(lib, name).argtypes = []
@@ -141,6 +141,8 @@ class NativeMeanCache:
         w: (K_l + λI)⁻¹ y_l, rows in group order, padded with 0 [do, n_pad].
         gstart: the rows of ``w`` of group g are ``gstart[g] .. gstart[g + 1] - 1`` [G + 1] int64.
         col: the output column of each row of ``w`` [do] int64.
+        cmin: min_i C_gi over every point, padding included [G] (the kernel's underflow bound).
+        anorm: max_i ‖A_gi‖ [G].
     """
 
     inv_ls: torch.Tensor
@@ -149,6 +151,8 @@ class NativeMeanCache:
     w: torch.Tensor
     gstart: torch.Tensor
     col: torch.Tensor
+    cmin: torch.Tensor
+    anorm: torch.Tensor
 
 
 def native_mean_cache(x_train: torch.Tensor, lengthscales: torch.Tensor, signal_std: torch.Tensor,
@@ -180,7 +184,8 @@ def native_mean_cache(x_train: torch.Tensor, lengthscales: torch.Tensor, signal_
     w[:, :n] = weights[order]
     gstart = torch.tensor([0, *torch.tensor([len(g) for g in groups]).cumsum(0).tolist()], dtype=torch.int64)
     return NativeMeanCache(inv_ls=(1.0 / ls).contiguous(), a_t=a_t, c=c.contiguous(), w=w,
-                           gstart=gstart, col=torch.tensor(order, dtype=torch.int64))
+                           gstart=gstart, col=torch.tensor(order, dtype=torch.int64),
+                           cmin=c.min(-1).values.contiguous(), anorm=a_t.norm(dim=1).max(-1).values.contiguous())
 
 
 def native_posterior_mean(cache: NativeMeanCache, x: torch.Tensor, num_threads: int | None = None,
@@ -218,8 +223,8 @@ def native_posterior_mean(cache: NativeMeanCache, x: torch.Tensor, num_threads: 
         threads = 1
     rc = lib.gp_mean(bsz, n_pad, di, ngroups, dout, xc.data_ptr(), cache.inv_ls.data_ptr(), cache.a_t.data_ptr(),
                      cache.c.data_ptr(), cache.w.data_ptr(), cache.gstart.data_ptr(), cache.col.data_ptr(),
-                     out.data_ptr(), max(1, int(threads)), int(bool(vectorize)))
+                     cache.cmin.data_ptr(), cache.anorm.data_ptr(), out.data_ptr(), max(1, int(threads)), int(bool(vectorize)))
     if rc != 0:
         raise ValueError(f"gp_mean refused its arguments (n_pad={n_pad}, di={di}, groups={ngroups}, "
-                         f"threads={threads}): expected n_pad % 8 == 0, 0 < di <= 64, 0 < groups <= 256")
+                         f"threads={threads}): expected n_pad % 8 == 0, 0 < di <= 64, groups > 0")
     return out
