@@ -12,9 +12,15 @@ files are each at most ``--max-file-mb``, into one deterministic ``tar.xz`` (the
 ``experiments/archive.py``). A directory holding a larger file is left out whole and listed. Those
 are the stages that the next run recomputes from what is carried, with the same key and seed:
 the MVR model (its 2000-point factors are 245 MB, rebuilt in 18 s) and the datasets (10^6
-transitions, minutes). A SAC stage's checkpoint holds its replay buffer (about 90 MB at 10^6
-Reacher transitions), so a SAC stage is carried only once it has finished. Interrupted outputs
-(``.tmp``) and lock files are never carried.
+transitions, minutes). Interrupted outputs (``.tmp``) and lock files are never carried.
+
+A running SAC stage's checkpoint holds its replay buffer's whole storage (91 MB for Reacher's 10^6
+rows, however few are filled). ``save`` carries it compact instead
+(:func:`torchrl_dr.trainers.sac_replay_log.compact_sac_checkpoint`): the buffer kept as the actions
+taken, 8 bytes per Reacher step, which the resumed run replays on the stage's env to rebuild the
+buffer, checked against the recorded digest (about 1800 steps/s on the learned Reacher env, 9 min
+for 10^6 steps). A compact checkpoint still above ``--max-file-mb`` is left out, and so is one
+whose buffer evicted transitions (``buffer_size`` below the steps taken).
 
 ``restore`` puts the members back into an artefact directory. It refuses a member that would
 leave the directory, leaves alone every artefact or checkpoint directory that is already there
@@ -31,14 +37,17 @@ from __future__ import annotations
 import argparse
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import archive  # noqa: E402  (experiments/archive.py: the deterministic tar.xz)
 
 from torchrl_dr.pipeline.artefacts import verify_artefact  # noqa: E402
+from torchrl_dr.trainers.sac_replay_log import compact_sac_checkpoint  # noqa: E402
 
 DEFAULT_MAX_FILE_MB = 20.0
+SAC_CHECKPOINT = "sac_checkpoint.pt"
 
 
 def _largest_file(path: Path) -> tuple[Path | None, int]:
@@ -59,7 +68,9 @@ def select(artefact_dir: Path, max_file_mb: float) -> tuple[list[Path], list[str
 
     Returns:
         ``(carried, left_out)``: the carried directories, sorted by name, and one line per
-        directory left out.
+        directory left out. A checkpoint directory whose only file above the limit is a SAC
+        checkpoint is among the carried ones: :func:`save` carries that checkpoint compact, or
+        leaves the directory out when even the compact form is above the limit.
 
     Raises:
         ValueError: ``artefact_dir`` is not a directory, or ``max_file_mb`` is not positive.
@@ -87,6 +98,8 @@ def select(artefact_dir: Path, max_file_mb: float) -> tuple[list[Path], list[str
         big, size = _largest_file(d)
         if big is None:
             left_out.append(f"{d.name}: empty {kind} directory")
+        elif size > max_file_mb * 1e6 and kind == "checkpoint" and big == d / SAC_CHECKPOINT:
+            carried.append(d)  # carried compact (save checks the compact size)
         elif size > max_file_mb * 1e6:
             then = "restarts that stage" if kind == "checkpoint" else "recomputes it"
             left_out.append(f"{d.name}: {big.relative_to(d)} is {size / 1e6:.3g} MB > {max_file_mb:g} MB "
@@ -96,17 +109,47 @@ def select(artefact_dir: Path, max_file_mb: float) -> tuple[list[Path], list[str
     return carried, left_out
 
 
-def save(artefact_dir: Path, out: Path, max_file_mb: float = DEFAULT_MAX_FILE_MB) -> tuple[list[str], list[str]]:
+def save(artefact_dir: Path, out: Path,
+         max_file_mb: float = DEFAULT_MAX_FILE_MB) -> tuple[list[str], list[str], list[str]]:
     """Writes the directories :func:`select` carries into the deterministic ``tar.xz`` ``out``.
 
     Returns:
-        ``(carried names, left-out lines)``.
+        ``(carried names, left-out lines, compacted lines)``: a compacted line names a checkpoint
+        directory whose SAC checkpoint was carried compact, with both sizes.
     """
     carried, left_out = select(artefact_dir, max_file_mb)
-    files = {str(f.relative_to(artefact_dir)): f.read_bytes()
-             for d in carried for f in sorted(d.rglob("*")) if f.is_file()}
+    files, names, compacted = {}, [], []
+    for d in carried:
+        dir_files = {str(f.relative_to(artefact_dir)): f.read_bytes() for f in sorted(d.rglob("*")) if f.is_file()}
+        sac = d / SAC_CHECKPOINT
+        if sac.is_file() and sac.stat().st_size > max_file_mb * 1e6:
+            compact = _compact_files(sac, max_file_mb)
+            if isinstance(compact, str):
+                left_out.append(f"{d.name}: {compact} (the next run restarts that stage)")
+                continue
+            for rel, data in compact.items():
+                dir_files[str((sac.parent / rel).relative_to(artefact_dir))] = data
+            compacted.append(f"{d.name}: {SAC_CHECKPOINT} {sac.stat().st_size / 1e6:.3g} MB carried as "
+                             f"{len(compact[SAC_CHECKPOINT]) / 1e6:.3g} MB (the buffer as its actions)")
+        names.append(d.name)
+        files.update(dir_files)
     archive.write(out, files)
-    return [d.name for d in carried], left_out
+    return names, left_out, compacted
+
+
+def _compact_files(sac: Path, max_file_mb: float) -> dict[str, bytes] | str:
+    """The compact form of the SAC checkpoint ``sac`` and its sha256 record (names relative to its
+    directory), or why it cannot be carried."""
+    with tempfile.TemporaryDirectory() as tmp:
+        dst = Path(tmp) / SAC_CHECKPOINT
+        try:
+            made = compact_sac_checkpoint(sac, dst)
+        except ValueError as err:
+            return f"cannot be compacted ({err})"
+        if made["bytes"] > max_file_mb * 1e6:
+            return (f"{SAC_CHECKPOINT} is {made['bytes'] / 1e6:.3g} MB > {max_file_mb:g} MB even compact "
+                    f"({made['transitions']} transitions)")
+        return {f.name: f.read_bytes() for f in sorted(Path(tmp).iterdir()) if f.is_file()}
 
 
 def restore(src: Path, artefact_dir: Path) -> tuple[list[str], list[str]]:
@@ -162,8 +205,10 @@ def main(argv: list[str]) -> None:
     args = parser.parse_args(argv)
     try:
         if args.command == "save":
-            names, left_out = save(args.artefact_dir, args.archive, args.max_file_mb)
+            names, left_out, compacted = save(args.artefact_dir, args.archive, args.max_file_mb)
             print(f"{args.archive}: carries {len(names)} directories: {', '.join(names) or '-'}")
+            for line in compacted:
+                print(f"  compact {line}")
             for line in left_out:
                 print(f"  left out {line}")
         elif args.command == "restore":

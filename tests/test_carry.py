@@ -45,10 +45,10 @@ def test_save_carries_the_small_ones_and_restore_verifies_them(tmp_path):
     src, dst = tmp_path / "src", tmp_path / "dst"
     _store(src)
     out = tmp_path / "carry.tar.xz"
-    names, left_out = carry.save(src, out, max_file_mb=0.001)  # 1000 bytes: the 5000-byte model is left out
+    names, left_out, compacted = carry.save(src, out, max_file_mb=0.001)  # 1000 bytes: the 5000-byte model is left out
     small = next(p.name for p in src.iterdir() if p.name.startswith("behavior_model-"))
     big = next(p.name for p in src.iterdir() if p.name.startswith("mvr-"))
-    assert names == [small, "offline_mvr_fqi-0123456789ab.work"]
+    assert names == [small, "offline_mvr_fqi-0123456789ab.work"] and compacted == []
     assert any(line.startswith(big) and "model.pt is 0.005 MB > 0.001 MB" in line for line in left_out)
     assert any(line.startswith("dataset_model-0123456789ab.tmp") for line in left_out)
     assert not any(".lock" in m for m in archive.read(out))
@@ -122,3 +122,44 @@ def test_bad_input_is_named(tmp_path):
         carry.restore(tmp_path / "none.tar.xz", tmp_path)
     with pytest.raises(SystemExit, match="carry.py restore: carry archive"):
         carry.main(["restore", str(tmp_path / "none.tar.xz"), str(tmp_path / "dst")])
+
+
+def test_a_running_sac_stage_is_carried_compact_and_resumes_to_the_uninterrupted_run(tmp_path):
+    """A SAC checkpoint above the limit goes as its actions; restored elsewhere, the run resumes bit-identically."""
+    import torch
+
+    from torchrl_dr.envs import SimulatorEnv, make_simulator
+    from torchrl_dr.trainers.sac import train_sac
+
+    kw = dict(num_envs=2, init_random_steps=40, frames_per_batch=20, batch_size=32, hidden=(8, 8),
+              checkpoint_every=100)
+
+    def train(steps, ck=None, stop_at=None):
+        torch.manual_seed(0)
+
+        def stop(line):
+            if stop_at is not None and int(line.split()[1].split("/")[0]) >= stop_at:
+                raise KeyboardInterrupt
+
+        return train_sac(SimulatorEnv(make_simulator("pendulum"), seed=0), steps, checkpoint_path=ck,
+                         progress=stop, **kw)[0]
+
+    ref = train(800)
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    work = src / "behavior_model-0123456789ab.work"
+    work.mkdir(parents=True)
+    with pytest.raises(KeyboardInterrupt):
+        train(800, work / "sac_checkpoint.pt", stop_at=400)
+    full = (work / "sac_checkpoint.pt").stat().st_size
+    out = tmp_path / "carry.tar.xz"
+    names, left_out, compacted = carry.save(src, out, max_file_mb=(full - 1) / 1e6)  # just below it
+    assert names == [work.name] and left_out == []
+    assert len(compacted) == 1 and compacted[0].startswith(f"{work.name}: sac_checkpoint.pt {full / 1e6:.3g} MB")
+    # too small a limit even for the compact form: left out, named
+    names, left_out, _ = carry.save(src, tmp_path / "none.tar.xz", max_file_mb=1e-3)
+    assert names == [] and "even compact" in left_out[0]
+
+    assert carry.restore(out, dst)[0] == [work.name]
+    resumed = train(800, dst / work.name / "sac_checkpoint.pt")
+    for key, value in ref.state_dict().items():
+        torch.testing.assert_close(resumed.state_dict()[key], value, rtol=0, atol=0)

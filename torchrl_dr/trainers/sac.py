@@ -42,6 +42,7 @@ from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic, tensordi
 from torchrl_dr.data.keys import TRANSITION_KEYS
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
+from torchrl_dr.trainers.sac_replay_log import replay_into
 
 __all__ = ["train_sac", "build_sac_loss", "sac_loss_for_box", "UPDATE_IMPLS", "SACSettings", "SAC_DEFAULTS"]
 
@@ -215,6 +216,9 @@ def train_sac(
             episodes' current states, torch's global RNG and the env's generator, so a killed and
             resumed run ends bit-identical to an uninterrupted one. The simulator's query counter
             (``env.simulator.num_queries``) is advanced by the queries made before the kill.
+            A compact checkpoint (:func:`torchrl_dr.trainers.sac_replay_log.compact_sac_checkpoint`,
+            the buffer kept as its actions) resumes too: the buffer is rebuilt by replaying the
+            actions on ``env`` and checked against the recorded digest; see that module.
         logger: optional TorchRL ``Logger`` (see :func:`torchrl_dr.loggers.make_logger`); after
             each block of updates it receives ``loss_actor``, ``loss_qvalue``, ``loss_alpha``,
             ``alpha`` and ``recent_return`` (mean of the last 10 finished episodes) at
@@ -235,7 +239,9 @@ def train_sac(
 
     Returns:
         ``(actor, info)``: the trained actor and ``{"updates", "update_s", "env_steps",
-        "final_return"}`` (update_s: seconds spent in gradient updates).
+        "final_return"}`` (update_s: seconds spent in gradient updates), plus
+        ``replay_regenerated`` (``{"transitions", "exact", "max_rel_sum_diff"}``) when the run
+        resumed from a compact checkpoint.
 
     Raises:
         ValueError: on a non-positive step count or batch size, ``update_impl="lean"`` off the
@@ -275,20 +281,28 @@ def train_sac(
     if lean is not None:  # absent for SACLoss, so older checkpoints still resume
         record["update_impl"] = update_impl
     on_cuda = device.type == "cuda"
+    regenerated = None  # how a compact checkpoint's buffer was rebuilt (sac_replay_log.replay_into), if one was
     if device.type != "cpu":  # absent on the CPU, so older checkpoints still resume
         record["device"] = str(device)
     if checkpoint_path is not None and Path(checkpoint_path).is_file():
         ck = load_checkpoint_dict(checkpoint_path, ("settings", "steps", "updates", "update_s", "ep_return", "finished",
-                                                    "next_report", "td", "loss", "optim", "replay_buffer",
-                                                    "torch_rng", "env_rng", "queries"), "SAC checkpoint")
+                                                    "next_report", "td", "loss", "optim", "torch_rng", "env_rng",
+                                                    "queries"), "SAC checkpoint")
+        if "replay_buffer" not in ck and "replay_log" not in ck:
+            raise ValueError(f"SAC checkpoint {checkpoint_path} holds neither 'replay_buffer' nor 'replay_log'; "
+                             f"it holds {sorted(ck)}")
         if ck["settings"] != record:
             raise ValueError(f"SAC checkpoint {checkpoint_path} was written with settings {ck['settings']}, "
                              f"expected {record}; delete it or use the original settings")
+        if "replay_log" in ck:  # a compact checkpoint (carried from another machine): replay its actions
+            buffer_state, regenerated = replay_into(env, td, ck, rb.storage.max_size, cfg.batch_size, checkpoint_path)
+        else:
+            buffer_state, regenerated = ck["replay_buffer"], ck.get("replay_regenerated")
         loss.load_state_dict(ck["loss"])
         optim.load_state_dict(ck["optim"])
         if lean is not None:
             lean.load_full_state(ck["lean"])
-        rb.load_state_dict(ck["replay_buffer"])
+        rb.load_state_dict(buffer_state)
         td = tensordict_from_plain(ck["td"], f"td of SAC checkpoint {checkpoint_path}")
         if env_device.type != "cpu":  # the checkpoint is device-free: the env's tensordict goes back to its device
             td = td.to(env_device)
@@ -314,6 +328,7 @@ def train_sac(
                 "queries": getattr(sim, "num_queries", 0) - queries_at_start,
                 **({"lean": lean.full_state()} if lean is not None else {}),
                 **({"cuda_rng": torch.cuda.get_rng_state(device)} if on_cuda else {}),
+                **({"replay_regenerated": regenerated} if regenerated is not None else {}),
             }, "cpu"), checkpoint_path)
             next_checkpoint += cfg.checkpoint_every
         for _ in range(steps_per_block):
@@ -381,4 +396,6 @@ def train_sac(
     recent = finished[-10:]
     info = {"updates": updates, "update_s": update_s, "env_steps": steps,
             "final_return": (sum(recent) / len(recent)) if recent else None}
+    if regenerated is not None:
+        info["replay_regenerated"] = regenerated
     return actor, info
