@@ -62,10 +62,10 @@ def storage_digest(storage: dict[str, torch.Tensor], n: int) -> dict[str, dict[s
     out = {}
     for name in sorted(storage):
         rows = storage[name][:n].contiguous()
-        as_f64 = rows.to(torch.float64)
+        as_f64 = rows.to(torch.float64).numpy()  # numpy's sum: the same order whatever torch's threads
         out[name] = {"sha256": hashlib.sha256(rows.view(torch.uint8).numpy().tobytes()
                                               if rows.numel() else b"").hexdigest(),
-                     "sum": float(as_f64.sum()), "abs_sum": float(as_f64.abs().sum()),
+                     "sum": float(as_f64.sum()), "abs_sum": float(abs(as_f64).sum()),
                      "shape": list(rows.shape), "dtype": str(rows.dtype)}
     return out
 
