@@ -147,3 +147,15 @@ def test_a_rebuilt_buffer_that_differs_only_by_rounding_is_accepted_and_said_so(
     save_atomic(blob, compact)
     with pytest.raises(ValueError, match=r"largest relative difference of an entry's sum 2\.5e-06"):
         _train(200, checkpoint_path=compact, checkpoint_every=50)
+
+
+def test_compacting_refuses_what_is_not_a_single_run_sac_checkpoint(tmp_path):
+    from torchrl_dr.checkpointing import save_atomic
+    from torchrl_dr.trainers.sac_replay_log import compact_sac_checkpoint
+
+    other = tmp_path / "other.pt"
+    save_atomic({"settings": {}, "steps": 3, "td": {}, "env_rng": None}, other)
+    with pytest.raises(ValueError, match=r"other.pt lacks the entries \['replay_buffer'\]"):
+        compact_sac_checkpoint(other, tmp_path / "out.pt")
+    with pytest.raises(ValueError, match="does not exist"):
+        compact_sac_checkpoint(tmp_path / "missing.pt", tmp_path / "out.pt")

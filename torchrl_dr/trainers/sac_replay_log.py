@@ -95,7 +95,9 @@ def compact_sac_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> di
         save_atomic(ck, dst)
         return {"steps": int(ck["steps"]), "transitions": int(ck["replay_log"]["transitions"]),
                 "bytes": dst.stat().st_size}
-    load_checkpoint_dict(src, _FULL_KEYS, "SAC checkpoint")  # the same file, for the error naming what is missing
+    missing = [k for k in _FULL_KEYS if k not in ck]
+    if missing:
+        raise ValueError(f"SAC checkpoint {src} lacks the entries {missing}; it holds {sorted(ck)}")
     state, settings, steps = ck["replay_buffer"], ck["settings"], int(ck["steps"])
     try:
         storage, n = state["_storage"]["_storage"], int(state["_storage"]["_len"])
