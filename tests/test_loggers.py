@@ -87,3 +87,19 @@ def test_library_info_lines_go_to_stderr(capfd):
     finally:
         for h, s in zip(handlers, streams):
             h.setStream(s)
+
+
+def test_trim_csv_scalars_drops_the_rows_past_a_step_and_names_a_foreign_row(tmp_path):
+    from torchrl_dr.loggers import trim_csv_scalars
+
+    scalars = tmp_path / "train" / "scalars"
+    scalars.mkdir(parents=True)
+    (scalars / "a.csv").write_text("50,1.0\n100,2.0\n150,3.0\n")
+    (scalars / "b.csv").write_text("100,5.0\n")
+    assert trim_csv_scalars(tmp_path, 100) == 1
+    assert (scalars / "a.csv").read_text() == "50,1.0\n100,2.0\n"
+    assert (scalars / "b.csv").read_text() == "100,5.0\n"
+    assert trim_csv_scalars(tmp_path, -1) == 3  # no checkpoint: the run starts over, so do its logs
+    (scalars / "c.csv").write_text("step,value\n")
+    with pytest.raises(ValueError, match=r"c.csv:1: step 'step' is not an integer"):
+        trim_csv_scalars(tmp_path, 10)

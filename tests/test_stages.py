@@ -153,3 +153,48 @@ def test_mvr_stage_resumed_from_its_checkpoint_counts_every_query(cfg, tmp_path,
     a = torch.load(full / "model.pt", weights_only=True)
     b = torch.load(out / "model.pt", weights_only=True)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a if isinstance(a[k], torch.Tensor))
+
+
+def test_a_killed_and_resumed_sac_stage_logs_the_rows_of_an_uninterrupted_one(tmp_path):
+    """The CSV rows a killed attempt wrote survive (beside the checkpoint); those past the checkpoint
+    are dropped on resume, so the artefact's logs equal an uninterrupted run's, row for row."""
+    from torchrl_dr.envs import make_simulator
+    from torchrl_dr.loggers import make_logger
+    from torchrl_dr.pipeline.artefacts import ArtefactStore
+    from torchrl_dr.pipeline.config.behavior import SACConfig
+
+    class Killed(RuntimeError):
+        pass
+
+    sac = SACConfig(init_random_steps=40, frames_per_batch=20, batch_size=32, hidden=[16, 16], checkpoint_every=100,
+                    num_envs=2)
+    config = stages.SACStageConfig(sac=sac, steps=400, seed=0, progress=True)
+
+    def factory():
+        sim = make_simulator("pendulum")
+        return SimulatorEnv(sim, seed=0), sim
+
+    def logger_factory(out):
+        return make_logger({"backend": "csv"}, "behavior_model", out / "logs", tmp_path)
+
+    def kill_at(step):
+        def log(line):
+            if line.startswith("SAC ") and int(line.split()[1].split("/")[0]) >= step:
+                raise Killed(line)
+        return log
+
+    def scalars(art):
+        return {p.name: p.read_text() for p in sorted((art.path / "logs").glob("**/scalars/*.csv"))}
+
+    ref = ArtefactStore(tmp_path / "ref", log=lambda _: None).run(
+        "behavior_model", {"k": 1}, stages.sac_stage(factory, config, lambda _: None, logger_factory))
+    store = ArtefactStore(tmp_path / "resumed", log=lambda _: None)
+    with pytest.raises(Killed):  # killed at step 160 of 400, after the checkpoint at 100
+        store.run("behavior_model", {"k": 1}, stages.sac_stage(factory, config, kill_at(160), logger_factory))
+    work = next((tmp_path / "resumed").glob("behavior_model-*.work"))
+    rows = (work / "logs" / "train" / "scalars" / "loss_qvalue.csv").read_text().splitlines()
+    assert max(int(r.split(",")[0]) for r in rows) > 100  # rows past the checkpoint were written
+    art = store.run("behavior_model", {"k": 1}, stages.sac_stage(factory, config, lambda _: None, logger_factory))
+    got, want = scalars(art), scalars(ref)
+    assert set(got) == set(want) >= {"loss_qvalue.csv", "recent_return.csv"}
+    assert got == want

@@ -11,6 +11,7 @@ writes its own to stdout) off the stdout of tools whose stdout is one JSON objec
 from __future__ import annotations
 
 import logging
+import os
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -18,7 +19,7 @@ from typing import Any
 
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger, WandbLogger
 
-__all__ = ["LOGGER_BACKENDS", "make_logger", "library_logs_to_stderr"]
+__all__ = ["LOGGER_BACKENDS", "make_logger", "library_logs_to_stderr", "trim_csv_scalars"]
 
 #: the ``logger.backend`` values.
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb", "none")
@@ -80,3 +81,43 @@ def library_logs_to_stderr() -> None:
     for handler in logging.getLogger("torchrl").handlers:
         if isinstance(handler, logging.StreamHandler) and handler.stream in (sys.stdout, sys.__stdout__):
             handler.setStream(sys.stderr)
+
+
+def trim_csv_scalars(log_dir: str | Path, max_step: int) -> int:
+    """Drops the rows past ``max_step`` from every CSV scalar file under ``log_dir``.
+
+    A run resumed from its checkpoint at step ``max_step`` logs the steps after it again. The rows
+    a killed attempt wrote after that checkpoint would otherwise stand twice in TorchRL's
+    ``CSVLogger`` files, which it appends to. So trim them before resuming, and the files then
+    end as an uninterrupted run's do.
+
+    Args:
+        log_dir: a ``csv`` logger's directory (``<log_dir>/<exp>/scalars/<name>.csv``, rows
+            ``step,value``).
+        max_step: the checkpoint's step; rows with a larger step are dropped.
+
+    Returns:
+        The rows dropped.
+
+    Raises:
+        ValueError: a row whose step is not an integer, naming the file and the line.
+    """
+    dropped = 0
+    for path in sorted(Path(log_dir).glob("**/scalars/*.csv")):
+        lines = path.read_text().splitlines(keepends=True)
+        kept = []
+        for number, line in enumerate(lines, 1):
+            head = line.split(",", 1)[0]
+            try:
+                step = int(head)
+            except ValueError:
+                raise ValueError(f"{path}:{number}: step {head!r} is not an integer; expected 'step,value' rows "
+                                 "of TorchRL's CSVLogger") from None
+            if step <= max_step:
+                kept.append(line)
+        if len(kept) != len(lines):
+            dropped += len(lines) - len(kept)
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text("".join(kept))
+            os.replace(tmp, path)
+    return dropped

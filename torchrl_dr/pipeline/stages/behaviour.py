@@ -15,6 +15,7 @@ observations / actions cross at the boundary. The replay buffer stays on the CPU
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +26,8 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
-from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic, tensors_to
+from torchrl_dr.checkpointing import check_state_dict, load_checkpoint_dict, load_tensors, save_atomic, tensors_to
+from torchrl_dr.loggers import trim_csv_scalars
 from torchrl_dr.pipeline.config import MPCConfig, SACConfig
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.modules import MPCPolicy, make_sac_actor
@@ -84,15 +86,26 @@ def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], config: SACS
     def run(out: Path, work: Path) -> dict[str, Any]:
         torch.manual_seed(config.seed)
         env, true_sim = env_factory()
-        logger = logger_factory(out) if logger_factory is not None else None
+        checkpoint = work / "sac_checkpoint.pt"
+        # The CSV logs are written beside the checkpoint, where a killed attempt's rows survive (each
+        # attempt gets a fresh ``out``). A resumed attempt drops the rows past its checkpoint, which it
+        # logs again, and the logs move into the artefact at the end: an uninterrupted run's rows.
+        logs = work / "logs"
+        if logs.is_dir():
+            resumed_at = load_checkpoint_dict(checkpoint, ("steps",), "SAC checkpoint")["steps"] \
+                if checkpoint.is_file() else -1
+            trim_csv_scalars(logs, int(resumed_at))
+        logger = logger_factory(work) if logger_factory is not None else None
         before = true_sim.num_queries
         actor, info = train_sac(
             env, config.steps, num_envs=sac.num_envs, init_random_steps=sac.init_random_steps,
             frames_per_batch=sac.frames_per_batch, utd_ratio=sac.utd_ratio, batch_size=sac.batch_size,
             buffer_size=sac.buffer_size, lr=sac.lr, hidden=list(sac.hidden), gamma=sac.gamma, tau=sac.tau,
-            progress=log if config.progress else None, checkpoint_path=work / "sac_checkpoint.pt",
+            progress=log if config.progress else None, checkpoint_path=checkpoint,
             checkpoint_every=sac.checkpoint_every, logger=logger, update_impl=sac.update_impl, device=config.device,
         )
+        if logs.is_dir():
+            shutil.copytree(logs, out / "logs", dirs_exist_ok=True)
         # device-free: the CPU's state dict as it is, a device's copied to the CPU (loads on any machine)
         save_atomic({"state_dict": tensors_to(actor.state_dict(), "cpu"), "hidden": [int(h) for h in sac.hidden]},
                     out / "actor.pt")
