@@ -101,5 +101,5 @@ def test_trim_csv_scalars_drops_the_rows_past_a_step_and_names_a_foreign_row(tmp
     assert (scalars / "b.csv").read_text() == "100,5.0\n"
     assert trim_csv_scalars(tmp_path, -1) == 3  # no checkpoint: the run starts over, so do its logs
     (scalars / "c.csv").write_text("step,value\n")
-    with pytest.raises(ValueError, match=r"c.csv:1: step 'step' is not an integer"):
+    with pytest.raises(ValueError, match=r"c.csv:1: step 'step' is not a number"):
         trim_csv_scalars(tmp_path, 10)

@@ -19,7 +19,7 @@ from typing import Any
 
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger, WandbLogger
 
-__all__ = ["LOGGER_BACKENDS", "make_logger", "library_logs_to_stderr", "trim_csv_scalars"]
+__all__ = ["LOGGER_BACKENDS", "make_logger", "library_logs_to_stderr", "trim_csv_scalars", "rewind_logger"]
 
 #: the ``logger.backend`` values.
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb", "none")
@@ -100,18 +100,21 @@ def trim_csv_scalars(log_dir: str | Path, max_step: int) -> int:
         The rows dropped.
 
     Raises:
-        ValueError: a row whose step is not an integer, naming the file and the line.
+        ValueError: a row whose step is not a number, naming the file and the line.
     """
     dropped = 0
     for path in sorted(Path(log_dir).glob("**/scalars/*.csv")):
         lines = path.read_text().splitlines(keepends=True)
         kept = []
         for number, line in enumerate(lines, 1):
+            if not line.strip():  # a blank line holds no row
+                kept.append(line)
+                continue
             head = line.split(",", 1)[0]
             try:
-                step = int(head)
+                step = float(head)
             except ValueError:
-                raise ValueError(f"{path}:{number}: step {head!r} is not an integer; expected 'step,value' rows "
+                raise ValueError(f"{path}:{number}: step {head!r} is not a number; expected 'step,value' rows "
                                  "of TorchRL's CSVLogger") from None
             if step <= max_step:
                 kept.append(line)
@@ -120,4 +123,27 @@ def trim_csv_scalars(log_dir: str | Path, max_step: int) -> int:
             tmp = path.with_name(path.name + ".tmp")
             tmp.write_text("".join(kept))
             os.replace(tmp, path)
+    return dropped
+
+
+def rewind_logger(logger: Logger | None, step: int) -> int:
+    """Rewinds a trainer's logger to the checkpoint it resumes from, at ``step``.
+
+    A ``CSVLogger``'s files lose their rows past ``step`` (:func:`trim_csv_scalars`), and the
+    logger reopens them for appending. Other backends cannot rewrite what they logged: they keep
+    the rows logged after the checkpoint, and the resumed run logs those steps again.
+
+    Args:
+        logger: the trainer's logger (None: nothing to do).
+        step: the step (environment steps, or updates) of the checkpoint.
+
+    Returns:
+        The CSV rows dropped.
+    """
+    if not isinstance(logger, CSVLogger):
+        return 0
+    dropped = trim_csv_scalars(logger.experiment.log_dir, step)
+    for fd in logger.experiment.files.values():  # reopened in append mode at the next row
+        fd.close()
+    logger.experiment.files.clear()
     return dropped

@@ -13,7 +13,6 @@ checkpoint continues with exactly the numbers of an uninterrupted run.
 
 from __future__ import annotations
 
-import csv
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -29,6 +28,7 @@ from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
 from torchrl_dr.checkpointing import check_int_args, load_checkpoint_dict, save_atomic, tensors_to
+from torchrl_dr.loggers import rewind_logger
 
 __all__ = ["OfflineTrainer", "memmap_replay_buffer", "make_adam", "TARGET_UPDATES"]
 
@@ -315,19 +315,4 @@ class OfflineTrainer:
         """
         state = load_checkpoint_dict(path, _STATE_KEYS, "trainer checkpoint")
         self.load_state_dict(state)
-        self._truncate_logs(self.updates)
-
-    def _truncate_logs(self, last_update: int) -> None:
-        # only CSV files can be rewritten; other backends keep the rows logged after the checkpoint
-        if not isinstance(self.logger, CSVLogger):
-            return
-        scalars = Path(self.logger.experiment.log_dir) / "scalars"
-        for file in scalars.glob("*.csv"):
-            with open(file, newline="") as fh:
-                rows = [row for row in csv.reader(fh) if row and int(float(row[0])) <= last_update]
-            with open(file, "w", newline="") as fh:
-                csv.writer(fh).writerows(rows)
-        # Re-open the logger's files in append mode after rewriting them.
-        for fd in self.logger.experiment.files.values():
-            fd.close()
-        self.logger.experiment.files.clear()
+        rewind_logger(self.logger, self.updates)

@@ -40,6 +40,7 @@ from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic, tensordict_from_plain, tensordict_to_plain, tensors_to
 from torchrl_dr.data.keys import TRANSITION_KEYS
+from torchrl_dr.loggers import rewind_logger
 from torchrl_dr.modules.sac import make_sac_actor, make_sac_qvalue
 from torchrl_dr.trainers.offline import make_adam
 from torchrl_dr.trainers.sac_replay_log import replay_into
@@ -222,7 +223,8 @@ def train_sac(
         logger: optional TorchRL ``Logger`` (see :func:`torchrl_dr.loggers.make_logger`); after
             each block of updates it receives ``loss_actor``, ``loss_qvalue``, ``loss_alpha``,
             ``alpha`` and ``recent_return`` (mean of the last 10 finished episodes) at
-            step = environment steps.
+            step = environment steps. On resume it is rewound to the checkpoint
+            (:func:`torchrl_dr.loggers.rewind_logger`: a ``CSVLogger``'s rows past it are dropped).
         update_impl: ``"sacloss"`` (TorchRL's ``SACLoss`` + ``SoftUpdate``) or ``"lean"``
             (:class:`torchrl_dr.trainers.sac_stacked_update.StackedSAC` with one run: the same maths
             and the same draws of the global RNG as plain tensor code, ~1.8x the updates/s at
@@ -316,6 +318,7 @@ def train_sac(
         if sim is not None:
             sim.num_queries += int(ck["queries"])
         queries_at_start = getattr(sim, "num_queries", 0) - int(ck["queries"])
+        rewind_logger(logger, steps)  # a killed attempt's rows past the checkpoint are logged again
     next_checkpoint = (steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     while steps < total_steps:
         if checkpoint_path is not None and steps >= next_checkpoint:

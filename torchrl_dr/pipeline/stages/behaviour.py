@@ -26,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
-from torchrl_dr.checkpointing import check_state_dict, load_checkpoint_dict, load_tensors, save_atomic, tensors_to
+from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic, tensors_to
 from torchrl_dr.loggers import trim_csv_scalars
 from torchrl_dr.pipeline.config import MPCConfig, SACConfig
 from torchrl_dr.envs.simulator import Simulator
@@ -88,13 +88,11 @@ def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], config: SACS
         env, true_sim = env_factory()
         checkpoint = work / "sac_checkpoint.pt"
         # The CSV logs are written beside the checkpoint, where a killed attempt's rows survive (each
-        # attempt gets a fresh ``out``). A resumed attempt drops the rows past its checkpoint, which it
-        # logs again, and the logs move into the artefact at the end: an uninterrupted run's rows.
+        # attempt gets a fresh ``out``). train_sac rewinds them to the checkpoint it resumes from (or
+        # empties them when there is none), and they move into the artefact at the end.
         logs = work / "logs"
-        if logs.is_dir():
-            resumed_at = load_checkpoint_dict(checkpoint, ("steps",), "SAC checkpoint")["steps"] \
-                if checkpoint.is_file() else -1
-            trim_csv_scalars(logs, int(resumed_at))
+        if logs.is_dir() and not checkpoint.is_file():
+            trim_csv_scalars(logs, -1)  # killed before its first checkpoint: the run starts over
         logger = logger_factory(work) if logger_factory is not None else None
         before = true_sim.num_queries
         actor, info = train_sac(
