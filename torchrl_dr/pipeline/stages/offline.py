@@ -31,6 +31,7 @@ stays memory-mapped on the CPU and each minibatch is copied to the device.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -43,6 +44,7 @@ from torch import nn
 from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic, tensors_to
+from torchrl_dr.loggers import rewind_logger, trim_csv_scalars
 from torchrl_dr import registry
 from torchrl_dr.pipeline.config import METHOD_LABELS, PLANNER_LABELS, AlgoConfig, EnvConfig, MethodConfig, register_check
 from torchrl_dr.data import load_dataset
@@ -274,7 +276,12 @@ def offline_stage(dataset_path: Path, config: OfflineStageConfig,
 
     def train(record: Mapping[str, Any], rb: Any, work: Path, logger: Logger | None, log_dir: Path | None):
         from torchrl_dr.trainers import OfflineTrainer
+        from torchrl_dr.trainers.offline import CHECKPOINT_NAME
 
+        if not (work / CHECKPOINT_NAME).is_file():  # killed before a first checkpoint: its rows start over too
+            rewind_logger(logger, -1)
+            if log_dir is not None and log_dir.is_dir():
+                trim_csv_scalars(log_dir, -1)
         torch.manual_seed(seed)
         loss = build_loss(record, algo_rec, env_rec, seed)
         if method.model_horizon != 1:  # the H-step backup rolls f_hat's mean (the data's own model)
@@ -297,9 +304,18 @@ def offline_stage(dataset_path: Path, config: OfflineStageConfig,
             {"method": dict(record), "algo": algo_rec, "env": env_rec, "seed": seed}, default=str))
 
     def run(out: Path, work: Path) -> dict[str, Any]:
+        # The CSV logs are written beside the checkpoints, where a killed attempt's rows survive (each
+        # attempt gets a fresh ``out``); the trainer rewinds them to the checkpoint it resumes from,
+        # and they move into the artefact at the end.
+        meta = _run(out, work)
+        if (work / "logs").is_dir():
+            shutil.copytree(work / "logs", out / "logs", dirs_exist_ok=True)
+        return meta
+
+    def _run(out: Path, work: Path) -> dict[str, Any]:
         rb = load_dataset(dataset_path)
-        logger = logger_factory(out) if logger_factory is not None else None
-        log_dir = out / "logs" if logger_factory is None else None
+        logger = logger_factory(work) if logger_factory is not None else None
+        log_dir = work / "logs" if logger_factory is None else None
         if rule == "fixed":
             loss, updates, update_s, final = train(method_rec, rb, work, logger, log_dir)
             write(out, loss, method_rec)
@@ -319,7 +335,7 @@ def offline_stage(dataset_path: Path, config: OfflineStageConfig,
         cost = {"update_s": 0.0, "updates": 0}  # summed over the nominal fit and every candidate
 
         def candidate(tag: str, record: Mapping[str, Any]) -> tuple[nn.Module, float, dict]:
-            loss, updates, update_s, final = train(record, rb, work / tag, None, out / "logs" / f"price_{tag}")
+            loss, updates, update_s, final = train(record, rb, work / tag, None, work / "logs" / f"price_{tag}")
             cost["update_s"] += update_s
             cost["updates"] += updates
             env, _ = model_env_factory()  # the same seed for every candidate: the same s_0
@@ -340,10 +356,8 @@ def offline_stage(dataset_path: Path, config: OfflineStageConfig,
         if logger is not None:  # the chosen candidate's final metrics, in the run's own logger
             for k, v in final.items():
                 logger.log_scalar(k, v, step=int(method.steps))
-        elif (out / "logs" / f"price_rho{chosen!r}").exists():
-            import shutil
-
-            shutil.copytree(out / "logs" / f"price_rho{chosen!r}", out / "logs", dirs_exist_ok=True)
+        elif (work / "logs" / f"price_rho{chosen!r}").exists():
+            shutil.copytree(work / "logs" / f"price_rho{chosen!r}", work / "logs", dirs_exist_ok=True)
         write(out, loss, record)
         info = {"radius_rule": "price", "rho": chosen, "nominal_model_return": r0, "threshold": threshold,
                 "model_returns": {repr(k): v for k, v in returns.items()}, "price_fraction": float(method.price_fraction),
