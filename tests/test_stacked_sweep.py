@@ -254,6 +254,10 @@ def test_killed_stacked_sac_resumes_from_its_checkpoint(sweeps, tmp_path: Path) 
             wa = load_tensors(mine / "actor.pt", "resumed")["state_dict"]
             wb = load_tensors(ref / "actor.pt", "uninterrupted")["state_dict"]
             assert all(torch.equal(v, wb[k]) for k, v in wa.items()), stage
+            # every run's logs hold the uninterrupted rows, the killed attempt's before the checkpoint included
+            logs = [{f.name: f.read_text() for f in sorted((p / "logs" / "train" / "scalars").glob("*.csv"))}
+                    for p in (mine, ref)]
+            assert logs[0] == logs[1] and logs[0], (s, stage)
 
 
 @pytest.mark.timeout(600)

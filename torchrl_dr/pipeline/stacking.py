@@ -62,6 +62,7 @@ from typing import Any, ClassVar
 import torch
 
 from torchrl_dr.checkpointing import save_atomic
+from torchrl_dr.loggers import trim_csv_scalars
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore, config_hash, verify_artefact
 from torchrl_dr.pipeline.keys import stacked_key
 from torchrl_dr.pipeline.stages.common import as_record
@@ -318,9 +319,13 @@ def _sac_signature(req: SACRequest) -> str:
     return json.dumps([req.stage, rest, req.config.steps], sort_keys=True, default=str)
 
 
-def _train_sac(reqs: Sequence[SACRequest], checkpoint: Path, scratch: Path,
+def _train_sac(reqs: Sequence[SACRequest], checkpoint: Path, log_root: Path,
                log: Callable[[str], None]) -> list[dict[str, Any]]:
-    """Trains the SAC runs of ``reqs`` stacked; returns per run its actor, info, queries and log dir."""
+    """Trains the SAC runs of ``reqs`` stacked; returns per run its actor, info, queries and log dir.
+
+    The runs' CSV logs go to ``log_root/run<i>/logs``, beside the checkpoint: a killed group's rows
+    survive there, and the resumed training rewinds them to its checkpoint (or empties them when
+    there is none), as a per-run stage's."""
     from torchrl_dr.pipeline.stages.common import projected_fraction
     from torchrl_dr.trainers.sac import SACSettings
     from torchrl_dr.trainers.sac_stacked import train_sac_stacked
@@ -333,7 +338,9 @@ def _train_sac(reqs: Sequence[SACRequest], checkpoint: Path, scratch: Path,
         envs.append(env)
         sims.append(sim)
         before.append(sim.num_queries)
-        run_dir = scratch / f"run{i}"
+        run_dir = log_root / f"run{i}"
+        if (run_dir / "logs").is_dir() and not checkpoint.is_file():  # killed before a first checkpoint
+            trim_csv_scalars(run_dir / "logs", -1)
         loggers.append(r.logger_factory(run_dir) if r.logger_factory is not None else None)
         log_dirs.append(run_dir / "logs")
     t0 = time.perf_counter()
@@ -362,8 +369,8 @@ def run_stacked_sac(requests: Sequence[Sequence[SACRequest]], log: Callable[[str
     :func:`stacked_key` with the files of the per-run stage (``actor.pt``,
     ``logs/train/scalars/*.csv``) and the per-run stage's meta plus ``stacked: {"runs", "update_s"}``.
     The stacked training checkpoints every ``checkpoint_every`` steps into the work directory of
-    its first pending run's artefact: a killed group resumes it (the scalar logs then hold the
-    rows written after the resume, as a resumed per-run stage's do).
+    its first pending run's artefact: a killed group resumes it, and the scalar logs, kept there too,
+    hold every row of an uninterrupted training, as a resumed per-run stage's do.
 
     Args:
         requests: per run, its SAC stages (:class:`SACRequest`, ``store`` set).
@@ -374,7 +381,11 @@ def run_stacked_sac(requests: Sequence[Sequence[SACRequest]], log: Callable[[str
         runs the other stages per run, as usual.
     """
     def train(reqs: list[SACRequest], work: Path, tag: str, scratch: Path) -> list[dict[str, Any]]:
-        return _train_sac(reqs, work / f"sac_stacked_{tag}.pt", scratch, log)
+        results = _train_sac(reqs, work / f"sac_stacked_{tag}.pt", work / f"sac_stacked_{tag}_logs", log)
+        for i, res in enumerate(results):  # the first run's work dir goes when its stage is stored
+            if Path(res["logs"]).exists():
+                res["logs"] = shutil.copytree(res["logs"], scratch / f"run{i}" / "logs")
+        return results
 
     def write(res: dict[str, Any], out: Path, r: SACRequest) -> dict[str, Any]:
         if Path(res["logs"]).exists():

@@ -38,6 +38,7 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import load_checkpoint_dict, save_atomic, tensordict_from_plain, tensordict_to_plain
+from torchrl_dr.loggers import rewind_logger
 from torchrl_dr.trainers.sac import SAC_DEFAULTS, SACSettings, _env_dims, build_sac_loss
 from torchrl_dr.trainers.sac_stacked_update import StackedSAC
 
@@ -164,6 +165,8 @@ def train_sac_stacked(
             if sim is not None:
                 sim.num_queries += int(ck["queries"][s])
             queries_at_start[s] = getattr(sim, "num_queries", 0) - int(ck["queries"][s])
+        for logger in loggers or []:  # a killed attempt's rows past the checkpoint are logged again
+            rewind_logger(logger, steps)
     next_checkpoint = (steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     run_index = torch.arange(S)[:, None]
     while steps < total_steps:
