@@ -190,7 +190,8 @@ def test_pipeline_storage_faults_end_the_run_and_the_next_run_resumes_identicall
     assert "checkpoint" in str(err.value) and "offline_mvr_rfqi-" in str(err.value)
     work = next((run_dir / "artefacts").glob("offline_mvr_rfqi-*.work"))
     # the first checkpoint and its record, nothing partial; beside them the failed attempt's cost record
-    kept = sorted(p.name for p in work.iterdir() if not p.name.startswith(ATTEMPT_PREFIX))
+    # and the fit's CSV logs (kept beside the checkpoints, rewound to them on resume)
+    kept = sorted(p.name for p in work.iterdir() if not p.name.startswith(ATTEMPT_PREFIX) and p.name != "logs")
     assert len(kept) == 2 and kept[1] == kept[0] + ".sha256", kept
     assert len(list(work.glob(f"{ATTEMPT_PREFIX}*.json"))) == 1
     assert load_tensors(work / kept[0]) is not None
