@@ -103,3 +103,23 @@ def test_trim_csv_scalars_drops_the_rows_past_a_step_and_names_a_foreign_row(tmp
     (scalars / "c.csv").write_text("step,value\n")
     with pytest.raises(ValueError, match=r"c.csv:1: step 'step' is not a number"):
         trim_csv_scalars(tmp_path, 10)
+
+
+def test_restart_logs_without_checkpoint_empties_only_a_run_that_starts_over(tmp_path):
+    from torchrl.record.loggers import CSVLogger
+
+    from torchrl_dr.loggers import restart_logs_without_checkpoint
+
+    logs, checkpoint = tmp_path / "logs", tmp_path / "checkpoint.pt"
+    logger = CSVLogger(exp_name="train", log_dir=str(logs))
+    logger.log_scalar("loss", 1.0, step=10)
+    logger.log_scalar("loss", 2.0, step=20)
+    rows = logs / "train" / "scalars" / "loss.csv"
+    checkpoint.write_bytes(b"x")
+    assert restart_logs_without_checkpoint(logs, checkpoint, logger) == 0  # resumed: the trainer rewinds
+    assert len(rows.read_text().splitlines()) == 2
+    checkpoint.unlink()
+    assert restart_logs_without_checkpoint(logs, checkpoint, logger) == 2
+    logger.log_scalar("loss", 3.0, step=10)  # the open logger appends to the emptied file
+    assert rows.read_text().splitlines() == ["10,3.0"]
+    assert restart_logs_without_checkpoint(tmp_path / "none", checkpoint) == 0  # no logs yet

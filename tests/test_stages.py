@@ -155,9 +155,11 @@ def test_mvr_stage_resumed_from_its_checkpoint_counts_every_query(cfg, tmp_path,
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a if isinstance(a[k], torch.Tensor))
 
 
-def test_a_killed_and_resumed_sac_stage_logs_the_rows_of_an_uninterrupted_one(tmp_path):
+@pytest.mark.parametrize("kill_step", [160, 60])
+def test_a_killed_and_resumed_sac_stage_logs_the_rows_of_an_uninterrupted_one(tmp_path, kill_step):
     """The CSV rows a killed attempt wrote survive (beside the checkpoint); those past the checkpoint
-    are dropped on resume, so the artefact's logs equal an uninterrupted run's, row for row."""
+    are dropped on resume, so the artefact's logs equal an uninterrupted run's, row for row. Killed
+    before its first checkpoint (step 60 < 100), the stage starts over, and so do its rows."""
     from torchrl_dr.envs import make_simulator
     from torchrl_dr.loggers import make_logger
     from torchrl_dr.pipeline.artefacts import ArtefactStore
@@ -189,11 +191,12 @@ def test_a_killed_and_resumed_sac_stage_logs_the_rows_of_an_uninterrupted_one(tm
     ref = ArtefactStore(tmp_path / "ref", log=lambda _: None).run(
         "behavior_model", {"k": 1}, stages.sac_stage(factory, config, lambda _: None, logger_factory))
     store = ArtefactStore(tmp_path / "resumed", log=lambda _: None)
-    with pytest.raises(Killed):  # killed at step 160 of 400, after the checkpoint at 100
-        store.run("behavior_model", {"k": 1}, stages.sac_stage(factory, config, kill_at(160), logger_factory))
+    with pytest.raises(Killed):  # killed at step kill_step of 400; the first checkpoint is at 100
+        store.run("behavior_model", {"k": 1}, stages.sac_stage(factory, config, kill_at(kill_step), logger_factory))
     work = next((tmp_path / "resumed").glob("behavior_model-*.work"))
+    assert (work / "sac_checkpoint.pt").is_file() == (kill_step > 100)
     rows = (work / "logs" / "train" / "scalars" / "loss_qvalue.csv").read_text().splitlines()
-    assert max(int(r.split(",")[0]) for r in rows) > 100  # rows past the checkpoint were written
+    assert rows and max(int(r.split(",")[0]) for r in rows) >= kill_step  # the killed attempt's rows
     art = store.run("behavior_model", {"k": 1}, stages.sac_stage(factory, config, lambda _: None, logger_factory))
     got, want = scalars(art), scalars(ref)
     assert set(got) == set(want) >= {"loss_qvalue.csv", "recent_return.csv"}

@@ -19,7 +19,8 @@ from typing import Any
 
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger, WandbLogger
 
-__all__ = ["LOGGER_BACKENDS", "make_logger", "library_logs_to_stderr", "trim_csv_scalars", "rewind_logger"]
+__all__ = ["LOGGER_BACKENDS", "make_logger", "library_logs_to_stderr", "trim_csv_scalars", "rewind_logger",
+           "restart_logs_without_checkpoint"]
 
 #: the ``logger.backend`` values.
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb", "none")
@@ -146,4 +147,28 @@ def rewind_logger(logger: Logger | None, step: int) -> int:
     for fd in logger.experiment.files.values():  # reopened in append mode at the next row
         fd.close()
     logger.experiment.files.clear()
+    return dropped
+
+
+def restart_logs_without_checkpoint(log_dir: str | Path | None, checkpoint: str | Path,
+                                    logger: Logger | None = None) -> int:
+    """Empties a stage's CSV logs when it has no checkpoint to resume from.
+
+    A stage killed before its first checkpoint starts over from step 0, so the rows its killed
+    attempt wrote must go too; a stage with a checkpoint keeps them, and its trainer rewinds them
+    to that checkpoint (:func:`rewind_logger`).
+
+    Args:
+        log_dir: the CSV logs' directory (None, or one not there yet: nothing to empty).
+        checkpoint: the stage's checkpoint file.
+        logger: a logger already open on those files, rewound too (None: none open).
+
+    Returns:
+        The CSV rows dropped (0 when ``checkpoint`` exists).
+    """
+    if Path(checkpoint).is_file():
+        return 0
+    dropped = rewind_logger(logger, -1)
+    if log_dir is not None and Path(log_dir).is_dir():
+        dropped += trim_csv_scalars(log_dir, -1)
     return dropped

@@ -62,7 +62,7 @@ from typing import Any, ClassVar
 import torch
 
 from torchrl_dr.checkpointing import save_atomic
-from torchrl_dr.loggers import trim_csv_scalars
+from torchrl_dr.loggers import restart_logs_without_checkpoint
 from torchrl_dr.pipeline.artefacts import Artefact, ArtefactStore, config_hash, verify_artefact
 from torchrl_dr.pipeline.keys import stacked_key
 from torchrl_dr.pipeline.stages.common import as_record
@@ -339,8 +339,7 @@ def _train_sac(reqs: Sequence[SACRequest], checkpoint: Path, log_root: Path,
         sims.append(sim)
         before.append(sim.num_queries)
         run_dir = log_root / f"run{i}"
-        if (run_dir / "logs").is_dir() and not checkpoint.is_file():  # killed before a first checkpoint
-            trim_csv_scalars(run_dir / "logs", -1)
+        restart_logs_without_checkpoint(run_dir / "logs", checkpoint)  # killed before a first checkpoint
         loggers.append(r.logger_factory(run_dir) if r.logger_factory is not None else None)
         log_dirs.append(run_dir / "logs")
     t0 = time.perf_counter()

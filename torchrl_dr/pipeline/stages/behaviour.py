@@ -27,7 +27,7 @@ from torchrl.envs import EnvBase
 from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic, tensors_to
-from torchrl_dr.loggers import trim_csv_scalars
+from torchrl_dr.loggers import restart_logs_without_checkpoint
 from torchrl_dr.pipeline.config import MPCConfig, SACConfig
 from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.modules import MPCPolicy, make_sac_actor
@@ -91,8 +91,7 @@ def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], config: SACS
         # attempt gets a fresh ``out``). train_sac rewinds them to the checkpoint it resumes from (or
         # empties them when there is none), and they move into the artefact at the end.
         logs = work / "logs"
-        if logs.is_dir() and not checkpoint.is_file():
-            trim_csv_scalars(logs, -1)  # killed before its first checkpoint: the run starts over
+        restart_logs_without_checkpoint(logs, checkpoint)  # killed before its first checkpoint: starts over
         logger = logger_factory(work) if logger_factory is not None else None
         before = true_sim.num_queries
         actor, info = train_sac(

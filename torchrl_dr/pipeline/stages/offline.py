@@ -44,7 +44,7 @@ from torch import nn
 from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic, tensors_to
-from torchrl_dr.loggers import rewind_logger, trim_csv_scalars
+from torchrl_dr.loggers import restart_logs_without_checkpoint
 from torchrl_dr import registry
 from torchrl_dr.pipeline.config import METHOD_LABELS, PLANNER_LABELS, AlgoConfig, EnvConfig, MethodConfig, register_check
 from torchrl_dr.data import load_dataset
@@ -278,10 +278,7 @@ def offline_stage(dataset_path: Path, config: OfflineStageConfig,
         from torchrl_dr.trainers import OfflineTrainer
         from torchrl_dr.trainers.offline import CHECKPOINT_NAME
 
-        if not (work / CHECKPOINT_NAME).is_file():  # killed before a first checkpoint: its rows start over too
-            rewind_logger(logger, -1)
-            if log_dir is not None and log_dir.is_dir():
-                trim_csv_scalars(log_dir, -1)
+        restart_logs_without_checkpoint(log_dir, work / CHECKPOINT_NAME, logger)  # killed before a first checkpoint
         torch.manual_seed(seed)
         loss = build_loss(record, algo_rec, env_rec, seed)
         if method.model_horizon != 1:  # the H-step backup rolls f_hat's mean (the data's own model)
