@@ -1,7 +1,7 @@
 """Rate of the paper-scale Reacher SAC stages, extrapolated to 10^6 steps (one JSON object).
 
 The goal: Reacher's SAC at the paper's budget (10^6 environment steps, one update per
-step) in <= 3 h per run on this machine. This times the pipeline's own ``train_sac`` with the
+step) in <= 2 h per run on two cores. This times the pipeline's own ``train_sac`` with the
 ``experiment=reacher`` SAC settings (``behavior.sac``: envs, batch, network, update ratio), on
 
 * ``model``: the learned env ``GPModelEnv`` (mean mode) on a 2000-point GP of the Reacher
@@ -16,8 +16,11 @@ variant's rate is the median over rounds of steps / wall seconds of its whole ca
 model or simulator steps, updates), and ``hours_per_1e6_steps`` is 10^6 / rate / 3600, an
 extrapolation (training is linear in the step count once the buffer is warm; the steps before the
 buffer holds one batch carry no update, so short runs overstate the rate a little: about 5 % at
-the default 3000 steps). The machine's load
-average is reported beside it: absolute rates only mean something on an otherwise idle machine.
+the default 3000 steps). The machine's state is reported beside it, because absolute rates only
+mean something on an otherwise idle machine: the load average, the share of CPU time the
+hypervisor stole during the timing, and ``torch.mm``'s GFLOP/s at the same thread count just
+before and just after it (``machine_speed.py``; on a shared VM this moves by up to 2x within
+minutes while the load average stays put).
 
 Usage: ``python benchmarks/bench_reacher_sac.py [--steps 3000] [--repeats 2] [--threads 1]``.
 Prints one JSON object ``{"model": {...}, "true": {...}, "setup": {...}}``.
@@ -32,7 +35,13 @@ import platform
 import statistics
 import time
 
+import sys
+from pathlib import Path
+
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine_speed import CpuSteal, matmul_gflops  # noqa: E402
 
 
 def _sac_settings() -> dict:
@@ -84,18 +93,21 @@ def main() -> None:
     warm = int(sac["init_random_steps"])
     rates: dict[str, dict[str, list[float]]] = {e: {i: [] for i in impls} for e in envs}
     load0 = os.getloadavg()
-    for _ in range(args.repeats):
-        for env_name, make_env in envs.items():
-            for impl in impls:
-                torch.manual_seed(0)
-                env = make_env()
-                t0 = time.perf_counter()
-                train_sac(env, warm + args.steps, num_envs=int(sac["num_envs"]), init_random_steps=warm,
-                          frames_per_batch=int(sac["frames_per_batch"]), utd_ratio=float(sac["utd_ratio"]),
-                          batch_size=int(sac["batch_size"]), buffer_size=int(sac["buffer_size"]), lr=float(sac["lr"]),
-                          hidden=list(sac["hidden"]), gamma=float(sac["gamma"]), tau=float(sac["tau"]),
-                          update_impl=impl)
-                rates[env_name][impl].append((warm + args.steps) / (time.perf_counter() - t0))
+    mm_before = matmul_gflops()
+    with CpuSteal() as steal:
+        for _ in range(args.repeats):
+            for env_name, make_env in envs.items():
+                for impl in impls:
+                    torch.manual_seed(0)
+                    env = make_env()
+                    t0 = time.perf_counter()
+                    train_sac(env, warm + args.steps, num_envs=int(sac["num_envs"]), init_random_steps=warm,
+                              frames_per_batch=int(sac["frames_per_batch"]), utd_ratio=float(sac["utd_ratio"]),
+                              batch_size=int(sac["batch_size"]), buffer_size=int(sac["buffer_size"]), lr=float(sac["lr"]),
+                              hidden=list(sac["hidden"]), gamma=float(sac["gamma"]), tau=float(sac["tau"]),
+                              update_impl=impl)
+                    rates[env_name][impl].append((warm + args.steps) / (time.perf_counter() - t0))
+    mm_after = matmul_gflops()
     out: dict = {}
     for env_name, per in rates.items():
         out[env_name] = {}
@@ -110,6 +122,8 @@ def main() -> None:
                     "gp_points": args.points, "sac": {k: sac[k] for k in ("num_envs", "frames_per_batch", "utd_ratio",
                                                                        "batch_size", "hidden")},
                     "loadavg_before": [round(x, 2) for x in load0], "loadavg_after": [round(x, 2) for x in os.getloadavg()],
+                    "mm256_gflops_before_after": [round(mm_before, 1), round(mm_after, 1)],
+                    "cpu_steal_fraction": None if steal.fraction is None else round(steal.fraction, 4),
                     "cpu_count": os.cpu_count(), "torch": torch.__version__,
                     "cpu": platform.processor() or platform.machine(),
                     "omp_num_threads": os.environ.get("OMP_NUM_THREADS")}

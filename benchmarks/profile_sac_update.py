@@ -31,23 +31,12 @@ from torch.profiler import ProfilerActivity, profile
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_stacked  # noqa: E402  (the shapes and the SAC loss the stacking benchmark uses)
+from machine_speed import matmul_gflops  # noqa: E402
 
 from torchrl_dr.loggers import library_logs_to_stderr  # noqa: E402
 from torchrl_dr.trainers.sac_stacked_update import StackedSAC  # noqa: E402
 
 MATMULS = ("aten::mm", "aten::bmm", "aten::addmm", "aten::baddbmm")
-
-
-def _peak_mm_gflops(min_time: float = 0.5) -> float:
-    a, b = torch.randn(256, 256), torch.randn(256, 256)
-    out = torch.empty(256, 256)
-    for _ in range(20):
-        torch.mm(a, b, out=out)
-    calls, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < min_time:
-        torch.mm(a, b, out=out)
-        calls += 1
-    return 2 * 256**3 * calls / (time.perf_counter() - t0) / 1e9
 
 
 def main() -> None:
@@ -88,7 +77,7 @@ def main() -> None:
     mm = [e for e in events if e.key in MATMULS]
     mm_us = sum(e.self_cpu_time_total for e in mm)
     mm_flop = sum(e.flops for e in mm)
-    peak = _peak_mm_gflops()
+    peak = matmul_gflops()
     rate = mm_flop / (mm_us * 1e-6) / 1e9 if mm_us else 0.0
     top = sorted(events, key=lambda e: e.self_cpu_time_total, reverse=True)[: args.top]
     per = float(args.updates)

@@ -76,3 +76,25 @@ def test_bench_stacked_reports_every_stage_at_s_1_4_8_with_a_decision(capfd, mon
     # the published Reacher planner settings, whatever the tiny schedule
     ac = setup["actor_critic"]
     assert (ac["target"], ac["update_impl"], ac["history"], ac["batch_size"]) == ("gain", "lean", True, 256)
+
+
+def test_bench_reacher_sac_reports_the_machine_speed_beside_its_rates(capfd, monkeypatch):
+    res = _run_benchmark("bench_reacher_sac", ["--steps", "10", "--repeats", "1", "--points", "20", "--impls", "lean"],
+                         capfd, monkeypatch)
+    setup = res["setup"]
+    assert len(setup["mm256_gflops_before_after"]) == 2 and all(g > 0 for g in setup["mm256_gflops_before_after"])
+    assert setup["cpu_steal_fraction"] is None or 0.0 <= setup["cpu_steal_fraction"] <= 1.0
+    assert set(res["model"]) == set(res["true"]) == {"lean"}
+
+
+def test_machine_speed_probes_refuse_bad_sizes_and_measure_a_block(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCH))
+    import machine_speed
+    with pytest.raises(ValueError, match=r"n=0"):
+        machine_speed.matmul_gflops(0)
+    with pytest.raises(ValueError, match=r"min_time=0"):
+        machine_speed.matmul_gflops(8, min_time=0)
+    assert machine_speed.matmul_gflops(16, min_time=0.01) > 0
+    with machine_speed.CpuSteal() as steal:
+        sum(range(10**6))
+    assert steal.fraction is None or 0.0 <= steal.fraction <= 1.0
