@@ -22,8 +22,15 @@ hypervisor stole during the timing, and ``torch.mm``'s GFLOP/s at the same threa
 before and just after it (``machine_speed.py``; on a shared VM this moves by up to 2x within
 minutes while the load average stays put).
 
-Usage: ``python benchmarks/bench_reacher_sac.py [--steps 3000] [--repeats 2] [--threads 1]``.
-Prints one JSON object ``{"model": {...}, "true": {...}, "setup": {...}}``.
+With ``--processes P`` (P > 1), each round also times P concurrent runs, spawned processes of
+``--threads-each`` threads that start timing together: ``parallel.<env>.<impl>.steps_per_s`` is
+their summed rate, the machine's SAC throughput when its cores train P runs at once (how the
+paper-budget campaign runs its seeds), and ``hours_per_1e6_steps`` what 10^6 steps then cost;
+``vs_one_run`` is that throughput over the one run's of the same round set.
+
+Usage: ``python benchmarks/bench_reacher_sac.py [--steps 3000] [--repeats 2] [--threads 1]
+[--processes 1] [--threads-each 1]``. Prints one JSON object ``{"model": {...}, "true": {...},
+["parallel": {...},] "setup": {...}}``.
 """
 
 from __future__ import annotations
@@ -33,9 +40,8 @@ import json
 import os
 import platform
 import statistics
-import time
-
 import sys
+import time
 from pathlib import Path
 
 import torch
@@ -68,6 +74,59 @@ def _envs(points: int, seed: int):
             "true": lambda: SimulatorEnv(make_simulator("reacher"), seed=seed)}
 
 
+def _timed_rate(make_env, impl: str, sac: dict, steps: int) -> float:
+    """Steps per second of one ``train_sac`` call of ``steps`` steps after the random warm-up."""
+    from torchrl_dr.trainers.sac import train_sac
+
+    warm = int(sac["init_random_steps"])
+    torch.manual_seed(0)
+    env = make_env()
+    t0 = time.perf_counter()
+    train_sac(env, warm + steps, num_envs=int(sac["num_envs"]), init_random_steps=warm,
+              frames_per_batch=int(sac["frames_per_batch"]), utd_ratio=float(sac["utd_ratio"]),
+              batch_size=int(sac["batch_size"]), buffer_size=int(sac["buffer_size"]), lr=float(sac["lr"]),
+              hidden=list(sac["hidden"]), gamma=float(sac["gamma"]), tau=float(sac["tau"]), update_impl=impl)
+    return (warm + steps) / (time.perf_counter() - t0)
+
+
+def _parallel_worker(env_name: str, impl: str, steps: int, points: int, threads: int, barrier, results) -> None:
+    """One of the concurrent processes: builds its env, waits for the others, then times one call."""
+    torch.set_num_threads(threads)
+    from torchrl_dr.loggers import library_logs_to_stderr
+
+    library_logs_to_stderr()
+    sac = _sac_settings()
+    make_env = _envs(points, 0)[env_name]
+    barrier.wait()  # every process times the same window of the machine
+    results.put(_timed_rate(make_env, impl, sac, steps))
+
+
+def _parallel_rates(env_name: str, impl: str, args) -> list[float]:
+    """Per-process rates of ``--processes`` concurrent runs at ``--threads-each`` threads each (spawned)."""
+    import multiprocessing as mp
+
+    from bench_reacher_sac import _parallel_worker as worker  # importable by the spawned children
+
+    ctx = mp.get_context("spawn")
+    barrier, results = ctx.Barrier(args.processes), ctx.Queue()
+    procs = [ctx.Process(target=worker, args=(env_name, impl, args.steps, args.points, args.threads_each,
+                                                barrier, results)) for _ in range(args.processes)]
+    for proc in procs:
+        proc.start()
+    rates = [results.get(timeout=3600) for _ in procs]
+    for proc in procs:
+        proc.join()
+        if proc.exitcode != 0:
+            raise RuntimeError(f"a benchmark process exited with code {proc.exitcode}")
+    return rates
+
+
+def _summary(rates: list[float]) -> dict:
+    rate = statistics.median(rates)
+    return {"steps_per_s": round(rate, 2), "rounds": [round(x, 2) for x in rates],
+            "hours_per_1e6_steps": round(1e6 / rate / 3600, 2)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=3000, help="steps timed per call, after the random warm-up")
@@ -75,49 +134,51 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--points", type=int, default=2000)
     ap.add_argument("--impls", default="sacloss,lean")
+    ap.add_argument("--processes", type=int, default=1,
+                    help="also time this many concurrent runs (spawned processes) per round; 1: none")
+    ap.add_argument("--threads-each", type=int, default=1, help="torch threads of each concurrent run")
     args = ap.parse_args()
-    for name in ("steps", "repeats", "threads", "points"):
+    for name in ("steps", "repeats", "threads", "points", "processes", "threads_each"):
         if getattr(args, name) < 1:
-            raise SystemExit(f"--{name} must be >= 1, got {getattr(args, name)}")
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     impls = [i for i in args.impls.split(",") if i]
     bad = [i for i in impls if i not in ("sacloss", "lean")]
     if bad or not impls:
         raise SystemExit(f"--impls={args.impls!r}: expected a comma list of sacloss, lean")
     torch.set_num_threads(args.threads)
     from torchrl_dr.loggers import library_logs_to_stderr
-    from torchrl_dr.trainers.sac import train_sac
 
     library_logs_to_stderr()  # stdout is exactly one JSON object
     sac = _sac_settings()
     envs = _envs(args.points, 0)
     warm = int(sac["init_random_steps"])
     rates: dict[str, dict[str, list[float]]] = {e: {i: [] for i in impls} for e in envs}
+    parallel: dict[str, dict[str, list[list[float]]]] = {e: {i: [] for i in impls} for e in envs}
     load0 = os.getloadavg()
     mm_before = matmul_gflops()
     with CpuSteal() as steal:
-        for _ in range(args.repeats):
+        for _ in range(args.repeats):  # the variants alternate, so that they see the same machine
             for env_name, make_env in envs.items():
                 for impl in impls:
-                    torch.manual_seed(0)
-                    env = make_env()
-                    t0 = time.perf_counter()
-                    train_sac(env, warm + args.steps, num_envs=int(sac["num_envs"]), init_random_steps=warm,
-                              frames_per_batch=int(sac["frames_per_batch"]), utd_ratio=float(sac["utd_ratio"]),
-                              batch_size=int(sac["batch_size"]), buffer_size=int(sac["buffer_size"]), lr=float(sac["lr"]),
-                              hidden=list(sac["hidden"]), gamma=float(sac["gamma"]), tau=float(sac["tau"]),
-                              update_impl=impl)
-                    rates[env_name][impl].append((warm + args.steps) / (time.perf_counter() - t0))
+                    rates[env_name][impl].append(_timed_rate(make_env, impl, sac, args.steps))
+                    if args.processes > 1:
+                        parallel[env_name][impl].append(_parallel_rates(env_name, impl, args))
     mm_after = matmul_gflops()
     out: dict = {}
     for env_name, per in rates.items():
-        out[env_name] = {}
-        for impl, r in per.items():
-            rate = statistics.median(r)
-            out[env_name][impl] = {"steps_per_s": round(rate, 2), "rounds": [round(x, 2) for x in r],
-                                   "hours_per_1e6_steps": round(1e6 / rate / 3600, 2)}
+        out[env_name] = {impl: _summary(r) for impl, r in per.items()}
         if {"sacloss", "lean"} <= set(per):
             out[env_name]["lean_vs_sacloss"] = round(out[env_name]["lean"]["steps_per_s"]
                                                      / out[env_name]["sacloss"]["steps_per_s"], 3)
+    if args.processes > 1:
+        out["parallel"] = {"processes": args.processes, "threads_each": args.threads_each}
+        for env_name, per in parallel.items():
+            out["parallel"][env_name] = {}
+            for impl, rounds in per.items():
+                entry = _summary([sum(r) for r in rounds])  # the machine's aggregate SAC steps per second
+                entry["per_process_steps_per_s"] = [[round(x, 2) for x in r] for r in rounds]
+                entry["vs_one_run"] = round(entry["steps_per_s"] / out[env_name][impl]["steps_per_s"], 3)
+                out["parallel"][env_name][impl] = entry
     out["setup"] = {"steps": args.steps, "warmup_steps": warm, "repeats": args.repeats, "threads": args.threads,
                     "gp_points": args.points, "sac": {k: sac[k] for k in ("num_envs", "frames_per_batch", "utd_ratio",
                                                                        "batch_size", "hidden")},

@@ -78,9 +78,16 @@ def test_bench_stacked_reports_every_stage_at_s_1_4_8_with_a_decision(capfd, mon
     assert (ac["target"], ac["update_impl"], ac["history"], ac["batch_size"]) == ("gain", "lean", True, 256)
 
 
-def test_bench_reacher_sac_reports_the_machine_speed_beside_its_rates(capfd, monkeypatch):
-    res = _run_benchmark("bench_reacher_sac", ["--steps", "10", "--repeats", "1", "--points", "20", "--impls", "lean"],
-                         capfd, monkeypatch)
+def test_bench_reacher_sac_reports_concurrent_runs_and_the_machine_speed_beside_its_rates(capfd, monkeypatch):
+    res = _run_benchmark("bench_reacher_sac", ["--steps", "10", "--repeats", "1", "--points", "20", "--impls", "lean",
+                                               "--processes", "2"], capfd, monkeypatch)
+    par = res["parallel"]
+    assert (par["processes"], par["threads_each"]) == (2, 1)
+    for env in ("model", "true"):
+        entry = par[env]["lean"]
+        assert len(entry["per_process_steps_per_s"]) == 1 and len(entry["per_process_steps_per_s"][0]) == 2
+        assert entry["steps_per_s"] == pytest.approx(sum(entry["per_process_steps_per_s"][0]), abs=0.02)
+        assert entry["vs_one_run"] == pytest.approx(entry["steps_per_s"] / res[env]["lean"]["steps_per_s"], rel=1e-2)
     setup = res["setup"]
     assert len(setup["mm256_gflops_before_after"]) == 2 and all(g > 0 for g in setup["mm256_gflops_before_after"])
     assert setup["cpu_steal_fraction"] is None or 0.0 <= setup["cpu_steal_fraction"] <= 1.0
