@@ -26,11 +26,15 @@ With ``--processes P`` (P > 1), each round also times P concurrent runs, spawned
 ``--threads-each`` threads that start timing together: ``parallel.<env>.<impl>.steps_per_s`` is
 their summed rate, the machine's SAC throughput when its cores train P runs at once (how the
 paper-budget campaign runs its seeds), and ``hours_per_1e6_steps`` what 10^6 steps then cost;
-``vs_one_run`` is that throughput over the one run's of the same round set.
+``vs_one_run`` is that throughput over the one run's of the same round set. With ``--stacked S``
+(S > 1), each round also times S runs trained stacked in this process at ``--threads`` threads
+(``train_sac_stacked``, the lean maths): ``stacked.<env>.steps_per_s`` is their summed rate and
+``vs_one_run`` that over the one lean run's, so one invocation says which way of spending the
+cores on several seeds is fastest.
 
 Usage: ``python benchmarks/bench_reacher_sac.py [--steps 3000] [--repeats 2] [--threads 1]
-[--processes 1] [--threads-each 1]``. Prints one JSON object ``{"model": {...}, "true": {...},
-["parallel": {...},] "setup": {...}}``.
+[--processes 1] [--threads-each 1] [--stacked 1]``. Prints one JSON object ``{"model": {...},
+"true": {...}, ["parallel": {...},] ["stacked": {...},] "setup": {...}}``.
 """
 
 from __future__ import annotations
@@ -89,6 +93,23 @@ def _timed_rate(make_env, impl: str, sac: dict, steps: int) -> float:
     return (warm + steps) / (time.perf_counter() - t0)
 
 
+def _stacked_rate(make_env, sac: dict, steps: int, runs: int) -> float:
+    """Summed steps per second of ``runs`` SAC runs trained stacked in this process (``train_sac_stacked``)."""
+    from torchrl_dr.trainers.sac import SACSettings
+    from torchrl_dr.trainers.sac_stacked import train_sac_stacked
+
+    warm = int(sac["init_random_steps"])
+    settings = SACSettings(num_envs=int(sac["num_envs"]), init_random_steps=warm,
+                           frames_per_batch=int(sac["frames_per_batch"]), utd_ratio=float(sac["utd_ratio"]),
+                           batch_size=int(sac["batch_size"]), buffer_size=int(sac["buffer_size"]), lr=float(sac["lr"]),
+                           hidden=tuple(sac["hidden"]), gamma=float(sac["gamma"]), tau=float(sac["tau"]))
+    torch.manual_seed(0)
+    envs = [make_env() for _ in range(runs)]
+    t0 = time.perf_counter()
+    train_sac_stacked(envs, warm + steps, settings, seeds=list(range(runs)))
+    return runs * (warm + steps) / (time.perf_counter() - t0)
+
+
 def _parallel_worker(env_name: str, impl: str, steps: int, points: int, threads: int, barrier, results) -> None:
     """One of the concurrent processes: builds its env, waits for the others, then times one call."""
     torch.set_num_threads(threads)
@@ -137,8 +158,10 @@ def main() -> None:
     ap.add_argument("--processes", type=int, default=1,
                     help="also time this many concurrent runs (spawned processes) per round; 1: none")
     ap.add_argument("--threads-each", type=int, default=1, help="torch threads of each concurrent run")
+    ap.add_argument("--stacked", type=int, default=1,
+                    help="also time this many runs trained stacked in one process at --threads threads; 1: none")
     args = ap.parse_args()
-    for name in ("steps", "repeats", "threads", "points", "processes", "threads_each"):
+    for name in ("steps", "repeats", "threads", "points", "processes", "threads_each", "stacked"):
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     impls = [i for i in args.impls.split(",") if i]
@@ -154,6 +177,7 @@ def main() -> None:
     warm = int(sac["init_random_steps"])
     rates: dict[str, dict[str, list[float]]] = {e: {i: [] for i in impls} for e in envs}
     parallel: dict[str, dict[str, list[list[float]]]] = {e: {i: [] for i in impls} for e in envs}
+    stacked: dict[str, list[float]] = {e: [] for e in envs}
     load0 = os.getloadavg()
     mm_before = matmul_gflops()
     with CpuSteal() as steal:
@@ -163,6 +187,8 @@ def main() -> None:
                     rates[env_name][impl].append(_timed_rate(make_env, impl, sac, args.steps))
                     if args.processes > 1:
                         parallel[env_name][impl].append(_parallel_rates(env_name, impl, args))
+                if args.stacked > 1:
+                    stacked[env_name].append(_stacked_rate(make_env, sac, args.steps, args.stacked))
     mm_after = matmul_gflops()
     out: dict = {}
     for env_name, per in rates.items():
@@ -179,6 +205,13 @@ def main() -> None:
                 entry["per_process_steps_per_s"] = [[round(x, 2) for x in r] for r in rounds]
                 entry["vs_one_run"] = round(entry["steps_per_s"] / out[env_name][impl]["steps_per_s"], 3)
                 out["parallel"][env_name][impl] = entry
+    if args.stacked > 1:
+        out["stacked"] = {"runs": args.stacked, "threads": args.threads}
+        for env_name, r in stacked.items():
+            entry = _summary(r)  # the S runs' summed SAC steps per second
+            if "lean" in out[env_name]:  # the stacked update is the lean maths
+                entry["vs_one_run"] = round(entry["steps_per_s"] / out[env_name]["lean"]["steps_per_s"], 3)
+            out["stacked"][env_name] = entry
     out["setup"] = {"steps": args.steps, "warmup_steps": warm, "repeats": args.repeats, "threads": args.threads,
                     "gp_points": args.points, "sac": {k: sac[k] for k in ("num_envs", "frames_per_batch", "utd_ratio",
                                                                        "batch_size", "hidden")},

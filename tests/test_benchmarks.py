@@ -78,9 +78,14 @@ def test_bench_stacked_reports_every_stage_at_s_1_4_8_with_a_decision(capfd, mon
     assert (ac["target"], ac["update_impl"], ac["history"], ac["batch_size"]) == ("gain", "lean", True, 256)
 
 
-def test_bench_reacher_sac_reports_concurrent_runs_and_the_machine_speed_beside_its_rates(capfd, monkeypatch):
+def test_bench_reacher_sac_reports_concurrent_and_stacked_runs_and_the_machine_speed_beside_its_rates(capfd, monkeypatch):
     res = _run_benchmark("bench_reacher_sac", ["--steps", "10", "--repeats", "1", "--points", "20", "--impls", "lean",
-                                               "--processes", "2"], capfd, monkeypatch)
+                                               "--processes", "2", "--stacked", "2"], capfd, monkeypatch)
+    assert (res["stacked"]["runs"], res["stacked"]["threads"]) == (2, 1)
+    for env in ("model", "true"):
+        entry = res["stacked"][env]
+        assert entry["steps_per_s"] > 0 and len(entry["rounds"]) == 1
+        assert entry["vs_one_run"] == pytest.approx(entry["steps_per_s"] / res[env]["lean"]["steps_per_s"], rel=1e-2)
     par = res["parallel"]
     assert (par["processes"], par["threads_each"]) == (2, 1)
     for env in ("model", "true"):
