@@ -43,6 +43,7 @@ import argparse
 import json
 import os
 import platform
+import queue
 import statistics
 import sys
 import time
@@ -110,6 +111,10 @@ def _stacked_rate(make_env, sac: dict, steps: int, runs: int) -> float:
     return runs * (warm + steps) / (time.perf_counter() - t0)
 
 
+#: seconds a concurrent run waits for the others to be ready before it gives up
+BARRIER_TIMEOUT_S = 600.0
+
+
 def _parallel_worker(env_name: str, impl: str, steps: int, points: int, threads: int, barrier, results) -> None:
     """One of the concurrent processes: builds its env, waits for the others, then times one call."""
     torch.set_num_threads(threads)
@@ -118,7 +123,7 @@ def _parallel_worker(env_name: str, impl: str, steps: int, points: int, threads:
     library_logs_to_stderr()
     sac = _sac_settings()
     make_env = _envs(points, 0)[env_name]
-    barrier.wait()  # every process times the same window of the machine
+    barrier.wait(timeout=BARRIER_TIMEOUT_S)  # every process times the same window of the machine
     results.put(_timed_rate(make_env, impl, sac, steps))
 
 
@@ -134,11 +139,20 @@ def _parallel_rates(env_name: str, impl: str, args) -> list[float]:
                                                 barrier, results)) for _ in range(args.processes)]
     for proc in procs:
         proc.start()
-    rates = [results.get(timeout=3600) for _ in procs]
-    for proc in procs:
-        proc.join()
-        if proc.exitcode != 0:
-            raise RuntimeError(f"a benchmark process exited with code {proc.exitcode}")
+    rates: list[float] = []
+    try:
+        while len(rates) < len(procs):
+            try:
+                rates.append(results.get(timeout=1.0))
+            except queue.Empty:  # a child that died before reporting would leave the others waiting
+                dead = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+                if dead:
+                    raise RuntimeError(f"a benchmark process exited with code {dead[0]} before reporting its rate")
+    finally:
+        for proc in procs:
+            if len(rates) < len(procs):
+                proc.terminate()
+            proc.join()
     return rates
 
 

@@ -110,3 +110,16 @@ def test_machine_speed_probes_refuse_bad_sizes_and_measure_a_block(monkeypatch):
     with machine_speed.CpuSteal() as steal:
         sum(range(10**6))
     assert steal.fraction is None or 0.0 <= steal.fraction <= 1.0
+
+
+def test_bench_reacher_sac_concurrent_runs_fail_fast_when_a_process_dies(monkeypatch):
+    """A concurrent run that dies before reporting (here: an env name that does not exist) raises,
+    naming its exit code, instead of leaving the benchmark waiting on the others."""
+    import argparse
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    import bench_reacher_sac
+
+    args = argparse.Namespace(processes=2, steps=5, points=10, threads_each=1)
+    with pytest.raises(RuntimeError, match=r"exited with code 1 before reporting"):
+        bench_reacher_sac._parallel_rates("no_such_env", "lean", args)
