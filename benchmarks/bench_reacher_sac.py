@@ -55,13 +55,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine_speed import CpuSteal, matmul_gflops  # noqa: E402
 
 
-def _sac_settings() -> dict:
+def _sac_settings():
+    """The ``experiment=reacher`` SAC settings (``behavior.sac``) as a :class:`~torchrl_dr.trainers.sac.SACSettings`."""
     from hydra import compose, initialize_config_module
-    from omegaconf import OmegaConf
+
+    from torchrl_dr.trainers.sac import SACSettings
 
     with initialize_config_module(config_module="torchrl_dr.conf", version_base=None):
         cfg = compose(config_name="config", overrides=["experiment=reacher"])
-    return OmegaConf.to_container(cfg.behavior.sac, resolve=True)
+    return SACSettings.of(cfg.behavior.sac)
 
 
 def _envs(points: int, seed: int):
@@ -79,36 +81,28 @@ def _envs(points: int, seed: int):
             "true": lambda: SimulatorEnv(make_simulator("reacher"), seed=seed)}
 
 
-def _timed_rate(make_env, impl: str, sac: dict, steps: int) -> float:
+def _timed_rate(make_env, impl: str, sac, steps: int) -> float:
     """Steps per second of one ``train_sac`` call of ``steps`` steps after the random warm-up."""
     from torchrl_dr.trainers.sac import train_sac
 
-    warm = int(sac["init_random_steps"])
+    total = sac.init_random_steps + steps
     torch.manual_seed(0)
     env = make_env()
     t0 = time.perf_counter()
-    train_sac(env, warm + steps, num_envs=int(sac["num_envs"]), init_random_steps=warm,
-              frames_per_batch=int(sac["frames_per_batch"]), utd_ratio=float(sac["utd_ratio"]),
-              batch_size=int(sac["batch_size"]), buffer_size=int(sac["buffer_size"]), lr=float(sac["lr"]),
-              hidden=list(sac["hidden"]), gamma=float(sac["gamma"]), tau=float(sac["tau"]), update_impl=impl)
-    return (warm + steps) / (time.perf_counter() - t0)
+    train_sac(env, total, sac, update_impl=impl)
+    return total / (time.perf_counter() - t0)
 
 
-def _stacked_rate(make_env, sac: dict, steps: int, runs: int) -> float:
+def _stacked_rate(make_env, sac, steps: int, runs: int) -> float:
     """Summed steps per second of ``runs`` SAC runs trained stacked in this process (``train_sac_stacked``)."""
-    from torchrl_dr.trainers.sac import SACSettings
     from torchrl_dr.trainers.sac_stacked import train_sac_stacked
 
-    warm = int(sac["init_random_steps"])
-    settings = SACSettings(num_envs=int(sac["num_envs"]), init_random_steps=warm,
-                           frames_per_batch=int(sac["frames_per_batch"]), utd_ratio=float(sac["utd_ratio"]),
-                           batch_size=int(sac["batch_size"]), buffer_size=int(sac["buffer_size"]), lr=float(sac["lr"]),
-                           hidden=tuple(sac["hidden"]), gamma=float(sac["gamma"]), tau=float(sac["tau"]))
+    total = sac.init_random_steps + steps
     torch.manual_seed(0)
     envs = [make_env() for _ in range(runs)]
     t0 = time.perf_counter()
-    train_sac_stacked(envs, warm + steps, settings, seeds=list(range(runs)))
-    return runs * (warm + steps) / (time.perf_counter() - t0)
+    train_sac_stacked(envs, total, sac, seeds=list(range(runs)))
+    return runs * total / (time.perf_counter() - t0)
 
 
 #: seconds a concurrent run waits for the others to be ready before it gives up
@@ -188,7 +182,7 @@ def main() -> None:
     library_logs_to_stderr()  # stdout is exactly one JSON object
     sac = _sac_settings()
     envs = _envs(args.points, 0)
-    warm = int(sac["init_random_steps"])
+    warm = sac.init_random_steps
     rates: dict[str, dict[str, list[float]]] = {e: {i: [] for i in impls} for e in envs}
     parallel: dict[str, dict[str, list[list[float]]]] = {e: {i: [] for i in impls} for e in envs}
     stacked: dict[str, list[float]] = {e: [] for e in envs}
@@ -227,7 +221,7 @@ def main() -> None:
                 entry["vs_one_run"] = round(entry["steps_per_s"] / out[env_name]["lean"]["steps_per_s"], 3)
             out["stacked"][env_name] = entry
     out["setup"] = {"steps": args.steps, "warmup_steps": warm, "repeats": args.repeats, "threads": args.threads,
-                    "gp_points": args.points, "sac": {k: sac[k] for k in ("num_envs", "frames_per_batch", "utd_ratio",
+                    "gp_points": args.points, "sac": {k: getattr(sac, k) for k in ("num_envs", "frames_per_batch", "utd_ratio",
                                                                        "batch_size", "hidden")},
                     "loadavg_before": [round(x, 2) for x in load0], "loadavg_after": [round(x, 2) for x in os.getloadavg()],
                     "mm256_gflops_before_after": [round(mm_before, 1), round(mm_after, 1)],
