@@ -3,6 +3,7 @@
 Usage:
     python experiments/launch.py --list
     python experiments/launch.py <preset> [--seeds 0 1 2] [--threads 1] [--dry-run] [-- extra overrides]
+    python experiments/launch.py <preset> --status [--seeds ...] [--protocol released] [-- extra overrides]
 
 One argument convention for every preset: the seeds (``--seeds``, default the preset's own), the
 torch / OpenMP threads of each run (``--threads``, default the preset's own, usually 1) and extra
@@ -16,7 +17,10 @@ preset's artefacts (``needs``) check that ``outputs/<that run>/seed_<k>/artefact
 stop with the command to run first. The seeds run one after another in this process's shell
 (resumable: a rerun skips finished stages; a SIGTERM / SIGHUP to the launcher stops its run too);
 launch several presets side by side with ``nohup ... &`` and one thread each. ``--dry-run`` prints
-the commands only (nothing is checked or run). The rows of a finished preset are put beside the
+the commands only (nothing is checked or run). ``--status`` prints, per seed, where each stage of
+the run stands in its artefact store (done, running, stopped, not started; SAC steps and offline
+updates against their budgets; the time spent), read without running or locking anything
+(:mod:`torchrl_dr.pipeline.status`); a long preset is followed with it between relaunches. The rows of a finished preset are put beside the
 paper-settings rows with ``python experiments/merge.py <env> <name>``.
 
 Presets ``<name>`` replace the former ``results/run_*.sh`` scripts (the run names are theirs):
@@ -665,6 +669,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=None, help="default: the preset's threads (usually 1)")
     p.add_argument("--dry-run", action="store_true", help="print the commands only")
     p.add_argument("--list", action="store_true", help="list the presets")
+    p.add_argument("--status", action="store_true",
+                   help="print where each stage of each seed's run stands in its artefact store (nothing runs)")
     p.add_argument("--protocol", choices=["paper_text", "released"], default="paper_text",
                    help="released: evaluate the preset's finished training artefacts under the authors' released "
                         "protocol (eval=<experiment>_released) as run <name>_released; only the evaluation runs")
@@ -685,6 +691,10 @@ def main(argv: list[str] | None = None) -> None:
     seeds = list(preset.seeds) if args.seeds is None else args.seeds
     for seed in seeds:
         preset.overrides_for(seed)  # a seed the preset has no per-seed settings for is refused up front
+    if args.status:
+        for seed in seeds:
+            print(status(preset, seed, threads, extra), flush=True)
+        return
     if not args.dry_run:
         problems = [m for m in (missing_input(preset, s) for s in seeds) if m]
         if problems:
@@ -696,6 +706,29 @@ def main(argv: list[str] | None = None) -> None:
         print(shlex.join(cmd), flush=True)  # quoted: ${seed} and brackets survive a copy into a shell
         if not args.dry_run:
             run_child(cmd, env)
+
+
+def status(preset: Preset, seed: int, threads: int = 1, extra: list[str] = ()) -> str:
+    """Where each stage of ``preset``'s run for ``seed`` stands (:mod:`torchrl_dr.pipeline.status`),
+    as a titled table; the run's evaluation is done once its ``results.csv`` is written.
+
+    Raises:
+        SystemExit: the preset is a multirun or stacked (its runs' keys are not one run's plans).
+    """
+    if preset.multirun or preset.stacked:
+        raise SystemExit(f"--status reads the plans of one run per seed; preset {preset.name!r} is "
+                         f"{'a multirun' if preset.multirun else 'stacked'}: expected a preset of single runs")
+    from hydra import compose, initialize_config_module
+
+    from torchrl_dr.pipeline.status import format_status, run_status
+
+    overrides = command(preset, seed, threads, extra)[3:]  # after "python -m torchrl_dr.run"
+    with initialize_config_module(config_module="torchrl_dr.conf", version_base="1.3"):
+        cfg = compose(config_name="config", overrides=overrides)
+    where = run_dir(preset, seed)
+    evaluated = (where / "results.csv").is_file()
+    return (f"{preset.name} seed {seed} (store {artefact_store(preset, seed)}):\n{format_status(run_status(cfg, where))}\n"
+            f"evaluation: {'done' if evaluated else 'not done'} ({where / 'results.csv'})")
 
 
 #: the signals a launcher passes on to the run it started (SIGINT reaches the run from a terminal

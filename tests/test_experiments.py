@@ -238,3 +238,26 @@ def test_run_child_raises_on_a_failing_run():
     with pytest.raises(subprocess.CalledProcessError):
         launch.run_child([sys.executable, "-c", "raise SystemExit(3)"])
     launch.run_child([sys.executable, "-c", "pass"])
+
+
+def test_status_prints_each_stage_of_each_seed_without_running_anything(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    launch.main(["reacher_paper", "--status", "--seeds", "0", "2"])
+    out = capsys.readouterr().out
+    assert not (tmp_path / "outputs").exists()
+    assert "reacher_paper seed 0 (store outputs/planners_reacher/seed_0/artefacts):" in out
+    assert "reacher_paper seed 2 (store outputs/planners_reacher/seed_2/artefacts):" in out
+    sac = [line for line in out.splitlines() if line.startswith("behavior_model ")]
+    assert len(sac) == 2 and all("not started" in line and "- / 1,000,000 steps" in line for line in sac)
+    assert out.count("evaluation: not done") == 2
+    launch.main(["reacher_paper", "--status", "--protocol", "released", "--seeds", "0"])
+    assert "outputs/reacher_paper_released/seed_0/results.csv" in capsys.readouterr().out
+
+
+def test_status_refuses_stacked_and_multirun_presets():
+    stacked = next(n for n, p in sorted(launch.PRESETS.items()) if p.stacked)
+    with pytest.raises(SystemExit, match=f"preset '{stacked}' is stacked"):
+        launch.main([stacked, "--status"])
+    multirun = next(n for n, p in sorted(launch.PRESETS.items()) if p.multirun and not p.stacked)
+    with pytest.raises(SystemExit, match=f"preset '{multirun}' is a multirun"):
+        launch.main([multirun, "--status"])

@@ -306,3 +306,19 @@ def test_offline_policy_decodes_eval_policy_samples_candidates(smoke):
     assert a1.shape == a100.shape == (2, 1)
     # the same policy with the same seed is deterministic
     torch.testing.assert_close(load_offline_policy(art, env_cfg, 100)(obs.clone())["action"], a100)
+
+
+def test_status_of_a_finished_smoke_run_is_done_for_every_stage(smoke):
+    """`run_status` reads the store a real run wrote: every planned stage is done, with its cost."""
+    from omegaconf import OmegaConf
+
+    from torchrl_dr.pipeline.status import run_status
+
+    run_dir, _ = smoke
+    saved = OmegaConf.to_container(OmegaConf.load(run_dir / "config.yaml"))  # a mapping: read as the typed schema
+    statuses = run_status(saved, run_dir)
+    assert [s.state for s in statuses] == ["done"] * len(statuses) and len(statuses) == 11
+    assert all((run_dir / "artefacts" / s.artefact / "meta.json").is_file() for s in statuses)
+    assert all(s.spent_s > 0 for s in statuses if not s.name.startswith("dataset"))
+    sac = next(s for s in statuses if s.name == "behavior_model")
+    assert sac.unit == "steps" and sac.step == sac.total > 0
