@@ -315,8 +315,7 @@ def test_status_of_a_finished_smoke_run_is_done_for_every_stage(smoke):
     from torchrl_dr.pipeline.status import run_status
 
     run_dir, _ = smoke
-    saved = OmegaConf.to_container(OmegaConf.load(run_dir / "config.yaml"))  # a mapping: read as the typed schema
-    statuses = run_status(saved, run_dir)
+    statuses = run_status(OmegaConf.load(run_dir / "config.yaml"), run_dir)  # untyped: read as the schema
     assert [s.state for s in statuses] == ["done"] * len(statuses) and len(statuses) == 11
     assert all((run_dir / "artefacts" / s.artefact / "meta.json").is_file() for s in statuses)
     assert all(s.spent_s > 0 for s in statuses if not s.name.startswith("dataset"))

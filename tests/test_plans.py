@@ -127,3 +127,15 @@ def test_mpc_run_stores_its_listed_plans_then_the_evaluation_of_them(tmp_path):
     evaluation = json.loads((tmp_path / "artefacts" / stored[-1] / "meta.json").read_text())["key"]
     assert evaluation["upstream"] == sorted(_names(plans))
     assert sorted(label for label, _ in evaluation["methods"]) == ["MPC", "MVR+RFQI", "RFQI", "zero-action"]
+
+
+def test_an_untyped_config_such_as_a_loaded_config_yaml_is_read_as_the_schema(tmp_path):
+    """``OmegaConf.load`` of a run's config.yaml is an untyped DictConfig: it plans what the composed one plans."""
+    from omegaconf import OmegaConf
+
+    composed = _smoke()
+    (tmp_path / "config.yaml").write_text(OmegaConf.to_yaml(composed))
+    loaded = OmegaConf.load(tmp_path / "config.yaml")
+    assert OmegaConf.get_type(loaded) is dict and OmegaConf.get_type(as_config(loaded)) is Config
+    assert as_config(composed) is composed
+    assert _names(list_plans(loaded, tmp_path / "run")) == _names(list_plans(composed, tmp_path / "run"))

@@ -57,10 +57,15 @@ __all__ = ["run_pipeline", "run_group", "as_config", "list_plans", "PLAN_STEPS"]
 
 def as_config(cfg: Config | DictConfig | Mapping[str, Any]) -> DictConfig:
     """Returns ``cfg`` as a typed ``DictConfig`` of the :class:`~torchrl_dr.config.Config` schema
-    (an older run's config with a renamed root key is read with the new name)."""
+    (an older run's config with a renamed root key is read with the new name).
+
+    A ``DictConfig`` of the schema (hydra's composed config) is returned as it is; an untyped one
+    (``OmegaConf.load`` of a run's ``config.yaml``) is merged onto the schema like a mapping, so
+    its method and planner nodes are the schema's dataclasses downstream.
+    """
     if not isinstance(cfg, Config):
         cfg = rename_old_root_keys(cfg)
-    if isinstance(cfg, DictConfig):
+    if isinstance(cfg, DictConfig) and OmegaConf.get_type(cfg) is Config:
         return cfg
     if isinstance(cfg, Config):
         return OmegaConf.structured(cfg)
