@@ -227,11 +227,14 @@ _PRESETS: list[tuple[str, Preset]] = [
         "Reacher (stiffness, Figure 1c / Table 5), 3 seeds: SAC 10^4 + 10^4 steps, 10^5 transitions, "
         "every offline method 1000 x 100 (results/reacher/; was run_reacher_3seeds.sh)"))),
     ("reacher_paper", _p("reacher", "reacher_paper", [
-        "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts", "behavior.sac.update_impl=lean"], (
+        "artefact_dir=outputs/planners_reacher/seed_{seed}/artefacts", "behavior.sac.update_impl=lean",
+        "eval.methods=[MVR+RFQI,MVR+FQI,RFQI,FQI,SAC]"], (
         "Reacher at the paper's budgets: SAC 10^6 steps on f_hat and on P^o (the lean SAC maths, "
         "benchmarks/bench_reacher_sac.py), 10^6-transition datasets, the appendix's offline budgets; on "
-        "planners_reacher's MVR model. Most of a day of one core per seed here: it checkpoints every stage and "
-        "resumes where it stopped when relaunched"), seeds=(0,))),
+        "planners_reacher's MVR model. Only the methods these budgets reach are evaluated: the planners "
+        "train on f_hat alone, so their rows are planners_reacher's (the same keys). Most of a day of one "
+        "core per seed here: it checkpoints every stage and resumes where it stopped when relaunched"),
+        seeds=(0,))),
     # ---- the first reduced-budget runs (results/archive/<env>.tar.xz: session1_reduced/) ----
     ("pendulum_r", _p("pendulum", "pendulum_r", [
         *PENDULUM_R, "algo.mvr_rfqi.steps=2000", "algo.mvr_fqi.steps=1000", "algo.fqi.steps=1000",

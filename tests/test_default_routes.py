@@ -41,7 +41,6 @@ KEYS_BEFORE = {
     "rfvi_delta_cartpole": {"MVR+RFVI [delta-0.1]": "3585c97f9534"},
     "planners_reacher_ac40k": {"MVR+FVI [actor-critic-40k]": "fe7e3095d2ef"},
     "cartpole_paper": {"MVR+FVI [cem]": "3463f6c33afb", "MVR+RFVI [cem]": "ff356f62dd0a"},
-    "reacher_paper": {"MVR+FVI [greedy]": "fe8ab3a04251", "MVR+RFVI [greedy]": "29ef47158ac6"},
 }
 
 
