@@ -71,6 +71,7 @@ def test_started_stages_are_running_or_stopped_with_their_logged_step(smoke_cfg,
             (work / f".attempt-{i}-{i}.json").write_text(json.dumps({"pid": i, "wall_s": wall, "cpu_s": 1.0,
                                                                     "peak_rss_mb": 1.0}))
         _lock(root, names[name], pid)
+    (root / f"{names['baseline_true']}.work" / ".attempt-9-9.json").write_text("{damaged")
     (root / f"{names[dataset]}.work").mkdir()  # started, no record yet, no lock
     before = _files(root)
     statuses = {s.name: s for s in run_status(smoke_cfg, run_dir)}
@@ -80,6 +81,8 @@ def test_started_stages_are_running_or_stopped_with_their_logged_step(smoke_cfg,
     assert (running.state, running.step, running.spent_s, running.attempts) == ("running", 250, 120.0, 2)
     assert running.holder.startswith(f"pid {os.getpid()} on host") and running.checkpoint_at is not None
     assert (killed.state, killed.step, killed.holder) == ("stopped", 140, None)
+    assert (killed.spent_s, killed.attempts, killed.unreadable_records) == (120.0, 2, 1)  # left out, and said
+    assert running.unreadable_records == 0
     assert statuses[dataset].state == "stopped" and statuses[dataset].step is None
     assert statuses["mvr_rfqi"].state == "not started"
     assert {s.state for s in statuses.values()} == set(STATES)
@@ -88,6 +91,8 @@ def test_started_stages_are_running_or_stopped_with_their_logged_step(smoke_cfg,
     row = next(line for line in table if line.startswith("behavior_model "))
     assert f"250 / {running.total:,} steps" in row and "over 2 attempts" in row and "running" in row
     assert len(table) == 12 and all(line == line.rstrip() for line in table)
+    row = next(line for line in table if line.startswith("baseline_true "))
+    assert "≥ 120 s over 2 attempts (1 unreadable cost record(s) left out)" in row
 
 
 def test_a_lock_held_on_another_host_is_taken_at_its_word(smoke_cfg, tmp_path):

@@ -66,8 +66,9 @@ from typing import Any
 from torchrl_dr.checkpointing import file_digest
 from torchrl_dr.pipeline.timing import StageTimer
 
-__all__ = ["Artefact", "ArtefactStore", "UnsafeArtefactError", "attempts_of_last_computation", "check_artefact_root",
-           "config_hash", "logged_attempts", "verify_artefact"]
+__all__ = ["Artefact", "ArtefactStore", "UnsafeArtefactError", "attempt_records", "attempts_of_last_computation",
+           "check_artefact_root", "config_hash", "holder_words", "lock_file", "lock_holder", "logged_attempts",
+           "verify_artefact"]
 
 #: errno values of a full or failing disk: a write that fails with one ends the run naming the file
 STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EIO, errno.EDQUOT, errno.EROFS, errno.EFBIG})
@@ -168,7 +169,7 @@ class ArtefactStore:
         first; then the lock is taken again on the new file). A file that still holds a record was
         left by a holder that died (a live holder keeps its ``flock``): it is taken over and reported.
         """
-        lock_path = self.root / f".{name}.lock"
+        lock_path = lock_file(self.root, name)
         while True:
             try:
                 fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0), 0o644)
@@ -199,7 +200,7 @@ class ArtefactStore:
             left = os.pread(fd, 4096, 0)
             if left.strip():
                 self.log(f"[lock] {lock_path.name}: taking over a lock left by a process that died "
-                         f"({_holder(left)}); it no longer holds it")
+                         f"({holder_words(left)}); it no longer holds it")
             os.ftruncate(fd, 0)
             os.pwrite(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
                                       "since": time.strftime("%Y-%m-%dT%H:%M:%S")}).encode(), 0)
@@ -318,23 +319,14 @@ class ArtefactStore:
             return Artefact(stage, final, key_hash, meta, skipped=False)
 
     def _earlier_attempts(self, stage: str, work: Path) -> list[dict[str, float]]:
-        """The cost records that earlier attempts at a stage left in its ``work`` directory.
+        """The cost records that earlier attempts at a stage left in its ``work`` directory
+        (:func:`attempt_records`); one that is unreadable is reported and left out (the stage log
+        still counts its attempt, which then makes the cost a lower bound)."""
+        def report(path: Path, err: Exception) -> None:
+            self.log(f"[warn] {stage}: the cost record {path.name} of an earlier attempt is unreadable "
+                     f"({err}); its cost is not counted")
 
-        A record that is a link, unreadable or malformed is reported and left out (the stage log
-        still counts its attempt, which then makes the cost a lower bound).
-        """
-        out = []
-        for path in sorted(work.glob(f"{ATTEMPT_PREFIX}*.json")):
-            try:
-                if path.is_symlink():
-                    raise ValueError("a symbolic link")
-                rec = json.loads(path.read_text())
-                out.append({k: float(rec[k]) for k in ("wall_s", "cpu_s")} | {
-                    "peak_rss_mb": float(rec.get("peak_rss_mb") or 0.0)})
-            except (OSError, ValueError, KeyError, TypeError) as err:
-                self.log(f"[warn] {stage}: the cost record {path.name} of an earlier attempt is unreadable "
-                         f"({err}); its cost is not counted")
-        return out
+        return attempt_records(work, report)
 
     def _stage_log(self, event: str, artefact: str) -> None:
         """Appends ``{"event": "run" | "done", "artefact", "pid", "host", "time"}`` to :data:`STAGE_LOG` in
@@ -406,13 +398,52 @@ def _count_runs(root: Path, artefact: str) -> tuple[int, int | None]:
     return runs, last
 
 
-def _holder(record: bytes) -> str:
-    """The holder a lock file records, in words."""
+def attempt_records(work: Path | str, on_unreadable: Callable[[Path, Exception], None] | None = None,
+                    ) -> list[dict[str, float]]:
+    """The cost records (``wall_s``, ``cpu_s``, ``peak_rss_mb``) the attempts at a stage left in its
+    ``<dir>.work`` (a running attempt's is at most one heartbeat old), in name order.
+
+    Args:
+        work: the stage's work directory.
+        on_unreadable: called with the path and the error of a record that is a link, unreadable
+            or malformed, which is left out; None: left out without a call.
+    """
+    out = []
+    for path in sorted(Path(work).glob(f"{ATTEMPT_PREFIX}*.json")):
+        try:
+            if path.is_symlink():
+                raise ValueError("a symbolic link")
+            rec = json.loads(path.read_text())
+            out.append({k: float(rec[k]) for k in ("wall_s", "cpu_s")} | {
+                "peak_rss_mb": float(rec.get("peak_rss_mb") or 0.0)})
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            if on_unreadable is not None:
+                on_unreadable(path, err)
+    return out
+
+
+def lock_file(root: Path | str, artefact: str) -> Path:
+    """The lock file a store holds while it computes ``artefact`` (``<stage>-<hash>``): ``<root>/.<artefact>.lock``."""
+    return Path(root) / f".{artefact}.lock"
+
+
+def lock_holder(record: bytes) -> tuple[int, str, str] | None:
+    """The ``(pid, host, since)`` a lock file's record names; None for an empty or unreadable record
+    (a lock being written or released)."""
     try:
         rec = json.loads(record.decode())
-        return f"pid {int(rec['pid'])} on host {str(rec['host'])!r} since {str(rec['since'])}"
-    except (ValueError, KeyError, TypeError):
+        return int(rec["pid"]), str(rec["host"]), str(rec["since"])
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
+def holder_words(record: bytes) -> str:
+    """The holder a lock file records, in words."""
+    holder = lock_holder(record)
+    if holder is None:
         return f"an unreadable record {record[:60]!r}"
+    pid, host, since = holder
+    return f"pid {pid} on host {host!r} since {since}"
 
 
 def check_artefact_root(root: Path | str) -> Path:

@@ -27,7 +27,7 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from torchrl_dr.pipeline.artefacts import ATTEMPT_PREFIX, config_hash
+from torchrl_dr.pipeline.artefacts import attempt_records, config_hash, holder_words, lock_file, lock_holder
 from torchrl_dr.pipeline.config import Config
 from torchrl_dr.pipeline.runner import as_config, list_plans
 from torchrl_dr.pipeline.stages import StagePlan
@@ -56,6 +56,8 @@ class StageStatus:
         attempts: the attempts that left a cost record (a finished stage: its ``attempts``).
         checkpoint_at: the local time its newest checkpoint file was written (``*.pt``), or None.
         holder: the lock's holder in words (``pid 123 on host 'vm' since ...``) while running.
+        unreadable_records: cost records that could not be read (a link, damaged): ``spent_s``
+            leaves them out, a lower bound.
     """
 
     name: str
@@ -68,6 +70,7 @@ class StageStatus:
     attempts: int = 0
     checkpoint_at: str | None = None
     holder: str | None = None
+    unreadable_records: int = 0
 
 
 def _budget(plan: StagePlan) -> tuple[int, str] | None:
@@ -110,10 +113,13 @@ def _live_holder(lock: Path) -> str | None:
     shared store) cannot be checked from here and is taken at its word.
     """
     try:
-        rec = json.loads(lock.read_text())
-        pid, host, since = int(rec["pid"]), str(rec["host"]), str(rec["since"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None  # no lock, or one being written / released: nobody is known to hold it
+        record = lock.read_bytes()
+    except OSError:
+        return None  # no lock: nobody holds it
+    holder = lock_holder(record)
+    if holder is None:
+        return None  # being written or released: nobody is known to hold it
+    pid, host, _ = holder
     if host == socket.gethostname():
         try:
             os.kill(pid, 0)
@@ -121,7 +127,7 @@ def _live_holder(lock: Path) -> str | None:
             return None
         except PermissionError:
             pass  # alive, another user's
-    return f"pid {pid} on host {host!r} since {since}"
+    return holder_words(record)
 
 
 def stage_status(root: Path | str, plan: StagePlan) -> StageStatus:
@@ -149,19 +155,15 @@ def stage_status(root: Path | str, plan: StagePlan) -> StageStatus:
                            float(meta.get("wall_s", 0.0)), int(meta.get("attempts", 1)))
     if not work.is_dir():
         return StageStatus(plan.name, artefact, "not started", None, total, unit)
-    records = []
-    for path in work.glob(f"{ATTEMPT_PREFIX}*.json"):
-        try:
-            records.append(float(json.loads(path.read_text())["wall_s"]))
-        except (OSError, ValueError, KeyError, TypeError):
-            continue  # being replaced: the next read has it
+    unreadable: list[Path] = []
+    records = attempt_records(work, lambda path, _err: unreadable.append(path))
     checkpoints = [p for p in work.glob("*.pt") if p.is_file()]
     checkpoint_at = (time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(max(p.stat().st_mtime for p in checkpoints)))
                      if checkpoints else None)
-    holder = _live_holder(root / f".{artefact}.lock")
+    holder = _live_holder(lock_file(root, artefact))
     return StageStatus(plan.name, artefact, "running" if holder else "stopped",
-                       _last_logged_step(work) if budget else None, total, unit, math.fsum(records), len(records),
-                       checkpoint_at, holder)
+                       _last_logged_step(work) if budget else None, total, unit,
+                       math.fsum(r["wall_s"] for r in records), len(records), checkpoint_at, holder, len(unreadable))
 
 
 def run_status(cfg: Config | DictConfig | Mapping[str, Any], run_dir: Path | str) -> list[StageStatus]:
@@ -195,6 +197,8 @@ def format_status(statuses: Sequence[StageStatus]) -> str:
         spent = "" if s.state == "not started" else _hours(s.spent_s)
         if s.attempts > 1:
             spent += f" over {s.attempts} attempts"
+        if s.unreadable_records:
+            spent = f"≥ {spent} ({s.unreadable_records} unreadable cost record(s) left out)"
         if s.checkpoint_at and s.state != "done":
             spent += f", checkpoint {s.checkpoint_at}"
         if s.holder:
