@@ -85,7 +85,10 @@ def test_started_stages_are_running_or_stopped_with_their_logged_step(smoke_cfg,
     assert running.unreadable_records == 0
     assert statuses[dataset].state == "stopped" and statuses[dataset].step is None
     assert statuses["mvr_rfqi"].state == "not started"
-    assert {s.state for s in statuses.values()} == set(STATES)
+    assert {s.state for s in statuses.values()} == set(STATES) - {"damaged"}
+    (root / names["mvr"] / "meta.json").write_text("{cut sh")
+    assert stage_status(root, plans["mvr"]).state == "damaged"
+    (root / names["mvr"] / "meta.json").write_text(json.dumps({"wall_s": 12.5, "attempts": 2}))
     table = format_status(list(statuses.values())).splitlines()
     assert table[0].split() == ["stage", "artefact", "state", "progress", "spent"]
     row = next(line for line in table if line.startswith("behavior_model "))

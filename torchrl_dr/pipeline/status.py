@@ -34,8 +34,9 @@ from torchrl_dr.pipeline.stages import StagePlan
 
 __all__ = ["StageStatus", "stage_status", "run_status", "format_status", "STATES"]
 
-#: the states of a stage, in the order a run goes through them
-STATES = ("not started", "stopped", "running", "done")
+#: the states of a stage, in the order a run goes through them; ``damaged``: its ``meta.json`` cannot
+#: be read, so the next run moves it aside and recomputes it
+STATES = ("not started", "stopped", "running", "done", "damaged")
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,8 @@ class StageStatus:
         artefact: its directory name in the store, ``<stage>-<hash>``.
         state: one of :data:`STATES`: ``done`` (its artefact exists), ``running`` (a live process on
             this host holds its lock; on another host: the lock's holder is named and trusted),
-            ``stopped`` (started, with no live holder: a relaunch resumes it), ``not started``.
+            ``stopped`` (started, with no live holder: a relaunch resumes it), ``not started``,
+            ``damaged`` (its ``meta.json`` cannot be read: the next run recomputes it).
         step: the last step its CSV logs hold (SAC: environment steps; offline: updates), or None.
         total: the budget its key names for that step, or None.
         unit: what ``step`` counts (``steps`` / ``updates``), or None.
@@ -149,8 +151,10 @@ def stage_status(root: Path | str, plan: StagePlan) -> StageStatus:
     if meta_path.is_file():
         try:
             meta = json.loads(meta_path.read_text())
+            if not isinstance(meta, dict):
+                raise ValueError(f"a JSON {type(meta).__name__}, expected an object")
         except (OSError, ValueError):
-            meta = {}  # unreadable: the next run checks it and recomputes it
+            return StageStatus(plan.name, artefact, "damaged", None, total, unit)
         return StageStatus(plan.name, artefact, "done", total if budget else None, total, unit,
                            float(meta.get("wall_s", 0.0)), int(meta.get("attempts", 1)))
     if not work.is_dir():
@@ -194,7 +198,7 @@ def format_status(statuses: Sequence[StageStatus]) -> str:
         if s.total is not None:
             done = "-" if s.step is None else f"{s.step:,}"
             progress = f"{done} / {s.total:,} {s.unit}"
-        spent = "" if s.state == "not started" else _hours(s.spent_s)
+        spent = "" if s.state in ("not started", "damaged") else _hours(s.spent_s)
         if s.attempts > 1:
             spent += f" over {s.attempts} attempts"
         if s.unreadable_records:
