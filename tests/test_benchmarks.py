@@ -123,3 +123,17 @@ def test_bench_reacher_sac_concurrent_runs_fail_fast_when_a_process_dies(monkeyp
     args = argparse.Namespace(processes=2, steps=5, points=10, threads_each=1)
     with pytest.raises(RuntimeError, match=r"exited with code 1 before reporting"):
         bench_reacher_sac._parallel_rates("no_such_env", "lean", args)
+
+
+def test_bench_offline_reacher_times_the_four_published_methods_and_their_budgets(capfd, monkeypatch):
+    res = _run_benchmark("bench_offline_reacher", ["--rounds", "1", "--min-time", "0.01", "--batch", "16"], capfd,
+                         monkeypatch)
+    assert set(res["methods"]) == {"mvr_rfqi", "mvr_fqi", "rfqi", "fqi"}
+    published = {"mvr_rfqi": 10000, "mvr_fqi": 20000, "rfqi": 40000, "fqi": 20000}  # conf/algo/reacher.yaml
+    for name, m in res["methods"].items():
+        assert m["steps"] == published[name] and m["batch_size"] == 16 and m["updates_per_s"] > 0
+        assert abs(m["budget_hours"] - m["steps"] / m["updates_per_s"] / 3600) <= 1e-3 * m["budget_hours"] + 1e-3
+    assert res["methods"]["rfqi"]["robust"] and res["methods"]["rfqi"]["divergence"] == "tv"
+    assert res["methods"]["mvr_fqi"]["data"] == "model" and not res["methods"]["fqi"]["robust"]
+    assert res["per_seed_hours"] == pytest.approx(sum(m["budget_hours"] for m in res["methods"].values()), abs=1e-2)
+    assert len(res["setup"]["mm256_gflops_before_after"]) == 2
