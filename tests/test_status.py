@@ -109,3 +109,29 @@ def test_a_lock_held_on_another_host_is_taken_at_its_word(smoke_cfg, tmp_path):
     assert status.state == "running" and "elsewhere-" in status.holder
     (root / f".{artefact}.lock").write_text("{not json")  # being written: nobody is known to hold it
     assert stage_status(root, plan).state == "stopped"
+
+
+def test_the_status_view_and_the_store_name_the_same_paths(tmp_path):
+    """One rule spells an artefact's directories: the store writes where the status view reads."""
+    from torchrl_dr.pipeline.artefacts import ArtefactStore, artefact_paths
+    from torchrl_dr.pipeline.stages.plan import StagePlan
+
+    key = {"what": "a stage that stops once", "n": 2}
+    store = ArtefactStore(tmp_path / "store", log=lambda m: None)
+    seen = {}
+
+    def stop_once(out, work):
+        seen["work"] = work
+        raise KeyboardInterrupt  # an attempt that ends before it finishes keeps its work directory
+
+    with pytest.raises(KeyboardInterrupt):
+        store.run("offline_fqi", key, stop_once)
+    paths = artefact_paths(store.root, "offline_fqi", key)
+    assert seen["work"] == paths.work and paths.work.is_dir() and store.path_for("offline_fqi", key) == paths.final
+    plan = StagePlan(stage="offline_fqi", key=key, upstream={}, run=stop_once, name="fqi")
+    status = stage_status(store.root, plan)
+    assert status.artefact == paths.name and status.state == "stopped" and status.attempts == 1
+    store.run("offline_fqi", key, lambda out, work: {"queries": 0})
+    assert stage_status(store.root, plan).state == "done" and (paths.final / "meta.json").is_file()
+    with pytest.raises(ValueError, match="stage name must be alphanumeric"):
+        artefact_paths(store.root, "../escape", key)

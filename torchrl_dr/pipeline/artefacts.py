@@ -66,9 +66,9 @@ from typing import Any
 from torchrl_dr.checkpointing import file_digest
 from torchrl_dr.pipeline.timing import StageTimer
 
-__all__ = ["Artefact", "ArtefactStore", "UnsafeArtefactError", "attempt_records", "attempts_of_last_computation",
-           "check_artefact_root", "config_hash", "holder_words", "lock_file", "lock_holder", "logged_attempts",
-           "verify_artefact"]
+__all__ = ["Artefact", "ArtefactPaths", "ArtefactStore", "UnsafeArtefactError", "artefact_paths", "attempt_records",
+           "attempts_of_last_computation", "check_artefact_root", "config_hash", "holder_words", "lock_file",
+           "lock_holder", "logged_attempts", "verify_artefact"]
 
 #: errno values of a full or failing disk: a write that fails with one ends the run naming the file
 STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EIO, errno.EDQUOT, errno.EROFS, errno.EFBIG})
@@ -102,6 +102,44 @@ def config_hash(key: Mapping[str, Any]) -> str:
     """
     blob = json.dumps(_canonical(key), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+@dataclass(frozen=True)
+class ArtefactPaths:
+    """Where a store keeps everything of one artefact ``<stage>-<config_hash(key)>``.
+
+    Attributes:
+        name: the artefact's name, ``<stage>-<hash>``.
+        final: the finished artefact's directory (with ``meta.json``).
+        work: ``<final>.work``, the resumable checkpoints and attempt records, kept across attempts.
+        tmp: ``<final>.tmp``, where a running attempt writes the artefact's files.
+        corrupt: ``<final>.corrupt``, a damaged artefact set aside for inspection.
+    """
+
+    name: str
+    final: Path
+    work: Path
+    tmp: Path
+    corrupt: Path
+
+
+def artefact_paths(root: Path | str, stage: str, key: Mapping[str, Any]) -> ArtefactPaths:
+    """The paths of the artefact of ``stage`` with settings ``key`` in the store at ``root``
+    (computed only: nothing is read or created).
+
+    Args:
+        root: the store's root directory.
+        stage: stage name (alphanumeric with ``-`` or ``_``).
+        key: every setting the artefact depends on.
+
+    Raises:
+        ValueError: when ``stage`` is not a file-name-safe name.
+    """
+    if not stage.replace("_", "").replace("-", "").isalnum():
+        raise ValueError(f"stage name must be alphanumeric with - or _, got {stage!r}")
+    name = f"{stage}-{config_hash(key)}"
+    final = Path(root) / name
+    return ArtefactPaths(name, final, *(final.with_name(name + suffix) for suffix in (".work", ".tmp", ".corrupt")))
 
 
 @dataclass(frozen=True)
@@ -213,7 +251,7 @@ class ArtefactStore:
 
     def path_for(self, stage: str, key: Mapping[str, Any]) -> Path:
         """Directory of the artefact of ``stage`` with settings ``key``."""
-        return self.root / f"{stage}-{config_hash(key)}"
+        return artefact_paths(self.root, stage, key).final
 
     def run(self, stage: str, key: Mapping[str, Any],
             fn: Callable[[Path, Path], Mapping[str, Any] | None]) -> Artefact:
@@ -230,15 +268,12 @@ class ArtefactStore:
         Returns:
             The finished :class:`Artefact`.
         """
-        if not stage.replace("_", "").replace("-", "").isalnum():
-            raise ValueError(f"stage name must be alphanumeric with - or _, got {stage!r}")
+        paths = artefact_paths(self.root, stage, key)
         key_hash = config_hash(key)
-        final = self.root / f"{stage}-{key_hash}"
+        final, tmp, work, aside = paths.final, paths.tmp, paths.work, paths.corrupt
         with self._lock(final.name):
             meta_path = final / "meta.json"
-            tmp = final.with_name(final.name + ".tmp")
-            work = final.with_name(final.name + ".work")
-            for entry in (tmp, work, final.with_name(final.name + ".corrupt")):
+            for entry in (tmp, work, aside):
                 if entry.is_symlink():
                     raise UnsafeArtefactError(f"{entry} is a symbolic link (to {os.readlink(entry)!r}); expected a "
                                               "directory of this store (remove it)")
@@ -260,7 +295,6 @@ class ArtefactStore:
                     self._record(stage, key_hash, final, skipped=True, wall_s=float(meta.get("wall_s", 0.0)),
                                  peak_rss_mb=meta.get("peak_rss_mb"), meta=meta)
                     return Artefact(stage, final, key_hash, meta, skipped=True)
-                aside = final.with_name(final.name + ".corrupt")
                 self.log(f"[corrupt] {stage} ({final.name}): {problem}; moved to {aside.name}, recomputing")
                 if aside.exists():
                     shutil.rmtree(aside)

@@ -27,7 +27,7 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from torchrl_dr.pipeline.artefacts import attempt_records, config_hash, holder_words, lock_file, lock_holder
+from torchrl_dr.pipeline.artefacts import artefact_paths, attempt_records, holder_words, lock_file, lock_holder
 from torchrl_dr.pipeline.config import Config
 from torchrl_dr.pipeline.runner import as_config, list_plans
 from torchrl_dr.pipeline.stages import StagePlan
@@ -143,8 +143,8 @@ def stage_status(root: Path | str, plan: StagePlan) -> StageStatus:
         Its :class:`StageStatus`.
     """
     root = Path(root)
-    artefact = f"{plan.stage}-{config_hash(plan.key)}"
-    final, work = root / artefact, root / f"{artefact}.work"
+    paths = artefact_paths(root, plan.stage, plan.key)
+    artefact, final, work = paths.name, paths.final, paths.work
     budget = _budget(plan)
     total, unit = budget if budget is not None else (None, None)
     meta_path = final / "meta.json"
