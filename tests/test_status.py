@@ -93,6 +93,7 @@ def test_started_stages_are_running_or_stopped_with_their_logged_step(smoke_cfg,
     assert table[0].split() == ["stage", "artefact", "state", "progress", "spent"]
     row = next(line for line in table if line.startswith("behavior_model "))
     assert f"250 / {running.total:,} steps" in row and "over 2 attempts" in row and "running" in row
+    assert killed.left_s is None and done.left_s is None and statuses["mvr_rfqi"].left_s is None
     assert len(table) == 12 and all(line == line.rstrip() for line in table)
     row = next(line for line in table if line.startswith("baseline_true "))
     assert "≥ 120 s over 2 attempts (1 unreadable cost record(s) left out)" in row
@@ -135,3 +136,18 @@ def test_the_status_view_and_the_store_name_the_same_paths(tmp_path):
     assert stage_status(store.root, plan).state == "done" and (paths.final / "meta.json").is_file()
     with pytest.raises(ValueError, match="stage name must be alphanumeric"):
         artefact_paths(store.root, "../escape", key)
+
+
+def test_a_started_stage_says_how_long_it_has_left_at_its_mean_rate():
+    """spent / step per step, over what the budget has left; no estimate from a partial cost."""
+    from torchrl_dr.pipeline.status import StageStatus
+
+    half = StageStatus("baseline_true", "baseline_true-0123456789ab", "stopped", 250_000, 1_000_000, "steps",
+                       7200.0, 3, "2026-01-01 00:00:00")
+    assert half.left_s == pytest.approx(21_600.0)
+    assert "2.00 h over 3 attempts, about 6.00 h left at the mean rate so far" in format_status([half])
+    assert StageStatus(**{**half.__dict__, "state": "running"}).left_s == pytest.approx(21_600.0)
+    for other in ({"unreadable_records": 1}, {"step": None}, {"step": 0}, {"spent_s": 0.0}, {"total": None},
+                  {"state": "done"}, {"state": "not started"}):
+        assert StageStatus(**{**half.__dict__, **other}).left_s is None, other
+    assert StageStatus(**{**half.__dict__, "step": 1_000_050}).left_s == 0.0  # logged past its budget

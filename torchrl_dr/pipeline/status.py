@@ -74,6 +74,17 @@ class StageStatus:
     holder: str | None = None
     unreadable_records: int = 0
 
+    @property
+    def left_s(self) -> float | None:
+        """The wall seconds a started stage still needs at its mean rate so far
+        (``spent_s / step`` per step, every attempt and a resumed attempt's rebuilding included),
+        or None when it is not started, done, has no logged step or cost yet, or a cost record
+        could not be read (its spent time is then only a lower bound)."""
+        if (self.state not in ("running", "stopped") or not self.step or self.total is None
+                or not self.spent_s > 0 or self.unreadable_records):
+            return None
+        return max(self.total - self.step, 0) * self.spent_s / self.step
+
 
 def _budget(plan: StagePlan) -> tuple[int, str] | None:
     """The budget a stage's key names for the step its CSV logs count, with the step's unit."""
@@ -203,6 +214,8 @@ def format_status(statuses: Sequence[StageStatus]) -> str:
             spent += f" over {s.attempts} attempts"
         if s.unreadable_records:
             spent = f"≥ {spent} ({s.unreadable_records} unreadable cost record(s) left out)"
+        if s.left_s is not None:
+            spent += f", about {_hours(s.left_s)} left at the mean rate so far"
         if s.checkpoint_at and s.state != "done":
             spent += f", checkpoint {s.checkpoint_at}"
         if s.holder:
