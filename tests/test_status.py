@@ -132,7 +132,8 @@ def test_the_status_view_and_the_store_name_the_same_paths(tmp_path):
     plan = StagePlan(stage="offline_fqi", key=key, upstream={}, run=stop_once, name="fqi")
     status = stage_status(store.root, plan)
     assert status.artefact == paths.name and status.state == "stopped" and status.attempts == 1
-    store.run("offline_fqi", key, lambda out, work: {"queries": 0})
+    art = store.run("offline_fqi", key, lambda out, work: {"queries": 0})
+    assert (art.path, art.key_hash, paths.name) == (paths.final, paths.key_hash, f"offline_fqi-{paths.key_hash}")
     assert stage_status(store.root, plan).state == "done" and (paths.final / "meta.json").is_file()
     with pytest.raises(ValueError, match="stage name must be alphanumeric"):
         artefact_paths(store.root, "../escape", key)

@@ -110,6 +110,7 @@ class ArtefactPaths:
 
     Attributes:
         name: the artefact's name, ``<stage>-<hash>``.
+        key_hash: ``<hash>``, :func:`config_hash` of its key.
         final: the finished artefact's directory (with ``meta.json``).
         work: ``<final>.work``, the resumable checkpoints and attempt records, kept across attempts.
         tmp: ``<final>.tmp``, where a running attempt writes the artefact's files.
@@ -117,6 +118,7 @@ class ArtefactPaths:
     """
 
     name: str
+    key_hash: str
     final: Path
     work: Path
     tmp: Path
@@ -137,9 +139,10 @@ def artefact_paths(root: Path | str, stage: str, key: Mapping[str, Any]) -> Arte
     """
     if not stage.replace("_", "").replace("-", "").isalnum():
         raise ValueError(f"stage name must be alphanumeric with - or _, got {stage!r}")
-    name = f"{stage}-{config_hash(key)}"
+    key_hash = config_hash(key)
+    name = f"{stage}-{key_hash}"
     final = Path(root) / name
-    return ArtefactPaths(name, final, *(final.with_name(name + suffix) for suffix in (".work", ".tmp", ".corrupt")))
+    return ArtefactPaths(name, key_hash, final, *(final.with_name(name + suffix) for suffix in (".work", ".tmp", ".corrupt")))
 
 
 @dataclass(frozen=True)
@@ -269,8 +272,7 @@ class ArtefactStore:
             The finished :class:`Artefact`.
         """
         paths = artefact_paths(self.root, stage, key)
-        key_hash = config_hash(key)
-        final, tmp, work, aside = paths.final, paths.tmp, paths.work, paths.corrupt
+        key_hash, final, tmp, work, aside = paths.key_hash, paths.final, paths.tmp, paths.work, paths.corrupt
         with self._lock(final.name):
             meta_path = final / "meta.json"
             for entry in (tmp, work, aside):
