@@ -83,6 +83,7 @@ def _key(override: str) -> str:
 
 
 def encode_group(members: Sequence[Dict[str, Any]]) -> str:
+    """The inverse of :func:`decode_group`: the runs of a merged job as one URL-safe override value."""
     return base64.urlsafe_b64encode(json.dumps(list(members), sort_keys=True).encode()).decode().rstrip("=")
 
 

@@ -10,13 +10,18 @@ float64 linear algebra (``GPDynamicsModel.kernel``).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import torch
+
+if TYPE_CHECKING:
+    import gpytorch
 
 __all__ = ["make_ard_rbf_kernel"]
 
 
-def make_ard_rbf_kernel(lengthscale: Sequence | torch.Tensor, outputscale: float | Sequence[float] | torch.Tensor):
+def make_ard_rbf_kernel(lengthscale: Sequence | torch.Tensor,
+                        outputscale: float | Sequence[float] | torch.Tensor) -> gpytorch.kernels.ScaleKernel:
     """Builds alpha^2 exp(-0.5 sum_j ((x_j - x'_j) / l_j)^2) as a float64 gpytorch kernel.
 
     Args:

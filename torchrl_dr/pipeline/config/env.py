@@ -4,9 +4,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Dict
+from typing import TYPE_CHECKING, Any, Dict
 
 from torchrl_dr.pipeline.config.checks import choice
+
+if TYPE_CHECKING:
+    from torchrl_dr.envs.simulator import Simulator
 
 __all__ = ["EnvConfig", "nominal_simulator", "validate_env", "validate_env_choices"]
 
@@ -27,7 +30,7 @@ class EnvConfig:
     noise_std: float = 0.0
 
 
-def nominal_simulator(cfg: Any):
+def nominal_simulator(cfg: Any) -> Simulator:
     """The simulator ``env.name`` with ``env.params`` and ``env.noise_std``; a ``ValueError`` names the keys."""
     from torchrl_dr.envs import make_simulator
 

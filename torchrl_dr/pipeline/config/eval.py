@@ -5,10 +5,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Dict, List
+from typing import TYPE_CHECKING, Any, Dict, List
 
 from torchrl_dr.pipeline.config.checks import METHOD_LABELS, PLANNER_LABELS, ZERO_ACTION_LABEL, at_least, choice
 from torchrl_dr.pipeline.config.env import nominal_simulator
+
+if TYPE_CHECKING:
+    from torchrl_dr.envs.simulator import Simulator
+    from torchrl_dr.eval.harness import EvalProtocol
 
 __all__ = ["PerturbationConfig", "EvalConfig", "eval_protocol", "perturbation_configs", "RANDOM_ACTION_KNOB",
            "evaluation_simulator", "validate_perturbations", "online_label", "validate_eval_methods",
@@ -80,7 +84,7 @@ class EvalConfig:
     nominal: Dict[str, float] = field(default_factory=dict)
 
 
-def eval_protocol(cfg: Any):
+def eval_protocol(cfg: Any) -> EvalProtocol:
     """The :class:`~torchrl_dr.eval.harness.EvalProtocol` of ``cfg.eval``.
 
     Raises:
@@ -106,7 +110,7 @@ def eval_protocol(cfg: Any):
 RANDOM_ACTION_KNOB = "random_action"
 
 
-def evaluation_simulator(cfg: Any):
+def evaluation_simulator(cfg: Any) -> Simulator:
     """The evaluation's nominal simulator (``eval.nominal`` knobs and ``eval.start``), checked."""
     protocol = eval_protocol(cfg)
     sim = nominal_simulator(cfg)
@@ -162,6 +166,7 @@ def validate_perturbations(cfg: Any) -> None:
 
 
 def online_label(cfg: Any) -> str:
+    """The label of the online method the run trains on P^o: ``SAC`` or ``MPC`` (``behavior.kind``)."""
     return "SAC" if cfg.behavior.kind == "sac" else "MPC"
 
 

@@ -24,6 +24,7 @@ from typing import Any, Union
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import EnvBase
+from torchrl.modules import ProbabilisticActor
 from torchrl.record.loggers import Logger
 
 from torchrl_dr.checkpointing import check_state_dict, load_tensors, save_atomic, tensors_to
@@ -111,7 +112,7 @@ def sac_stage(env_factory: Callable[[], tuple[EnvBase, Simulator]], config: SACS
     return run
 
 
-def load_sac_actor(path: Path | str, sim: Simulator, device: str | torch.device = "cpu"):
+def load_sac_actor(path: Path | str, sim: Simulator, device: str | torch.device = "cpu") -> ProbabilisticActor:
     """Rebuilds the SAC actor saved by :func:`sac_stage` for the action box of ``sim``.
 
     Args:

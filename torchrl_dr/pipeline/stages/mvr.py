@@ -21,7 +21,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -33,6 +33,9 @@ from torchrl_dr.envs.simulator import Simulator
 from torchrl_dr.pipeline import keys
 from torchrl_dr.pipeline.stages.common import EnvLike, StageFn, build_simulator, stage_seed
 from torchrl_dr.pipeline.stages.plan import ArtefactRef, RunContext, StagePlan, plain
+
+if TYPE_CHECKING:
+    from torchrl_dr.models import GPDynamicsModel
 
 __all__ = ["MVRStageConfig", "mvr_stage", "load_gp_model", "make_model_env", "learned_env", "mvr_plans"]
 
@@ -128,7 +131,8 @@ def mvr_stage(config: MVRStageConfig) -> StageFn:
     return run
 
 
-def load_gp_model(path: Path | str, env_cfg: EnvLike, device: str | torch.device = "cpu", mean_kernel: str = "tiled"):
+def load_gp_model(path: Path | str, env_cfg: EnvLike, device: str | torch.device = "cpu",
+                  mean_kernel: str = "tiled") -> GPDynamicsModel:
     """Rebuilds the GP world model f_hat_n saved by :func:`mvr_stage` (identical predictions).
 
     The artefact is read with ``map_location="cpu"`` whatever device computed it.

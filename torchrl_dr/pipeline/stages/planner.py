@@ -21,6 +21,7 @@ from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictModule
 
 from torchrl_dr.eval.harness import EvalMethod
 from torchrl_dr.modules import on_device
@@ -98,7 +99,7 @@ def planner_stage(mvr_path: Path, config: PlannerStageConfig, log: Callable[[str
 
 
 def load_planner_policy(path: Path, mvr_path: Path, env_cfg: EnvLike, settings: Any, seed: int,
-                        device: str | torch.device = "cpu", mean_kernel: str = "tiled"):
+                        device: str | torch.device = "cpu", mean_kernel: str = "tiled") -> TensorDictModule:
     """The TorchRL policy (``observation`` -> ``action``) of a planner saved by :func:`planner_stage`.
 
     Args:
